@@ -1,0 +1,1 @@
+"""Sub-commands of the ``jaxtissue`` command line, one module each (see ``jaxtissue.cli``)."""

@@ -1,0 +1,236 @@
+"""Parameter pytrees of the model, their validation, and the paper's presets.
+
+Conventions are those of ``shared/MODEL.md``: rate names follow its section 2
+(``kpd = k_{+d}``, ``kmd = k_{-d}``, ...), the reduced model is that of its section 3.
+
+Parameters are immutable equinox Modules. Numeric fields are pytree leaves, so a
+parameter set can be passed through ``jit``, stacked for ``vmap`` and differentiated with
+``grad``; options (strings) are static fields. Validation runs when a parameter set is built
+from concrete numbers; inside ``jit``/``vmap``/``grad`` (traced values) it is skipped, because
+the values were validated when the concrete parameters were built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from .errors import ParameterError
+
+PREFACTORS = ("derived", "paper")
+PROPENSITIES = ("mass_action", "combinatorial")
+
+
+def _concrete(value: Any) -> np.ndarray | None:
+    """The value as a numpy array, or None when it is traced (inside jit/vmap/grad)."""
+    if isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ParameterError(f"parameter value {value!r} is not a number") from err
+
+
+def check_finite(name: str, value: Any) -> None:
+    """Raise ParameterError if a concrete value is NaN or infinite."""
+    arr = _concrete(value)
+    if arr is not None and not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+
+
+def check_nonnegative(name: str, value: Any) -> None:
+    """Raise ParameterError if a concrete value is NaN, infinite or negative."""
+    check_finite(name, value)
+    arr = _concrete(value)
+    if arr is not None and np.any(arr < 0):
+        raise ParameterError(f"{name} must be >= 0, got {value!r}")
+
+
+def check_positive(name: str, value: Any) -> None:
+    """Raise ParameterError if a concrete value is NaN, infinite or <= 0."""
+    check_finite(name, value)
+    arr = _concrete(value)
+    if arr is not None and np.any(arr <= 0):
+        raise ParameterError(f"{name} must be > 0, got {value!r}")
+
+
+def check_count(name: str, value: Any) -> None:
+    """Raise ParameterError unless a concrete value is a non-negative integer."""
+    check_nonnegative(name, value)
+    arr = _concrete(value)
+    if arr is not None and np.any(arr != np.round(arr)):
+        raise ParameterError(f"{name} must be a non-negative integer, got {value!r}")
+
+
+def check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    """Raise ParameterError unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ParameterError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+
+
+class KineticParams(eqx.Module):
+    """Kinetic parameters of one cell's gene network and of T transport (MODEL.md 1-3).
+
+    All rates are per unit dimensionless time; molecule numbers are counts at ``omega = 1``.
+    Defaults are those of the paper's Fig. 3 caption with ``B_T = 1`` (MODEL.md section 8).
+
+    Attributes:
+        A: production rate of X from a free promoter D0 (reaction 4), completed after ``tau``.
+            Default 500.
+        B: degradation rate of X monomers (reaction 3). Default 5.
+        tau: transcription/translation delay of reaction 4; must be > 0. Default 6.
+        kpd: dimerisation rate ``k_{+d}`` (reaction 1). Default 200.
+        kmd: dimer dissociation rate ``k_{-d}`` (reaction 2). Default 1000.
+        kp1: repression (promoter binding) rate ``k_{+1}`` (reaction 5). Default 100.
+        km1: promoter unbinding rate ``k_{-1}`` (reaction 6). Default 1000.
+        kp2: T-operator binding rate ``k_{+2}`` (reaction 8). Default 100.
+        km2: T-operator unbinding rate ``k_{-2}`` (reaction 9). Default 1000.
+        A_T: production rate of T per occupied T operator (reaction 7). Default 500.
+        B_T: conversion rate of T into X (reaction 10); not given by the paper. Default 1.
+        N: number of T-gene operator copies (a non-negative integer; 0 means no T). Default 1.
+        alpha: transfer coefficient of T across a shared edge, per unit edge length. Default 0.05.
+        omega: system size: concentrations are counts / omega (MODEL.md section 1). Default 1.
+        prefactor: ``"derived"`` (c = delta, the limit of the reactions; default) or ``"paper"``
+            (c = eps, as printed in Eq. 10), the coefficient in ``(1 + 4 c x) dx/dt``.
+        propensity: ``"mass_action"`` (``kpd X (X-1)``, default) or ``"combinatorial"``
+            (``kpd X (X-1) / 2``) for the stochastic dimerisation propensity.
+
+    Derived quantities: ``delta = kpd/kmd``, ``eps = kp1/km1``, ``sigma = kp2/km2``,
+    ``K = eps*delta``, ``c`` (the prefactor coefficient).
+    """
+
+    A: Any = 500.0
+    B: Any = 5.0
+    tau: Any = 6.0
+    kpd: Any = 200.0
+    kmd: Any = 1000.0
+    kp1: Any = 100.0
+    km1: Any = 1000.0
+    kp2: Any = 100.0
+    km2: Any = 1000.0
+    A_T: Any = 500.0
+    B_T: Any = 1.0
+    N: Any = 1
+    alpha: Any = 0.05
+    omega: Any = 1.0
+    prefactor: str = eqx.field(default="derived", static=True)
+    propensity: str = eqx.field(default="mass_action", static=True)
+
+    def __check_init__(self):
+        for name in ("A", "B", "kpd", "kp1", "kp2", "A_T", "B_T", "alpha"):
+            check_nonnegative(name, getattr(self, name))
+        # The dissociation rates divide in delta, eps, sigma; omega divides counts.
+        for name in ("tau", "kmd", "km1", "km2", "omega"):
+            check_positive(name, getattr(self, name))
+        check_count("N", self.N)
+        check_option("prefactor", self.prefactor, PREFACTORS)
+        check_option("propensity", self.propensity, PROPENSITIES)
+
+    @property
+    def delta(self):
+        """Dimerisation equilibrium constant kpd/kmd."""
+        return self.kpd / self.kmd
+
+    @property
+    def eps(self):
+        """Promoter repression equilibrium constant kp1/km1."""
+        return self.kp1 / self.km1
+
+    @property
+    def sigma(self):
+        """T-operator activation equilibrium constant kp2/km2."""
+        return self.kp2 / self.km2
+
+    @property
+    def K(self):
+        """Repression strength eps*delta in A / (1 + K x(t - tau)^2)."""
+        return self.eps * self.delta
+
+    @property
+    def c(self):
+        """Coefficient c of the prefactor (1 + 4 c x): delta ("derived") or eps ("paper")."""
+        return self.delta if self.prefactor == "derived" else self.eps
+
+    def replace(self, **changes: Any) -> "KineticParams":
+        """A copy with fields changed; see :func:`replace_params` for the accepted names."""
+        return replace_params(self, **changes)
+
+
+# Derived names accepted by ``replace``: each sets the forward rate, keeping the reverse one.
+_DERIVED = {"delta": ("kpd", "kmd"), "eps": ("kp1", "km1"), "sigma": ("kp2", "km2")}
+
+
+def replace_params(params: eqx.Module, **changes: Any) -> eqx.Module:
+    """Return a copy of a parameter Module with some fields changed, validated again.
+
+    Besides field names, ``KineticParams`` accepts the derived names ``delta``, ``eps`` and
+    ``sigma``: each sets the forward rate (kpd, kp1, kp2) so that the ratio takes the given
+    value with the reverse rate unchanged. An unknown name raises ParameterError.
+    """
+    fields = {f.name for f in dataclasses.fields(params)}
+    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+    for name, value in changes.items():
+        if name in fields:
+            values[name] = value
+        elif isinstance(params, KineticParams) and name in _DERIVED:
+            forward, reverse = _DERIVED[name]
+            check_nonnegative(name, value)
+            values[forward] = value * values[reverse]
+        else:
+            known = sorted(fields | (set(_DERIVED) if isinstance(params, KineticParams) else set()))
+            raise ParameterError(f"unknown parameter {name!r} (known: {', '.join(known)})")
+    return type(params)(**values)
+
+
+# The paper's parameter sets. Fig. 2a fixes only eps = 0.1 and delta = 0.2 (the curve is in the
+# (tau*A, tau*B) plane); its marked points are (3000, 30) inside and (120, 30) outside.
+PRESETS: Mapping[str, Mapping[str, Any]] = {
+    # Fig. 2a: eps = kp1/km1 = 0.1, delta = kpd/kmd = 0.2; upper marked point (tau A, tau B) = (3000, 30).
+    "fig2a": dict(A=500.0, B=5.0, tau=6.0, N=0),
+    # Fig. 2b: lone cell below Hopf, no T.
+    "fig2b": dict(A=20.0, B=5.0, tau=6.0, kp1=100.0, kpd=200.0, km1=1000.0, kmd=1000.0, N=0),
+    # Fig. 3: above the lone-cell Hopf curve, tissue with T (B_T not given; MODEL.md section 8).
+    "fig3": dict(A=500.0, A_T=500.0, B=5.0, tau=6.0, N=1, alpha=0.05, kpd=200.0, kmd=1000.0,
+                 km1=1000.0, km2=1000.0, kp1=100.0, kp2=100.0),
+    # Fig. 4: as Fig. 3 but far below Hopf, A = 20, N = 8.
+    "fig4": dict(A=20.0, A_T=500.0, B=5.0, tau=6.0, N=8, alpha=0.05, kpd=200.0, kmd=1000.0,
+                 km1=1000.0, km2=1000.0, kp1=100.0, kp2=100.0),
+}
+
+
+def preset(name: str, **overrides: Any) -> KineticParams:
+    """The paper's parameter set ``name`` (one of PRESETS), with optional overrides."""
+    check_option("preset", name, tuple(PRESETS))
+    return KineticParams(**PRESETS[name]).replace(**overrides)
+
+
+def parse_value(text: str) -> Any:
+    """Parse a command-line value: bool (true/false), int, float, else the string itself."""
+    low = text.strip().lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def parse_assignments(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``["NAME=VALUE", ...]`` (the CLI's repeated ``--set``) into a dict."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
+        out[name.strip()] = parse_value(text)
+    return out
