@@ -4,6 +4,11 @@ mobile epithelium (Bratsun & Zakharov, arXiv:1506.03687), in JAX.
 The public API is re-exported here; see README.md for a tour.
 """
 
+from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
+                          generator_matrix, hopf_system, laplacian_modes, linearise,
+                          lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
+                          lone_cell_rightmost_root, mode_rightmost_roots, rightmost_root,
+                          steady_state, steady_state_summary, tissue_stability)
 from .errors import CapacityError, ParameterError
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, preset, replace_params
@@ -12,6 +17,24 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CapacityError",
+    "Curve",
+    "HopfCurve",
+    "TissueStability",
+    "characteristic",
+    "continue_curve",
+    "generator_matrix",
+    "hopf_system",
+    "laplacian_modes",
+    "linearise",
+    "lone_cell_characteristic",
+    "lone_cell_hopf_curve",
+    "lone_cell_neutral_curve",
+    "lone_cell_rightmost_root",
+    "mode_rightmost_roots",
+    "rightmost_root",
+    "steady_state",
+    "steady_state_summary",
+    "tissue_stability",
     "KineticParams",
     "Neighbours",
     "PRESETS",

@@ -1,0 +1,68 @@
+"""``jaxtissue hopf``: the lone cell's Hopf neutral curve (paper Fig. 2a)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ..cli import add_out_option, add_set_option
+from ..params import PREFACTORS, parse_assignments, preset
+
+NAME = "hopf"
+HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane (Fig. 2a); "
+        "writes hopf_curve.csv and hopf.png")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = ("hopf_curve.csv has columns prefactor, tau_A, tau_B, omega (the angular "
+                     "frequency at onset for the preset's tau = 6; omega*tau does not depend on "
+                     "tau), one row per point, each curve from the tau*B bound on its left arm "
+                     "to the box bound on its right arm. hopf.png draws the curves with the "
+                     "paper's points (3000, 30) and (120, 30).")
+    add_set_option(parser, "model parameter of the fig2a preset (default eps=0.1, delta=0.2); "
+                   "only eps, delta (or kp1, km1, kpd, kmd) and tau matter")
+    parser.add_argument("--prefactor", choices=PREFACTORS, default=None,
+                        help="compute only this prefactor option (derived: c = delta; paper: "
+                        "c = eps); default both")
+    parser.add_argument("--tau-a", type=float, nargs=2, default=(10.0, 1e5), metavar=("MIN", "MAX"),
+                        help="tau*A range of the continuation box (default 10 1e5)")
+    parser.add_argument("--tau-b", type=float, nargs=2, default=(1.0, 100.0), metavar=("MIN", "MAX"),
+                        help="tau*B range of the continuation box (default 1 100)")
+    add_out_option(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..bifurcation import lone_cell_hopf_curve
+    from ..io import write_csv
+    from ..plotting import plot_hopf_curve
+
+    sets = parse_assignments(args.set)
+    if args.prefactor is not None:
+        sets.pop("prefactor", None)
+        prefactors = [args.prefactor]
+    elif "prefactor" in sets:
+        prefactors = [sets.pop("prefactor")]
+    else:
+        prefactors = list(PREFACTORS)
+    base = preset("fig2a", **sets)
+    rows = {"prefactor": [], "tau_A": [], "tau_B": [], "omega": []}
+    curves = {}
+    for pre in prefactors:
+        curve = lone_cell_hopf_curve(base.replace(prefactor=pre), tuple(args.tau_a),
+                                     tuple(args.tau_b))
+        curves[pre] = (curve.tau_A, curve.tau_B)
+        rows["prefactor"] += [pre] * len(curve.tau_A)
+        rows["tau_A"] += list(curve.tau_A)
+        rows["tau_B"] += list(curve.tau_B)
+        rows["omega"] += list(curve.omega)
+        i = int(np.argmin(curve.tau_B))
+        print(f"{pre}: {len(curve.tau_A)} points, lowest tau*B = {curve.tau_B[i]:.6g} at "
+              f"tau*A = {curve.tau_A[i]:.6g}, ends: {curve.ends[0]}, {curve.ends[1]}")
+    out = args.out
+    write_csv(out / "hopf_curve.csv", rows)
+    plot_hopf_curve(curves, out / "hopf.png",
+                    title=f"lone-cell Hopf curve, eps = {float(base.eps):g}, "
+                    f"delta = {float(base.delta):g}")
+    print(f"wrote {out / 'hopf_curve.csv'} and {out / 'hopf.png'}")
+    return 0

@@ -1,0 +1,52 @@
+"""Figures: matplotlib functions that take computed results and write an image file.
+
+Each function draws one figure from arrays (no computation beyond what the picture needs) and
+returns the path it wrote. The command line selects the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+# The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (MODEL.md section 4).
+PAPER_POINTS = ((3000.0, 30.0), (120.0, 30.0))
+
+
+def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
+                    points: Sequence[tuple[float, float]] = PAPER_POINTS,
+                    title: str = "") -> Path:
+    """The neutral curve(s) of the lone cell in the (tau*A, tau*B) plane (paper Fig. 2a).
+
+    Args:
+        curves: label (e.g. the prefactor option) -> (tau_A, tau_B) arrays of one curve.
+        path: the image file to write (format from its suffix).
+        points: (tau*A, tau*B) points drawn as black squares (default: the paper's two).
+        title: optional title.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    for label, (tau_a, tau_b) in curves.items():
+        ax.plot(tau_a, tau_b, lw=2, label=f"prefactor = {label}")
+    for ta, tb in points:
+        ax.plot([ta], [tb], "ks", ms=7)
+        ax.annotate(f"({ta:g}, {tb:g})", (ta, tb), textcoords="offset points", xytext=(6, -12),
+                    fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$\tau A$")
+    ax.set_ylabel(r"$\tau B$")
+    ax.text(0.97, 0.95, "inside the U: oscillatory\noutside: stable steady state",
+            transform=ax.transAxes, ha="right", va="top", fontsize=8)
+    if title:
+        ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
