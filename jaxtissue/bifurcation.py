@@ -26,7 +26,7 @@ from jaxtyping import Array, Complex, Float
 
 from .errors import ParameterError
 from .lattice import Neighbours, laplacian
-from .params import KineticParams, check_positive
+from .params import KineticParams, check_nonnegative, check_positive
 
 # ---------------------------------------------------------------------------------------------
 # Generic pseudo-arclength continuation
@@ -523,18 +523,23 @@ class TissueStability(NamedTuple):
         return self.roots.real.max(axis=1)
 
 
-def tissue_stability(params: KineticParams, B_T: Float[Array, " n"], nbrs: Neighbours,
-                     n_nodes: int = 32) -> TissueStability:
+def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
+                     modes: Neighbours | Float[Array, " k"], n_nodes: int = 32) -> TissueStability:
     """Tabulate the stability of the uniform tissue state against B_T, mode by mode (float64).
 
     Args:
         params: the kinetic parameters (their B_T is replaced by each value of ``B_T``).
         B_T: (n,) positive conversion rates of T into X.
-        nbrs: the tissue's neighbour table (weights L_ij), e.g. ``hex_neighbours()``.
+        modes: the tissue's neighbour table (weights L_ij), e.g. ``hex_neighbours()``, whose
+            distinct Laplacian modes are used; or the mode values mu >= 0 themselves.
     """
     b_t = np.atleast_1d(np.asarray(B_T, dtype=float))
     check_positive("B_T", b_t)
-    mu = laplacian_modes(nbrs)
+    if isinstance(modes, Neighbours):
+        mu = laplacian_modes(modes)
+    else:
+        mu = np.atleast_1d(np.asarray(modes, dtype=float))
+        check_nonnegative("mu", mu)
     with jax.enable_x64(True):
         p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
 
