@@ -1,0 +1,120 @@
+"""The reduced deterministic model of one cell and of a tissue (Eqs. 10-11, MODEL.md section 3).
+
+    (1 + 4 c x_i) dx_i/dt = A / (1 + K x_i(t - tau)^2) + B_T theta_i - B x_i
+    dtheta_i/dt = N A_T sigma x_i / (1 + sigma x_i) - B_T theta_i
+                  + alpha sum_j L_ij (theta_j - theta_i)
+
+with K = eps*delta and c = KineticParams.c (``prefactor`` "derived": delta, "paper": eps). A lone
+cell has no T: theta is absent (equivalently theta = 0 and N = 0).
+
+The right-hand sides have the signature ``f(t, y, y_delayed, args)`` of :mod:`jaxtissue.dde`.
+The tissue's neighbour table is an argument, not a constant, so the mechanics can rewire it
+(T1 transitions) and change the edge lengths L_ij between calls.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .lattice import Neighbours
+from .params import KineticParams
+
+
+def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
+             params: KineticParams) -> Float[Array, "*C"]:
+    """dx/dt of lone cells (no T): ``(A / (1 + K x(t-tau)^2) - B x) / (1 + 4 c x)``.
+
+    ``x`` and ``x_delayed`` (the value at t - tau) are concentrations of any common shape;
+    ``t`` is unused (the model is autonomous) but kept for the solver's signature.
+    """
+    del t
+    production = params.A / (1.0 + params.K * x_delayed**2)
+    return (production - params.B * x) / (1.0 + 4.0 * params.c * x)
+
+
+def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]:
+    """``sum_k w[i, k] (f[idx[i, k]] - f[i])`` over the padded neighbour table (shape (C,)).
+
+    One 1-D gather per neighbour column: on CPU this is ~2.5x faster than one (C, K) gather
+    (issue 2, pitfall b); padding slots point to the cell itself with weight 0. Inside an
+    unrolled multi-stage step XLA fuses the stage arithmetic into these gathers and gets slow;
+    :mod:`jaxtissue.dde` therefore rolls its RK4 stages into a loop.
+    """
+    total = jnp.zeros_like(f)
+    for k in range(nbrs.idx.shape[1]):
+        total = total + nbrs.weight[:, k] * (f[nbrs.idx[:, k]] - f)
+    return total
+
+
+def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
+               y_delayed: tuple[Float[Array, " C"], Float[Array, " C"]],
+               args: tuple[KineticParams, Neighbours]
+               ) -> tuple[Float[Array, " C"], Float[Array, " C"]]:
+    """(dx/dt, dtheta/dt) of a tissue of C cells, Eqs. 10-11.
+
+    ``y = (x, theta)``, ``y_delayed`` its value at t - tau (only its x is used), ``args =
+    (params, nbrs)`` with ``nbrs`` a padded :class:`~jaxtissue.lattice.Neighbours` table whose
+    weights are the shared-edge lengths L_ij.
+    """
+    del t
+    params, nbrs = args
+    x, theta = y
+    x_delayed = y_delayed[0]
+    production = params.A / (1.0 + params.K * x_delayed**2)
+    dx = (production + params.B_T * theta - params.B * x) / (1.0 + 4.0 * params.c * x)
+    activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+    dtheta = activation - params.B_T * theta + params.alpha * neighbour_sum(theta, nbrs)
+    return dx, dtheta
+
+
+def _x_balance(x, params: KineticParams, coupled: bool):
+    """Net production of X at a uniform steady state, as a function of x alone."""
+    net = params.A / (1.0 + params.K * x**2) - params.B * x
+    if coupled:
+        # At steady state B_T theta equals the T production, whatever B_T > 0 is.
+        net = net + params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+    return net
+
+
+def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 80,
+                 newton_steps: int = 4) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """Steady state (x*, theta*) of the uniform tissue (``coupled=True``) or of the lone cell.
+
+    The lone cell (``coupled=False``, or N = 0) solves ``B x (1 + K x^2) = A`` and theta* = 0.
+    The uniform tissue (no neighbour flux) solves ``A/(1+K x^2) + N A_T sigma x/(1+sigma x) =
+    B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T``. The root is bracketed in
+    [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the upper end), found by
+    bisection and polished by Newton steps with the derivative from autodiff; gradients with
+    respect to the parameters come from the Newton steps, which gives the implicit-function
+    derivative at the root. Works in the dtype of the parameters (float64 under
+    ``jax.enable_x64``). Needs B > 0. Where the tissue balance has several roots, this returns
+    the one bisection finds.
+    """
+    A = jnp.asarray(params.A)
+    upper = A / params.B
+    if coupled:
+        upper = upper + params.N * params.A_T / params.B
+    dtype = jnp.result_type(upper, float)
+    lo, hi = jnp.zeros((), dtype), jnp.asarray(upper, dtype)
+    frozen = jax.lax.stop_gradient(params)
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        positive = _x_balance(mid, frozen, coupled) > 0
+        return jnp.where(positive, mid, lo), jnp.where(positive, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, bisections, bisect, (lo, hi))
+    x = 0.5 * (lo + hi)
+    slope = jax.grad(_x_balance)
+    for _ in range(newton_steps):
+        x = x - _x_balance(x, params, coupled) / slope(x, params, coupled)
+    if coupled:
+        theta = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x) / params.B_T
+    else:
+        theta = jnp.zeros_like(x)
+    return x, theta

@@ -1,0 +1,109 @@
+"""Tests of the reduced model (Eqs. 10-11) against independent numpy evaluations and roots."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtissue import kinetics, lattice, params
+
+
+def _numpy_cell(x, xd, p):
+    K = p.kp1 / p.km1 * p.kpd / p.kmd
+    c = p.kpd / p.kmd if p.prefactor == "derived" else p.kp1 / p.km1
+    return (p.A / (1 + K * xd**2) - p.B * x) / (1 + 4 * c * x)
+
+
+def _numpy_tissue(x, theta, xd, p, idx, w):
+    K = p.kp1 / p.km1 * p.kpd / p.kmd
+    c = p.kpd / p.kmd if p.prefactor == "derived" else p.kp1 / p.km1
+    sigma = p.kp2 / p.km2
+    flux = np.zeros_like(theta)
+    for i in range(len(theta)):  # explicit loop: independent of the vectorised gathers
+        for k in range(idx.shape[1]):
+            flux[i] += w[i, k] * (theta[idx[i, k]] - theta[i])
+    dx = (p.A / (1 + K * xd**2) + p.B_T * theta - p.B * x) / (1 + 4 * c * x)
+    dth = p.N * p.A_T * sigma * x / (1 + sigma * x) - p.B_T * theta + p.alpha * flux
+    return dx, dth
+
+
+@pytest.mark.parametrize("prefactor", ["derived", "paper"])
+def test_cell_rhs_matches_numpy(prefactor):
+    p = params.preset("fig3", prefactor=prefactor)
+    rng = np.random.default_rng(0)
+    x, xd = rng.uniform(0, 40, 50), rng.uniform(0, 40, 50)
+    got = jax.jit(kinetics.cell_rhs)(0.0, jnp.asarray(x), jnp.asarray(xd), p)
+    np.testing.assert_allclose(got, _numpy_cell(x, xd, p), rtol=2e-6)
+
+
+@pytest.mark.parametrize("prefactor", ["derived", "paper"])
+def test_tissue_rhs_matches_numpy_with_random_weights(prefactor):
+    p = params.preset("fig3", prefactor=prefactor, B_T=0.3, alpha=0.7)
+    nb = lattice.hex_neighbours(4, 5)
+    rng = np.random.default_rng(1)
+    w = np.asarray(nb.weight) * rng.uniform(0.2, 1.5, nb.weight.shape)  # keeps padding at 0
+    nb = lattice.Neighbours(nb.idx, jnp.asarray(w))
+    x, th, xd = (rng.uniform(0, 40, 20) for _ in range(3))
+    dx, dth = jax.jit(kinetics.tissue_rhs)(0.0, (jnp.asarray(x), jnp.asarray(th)),
+                                           (jnp.asarray(xd), None), (p, nb))
+    ex, eth = _numpy_tissue(x, th, xd, p, np.asarray(nb.idx), w)
+    np.testing.assert_allclose(dx, ex, rtol=2e-6)
+    np.testing.assert_allclose(dth, eth, rtol=2e-5, atol=1e-3)
+
+
+def test_neighbour_sum_is_the_laplacian():
+    nb = lattice.hex_neighbours(6, 7)
+    f = np.random.default_rng(2).normal(size=42)
+    np.testing.assert_allclose(kinetics.neighbour_sum(jnp.asarray(f), nb),
+                               lattice.laplacian(nb) @ f, atol=1e-5)
+
+
+@pytest.mark.parametrize("preset,prefactor", [("fig2a", "derived"), ("fig2b", "paper"),
+                                              ("fig3", "derived")])
+def test_lone_cell_steady_state_is_the_cubic_root(preset, prefactor):
+    with jax.enable_x64(True):
+        p = params.preset(preset, prefactor=prefactor)
+        x, theta = kinetics.steady_state(p, coupled=False)
+        roots = np.roots([p.B * p.K, 0.0, p.B, -p.A])  # B x (1 + K x^2) = A
+        real = roots[np.abs(roots.imag) < 1e-9].real
+        assert real.size == 1
+        np.testing.assert_allclose(float(x), real[0], rtol=1e-13)
+        assert float(theta) == 0.0
+
+
+def test_uniform_tissue_steady_state_is_a_root_of_the_quartic():
+    with jax.enable_x64(True):
+        p = params.preset("fig3", B_T=0.01)
+        x, theta = (float(v) for v in kinetics.steady_state(p))
+        s, K, T = p.sigma, p.K, p.N * p.A_T * p.sigma
+        # A (1 + s x) + T x (1 + K x^2) - B x (1 + K x^2)(1 + s x) = 0, multiplied out.
+        P = np.polynomial.Polynomial
+        poly = p.A * P([1, s]) + T * P([0, 1, 0, K]) - p.B * P([0, 1]) * P([1, 0, K]) * P([1, s])
+        roots = poly.roots()
+        real = roots[(np.abs(roots.imag) < 1e-9) & (roots.real > 0)].real
+        assert np.min(np.abs(real - x)) < 1e-10 * x
+        # MODEL.md section 8: x* ~ 90.7 for the Fig. 3 numbers, whatever B_T is.
+        assert abs(x - 90.7) < 0.05
+        y = (jnp.full(3, x), jnp.full(3, theta))
+        nb = lattice.Neighbours(jnp.array([[1], [2], [0]]), jnp.ones((3, 1)))
+        dx, dth = kinetics.tissue_rhs(0.0, y, y, (p, nb))
+        np.testing.assert_allclose(np.asarray(dx), 0.0, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(dth), 0.0, atol=1e-9)
+
+
+def test_steady_state_grad_and_vmap():
+    with jax.enable_x64(True):
+        p = params.preset("fig2a")
+
+        def x_of(A):
+            return kinetics.steady_state(p.replace(A=A), coupled=False)[0]
+
+        A = 500.0
+        x = float(x_of(A))
+        # Implicit derivative of B x (1 + K x^2) = A.
+        np.testing.assert_allclose(jax.grad(x_of)(A), 1 / (p.B * (1 + 3 * p.K * x**2)),
+                                   rtol=1e-10)
+        As = jnp.array([20.0, 120.0, 500.0])
+        batched = jax.vmap(x_of)(As)
+        np.testing.assert_allclose(batched, [float(x_of(a)) for a in As], rtol=1e-14)
+        np.testing.assert_allclose(jax.jit(x_of)(A), x, rtol=1e-14)
