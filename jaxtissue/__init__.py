@@ -4,7 +4,15 @@ mobile epithelium (Bratsun & Zakharov, arXiv:1506.03687), in JAX.
 The public API is re-exported here; see README.md for a tour.
 """
 
+from .dde import DDEState
+from .dde import Solution as DDESolution
+from .dde import advance as advance_dde
+from .dde import init as init_dde
+from .dde import solve as solve_dde
+from .dde import solve_chunked as solve_dde_chunked
+from .dde import solve_reference as solve_dde_reference
 from .errors import CapacityError, ParameterError
+from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, preset, replace_params
 
@@ -12,6 +20,17 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CapacityError",
+    "DDESolution",
+    "DDEState",
+    "advance_dde",
+    "cell_rhs",
+    "init_dde",
+    "neighbour_sum",
+    "solve_dde",
+    "solve_dde_chunked",
+    "solve_dde_reference",
+    "steady_state",
+    "tissue_rhs",
     "KineticParams",
     "Neighbours",
     "PRESETS",

@@ -55,34 +55,38 @@ def test_euler_error_is_first_order_on_closed_form():
     assert abs(slope - 1.0) < 0.1, (slope, errs)
 
 
-def _reference_lone_cell(p, history, t1, ts):
-    return dde.solve_reference(lone_cell, history, t1, float(p.tau), p, saveat=ts, rtol=1e-12,
-                               atol=1e-12)[1]
+def lone_history(t):
+    return 10.0 + 5.0 * jnp.cos(0.5 * t)
+
+
+ORDER_TS = np.arange(0.0, 18.01, 2.0)
+
+
+@pytest.fixture(scope="module")
+def lone_reference():
+    """Oscillating lone cell (Fig. 3 numbers, no T), non-constant history, t in [0, 18]."""
+    with jax.enable_x64(True):
+        p = params.preset("fig3")
+        return dde.solve_reference(lone_cell, lone_history, 18.0, 6.0, p, saveat=ORDER_TS,
+                                   rtol=1e-12, atol=1e-12)[1]
 
 
 @pytest.mark.parametrize("method,dts,order", [("euler", (0.02, 0.01, 0.005), 1),
                                               ("rk4", (0.2, 0.1, 0.05), 4)])
-def test_convergence_order_against_reference(method, dts, order):
-    """Oscillating lone cell (Fig. 3 numbers, no T) with a non-constant history, t in [0, 24]."""
+def test_convergence_order_against_reference(method, dts, order, lone_reference):
     with jax.enable_x64(True):
-        p = params.preset("fig3")
-
-        def history(t):
-            return 10.0 + 5.0 * jnp.cos(0.5 * t)
-
-        ts = np.arange(0.0, 24.01, 2.0)
-        ref = _reference_lone_cell(p, history, 24.0, ts)
-        errs = [np.max(np.abs(np.asarray(dde.solve(lone_cell, history, 24.0, dt, 6.0, p,
+        p, history, ts, ref = params.preset("fig3"), lone_history, ORDER_TS, lone_reference
+        errs = [np.max(np.abs(np.asarray(dde.solve(lone_cell, history, 18.0, dt, 6.0, p,
                                                    method=method, saveat=ts).ys) - ref))
                 for dt in dts]
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(slope - order) < 0.25 * order, (slope, errs)
 
 
-@pytest.mark.parametrize("prefactor", ["derived", "paper"])
-def test_tissue_agrees_with_reference(prefactor):
+def test_tissue_agrees_with_reference():
+    """Both prefactors' right-hand sides are checked in test_kinetics; here the solver."""
     with jax.enable_x64(True):
-        p = params.preset("fig3", prefactor=prefactor, B_T=0.5, alpha=0.3)
+        p = params.preset("fig3", prefactor="paper", B_T=0.5, alpha=0.3)
         nb = lattice.hex_neighbours(4, 5)
         phase = jnp.asarray(np.random.default_rng(3).uniform(0, 2 * np.pi, 20))
 

@@ -1,0 +1,114 @@
+"""``jaxtissue dde``: integrate the deterministic model (Eqs. 10-11) of a lone cell or a tissue."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import dde, kinetics, lattice
+from ..cli import add_out_option, add_preset_option, add_progress_option, add_set_option
+from ..errors import ParameterError
+from ..io import write_csv, write_json
+from ..params import KineticParams, check_positive, parse_assignments, preset
+from ..plotting import plot_trajectory
+
+NAME = "dde"
+HELP = "integrate the delay-differential model of a lone cell or a hexagonal tissue"
+
+# Rows written when --save-dt is not given: enough for a smooth plot, small enough for a CSV.
+AUTO_ROWS = 2000
+
+
+def add_arguments(parser):
+    add_set_option(parser)
+    add_preset_option(parser, default="fig3")
+    parser.add_argument("--cells", choices=("1", "lattice"), default="1",
+                        help="a lone cell without T (1, default) or a hexagonal tissue "
+                        "(lattice) with T exchange between neighbours, all L_ij = 1")
+    parser.add_argument("--rows", type=int, default=24, help="lattice rows (default 24)")
+    parser.add_argument("--cols", type=int, default=65,
+                        help="lattice columns, periodic (default 65)")
+    parser.add_argument("--t1", type=float, default=60.0,
+                        help="end time, a multiple of --dt (default 60)")
+    parser.add_argument("--dt", type=float, default=0.005,
+                        help="time step; tau/dt must be an integer (default 0.005)")
+    parser.add_argument("--method", choices=dde.METHODS, default="euler",
+                        help="explicit Euler (the paper's, default) or classical RK4")
+    parser.add_argument("--history", choices=("constant", "random"), default="constant",
+                        help="x for t <= 0: constant x0 (default), or random: "
+                        "x0 (1 + 0.5 sin(pi t / tau + phi)) with one uniform phase phi per cell; "
+                        "theta = 0 for t <= 0 in both")
+    parser.add_argument("--x0", type=float, default=1.0,
+                        help="history level of x (concentration, default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random phases")
+    parser.add_argument("--save-dt", type=float, default=None,
+                        help="time between saved rows, a multiple of --dt "
+                        f"(default: about {AUTO_ROWS} rows)")
+    add_progress_option(parser)
+    add_out_option(parser)
+
+
+def _save_times(t1: float, dt: float, save_dt: float | None) -> np.ndarray:
+    n_total = int(round(t1 / dt))
+    if save_dt is None:
+        stride = max(1, math.ceil(n_total / AUTO_ROWS))
+    else:
+        check_positive("save-dt", save_dt)
+        stride = int(round(save_dt / dt))
+        if stride < 1 or abs(save_dt / dt - stride) > 1e-9 * max(1.0, save_dt / dt):
+            raise ParameterError(f"save-dt must be a multiple of dt={dt!r}, got {save_dt!r}")
+    steps = np.arange(0, n_total + 1, stride)
+    return steps * dt
+
+
+def run(args):
+    p: KineticParams = preset(args.preset, **parse_assignments(args.set))
+    check_positive("t1", args.t1)
+    check_positive("dt", args.dt)
+    if not np.isfinite(args.x0) or args.x0 < 0:
+        raise ParameterError(f"x0 must be a finite number >= 0, got {args.x0!r}")
+    tau = float(p.tau)
+    dde.steps_per_delay(tau, args.dt)
+    lone = args.cells == "1"
+    n_cells = 1
+    if not lone:
+        nbrs = lattice.hex_neighbours(args.rows, args.cols)
+        n_cells = args.rows * args.cols
+    phase = jnp.asarray(np.random.default_rng(args.seed).uniform(0, 2 * np.pi, n_cells))
+    if args.history == "constant":
+        def x_hist(t):
+            return jnp.full(n_cells, args.x0)
+    else:
+        def x_hist(t):
+            return args.x0 * (1.0 + 0.5 * jnp.sin(np.pi * t / tau + phase))
+    ts = _save_times(args.t1, args.dt, args.save_dt)
+    if lone:
+        sol = dde.solve_chunked(kinetics.cell_rhs, lambda t: x_hist(t)[0], args.t1, args.dt,
+                                tau, p, method=args.method, saveat=ts, progress=args.progress)
+        columns = {"t": ts, "x": np.asarray(sol.ys)}
+    else:
+        sol = dde.solve_chunked(kinetics.tissue_rhs,
+                                lambda t: (x_hist(t), jnp.zeros(n_cells)), args.t1, args.dt,
+                                tau, (p, nbrs), method=args.method, saveat=ts,
+                                progress=args.progress)
+        x, theta = (np.asarray(a) for a in sol.ys)
+        columns = {"t": ts, "x_mean": x.mean(1), "x_std": x.std(1),
+                   "x_min": x.min(1), "x_max": x.max(1), "theta_mean": theta.mean(1)}
+    if not all(np.all(np.isfinite(c)) for c in columns.values()):
+        raise ParameterError(f"the solution is not finite (dt={args.dt!r} too large for "
+                             f"{args.method}?)")
+    out = args.out
+    write_csv(out / "trajectory.csv", columns)
+    plot_trajectory(columns, out / "trajectory.png",
+                    title=f"{'lone cell' if lone else f'{n_cells} cells'}, {args.method}, "
+                    f"dt={args.dt:g}, A={float(p.A):g}, B={float(p.B):g}, tau={tau:g}")
+    write_json(out / "run.json", {
+        "command": NAME, "cells": args.cells, "rows": args.rows, "cols": args.cols,
+        "t1": args.t1, "dt": args.dt, "method": args.method, "history": args.history,
+        "x0": args.x0, "seed": args.seed, "preset": args.preset,
+        "params": {f.name: (getattr(p, f.name) if isinstance(getattr(p, f.name), str)
+                            else float(getattr(p, f.name))) for f in dataclasses.fields(p)}})
+    print(f"wrote {out / 'trajectory.csv'} ({len(ts)} rows), {out / 'trajectory.png'}")
