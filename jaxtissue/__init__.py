@@ -8,8 +8,16 @@ from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, con
                           generator_matrix, hopf_system, laplacian_modes, linearise,
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
                           lone_cell_rightmost_root, mode_rightmost_roots, rightmost_root,
-                          steady_state, steady_state_summary, tissue_stability)
+                          steady_state_summary, tissue_stability)
+from .dde import DDEState
+from .dde import Solution as DDESolution
+from .dde import advance as advance_dde
+from .dde import init as init_dde
+from .dde import solve as solve_dde
+from .dde import solve_chunked as solve_dde_chunked
+from .dde import solve_reference as solve_dde_reference
 from .errors import CapacityError, ParameterError
+from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, preset, replace_params
 
@@ -35,6 +43,16 @@ __all__ = [
     "steady_state",
     "steady_state_summary",
     "tissue_stability",
+    "DDESolution",
+    "DDEState",
+    "advance_dde",
+    "cell_rhs",
+    "init_dde",
+    "neighbour_sum",
+    "solve_dde",
+    "solve_dde_chunked",
+    "solve_dde_reference",
+    "tissue_rhs",
     "KineticParams",
     "Neighbours",
     "PRESETS",
