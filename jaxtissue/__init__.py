@@ -4,6 +4,7 @@ mobile epithelium (Bratsun & Zakharov, arXiv:1506.03687), in JAX.
 The public API is re-exported here; see README.md for a tour.
 """
 
+from .analysis import find_peaks, lna_spectrum, order_parameters, phases, welch
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
@@ -22,19 +23,24 @@ __all__ = [
     "TissueStability",
     "characteristic",
     "continue_curve",
+    "find_peaks",
     "generator_matrix",
     "hopf_system",
     "laplacian_modes",
     "linearise",
+    "lna_spectrum",
     "lone_cell_characteristic",
     "lone_cell_hopf_curve",
     "lone_cell_neutral_curve",
     "lone_cell_rightmost_root",
     "mode_rightmost_roots",
+    "order_parameters",
+    "phases",
     "rightmost_root",
     "steady_state",
     "steady_state_summary",
     "tissue_stability",
+    "welch",
     "KineticParams",
     "Neighbours",
     "PRESETS",

@@ -1,0 +1,217 @@
+"""Analysis of trajectories: power spectra (Welch, linear noise), peaks, phases, order parameters.
+
+Conventions: frequencies are ANGULAR (omega = 2 pi f, in radians per unit time); a spectrum is
+one-sided, so that ``integral_0^{omega_Nyquist} power d omega = variance`` of the signal.
+Functions on arrays are pure JAX (jit, vmap) and batch over leading axes; :func:`find_peaks`
+is host code (numpy), because the number of peaks is data-dependent.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .errors import ParameterError
+from .params import KineticParams, check_nonnegative, check_positive
+
+
+def _segment_samples(dt: float, segment_length: float, n: int, overlap: float) -> tuple[int, int]:
+    """(samples per segment, hop) of a Welch split, validated."""
+    check_positive("dt", dt)
+    check_positive("segment_length", segment_length)
+    if not 0.0 <= overlap < 1.0:
+        raise ParameterError(f"overlap must be in [0, 1), got {overlap!r}")
+    m = int(round(segment_length / dt))
+    if m < 4:
+        raise ParameterError(f"segment_length must span at least 4 samples of dt={dt!r}, "
+                             f"got {segment_length!r}")
+    if m > n:
+        raise ParameterError(f"segment_length={segment_length!r} ({m} samples) is longer than "
+                             f"the signal ({n} samples)")
+    return m, max(1, m - int(round(overlap * m)))
+
+
+def welch(x: Float[Array, "... T"], dt: float, segment_length: float, overlap: float = 0.5,
+          axis: int = -1, average: bool = False
+          ) -> tuple[Float[Array, " F"], Float[Array, "... F"]]:
+    """Welch power spectrum in angular frequency.
+
+    The signal is cut into segments of ``round(segment_length / dt)`` samples overlapping by
+    ``overlap``; each has its mean removed, is multiplied by a periodic Hann window w and
+    Fourier transformed; the periodograms are averaged over segments. Normalisation: one-sided
+    density per unit angular frequency,
+    ``power_k = c_k dt |sum_n w_n x_n e^{-2 pi i k n / M}|^2 / (2 pi sum_n w_n^2)`` with
+    ``c_k = 2`` except at 0 and Nyquist (1), so that for each segment
+    ``sum_k power_k d omega = sum_n w_n^2 x_n^2 / sum_n w_n^2`` (Parseval): the integral of the
+    spectrum is the (window-weighted) variance. Same as ``scipy.signal.welch(...,
+    scaling="density")`` divided by 2 pi. As a density estimate the 0 and Nyquist bins hold
+    half the value (they cover half a bin), and the lowest bins feel the mean removal.
+
+    Args:
+        x: signals, time along ``axis``, any leading (lane, seed) axes.
+        dt: sampling interval (time units).
+        segment_length: segment duration (time units; static, rounded to whole samples).
+        overlap: fraction of a segment shared with the next one, in [0, 1).
+        axis: the time axis of x.
+        average: also average over all other axes (an ensemble mean), returning shape (F,).
+
+    Returns:
+        (omega, power): omega (F,) = 2 pi k / (M dt), k = 0..M/2; power (..., F).
+    """
+    x = jnp.moveaxis(jnp.asarray(x), axis, -1)
+    m, hop = _segment_samples(dt, segment_length, x.shape[-1], overlap)
+    n_seg = 1 + (x.shape[-1] - m) // hop
+    idx = np.arange(n_seg)[:, None] * hop + np.arange(m)[None, :]
+    seg = x[..., idx]  # (..., S, M)
+    seg = seg - seg.mean(axis=-1, keepdims=True)
+    w = (0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(m) / m)).astype(seg.dtype)
+    spec = jnp.abs(jnp.fft.rfft(seg * w, axis=-1)) ** 2
+    scale = np.full(m // 2 + 1, 2.0)
+    scale[0] = 1.0
+    if m % 2 == 0:
+        scale[-1] = 1.0
+    power = spec.mean(axis=-2) * (scale * dt / (2.0 * np.pi * np.sum(w.astype(float) ** 2)))
+    if average:
+        power = power.reshape(-1, power.shape[-1]).mean(axis=0)
+    omega = 2.0 * np.pi * np.fft.rfftfreq(m, dt)
+    return jnp.asarray(omega, power.dtype), power.astype(seg.dtype)
+
+
+def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Array, " F"]:
+    """Linear-noise spectrum of the lone cell's monomer concentration x = X / omega_size.
+
+    About the steady state x* (theta = 0, no T), the slow variable is the total protein
+    ``x + 2 delta x^2`` (fast dimerisation and promoter binding in equilibrium, MODEL.md 3), so
+    the fluctuation obeys ``g dx/dt = -B dx - p dx(t - tau) + xi(t)``, where xi is the shot noise
+    of the two slow reactions that change it, delayed production (rate A/(1 + K x*^2) = B x*)
+    and degradation (B x*): ``<xi(t) xi(t')> = 2 B x* / Omega delta(t - t')`` with Omega the
+    system size ``params.omega``. Hence, in this module's normalisation (one-sided, per unit
+    angular frequency, integral = variance of x),
+
+        P(omega) = 2 B x* / (pi Omega |i omega g + B + p e^{-i omega tau}|^2).
+
+    The noise of the fast reactions (dimerisation, promoter switching) is neglected: it is
+    white at the frequencies that matter and small. For counts X multiply by Omega^2.
+    Works under jit, vmap and grad; call inside ``jax.enable_x64(True)`` for float64.
+    """
+    from .bifurcation import characteristic, linearise, steady_state
+
+    x_star = steady_state(params, lone=True)[0]
+    J0, J1, _ = linearise(params, lone=True)
+    g = -params.B / J0[0, 0]
+    omega = jnp.asarray(omega)
+    d = jax.vmap(lambda w: g * characteristic(1j * w, J0, J1, params.tau))(omega.ravel())
+    return (2.0 * params.B * x_star / (jnp.pi * params.omega * jnp.abs(d) ** 2)).reshape(omega.shape)
+
+
+def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_prominence: float = 0.5,
+               log: bool = True, max_peaks: int | None = None) -> np.ndarray:
+    """Frequencies of the peaks of a spectrum, ascending (host code, numpy).
+
+    A peak is a strict local maximum whose prominence (its height above the higher of the two
+    lowest points separating it from a higher peak or the ends) is at least ``min_prominence``,
+    measured in decades of power when ``log`` (the default: harmonics are orders of magnitude
+    below the fundamental) or in power units otherwise. Each peak's frequency is refined by a
+    parabola through the three samples around the maximum (of log10 power when ``log``).
+
+    Args:
+        omega: (F,) equally spaced frequencies.
+        power: (F,) spectrum (positive when ``log``).
+        min_prominence: least prominence (decades or power units).
+        max_peaks: keep only the most prominent ones.
+
+    Returns:
+        (P,) refined peak frequencies.
+    """
+    check_nonnegative("min_prominence", min_prominence)
+    w = np.asarray(omega, dtype=float)
+    y = np.asarray(power, dtype=float)
+    if w.shape != y.shape or w.ndim != 1:
+        raise ParameterError(f"omega and power must be 1-D of the same length, got shapes "
+                             f"{w.shape} and {y.shape}")
+    if log:
+        if np.any(y <= 0):
+            raise ParameterError("power must be > 0 for log-scale peak finding")
+        y = np.log10(y)
+    n = y.size
+    found = []
+    for i in range(1, n - 1):
+        if not (y[i] > y[i - 1] and y[i] >= y[i + 1]):
+            continue
+        left = i
+        left_min = y[i]
+        while left > 0 and y[left - 1] <= y[i]:
+            left -= 1
+            left_min = min(left_min, y[left])
+        right = i
+        right_min = y[i]
+        while right < n - 1 and y[right + 1] <= y[i]:
+            right += 1
+            right_min = min(right_min, y[right])
+        prominence = y[i] - max(left_min, right_min)
+        if prominence >= min_prominence:
+            a, b, c = y[i - 1], y[i], y[i + 1]
+            denom = a - 2.0 * b + c
+            shift = 0.5 * (a - c) / denom if denom != 0 else 0.0
+            found.append((prominence, w[i] + shift * (w[i + 1] - w[i])))
+    if max_peaks is not None:
+        found = sorted(found, reverse=True)[:max_peaks]
+    return np.sort(np.array([f for _, f in found], dtype=float))
+
+
+def _dominant(x: Float[Array, "... T"], dt: float) -> Float[Array, "..."]:
+    """Angular frequency of the largest periodogram bin (DC excluded) of each signal."""
+    spec = jnp.abs(jnp.fft.rfft(x - x.mean(axis=-1, keepdims=True), axis=-1)) ** 2
+    k = jnp.argmax(spec[..., 1:], axis=-1) + 1
+    return 2.0 * jnp.pi * k / (x.shape[-1] * dt)
+
+
+def phases(x: Float[Array, "... T"], dt: float,
+           band: tuple[float, float] | None = None) -> Float[Array, "... T"]:
+    """Oscillation phase of each signal (MODEL.md section 6), in radians in (-pi, pi].
+
+    The mean-removed signal is band-pass filtered around its dominant frequency and turned into
+    its analytic signal in one FFT step: bins outside the band and at negative frequencies are
+    zeroed and positive ones doubled (the FFT Hilbert transform); the phase is its angle, so a
+    pure sinusoid ``cos(omega t + phi0)`` gives ``omega t + phi0``.
+
+    Args:
+        x: signals with time along the last axis (any leading cell/seed axes).
+        dt: sampling interval (time units).
+        band: (low, high) angular-frequency pass band; default ``(0.5, 1.5)`` times each signal's
+            dominant frequency (the largest periodogram bin).
+    """
+    check_positive("dt", dt)
+    x = jnp.asarray(x)
+    n = x.shape[-1]
+    omega = 2.0 * jnp.pi * jnp.fft.fftfreq(n, dt)
+    if band is None:
+        w0 = _dominant(x, dt)[..., None]
+        lo, hi = 0.5 * w0, 1.5 * w0
+    else:
+        lo, hi = band
+        if not 0.0 <= lo < hi:
+            raise ParameterError(f"band must be (low, high) with 0 <= low < high, got {band!r}")
+    keep = (omega >= lo) & (omega <= hi) & (omega > 0)
+    spec = jnp.fft.fft(x - x.mean(axis=-1, keepdims=True), axis=-1)
+    analytic = jnp.fft.ifft(jnp.where(keep, 2.0 * spec, 0.0), axis=-1)
+    return jnp.angle(analytic)
+
+
+def order_parameters(phi: Float[Array, "C ..."], axis: int = 0
+                     ) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """Kuramoto order parameters over cells: ``R1 = |<e^{i phi}>|``, ``R2 = |<e^{2 i phi}>|``.
+
+    R1 near 1: phase-locked (synchronised); R1 near 0 with R2 near 1: two anti-phase clusters.
+
+    Args:
+        phi: phases (radians), cells along ``axis`` (e.g. (C, T) from :func:`phases`).
+        axis: the cell axis averaged over.
+    """
+    phi = jnp.asarray(phi)
+    z1 = jnp.mean(jnp.exp(1j * phi), axis=axis)
+    z2 = jnp.mean(jnp.exp(2j * phi), axis=axis)
+    return jnp.abs(z1), jnp.abs(z2)
+

@@ -1,0 +1,162 @@
+"""Tests of jaxtissue.analysis against signals with known spectra and phases.
+
+Stochastic checks use fixed seeds; each states its false-alarm rate (the chance that a correct
+implementation fails with a fresh seed).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.signal import welch as scipy_welch
+
+import jaxtissue as jt
+from jaxtissue import analysis as an
+
+
+def test_welch_matches_scipy_and_parseval():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(2, 3, 1001)).astype(np.float32) + 5.0
+    dt, seg = 0.1, 12.8
+    omega, power = jax.jit(lambda v: an.welch(v, dt, seg))(x)
+    f, ref = scipy_welch(x, fs=1 / dt, window="hann", nperseg=128, noverlap=64,
+                         detrend="constant", scaling="density")
+    np.testing.assert_allclose(np.asarray(omega), 2 * np.pi * f, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(power) * 2 * np.pi, ref, rtol=1e-4)
+    # Parseval, exact per segment: one segment -> sum power d omega = window-weighted variance.
+    one = x[0, 0, :128].astype(float)
+    om1, p1 = an.welch(one, dt, seg)
+    w = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(128) / 128)
+    d = one - one.mean()
+    np.testing.assert_allclose(float(jnp.sum(p1)) * float(om1[1]),
+                               np.sum(w**2 * d**2) / np.sum(w**2), rtol=1e-5)
+
+
+def test_welch_vmap_axis_and_average():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(4, 600))
+    _, batched = an.welch(x, 0.5, 32.0)
+    _, mapped = jax.vmap(lambda v: an.welch(v, 0.5, 32.0))(jnp.asarray(x))
+    _, moved = an.welch(x.T, 0.5, 32.0, axis=0)
+    _, mean = an.welch(x, 0.5, 32.0, average=True)
+    np.testing.assert_allclose(np.asarray(mapped), np.asarray(batched), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(moved), np.asarray(batched), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(mean), np.asarray(batched).mean(0), rtol=1e-6)
+
+
+def test_white_noise_flat_at_the_right_level():
+    # Variance s^2 sampled at dt: one-sided angular density s^2 dt / pi on [0, pi/dt].
+    # 64 lanes x 15 segments ~ 900 averages: per-bin relative sd ~ 0.035, so a 20% bound is
+    # > 5 sd; false-alarm rate over the 63 inner bins < 1e-5.
+    s, dt = 2.0, 0.25
+    x = s * jax.random.normal(jax.random.PRNGKey(0), (64, 1024))
+    omega, power = an.welch(x, dt, 32.0, average=True)
+    inner = np.asarray(power)[1:-1]
+    np.testing.assert_allclose(inner, s**2 * dt / np.pi, rtol=0.2)
+    assert abs(inner.mean() / (s**2 * dt / np.pi) - 1) < 0.03  # mean of 63 bins: sd ~ 0.005
+
+
+def test_ar1_lorentzian():
+    # AR(1) x_n = a x_{n-1} + e_n (the exactly sampled Ornstein-Uhlenbeck process):
+    # P(omega) = sigma_e^2 dt / (pi |1 - a e^{-i omega dt}|^2). Same error budget as above.
+    dt, k, a_len = 0.1, 0.5, 64.0
+    a = np.exp(-k * dt)
+    e = jax.random.normal(jax.random.PRNGKey(3), (64, 4096))
+    x = jax.lax.scan(lambda c, en: (a * c + en, a * c + en), jnp.zeros(64), e.T)[1].T
+    omega, power = an.welch(x, dt, a_len, average=True)
+    # Bins 0-1 feel the per-segment mean removal through the Hann main lobe; the Nyquist bin
+    # holds half the density by the one-sided convention (it covers half a bin).
+    om = np.asarray(omega)[2:-1]
+    want = dt / (np.pi * np.abs(1 - a * np.exp(-1j * om * dt)) ** 2)
+    ratio = np.asarray(power)[2:-1] / want
+    assert np.all(np.abs(np.log(ratio)) < 0.2)
+    assert abs(ratio.mean() - 1) < 0.03
+
+
+def test_sinusoid_in_noise_peak_and_harmonics():
+    dt, w1 = 0.2, 0.7
+    t = np.arange(8192) * dt
+    key = jax.random.PRNGKey(4)
+    x = np.cos(w1 * t) + 0.1 * np.cos(3 * w1 * t + 1.0) + 0.5 * np.asarray(
+        jax.random.normal(key, t.shape))
+    omega, power = an.welch(x, dt, 204.8)
+    peaks = an.find_peaks(np.asarray(omega), np.asarray(power), min_prominence=1.0)
+    # Bin spacing 2 pi / 204.8 = 0.031; parabolic refinement puts peaks within a tenth of it.
+    np.testing.assert_allclose(peaks, [w1, 3 * w1], atol=0.003)
+
+
+def test_find_peaks_parabolic_refinement_and_prominence():
+    w = np.linspace(0, 10, 101)  # spacing 0.1
+    centres = np.array([2.537, 6.012])
+    logp = -2 * ((w[:, None] - centres) ** 2).min(axis=1) / 0.3**2
+    power = 10.0 ** np.maximum(logp, -6) + 1e-8 * (1 + np.sin(37 * w)) ** 2
+    # A Gaussian in power is a parabola in log power: refinement is exact.
+    np.testing.assert_allclose(an.find_peaks(w, power), centres, atol=1e-9)
+    assert an.find_peaks(w, power, max_peaks=1).size == 1
+    with pytest.raises(jt.ParameterError, match="power"):
+        an.find_peaks(w, -power)
+    with pytest.raises(jt.ParameterError, match="min_prominence"):
+        an.find_peaks(w, power, min_prominence=-1)
+
+
+def test_lna_spectrum_poisson_limit_and_peak():
+    # Without feedback (eps = 0) and without dimers (delta = 0, g = 1) the cell is a delayed
+    # birth-death process with a Poisson stationary law: the spectrum integrates to A / (B Omega).
+    p = jt.preset("fig2b").replace(eps=0.0, delta=0.0, omega=4.0)
+    with jax.enable_x64(True):
+        fn = jax.jit(lambda w: an.lna_spectrum(p, w))
+        # Integral over [0, inf) with omega = B tan(u), Gauss-Legendre in u on [0, pi/2].
+        u, wts = np.polynomial.legendre.leggauss(64)
+        u = (u + 1) * np.pi / 4
+        total = float(np.sum(wts * np.pi / 4 * np.asarray(fn(p.B * np.tan(u))) * p.B
+                             / np.cos(u) ** 2))
+        # Lorentzian 2 B x / (pi Omega (w^2 + B^2)), whatever the delay.
+        om = jnp.linspace(0.0, 5.0, 11)
+        want = 2 * p.B * (p.A / p.B) / (np.pi * p.omega * (np.asarray(om) ** 2 + p.B**2))
+        got = np.asarray(fn(om))
+    assert abs(total / (p.A / (p.B * p.omega)) - 1) < 1e-6
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    # Fig. 2b parameters: peaks near odd multiples of a fundamental below pi/tau; grad works.
+    q = jt.preset("fig2b")
+    with jax.enable_x64(True):
+        om = jnp.linspace(0.01, 4.0, 800)
+        s = np.asarray(jax.jit(lambda w: an.lna_spectrum(q, w))(om))
+        dA = jax.jit(jax.grad(lambda A: an.lna_spectrum(q.replace(A=A), om)[0]))(q.A)
+    peaks = an.find_peaks(np.asarray(om), s, min_prominence=0.1)
+    assert 0.40 < peaks[0] < np.pi / q.tau
+    np.testing.assert_allclose(peaks[1:3] / peaks[0], [3, 5], rtol=0.05)
+    assert np.isfinite(float(dA))
+
+
+def test_phases_of_a_sinusoid_and_order_parameters():
+    dt, w = 0.05, 2 * np.pi / 5.0
+    t = np.arange(4000) * dt  # exactly 40 periods
+    ph = np.asarray(jax.jit(lambda v: an.phases(v, dt))(np.cos(w * t + 0.3)))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ph - w * t - 0.3))), 0.0, atol=1e-6)
+    # Phase-locked cells with small jitter, and two anti-phase clusters, in noise.
+    key1, key2 = jax.random.split(jax.random.PRNGKey(5))
+    phi0 = 0.1 * np.asarray(jax.random.normal(key1, (50, 1)))
+    noise = 0.2 * np.asarray(jax.random.normal(key2, (50, t.size)))
+    locked = np.cos(w * t + phi0) + noise
+    clusters = np.cos(w * t + phi0 + np.pi * (np.arange(50) % 2)[:, None]) + noise
+    ph_l = jax.vmap(lambda v: an.phases(v, dt, band=(0.5 * w, 1.5 * w)))(jnp.asarray(locked))
+    r1, r2 = (np.asarray(v)[200:-200] for v in an.order_parameters(ph_l))
+    assert r1.min() > 0.95 and r2.min() > 0.8
+    r1, r2 = (np.asarray(v)[200:-200] for v in jax.jit(an.order_parameters)(an.phases(clusters, dt)))
+    assert r1.max() < 0.1 and r2.min() > 0.8
+    # Independent random phases: R1 ~ 1/sqrt(C) (Rayleigh); 0.6 is > 4 sd for C = 50.
+    rnd = np.cos(w * t + 2 * np.pi * np.asarray(jax.random.uniform(key1, (50, 1)))) + noise
+    r1, _ = an.order_parameters(an.phases(rnd, dt))
+    assert np.asarray(r1).mean() < 0.6 / np.sqrt(50) * 3
+
+
+def test_bad_input():
+    x = np.zeros(100)
+    with pytest.raises(jt.ParameterError, match="segment_length"):
+        an.welch(x, 0.1, 20.0)
+    with pytest.raises(jt.ParameterError, match="overlap"):
+        an.welch(x, 0.1, 2.0, overlap=1.0)
+    with pytest.raises(jt.ParameterError, match="dt"):
+        an.welch(x, 0.0, 2.0)
+    with pytest.raises(jt.ParameterError, match="band"):
+        an.phases(x, 0.1, band=(2.0, 1.0))
