@@ -115,6 +115,10 @@ def test_lna_spectrum_poisson_limit_and_peak():
         want = 2 * p.B * (p.A / p.B) / (np.pi * p.omega * (np.asarray(om) ** 2 + p.B**2))
         got = np.asarray(fn(om))
     assert abs(total / (p.A / (p.B * p.omega)) - 1) < 1e-6
+    # vmap over parameter sets: the level scales as x* / Omega = A / (B Omega).
+    with jax.enable_x64(True):
+        scaled = jax.vmap(lambda A: an.lna_spectrum(p.replace(A=A), om))(jnp.array([20.0, 40.0]))
+    np.testing.assert_allclose(np.asarray(scaled[1] / scaled[0]), 2.0, rtol=1e-12)
     np.testing.assert_allclose(got, want, rtol=1e-10)
     # Fig. 2b parameters: peaks near odd multiples of a fundamental below pi/tau; grad works.
     q = jt.preset("fig2b")
@@ -160,3 +164,48 @@ def test_bad_input():
         an.welch(x, 0.0, 2.0)
     with pytest.raises(jt.ParameterError, match="band"):
         an.phases(x, 0.1, band=(2.0, 1.0))
+
+
+def _linear_sde(J0, J1, tau, noise, dt, n_intervals, lanes, key, stride):
+    """Euler-Maruyama of y' = J0 y + J1 y(t - tau) + noise xi(t), zero history, by delay
+    intervals (the inner scan reads the previous interval as its xs); every stride-th step."""
+    m = int(round(tau / dt))
+
+    def interval(prev, k):
+        dw = jax.random.normal(k, (m, lanes)) * np.sqrt(dt)
+
+        def step(y, inp):
+            y_tau, w = inp
+            y = y + dt * (J0 * y + J1 * y_tau) + noise * w
+            return y, y
+
+        _, new = jax.lax.scan(step, prev[-1], (prev, dw))
+        return new, new[::stride]
+
+    _, out = jax.lax.scan(interval, jnp.zeros((m, lanes)), jax.random.split(key, n_intervals))
+    return out.reshape(-1, lanes).T
+
+
+def test_lna_spectrum_against_simulated_linear_noise():
+    # The LNA spectrum with its delay term against the Welch spectrum of a simulation of the
+    # linearised Langevin equation g dy = (-B y - p y(t - tau)) dt + sqrt(2 B x*/Omega) dW.
+    # 64 lanes x ~70 segments: per-bin sd ~ 2%, bound 15% (> 7 sd); Euler-Maruyama and the
+    # aliasing of the sampled path bias the level by ~ +2%, within the 5% bound on the mean.
+    from jaxtissue import bifurcation as bf
+
+    p = jt.preset("fig2b")
+    with jax.enable_x64(True):
+        J0, J1, _ = bf.linearise(p, lone=True)
+        x_star = bf.steady_state(p, lone=True)[0]
+        noise = float(jnp.sqrt(2 * p.B * x_star / p.omega) * J0[0, 0] / -p.B)  # / g
+    run = jax.jit(_linear_sde, static_argnums=(2, 3, 4, 5, 6, 8))
+    y = run(float(J0[0, 0]), float(J1[0, 0]), p.tau, noise, 0.01, 400, 64,
+            jax.random.PRNGKey(7), 10)[:, 1000:]
+    omega, power = an.welch(y, 0.1, 64.0, average=True)
+    om = np.asarray(omega)
+    sel = (om > 0.15) & (om < 2.5)
+    with jax.enable_x64(True):
+        want = np.asarray(an.lna_spectrum(p, om[sel]))
+    ratio = np.asarray(power)[sel] / want
+    assert np.all(np.abs(ratio - 1) < 0.15) and abs(ratio.mean() - 1) < 0.05
+    assert want.max() / want.min() > 3  # the compared band spans a range of levels
