@@ -308,6 +308,9 @@ def steady_state(params: KineticParams, lone: bool = False) -> Float[Array, " 2"
     parameters are the implicit-function ones. Needs B > 0 and, with T (N > 0), B_T > 0.
     """
     p = params
+    check_positive("B", p.B)
+    if not lone and not isinstance(p.N, jax.core.Tracer) and np.any(np.asarray(p.N) > 0):
+        check_positive("B_T", p.B_T)  # T is produced but never converted: no steady state
     n_eff = 0.0 if lone else p.N
     b_t = jnp.where(n_eff > 0, p.B_T, 1.0)
 
@@ -464,10 +467,11 @@ def _hopf_start(p: KineticParams, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
             s = roots.real[i] / (roots.real[i] - roots.real[i + 1])
             a = float(log_ta[i] + s * (log_ta[i + 1] - log_ta[i]))
             return np.array([a, log_tb, abs(roots.imag[i + 1])])
+    box = np.exp(np.stack([lo, hi], axis=1))
     raise ParameterError(
         f"no Hopf point of the lone cell for eps={float(p.eps)!r}, delta={float(p.delta)!r}, "
-        f"prefactor={p.prefactor!r} in tau*A in {tuple(np.exp(lo[:1]).tolist() + np.exp(hi[:1]).tolist())}, "
-        f"tau*B in {tuple(np.exp(lo[1:]).tolist() + np.exp(hi[1:]).tolist())}")
+        f"prefactor={p.prefactor!r} in the box tau*A in [{box[0, 0]:g}, {box[0, 1]:g}], "
+        f"tau*B in [{box[1, 0]:g}, {box[1, 1]:g}]")
 
 
 # ---------------------------------------------------------------------------------------------

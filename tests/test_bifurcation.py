@@ -149,3 +149,12 @@ def test_hopf_curve_bad_input():
         bf.lone_cell_hopf_curve(FIG2A, tau_B_range=(-1.0, 10.0))
     with pytest.raises(jt.ParameterError, match="no Hopf point"):
         bf.lone_cell_hopf_curve(FIG2A, tau_B_range=(1.0, 5.0))
+
+
+def test_steady_state_bad_input():
+    with pytest.raises(jt.ParameterError, match="B_T"):
+        bf.steady_state(jt.preset("fig3", B_T=0.0))
+    with pytest.raises(jt.ParameterError, match="B must"):
+        bf.steady_state(jt.preset("fig2b", B=0.0), lone=True)
+    with pytest.raises(jt.ParameterError, match="B_T"):
+        bf.tissue_stability(jt.preset("fig3"), [0.1, -1.0], np.array([0.0]))

@@ -11,13 +11,15 @@ from jaxtissue.io import read_csv
 
 
 def test_hopf_command_writes_curve_and_plot(tmp_path):
-    code = main(["hopf", "--set", "eps=0.1", "--set", "delta=0.2", "--prefactor", "paper",
+    # tau = 3 instead of 6: the curve in (tau A, tau B) is the same, omega doubles.
+    code = main(["hopf", "--set", "eps=0.1", "--set", "delta=0.2", "--set", "tau=3",
+                 "--prefactor", "paper",
                  "--tau-b", "5", "80", "--out", str(tmp_path)])
     assert code == 0
     table = read_csv(tmp_path / "hopf_curve.csv")
     assert list(table) == ["prefactor", "tau_A", "tau_B", "omega"]
     assert set(table["prefactor"]) == {"paper"}
-    p = jt.preset("fig2a").replace(eps=0.1, delta=0.2, prefactor="paper")
+    p = jt.preset("fig2a").replace(eps=0.1, delta=0.2, tau=3.0, prefactor="paper")
     ta, tb, om = table["tau_A"], table["tau_B"], table["omega"]
     # x* from the cubic B x (1 + K x^2) = A, then the closed form of the neutral curve.
     roots = [np.roots([p.K, 0, 1, -a / b]) for a, b in zip(ta, tb)]

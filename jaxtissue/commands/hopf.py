@@ -16,7 +16,7 @@ HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("hopf_curve.csv has columns prefactor, tau_A, tau_B, omega (the angular "
-                     "frequency at onset for the preset's tau = 6; omega*tau does not depend on "
+                     "frequency at onset at the model's tau, default 6; omega*tau does not depend on "
                      "tau), one row per point, each curve from the tau*B bound on its left arm "
                      "to the box bound on its right arm. hopf.png draws the curves with the "
                      "paper's points (3000, 30) and (120, 30).")
