@@ -103,7 +103,8 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
     g = -params.B / J0[0, 0]
     omega = jnp.asarray(omega)
     d = jax.vmap(lambda w: g * characteristic(1j * w, J0, J1, params.tau))(omega.ravel())
-    return (2.0 * params.B * x_star / (jnp.pi * params.omega * jnp.abs(d) ** 2)).reshape(omega.shape)
+    level = 2.0 * params.B * x_star / (jnp.pi * params.omega)
+    return (level / jnp.abs(d) ** 2).reshape(omega.shape)
 
 
 def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_prominence: float = 0.5,

@@ -38,8 +38,8 @@ class Curve(NamedTuple):
 
     Attributes:
         points: (P, n+1) points on the curve, ordered from one end to the other.
-        ends: why each end stopped: ``"bound"`` (landed exactly on a bound of the box),
-            ``"max_points"`` or ``"min_step"`` (step control gave up), for the first and last point.
+        ends: why the first and the last point ended the curve: ``"bound"`` (landed exactly on
+            a bound of the box), ``"max_points"`` or ``"min_step"`` (step control gave up).
     """
 
     points: np.ndarray
@@ -220,9 +220,11 @@ def rightmost_root(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[
     Candidates are the ``n_candidates`` rightmost eigenvalues of :func:`generator_matrix`
     restricted to ``|lambda| tau < n_nodes`` (beyond that the discretisation is not resolved),
     each refined by Newton on :func:`characteristic` (derivative by autodiff). The refined root
-    with the largest real part is returned (``newton_steps=0``: the rightmost resolved
-    eigenvalue, cheaper to compile; accurate to ~1e-10 for n_nodes = 32 on low roots). Runs under jit and vmap (CPU: ``eig`` is a host
-    LAPACK call). Use float64 inputs (``jax.enable_x64``) for tight roots.
+    with the largest real part is returned; ``newton_steps=0`` returns the rightmost resolved
+    eigenvalue itself (cheaper to compile, spectrally accurate for roots with |lambda| tau small
+    against n_nodes). A root with |lambda| tau >= n_nodes is not seen: raise n_nodes for
+    strongly unstable, fast oscillations. Runs under jit and vmap (CPU: ``eig`` is a LAPACK
+    call). Use float64 inputs (``jax.enable_x64``) for tight roots.
     """
     lam = jnp.linalg.eigvals(generator_matrix(J0, J1, tau, n_nodes))
     resolved = jnp.abs(lam) * tau < n_nodes
@@ -435,7 +437,10 @@ def lone_cell_hopf_curve(params: KineticParams, tau_A_range: tuple[float, float]
             raise ParameterError(f"{name} must be increasing, got {(a, b)!r}")
     with jax.enable_x64(True):
         p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
-        char_fn = lambda lam, q: lone_cell_characteristic(lam, _at_tau_ab(p, q[0], q[1]))  # noqa: E731
+
+        def char_fn(lam, q):
+            return lone_cell_characteristic(lam, _at_tau_ab(p, q[0], q[1]))
+
         lo = np.log([tau_A_range[0], tau_B_range[0]])
         hi = np.log([tau_A_range[1], tau_B_range[1]])
         u0 = _hopf_start(p, lo, hi)
@@ -490,8 +495,8 @@ def mode_rightmost_roots(params: KineticParams, mu: Float[Array, " k"],
     """
     J0, J1, Jc = linearise(params)
     mu = jnp.asarray(mu)
-    one = lambda m: rightmost_root(J0 - params.alpha * m * Jc, J1, params.tau, n_nodes)  # noqa: E731
-    return jax.vmap(one)(mu)
+    return jax.vmap(lambda m: rightmost_root(J0 - params.alpha * m * Jc, J1, params.tau,
+                                             n_nodes))(mu)
 
 
 def laplacian_modes(nbrs: Neighbours, decimals: int = 9) -> np.ndarray:

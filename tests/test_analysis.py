@@ -101,57 +101,60 @@ def test_find_peaks_parabolic_refinement_and_prominence():
 
 def test_lna_spectrum_poisson_limit_and_peak():
     # Without feedback (eps = 0) and without dimers (delta = 0, g = 1) the cell is a delayed
-    # birth-death process with a Poisson stationary law: the spectrum integrates to A / (B Omega).
+    # birth-death process with a Poisson stationary law: the spectrum is the Lorentzian
+    # 2 B x / (pi Omega (w^2 + B^2)) whatever the delay, and integrates to A / (B Omega).
     p = jt.preset("fig2b").replace(eps=0.0, delta=0.0, omega=4.0)
+    # Integral over [0, inf) with omega = B tan(u), Gauss-Legendre in u on [0, pi/2].
+    u, wts = np.polynomial.legendre.leggauss(64)
+    u = (u + 1) * np.pi / 4
+    om = p.B * np.tan(u)
     with jax.enable_x64(True):
-        fn = jax.jit(lambda w: an.lna_spectrum(p, w))
-        # Integral over [0, inf) with omega = B tan(u), Gauss-Legendre in u on [0, pi/2].
-        u, wts = np.polynomial.legendre.leggauss(64)
-        u = (u + 1) * np.pi / 4
-        total = float(np.sum(wts * np.pi / 4 * np.asarray(fn(p.B * np.tan(u))) * p.B
-                             / np.cos(u) ** 2))
-        # Lorentzian 2 B x / (pi Omega (w^2 + B^2)), whatever the delay.
-        om = jnp.linspace(0.0, 5.0, 11)
-        want = 2 * p.B * (p.A / p.B) / (np.pi * p.omega * (np.asarray(om) ** 2 + p.B**2))
-        got = np.asarray(fn(om))
+        # vmap over parameter sets (A = 20, 40).
+        s = np.asarray(jax.jit(jax.vmap(lambda A: an.lna_spectrum(p.replace(A=A), om)))(
+            jnp.array([20.0, 40.0])))
+    total = np.sum(wts * np.pi / 4 * s[0] * p.B / np.cos(u) ** 2)
     assert abs(total / (p.A / (p.B * p.omega)) - 1) < 1e-6
-    # vmap over parameter sets: the level scales as x* / Omega = A / (B Omega).
-    with jax.enable_x64(True):
-        scaled = jax.vmap(lambda A: an.lna_spectrum(p.replace(A=A), om))(jnp.array([20.0, 40.0]))
-    np.testing.assert_allclose(np.asarray(scaled[1] / scaled[0]), 2.0, rtol=1e-12)
-    np.testing.assert_allclose(got, want, rtol=1e-10)
-    # Fig. 2b parameters: peaks near odd multiples of a fundamental below pi/tau; grad works.
+    want = 2 * p.B * (np.array([20.0, 40.0])[:, None] / p.B) / (np.pi * p.omega * (om**2 + p.B**2))
+    np.testing.assert_allclose(s, want, rtol=1e-10)
+    # Fig. 2b parameters: peaks near odd multiples of a fundamental below pi/tau. Forward
+    # derivative with respect to A (through the steady state) against central differences.
     q = jt.preset("fig2b")
     with jax.enable_x64(True):
         om = jnp.linspace(0.01, 4.0, 800)
-        s = np.asarray(jax.jit(lambda w: an.lna_spectrum(q, w))(om))
-        dA = jax.jit(jax.grad(lambda A: an.lna_spectrum(q.replace(A=A), om)[0]))(q.A)
-    peaks = an.find_peaks(np.asarray(om), s, min_prominence=0.1)
+        fn = jax.jit(lambda A: jax.jvp(lambda a: an.lna_spectrum(q.replace(A=a), om), (A,),
+                                       (jnp.ones(()),)))
+        (s, ds), (s_hi, _), (s_lo, _) = (fn(jnp.asarray(a)) for a in (q.A, q.A + 1e-4,
+                                                                        q.A - 1e-4))
+    np.testing.assert_allclose(np.asarray(ds), (np.asarray(s_hi) - np.asarray(s_lo)) / 2e-4,
+                               rtol=1e-5)
+    peaks = an.find_peaks(np.asarray(om), np.asarray(s), min_prominence=0.1)
     assert 0.40 < peaks[0] < np.pi / q.tau
     np.testing.assert_allclose(peaks[1:3] / peaks[0], [3, 5], rtol=0.05)
-    assert np.isfinite(float(dA))
 
 
 def test_phases_of_a_sinusoid_and_order_parameters():
-    dt, w = 0.05, 2 * np.pi / 5.0
-    t = np.arange(4000) * dt  # exactly 40 periods
+    dt, w = 0.1, 2 * np.pi / 5.0
+    t = np.arange(1000) * dt  # exactly 20 periods
     ph = np.asarray(jax.jit(lambda v: an.phases(v, dt))(np.cos(w * t + 0.3)))
     np.testing.assert_allclose(np.angle(np.exp(1j * (ph - w * t - 0.3))), 0.0, atol=1e-6)
     # Phase-locked cells with small jitter, and two anti-phase clusters, in noise.
-    key1, key2 = jax.random.split(jax.random.PRNGKey(5))
+    key1, key2, key3 = jax.random.split(jax.random.PRNGKey(5), 3)
     phi0 = 0.1 * np.asarray(jax.random.normal(key1, (50, 1)))
     noise = 0.2 * np.asarray(jax.random.normal(key2, (50, t.size)))
     locked = np.cos(w * t + phi0) + noise
     clusters = np.cos(w * t + phi0 + np.pi * (np.arange(50) % 2)[:, None]) + noise
     ph_l = jax.vmap(lambda v: an.phases(v, dt, band=(0.5 * w, 1.5 * w)))(jnp.asarray(locked))
-    r1, r2 = (np.asarray(v)[200:-200] for v in an.order_parameters(ph_l))
+    r1, r2 = (np.asarray(v)[100:-100] for v in an.order_parameters(ph_l))
     assert r1.min() > 0.95 and r2.min() > 0.8
-    r1, r2 = (np.asarray(v)[200:-200] for v in jax.jit(an.order_parameters)(an.phases(clusters, dt)))
+    ph_fn = jax.jit(lambda v: an.phases(v, dt))
+    r1, r2 = jax.jit(an.order_parameters)(ph_fn(clusters))
+    r1, r2 = np.asarray(r1)[100:-100], np.asarray(r2)[100:-100]
     assert r1.max() < 0.1 and r2.min() > 0.8
-    # Independent random phases: R1 ~ 1/sqrt(C) (Rayleigh); 0.6 is > 4 sd for C = 50.
-    rnd = np.cos(w * t + 2 * np.pi * np.asarray(jax.random.uniform(key1, (50, 1)))) + noise
-    r1, _ = an.order_parameters(an.phases(rnd, dt))
-    assert np.asarray(r1).mean() < 0.6 / np.sqrt(50) * 3
+    # Independent random phases: E R1 = sqrt(pi / (4 C)) = 0.13 for C = 50, sd 0.065 (Rayleigh);
+    # the 0.4 bound is > 4 sd (false-alarm rate < 1e-4).
+    rnd = np.cos(w * t + 2 * np.pi * np.asarray(jax.random.uniform(key3, (50, 1)))) + noise
+    r1, _ = an.order_parameters(ph_fn(rnd))
+    assert np.asarray(r1)[100:-100].mean() < 0.4
 
 
 def test_bad_input():

@@ -124,7 +124,8 @@ def test_continue_curve_circle():
     assert curve.ends == ("bound", "bound")
     np.testing.assert_allclose(sorted([pts[0, 0], pts[-1, 0]]), [-1.0, 1.0], atol=1e-12)
     np.testing.assert_allclose([pts[0, 1], pts[-1, 1]], 0.0, atol=1e-14)
-    assert np.all(np.diff(np.unwrap(np.arctan2(pts[:, 1], pts[:, 0])) * np.sign(pts[-1, 0] - pts[0, 0])) < 0)
+    angle = np.unwrap(np.arctan2(pts[:, 1], pts[:, 0]))
+    assert np.all(np.diff(angle) > 0) or np.all(np.diff(angle) < 0)  # in order along the curve
 
 
 def test_hopf_system_generic_scalar_dde():

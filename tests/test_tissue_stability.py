@@ -63,7 +63,7 @@ def test_modes_match_full_tissue_jacobian(B_T):
     # Make the neighbour sum strong enough to matter: alpha * mu comparable to B_T.
     p = FIG3.replace(B_T=B_T, alpha=0.5)
     with jax.enable_x64(True):
-        J0, J1 = _full_jacobians(p, nbrs)
+        J0, J1 = jax.jit(lambda: _full_jacobians(p, nbrs))()
         full = complex(jax.jit(bf.rightmost_root)(J0, J1, p.tau))
         modes = np.asarray(jax.jit(lambda m: bf.mode_rightmost_roots(p, m))(
             jnp.asarray(bf.laplacian_modes(nbrs))))

@@ -16,8 +16,8 @@ HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("hopf_curve.csv has columns prefactor, tau_A, tau_B, omega (the angular "
-                     "frequency at onset at the model's tau, default 6; omega*tau does not depend on "
-                     "tau), one row per point, each curve from the tau*B bound on its left arm "
+                     "frequency at onset at the model's tau, default 6; omega*tau does not "
+                     "depend on tau), one row per point, each curve from the tau*B bound on its left arm "
                      "to the box bound on its right arm. hopf.png draws the curves with the "
                      "paper's points (3000, 30) and (120, 30).")
     add_set_option(parser, "model parameter of the fig2a preset (default eps=0.1, delta=0.2); "
@@ -25,9 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prefactor", choices=PREFACTORS, default=None,
                         help="compute only this prefactor option (derived: c = delta; paper: "
                         "c = eps); default both")
-    parser.add_argument("--tau-a", type=float, nargs=2, default=(10.0, 1e5), metavar=("MIN", "MAX"),
+    parser.add_argument("--tau-a", type=float, nargs=2, default=(10.0, 1e5),
+                        metavar=("MIN", "MAX"),
                         help="tau*A range of the continuation box (default 10 1e5)")
-    parser.add_argument("--tau-b", type=float, nargs=2, default=(1.0, 100.0), metavar=("MIN", "MAX"),
+    parser.add_argument("--tau-b", type=float, nargs=2, default=(1.0, 100.0),
+                        metavar=("MIN", "MAX"),
                         help="tau*B range of the continuation box (default 1 100)")
     add_out_option(parser)
 
