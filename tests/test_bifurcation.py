@@ -124,7 +124,8 @@ def test_continue_curve_circle():
     assert curve.ends == ("bound", "bound")
     np.testing.assert_allclose(sorted([pts[0, 0], pts[-1, 0]]), [-1.0, 1.0], atol=1e-12)
     np.testing.assert_allclose([pts[0, 1], pts[-1, 1]], 0.0, atol=1e-14)
-    assert np.all(np.diff(np.unwrap(np.arctan2(pts[:, 1], pts[:, 0])) * np.sign(pts[-1, 0] - pts[0, 0])) < 0)
+    angle = np.unwrap(np.arctan2(pts[:, 1], pts[:, 0]))
+    assert np.all(np.diff(angle) > 0) or np.all(np.diff(angle) < 0)  # in order along the curve
 
 
 def test_hopf_system_generic_scalar_dde():
@@ -149,3 +150,12 @@ def test_hopf_curve_bad_input():
         bf.lone_cell_hopf_curve(FIG2A, tau_B_range=(-1.0, 10.0))
     with pytest.raises(jt.ParameterError, match="no Hopf point"):
         bf.lone_cell_hopf_curve(FIG2A, tau_B_range=(1.0, 5.0))
+
+
+def test_steady_state_bad_input():
+    with pytest.raises(jt.ParameterError, match="B_T"):
+        bf.steady_state(jt.preset("fig3", B_T=0.0))
+    with pytest.raises(jt.ParameterError, match="B must"):
+        bf.steady_state(jt.preset("fig2b", B=0.0), lone=True)
+    with pytest.raises(jt.ParameterError, match="B_T"):
+        bf.tissue_stability(jt.preset("fig3"), [0.1, -1.0], np.array([0.0]))

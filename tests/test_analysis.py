@@ -1,0 +1,214 @@
+"""Tests of jaxtissue.analysis against signals with known spectra and phases.
+
+Stochastic checks use fixed seeds; each states its false-alarm rate (the chance that a correct
+implementation fails with a fresh seed).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.signal import welch as scipy_welch
+
+import jaxtissue as jt
+from jaxtissue import analysis as an
+
+
+def test_welch_matches_scipy_and_parseval():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(2, 3, 1001)).astype(np.float32) + 5.0
+    dt, seg = 0.1, 12.8
+    omega, power = jax.jit(lambda v: an.welch(v, dt, seg))(x)
+    f, ref = scipy_welch(x, fs=1 / dt, window="hann", nperseg=128, noverlap=64,
+                         detrend="constant", scaling="density")
+    np.testing.assert_allclose(np.asarray(omega), 2 * np.pi * f, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(power) * 2 * np.pi, ref, rtol=1e-4)
+    # Parseval, exact per segment: one segment -> sum power d omega = window-weighted variance.
+    one = x[0, 0, :128].astype(float)
+    om1, p1 = an.welch(one, dt, seg)
+    w = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(128) / 128)
+    d = one - one.mean()
+    np.testing.assert_allclose(float(jnp.sum(p1)) * float(om1[1]),
+                               np.sum(w**2 * d**2) / np.sum(w**2), rtol=1e-5)
+
+
+def test_welch_vmap_axis_and_average():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(4, 600))
+    _, batched = an.welch(x, 0.5, 32.0)
+    _, mapped = jax.vmap(lambda v: an.welch(v, 0.5, 32.0))(jnp.asarray(x))
+    _, moved = an.welch(x.T, 0.5, 32.0, axis=0)
+    _, mean = an.welch(x, 0.5, 32.0, average=True)
+    np.testing.assert_allclose(np.asarray(mapped), np.asarray(batched), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(moved), np.asarray(batched), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(mean), np.asarray(batched).mean(0), rtol=1e-6)
+
+
+def test_white_noise_flat_at_the_right_level():
+    # Variance s^2 sampled at dt: one-sided angular density s^2 dt / pi on [0, pi/dt].
+    # 64 lanes x 15 segments ~ 900 averages: per-bin relative sd ~ 0.035, so a 20% bound is
+    # > 5 sd; false-alarm rate over the 63 inner bins < 1e-5.
+    s, dt = 2.0, 0.25
+    x = s * jax.random.normal(jax.random.PRNGKey(0), (64, 1024))
+    omega, power = an.welch(x, dt, 32.0, average=True)
+    inner = np.asarray(power)[1:-1]
+    np.testing.assert_allclose(inner, s**2 * dt / np.pi, rtol=0.2)
+    assert abs(inner.mean() / (s**2 * dt / np.pi) - 1) < 0.03  # mean of 63 bins: sd ~ 0.005
+
+
+def test_ar1_lorentzian():
+    # AR(1) x_n = a x_{n-1} + e_n (the exactly sampled Ornstein-Uhlenbeck process):
+    # P(omega) = sigma_e^2 dt / (pi |1 - a e^{-i omega dt}|^2). Same error budget as above.
+    dt, k, a_len = 0.1, 0.5, 64.0
+    a = np.exp(-k * dt)
+    e = jax.random.normal(jax.random.PRNGKey(3), (64, 4096))
+    x = jax.lax.scan(lambda c, en: (a * c + en, a * c + en), jnp.zeros(64), e.T)[1].T
+    omega, power = an.welch(x, dt, a_len, average=True)
+    # Bins 0-1 feel the per-segment mean removal through the Hann main lobe; the Nyquist bin
+    # holds half the density by the one-sided convention (it covers half a bin).
+    om = np.asarray(omega)[2:-1]
+    want = dt / (np.pi * np.abs(1 - a * np.exp(-1j * om * dt)) ** 2)
+    ratio = np.asarray(power)[2:-1] / want
+    assert np.all(np.abs(np.log(ratio)) < 0.2)
+    assert abs(ratio.mean() - 1) < 0.03
+
+
+def test_sinusoid_in_noise_peak_and_harmonics():
+    dt, w1 = 0.2, 0.7
+    t = np.arange(8192) * dt
+    key = jax.random.PRNGKey(4)
+    x = np.cos(w1 * t) + 0.1 * np.cos(3 * w1 * t + 1.0) + 0.5 * np.asarray(
+        jax.random.normal(key, t.shape))
+    omega, power = an.welch(x, dt, 204.8)
+    peaks = an.find_peaks(np.asarray(omega), np.asarray(power), min_prominence=1.0)
+    # Bin spacing 2 pi / 204.8 = 0.031; parabolic refinement puts peaks within a tenth of it.
+    np.testing.assert_allclose(peaks, [w1, 3 * w1], atol=0.003)
+
+
+def test_find_peaks_parabolic_refinement_and_prominence():
+    w = np.linspace(0, 10, 101)  # spacing 0.1
+    centres = np.array([2.537, 6.012])
+    logp = -2 * ((w[:, None] - centres) ** 2).min(axis=1) / 0.3**2
+    power = 10.0 ** np.maximum(logp, -6) + 1e-8 * (1 + np.sin(37 * w)) ** 2
+    # A Gaussian in power is a parabola in log power: refinement is exact.
+    np.testing.assert_allclose(an.find_peaks(w, power), centres, atol=1e-9)
+    assert an.find_peaks(w, power, max_peaks=1).size == 1
+    with pytest.raises(jt.ParameterError, match="power"):
+        an.find_peaks(w, -power)
+    with pytest.raises(jt.ParameterError, match="min_prominence"):
+        an.find_peaks(w, power, min_prominence=-1)
+
+
+def test_lna_spectrum_poisson_limit_and_peak():
+    # Without feedback (eps = 0) and without dimers (delta = 0, g = 1) the cell is a delayed
+    # birth-death process with a Poisson stationary law: the spectrum is the Lorentzian
+    # 2 B x / (pi Omega (w^2 + B^2)) whatever the delay, and integrates to A / (B Omega).
+    p = jt.preset("fig2b").replace(eps=0.0, delta=0.0, omega=4.0)
+    # Integral over [0, inf) with omega = B tan(u), Gauss-Legendre in u on [0, pi/2].
+    u, wts = np.polynomial.legendre.leggauss(64)
+    u = (u + 1) * np.pi / 4
+    om = p.B * np.tan(u)
+    with jax.enable_x64(True):
+        # vmap over parameter sets (A = 20, 40).
+        s = np.asarray(jax.jit(jax.vmap(lambda A: an.lna_spectrum(p.replace(A=A), om)))(
+            jnp.array([20.0, 40.0])))
+    total = np.sum(wts * np.pi / 4 * s[0] * p.B / np.cos(u) ** 2)
+    assert abs(total / (p.A / (p.B * p.omega)) - 1) < 1e-6
+    want = 2 * p.B * (np.array([20.0, 40.0])[:, None] / p.B) / (np.pi * p.omega * (om**2 + p.B**2))
+    np.testing.assert_allclose(s, want, rtol=1e-10)
+    # Fig. 2b parameters: peaks near odd multiples of a fundamental below pi/tau. Forward
+    # derivative with respect to A (through the steady state) against central differences.
+    q = jt.preset("fig2b")
+    with jax.enable_x64(True):
+        om = jnp.linspace(0.01, 4.0, 800)
+        fn = jax.jit(lambda A: jax.jvp(lambda a: an.lna_spectrum(q.replace(A=a), om), (A,),
+                                       (jnp.ones(()),)))
+        (s, ds), (s_hi, _), (s_lo, _) = (fn(jnp.asarray(a)) for a in (q.A, q.A + 1e-4,
+                                                                        q.A - 1e-4))
+    np.testing.assert_allclose(np.asarray(ds), (np.asarray(s_hi) - np.asarray(s_lo)) / 2e-4,
+                               rtol=1e-5)
+    peaks = an.find_peaks(np.asarray(om), np.asarray(s), min_prominence=0.1)
+    assert 0.40 < peaks[0] < np.pi / q.tau
+    np.testing.assert_allclose(peaks[1:3] / peaks[0], [3, 5], rtol=0.05)
+
+
+def test_phases_of_a_sinusoid_and_order_parameters():
+    dt, w = 0.1, 2 * np.pi / 5.0
+    t = np.arange(1000) * dt  # exactly 20 periods
+    ph = np.asarray(jax.jit(lambda v: an.phases(v, dt))(np.cos(w * t + 0.3)))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ph - w * t - 0.3))), 0.0, atol=1e-6)
+    # Phase-locked cells with small jitter, and two anti-phase clusters, in noise.
+    key1, key2, key3 = jax.random.split(jax.random.PRNGKey(5), 3)
+    phi0 = 0.1 * np.asarray(jax.random.normal(key1, (50, 1)))
+    noise = 0.2 * np.asarray(jax.random.normal(key2, (50, t.size)))
+    locked = np.cos(w * t + phi0) + noise
+    clusters = np.cos(w * t + phi0 + np.pi * (np.arange(50) % 2)[:, None]) + noise
+    ph_l = jax.vmap(lambda v: an.phases(v, dt, band=(0.5 * w, 1.5 * w)))(jnp.asarray(locked))
+    r1, r2 = (np.asarray(v)[100:-100] for v in an.order_parameters(ph_l))
+    assert r1.min() > 0.95 and r2.min() > 0.8
+    ph_fn = jax.jit(lambda v: an.phases(v, dt))
+    r1, r2 = jax.jit(an.order_parameters)(ph_fn(clusters))
+    r1, r2 = np.asarray(r1)[100:-100], np.asarray(r2)[100:-100]
+    assert r1.max() < 0.1 and r2.min() > 0.8
+    # Independent random phases: E R1 = sqrt(pi / (4 C)) = 0.13 for C = 50, sd 0.065 (Rayleigh);
+    # the 0.4 bound is > 4 sd (false-alarm rate < 1e-4).
+    rnd = np.cos(w * t + 2 * np.pi * np.asarray(jax.random.uniform(key3, (50, 1)))) + noise
+    r1, _ = an.order_parameters(ph_fn(rnd))
+    assert np.asarray(r1)[100:-100].mean() < 0.4
+
+
+def test_bad_input():
+    x = np.zeros(100)
+    with pytest.raises(jt.ParameterError, match="segment_length"):
+        an.welch(x, 0.1, 20.0)
+    with pytest.raises(jt.ParameterError, match="overlap"):
+        an.welch(x, 0.1, 2.0, overlap=1.0)
+    with pytest.raises(jt.ParameterError, match="dt"):
+        an.welch(x, 0.0, 2.0)
+    with pytest.raises(jt.ParameterError, match="band"):
+        an.phases(x, 0.1, band=(2.0, 1.0))
+
+
+def _linear_sde(J0, J1, tau, noise, dt, n_intervals, lanes, key, stride):
+    """Euler-Maruyama of y' = J0 y + J1 y(t - tau) + noise xi(t), zero history, by delay
+    intervals (the inner scan reads the previous interval as its xs); every stride-th step."""
+    m = int(round(tau / dt))
+
+    def interval(prev, k):
+        dw = jax.random.normal(k, (m, lanes)) * np.sqrt(dt)
+
+        def step(y, inp):
+            y_tau, w = inp
+            y = y + dt * (J0 * y + J1 * y_tau) + noise * w
+            return y, y
+
+        _, new = jax.lax.scan(step, prev[-1], (prev, dw))
+        return new, new[::stride]
+
+    _, out = jax.lax.scan(interval, jnp.zeros((m, lanes)), jax.random.split(key, n_intervals))
+    return out.reshape(-1, lanes).T
+
+
+def test_lna_spectrum_against_simulated_linear_noise():
+    # The LNA spectrum with its delay term against the Welch spectrum of a simulation of the
+    # linearised Langevin equation g dy = (-B y - p y(t - tau)) dt + sqrt(2 B x*/Omega) dW.
+    # 64 lanes x ~70 segments: per-bin sd ~ 2%, bound 15% (> 7 sd); Euler-Maruyama and the
+    # aliasing of the sampled path bias the level by ~ +2%, within the 5% bound on the mean.
+    from jaxtissue import bifurcation as bf
+
+    p = jt.preset("fig2b")
+    with jax.enable_x64(True):
+        J0, J1, _ = bf.linearise(p, lone=True)
+        x_star = bf.steady_state(p, lone=True)[0]
+        noise = float(jnp.sqrt(2 * p.B * x_star / p.omega) * J0[0, 0] / -p.B)  # / g
+    run = jax.jit(_linear_sde, static_argnums=(2, 3, 4, 5, 6, 8))
+    y = run(float(J0[0, 0]), float(J1[0, 0]), p.tau, noise, 0.01, 400, 64,
+            jax.random.PRNGKey(7), 10)[:, 1000:]
+    omega, power = an.welch(y, 0.1, 64.0, average=True)
+    om = np.asarray(omega)
+    sel = (om > 0.15) & (om < 2.5)
+    with jax.enable_x64(True):
+        want = np.asarray(an.lna_spectrum(p, om[sel]))
+    ratio = np.asarray(power)[sel] / want
+    assert np.all(np.abs(ratio - 1) < 0.15) and abs(ratio.mean() - 1) < 0.05
+    assert want.max() / want.min() > 3  # the compared band spans a range of levels
