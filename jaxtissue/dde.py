@@ -285,22 +285,23 @@ def _save_steps(saveat: Any, t0: float, t1: float, dt: float) -> tuple[np.ndarra
         raise ParameterError("saveat must be concrete (it fixes the output's shape)")
     ts = np.asarray(saveat, dtype=float)
     if ts.ndim != 1 or ts.size == 0 or not np.all(np.isfinite(ts)):
-        raise ParameterError(f"saveat must be a non-empty 1-D array of finite times, got {saveat!r}")
+        raise ParameterError(f"saveat must be a non-empty 1-D array of finite times, "
+                             f"got {saveat!r}")
     tol = 1e-9 * max(1.0, abs(t1), abs(t0))
     bad = (ts < t0 - tol) | (ts > t1 + tol)
     if bad.any():
         raise ParameterError(f"saveat times must lie in [t0, t1] = [{t0!r}, {t1!r}], got "
-                             f"{ts[bad][0]!r}")
+                             f"{float(ts[bad][0])!r}")
     if np.any(np.diff(ts) <= 0):
         i = int(np.argmax(np.diff(ts) <= 0))
-        raise ParameterError(f"saveat times must be strictly increasing, got {ts[i]!r} then "
-                             f"{ts[i + 1]!r}")
+        raise ParameterError(f"saveat times must be strictly increasing, got {float(ts[i])!r} then "
+                             f"{float(ts[i + 1])!r}")
     steps = (ts - t0) / dt
     k = np.round(steps).astype(np.int64)
     off = np.abs(steps - k) > 1e-6
     if off.any():
         raise ParameterError(f"saveat times must be on the step grid t0 + k*dt (dt={dt!r}), "
-                             f"got {ts[off][0]!r}")
+                             f"got {float(ts[off][0])!r}")
     return k, n_total
 
 
@@ -393,14 +394,16 @@ class _HistoryInterp(eqx.Module):
 
 def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float, args: Any = None,
                     *, t0: float = 0.0, saveat: Any = None, rtol: float = 1e-10,
-                    atol: float = 1e-10, max_steps: int = 100_000) -> tuple[np.ndarray, PyTree]:
+                    atol: float = 1e-10, max_steps: int = 4096) -> tuple[np.ndarray, PyTree]:
     """Adaptive reference solution by the method of steps with diffrax (Dopri8, dense output).
 
     One adaptive solve per delay interval [t0 + k tau, t0 + (k+1) tau] (the breakpoints, where
     derivatives jump, are interval ends); the delayed value is the previous interval's dense
     interpolant (7th order), or the history on the first interval. Run it under
-    ``jax.enable_x64(True)`` for tight tolerances. Returns (ts, ys) at ``saveat`` (any
-    increasing times in [t0, t1]; default (t1,)).
+    ``jax.enable_x64(True)`` for tight tolerances. ``max_steps`` bounds the adaptive steps of
+    one interval (diffrax allocates the dense output for all of them: memory ~ 7 * max_steps *
+    the size of y). Returns (ts, ys) at ``saveat`` (any increasing times in [t0, t1]; default
+    (t1,)).
     """
     tau = _concrete_float("tau", tau)
     t0, t1 = float(t0), float(t1)
