@@ -6,18 +6,25 @@ The public API is re-exported here; see README.md for a tour.
 
 from .errors import CapacityError, ParameterError
 from .lattice import Neighbours, hex_centres, hex_neighbours
-from .params import PRESETS, KineticParams, preset, replace_params
+from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
+from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CapacityError",
     "KineticParams",
+    "Mesh",
     "Neighbours",
     "PRESETS",
     "ParameterError",
+    "TissueParams",
+    "check_topology",
     "hex_centres",
     "hex_neighbours",
+    "neighbour_table",
     "preset",
     "replace_params",
+    "stripe",
+    "validate_mesh",
 ]

@@ -160,6 +160,68 @@ class KineticParams(eqx.Module):
         return replace_params(self, **changes)
 
 
+BOUNDARIES = ("pinned", "periodic", "free")
+S0_HEXAGON = 3.0 * 3.0 ** 0.5 / 2.0  # area of the regular hexagon of side 1
+
+
+class TissueParams(eqx.Module):
+    """Parameters of the vertex-model mechanics, T1 and proliferation (MODEL.md section 5).
+
+    Lengths are in units of the initial hexagon side, time in the paper's units. The energy is
+    Eq. 1, ``E = 1/2 sum_cells (kappa L^2 + eta (S - S0)^2)``; the motion is Eq. 2,
+    ``dR/dt = F H(|F| - F0)`` with ``F = -dE/dR + F_st``.
+
+    Attributes:
+        kappa: contractility of the cell perimeter L (energy / length^2); > 0. Default 1.
+        eta: area elasticity (energy / area^2); > 0. Default 1.
+        S0: reference area of a cell; > 0. Default 3 sqrt(3)/2 (the unit hexagon).
+        F0: threshold force below which a vertex does not move; >= 0. Default 0.02.
+        noise: standard deviation of each component of the random force F_st, drawn
+            independently per vertex and step (force units); >= 0. Default 0.01.
+        dt: time step of the mechanics (and of the coupled transport); > 0. Default 0.05.
+        t1_threshold: an inner edge shorter than this is flipped (T1); > 0. Default 0.1.
+        t1_new_length: length of the edge a T1 creates; > t1_threshold. Default 0.15.
+        boundary: ``"pinned"`` (default), ``"periodic"`` or ``"free"``: the stripe's
+            boundary option (static).
+        division: whether cells grow and divide (static). Default False.
+        growth_rate: growth of each cell's reference area per unit time when division is on;
+            >= 0. Default 0.02 * S0 (of the default S0).
+        division_area: a cell divides when its area exceeds this; > 0. Default 2 * S0.
+    """
+
+    kappa: Any = 1.0
+    eta: Any = 1.0
+    S0: Any = S0_HEXAGON
+    F0: Any = 0.02
+    noise: Any = 0.01
+    dt: Any = 0.05
+    t1_threshold: Any = 0.1
+    t1_new_length: Any = 0.15
+    boundary: str = eqx.field(default="pinned", static=True)
+    division: bool = eqx.field(default=False, static=True)
+    growth_rate: Any = 0.02 * S0_HEXAGON
+    division_area: Any = 2.0 * S0_HEXAGON
+
+    def __check_init__(self):
+        for name in ("kappa", "eta", "S0", "dt", "t1_threshold", "division_area"):
+            check_positive(name, getattr(self, name))
+        for name in ("F0", "noise", "growth_rate"):
+            check_nonnegative(name, getattr(self, name))
+        check_positive("t1_new_length", self.t1_new_length)
+        new, old = _concrete(self.t1_new_length), _concrete(self.t1_threshold)
+        # A new edge at or below the threshold would be flipped back at once.
+        if new is not None and old is not None and np.any(new <= old):
+            raise ParameterError(f"t1_new_length must be > t1_threshold={self.t1_threshold!r}, "
+                                 f"got {self.t1_new_length!r}")
+        check_option("boundary", self.boundary, BOUNDARIES)
+        if not isinstance(self.division, (bool, np.bool_)):
+            raise ParameterError(f"division must be true or false, got {self.division!r}")
+
+    def replace(self, **changes: Any) -> "TissueParams":
+        """A copy with fields changed, validated again (see :func:`replace_params`)."""
+        return replace_params(self, **changes)
+
+
 # Derived names accepted by ``replace``: each sets the forward rate, keeping the reverse one.
 _DERIVED = {"delta": ("kpd", "kmd"), "eps": ("kp1", "km1"), "sigma": ("kp2", "km2")}
 

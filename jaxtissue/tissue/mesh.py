@@ -1,0 +1,238 @@
+"""The tissue as padded index arrays: vertices, cells as CCW vertex rings, neighbours.
+
+A :class:`Mesh` is an immutable equinox Module whose fields are all arrays (pytree leaves)
+except the periodicity flags, so it passes through ``jit``, ``vmap`` and ``grad``. Capacities
+(number of vertex slots V, cell slots C, ring length K_max) are array shapes, hence static:
+division fills free slots (alive masks) and T1 transitions change ring contents, never shapes.
+
+Ring convention: cell c's vertices are ``cell_vertices[c, :cell_sides[c]]``, counter-clockwise;
+the padding slots repeat the ring's first vertex, so the closing edge is slot ``n - 1`` and the
+padding edges have zero length (formulas over all K slots need the mask only where a zero
+length would be singular). Edge slot k of a cell runs from vertex slot k to slot (k+1) mod n,
+and ``cell_neighbours[c, k]`` is the cell on the other side of that edge (-1: a boundary edge
+or a padding slot).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ..errors import ParameterError
+from ..params import BOUNDARIES, check_option
+
+DEFAULT_K_MAX = 10
+
+
+class Mesh(eqx.Module):
+    """A vertex-model tissue in fixed-capacity arrays (V vertex slots, C cell slots, K_max).
+
+    Attributes:
+        vertices: (V, 2) float, vertex positions (length unit: the side of the initial
+            hexagon). Along periodic axes positions need not lie in the box: every difference
+            is taken as the minimum image.
+        cell_vertices: (C, K) int32, each cell's vertex ring, counter-clockwise, padded with
+            the ring's first vertex; all zeros for a dead slot.
+        cell_sides: (C,) int32, the number of sides n_c (0 for a dead slot); slot k of cell c
+            is used iff k < n_c.
+        cell_neighbours: (C, K) int32, the cell across edge k (vertex slot k -> slot k+1);
+            -1 for a boundary edge and for padding.
+        cell_alive: (C,) bool, which cell slots hold a cell.
+        vertex_alive: (V,) bool, which vertex slots hold a vertex.
+        pinned: (V,) bool, vertices held fixed by the mechanics (the pinned boundary).
+        box: (2,) float, the period along x and y; used only along the periodic axes.
+        periodic: (bool, bool), static: whether x and y are periodic.
+    """
+
+    vertices: Float[Array, "V 2"]
+    cell_vertices: Int[Array, "C K"]
+    cell_sides: Int[Array, " C"]
+    cell_neighbours: Int[Array, "C K"]
+    cell_alive: Bool[Array, " C"]
+    vertex_alive: Bool[Array, " V"]
+    pinned: Bool[Array, " V"]
+    box: Float[Array, " 2"]
+    periodic: tuple[bool, bool] = eqx.field(static=True, default=(False, False))
+
+    def __check_init__(self):
+        # Static shape checks only: they hold for traced values too.
+        c_shape = self.cell_vertices.shape
+        if self.cell_neighbours.shape != c_shape:
+            raise ParameterError(f"cell_neighbours has shape {self.cell_neighbours.shape}, "
+                                 f"cell_vertices {c_shape}: they must match")
+        if self.vertices.shape[-1] != 2:
+            raise ParameterError(f"vertices must have shape (V, 2), got {self.vertices.shape}")
+        for name in ("cell_sides", "cell_alive"):
+            if getattr(self, name).shape != c_shape[:-1]:
+                raise ParameterError(f"{name} must have shape {c_shape[:-1]}, "
+                                     f"got {getattr(self, name).shape}")
+        for name in ("vertex_alive", "pinned"):
+            if getattr(self, name).shape != self.vertices.shape[:-1]:
+                raise ParameterError(f"{name} must have shape {self.vertices.shape[:-1]}, "
+                                     f"got {getattr(self, name).shape}")
+
+    @property
+    def k_max(self) -> int:
+        """Ring capacity K_max (the most sides a cell can have)."""
+        return self.cell_vertices.shape[-1]
+
+    @property
+    def edge_mask(self) -> Bool[Array, "C K"]:
+        """(C, K) bool, which ring slots (and edge slots) are used."""
+        return jnp.arange(self.k_max) < self.cell_sides[..., None]
+
+    def minimum_image(self, d: Float[Array, "*N 2"]) -> Float[Array, "*N 2"]:
+        """Difference vectors reduced to the minimum image along the periodic axes."""
+        # The axes are static, so non-periodic axes cost nothing and carry no NaN gradient.
+        shift = [self.box[..., i] * jnp.round(d[..., i] / self.box[..., i]) if self.periodic[i]
+                 else jnp.zeros_like(d[..., i]) for i in range(2)]
+        return d - jnp.stack(shift, axis=-1)
+
+    @classmethod
+    def from_polygons(cls, vertices, cells: Sequence[Sequence[int]], *, box=None,
+                      periodic: tuple[bool, bool] = (False, False), pinned=None,
+                      k_max: int = DEFAULT_K_MAX, cell_capacity: int | None = None,
+                      vertex_capacity: int | None = None) -> "Mesh":
+        """Build and validate a mesh from vertex positions and CCW vertex-index rings.
+
+        Args:
+            vertices: (n_v, 2) positions.
+            cells: one sequence of vertex indices per cell, counter-clockwise.
+            box: (2,) periods, required when an axis is periodic.
+            periodic: whether x and y are periodic.
+            pinned: (n_v,) bool, vertices held fixed (default none).
+            k_max: ring capacity; cell_capacity, vertex_capacity: slot counts (default: exact).
+
+        Raises ParameterError naming the cell or vertex when the input is not a valid mesh
+        (see :func:`jaxtissue.tissue.validate_mesh`).
+        """
+        from .topology import validate_mesh
+
+        pos = np.asarray(vertices, dtype=float)
+        if pos.ndim != 2 or pos.shape[1] != 2:
+            raise ParameterError(f"vertices must have shape (n, 2), got {pos.shape}")
+        n_v, n_c = pos.shape[0], len(cells)
+        v_cap = n_v if vertex_capacity is None else vertex_capacity
+        c_cap = n_c if cell_capacity is None else cell_capacity
+        if v_cap < n_v:
+            raise ParameterError(f"vertex_capacity must be >= {n_v}, got {v_cap}")
+        if c_cap < n_c:
+            raise ParameterError(f"cell_capacity must be >= {n_c}, got {c_cap}")
+        if any(periodic) and box is None:
+            raise ParameterError("box is required when an axis is periodic")
+        ring = np.zeros((c_cap, k_max), dtype=np.int64)
+        sides = np.zeros(c_cap, dtype=np.int64)
+        for c, cell in enumerate(cells):
+            cell = [int(v) for v in cell]
+            if not 3 <= len(cell) <= k_max:
+                raise ParameterError(f"cell {c} must have 3..k_max={k_max} vertices, "
+                                     f"got {len(cell)}")
+            bad = [v for v in cell if not 0 <= v < n_v]
+            if bad:
+                raise ParameterError(f"cell {c}: vertex index {bad[0]} out of range 0..{n_v - 1}")
+            ring[c, :len(cell)] = cell
+            ring[c, len(cell):] = cell[0]
+            sides[c] = len(cell)
+        owner = {}
+        for c in range(n_c):
+            for k in range(sides[c]):
+                owner[(ring[c, k], ring[c, (k + 1) % sides[c]])] = c
+        nbrs = np.full((c_cap, k_max), -1, dtype=np.int64)
+        for c in range(n_c):
+            for k in range(sides[c]):
+                nbrs[c, k] = owner.get((ring[c, (k + 1) % sides[c]], ring[c, k]), -1)
+        pos_full = np.zeros((v_cap, 2))
+        pos_full[:n_v] = pos
+        pin = np.zeros(v_cap, dtype=bool)
+        if pinned is not None:
+            pin[:n_v] = np.asarray(pinned, dtype=bool)
+        mesh = cls(vertices=jnp.asarray(pos_full),
+                   cell_vertices=jnp.asarray(ring, dtype=jnp.int32),
+                   cell_sides=jnp.asarray(sides, dtype=jnp.int32),
+                   cell_neighbours=jnp.asarray(nbrs, dtype=jnp.int32),
+                   cell_alive=jnp.asarray(np.arange(c_cap) < n_c),
+                   vertex_alive=jnp.asarray(np.arange(v_cap) < n_v),
+                   pinned=jnp.asarray(pin),
+                   box=jnp.asarray(np.zeros(2) if box is None else np.asarray(box, dtype=float)),
+                   periodic=(bool(periodic[0]), bool(periodic[1])))
+        validate_mesh(mesh)
+        return mesh
+
+
+def stripe(rows: int = 24, cols: int = 65, boundary: str = "pinned", *,
+           k_max: int = DEFAULT_K_MAX, cell_capacity: int | None = None,
+           vertex_capacity: int | None = None) -> Mesh:
+    """A rows x cols stripe of regular unit hexagons (side 1), periodic along x.
+
+    Cell ``r * cols + q`` is pointy-top with centre ``(sqrt(3) (q + (r % 2)/2), 1.5 r)``, the
+    layout of :mod:`jaxtissue.lattice`, so the mesh's neighbours equal
+    ``hex_neighbours(rows, cols, periodic_rows=(boundary == "periodic"))``. Boundary options
+    (MODEL.md section 5): ``"pinned"`` (default; the vertices of the two long edges are
+    fixed), ``"periodic"`` (a torus of period ``(sqrt(3) cols, 1.5 rows)``; rows even, >= 4),
+    ``"free"`` (the long edges move freely). The default is the paper's 1560-cell stripe.
+    """
+    check_option("boundary", boundary, BOUNDARIES)
+    for name, value in (("rows", rows), ("cols", cols)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
+    if cols < 3:
+        raise ParameterError(f"cols must be >= 3 for a periodic row, got {cols!r}")
+    torus = boundary == "periodic"
+    if torus and (rows % 2 or rows < 4):
+        raise ParameterError(f"rows must be even and >= 4 for boundary='periodic', got {rows!r}")
+    r, q = np.divmod(np.arange(rows * cols), cols)
+    # Corners at angles 30 + 60 m degrees (CCW), on the integer grid x = ix sqrt(3)/2, y = iy/2.
+    ix = (2 * q + r % 2)[:, None] + np.array([1, 0, -1, -1, 0, 1])
+    iy = (3 * r)[:, None] + np.array([1, 2, 1, -1, -2, -1])
+    ix = ix % (2 * cols)
+    if torus:
+        iy = iy % (3 * rows)
+    keys, ring = np.unique(np.stack([iy.ravel(), ix.ravel()], axis=1), axis=0,
+                           return_inverse=True)
+    pos = np.stack([keys[:, 1] * np.sqrt(3) / 2, keys[:, 0] / 2], axis=1)
+    ring = ring.reshape(rows * cols, 6)
+    # Boundary vertices are those of the long edges: on an edge with one cell only.
+    owner = {(a, b) for cell in ring for a, b in zip(cell, np.roll(cell, -1))}
+    edge_vertices = {v for cell in ring for a, b in zip(cell, np.roll(cell, -1))
+                     if (b, a) not in owner for v in (a, b)}
+    pinned = np.zeros(len(pos), dtype=bool)
+    if boundary == "pinned":
+        pinned[list(edge_vertices)] = True
+    return Mesh.from_polygons(pos, ring, box=(np.sqrt(3) * cols, 1.5 * rows),
+                              periodic=(True, torus), pinned=pinned, k_max=k_max,
+                              cell_capacity=cell_capacity, vertex_capacity=vertex_capacity)
+
+
+def grow_mesh(mesh: Mesh, *, k_max: int | None = None, cells: int | None = None,
+              vertices: int | None = None) -> Mesh:
+    """A copy with larger capacities (host function): new slots are padding / dead.
+
+    Used by the host drivers when a chunk reports an overflow flag; the chunk is then re-run.
+    """
+    k_new = mesh.k_max if k_max is None else k_max
+    c_old, v_old = mesh.cell_sides.shape[0], mesh.vertices.shape[0]
+    c_new = c_old if cells is None else cells
+    v_new = v_old if vertices is None else vertices
+    for name, new, old in (("k_max", k_new, mesh.k_max), ("cells", c_new, c_old),
+                           ("vertices", v_new, v_old)):
+        if new < old:
+            raise ParameterError(f"{name} can only grow: {new} < current {old}")
+    ring = np.asarray(mesh.cell_vertices)
+    ring = np.concatenate([ring, np.repeat(ring[:, :1], k_new - mesh.k_max, axis=1)], axis=1)
+    nbrs = np.pad(np.asarray(mesh.cell_neighbours), ((0, 0), (0, k_new - mesh.k_max)),
+                  constant_values=-1)
+
+    def pad(a, n, value=0):
+        a = np.asarray(a)
+        return jnp.asarray(np.pad(a, [(0, n - a.shape[0])] + [(0, 0)] * (a.ndim - 1),
+                                  constant_values=value))
+
+    return Mesh(vertices=pad(mesh.vertices, v_new),
+                cell_vertices=pad(ring, c_new), cell_sides=pad(mesh.cell_sides, c_new),
+                cell_neighbours=pad(nbrs, c_new, -1), cell_alive=pad(mesh.cell_alive, c_new),
+                vertex_alive=pad(mesh.vertex_alive, v_new), pinned=pad(mesh.pinned, v_new),
+                box=mesh.box, periodic=mesh.periodic)
