@@ -1,14 +1,21 @@
 """The vertex-model tissue (MODEL.md section 5): mesh arrays, geometry, mechanics, topology."""
 
 from .geometry import (CellShape, cell_areas, cell_centroids, cell_perimeters, cell_polygons,
-                       cell_shape, edge_lengths, edge_vectors, neighbour_table)
+                       cell_shape, edge_lengths, edge_vectors, neighbour_table,
+                       self_intersecting)
+from .mechanics import (RunResult, StepInfo, energy, forces, mechanics_step, run_steps, simulate,
+                        tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
-from .topology import TopologyReport, check_topology, expected_euler, validate_mesh
+from .topology import (T1Result, TopologyReport, check_topology, expected_euler, t1_pass,
+                       validate_mesh)
 
 __all__ = [
     "BOUNDARIES",
     "CellShape",
     "Mesh",
+    "RunResult",
+    "StepInfo",
+    "T1Result",
     "TopologyReport",
     "cell_areas",
     "cell_centroids",
@@ -18,9 +25,17 @@ __all__ = [
     "check_topology",
     "edge_lengths",
     "edge_vectors",
+    "energy",
     "expected_euler",
+    "forces",
     "grow_mesh",
+    "mechanics_step",
     "neighbour_table",
+    "run_steps",
+    "self_intersecting",
+    "simulate",
     "stripe",
+    "t1_pass",
+    "tissue_step",
     "validate_mesh",
 ]

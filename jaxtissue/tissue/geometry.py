@@ -12,7 +12,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+import numpy as np
+from jaxtyping import Array, Bool, Float
 
 from ..lattice import Neighbours
 from .mesh import Mesh
@@ -128,3 +129,21 @@ def neighbour_table(mesh: Mesh) -> Neighbours:
     valid = (nb >= 0) & mesh.cell_alive[:, None]
     self_idx = jnp.broadcast_to(jnp.arange(nb.shape[0])[:, None], nb.shape)
     return Neighbours(jnp.where(valid, nb, self_idx), jnp.where(valid, edge_lengths(mesh), 0.0))
+
+
+def self_intersecting(mesh: Mesh) -> Bool[Array, " C"]:
+    """(C,) whether two non-adjacent edges of a cell's ring cross (the ring is not simple)."""
+    _, p = _local_rings(mesh)
+    q = jnp.roll(p, -1, axis=-2)
+    k_max = mesh.k_max
+    i, j = np.triu_indices(k_max, 2)
+    n = mesh.cell_sides[:, None]
+    # Edges i < j of a ring are adjacent when j = i + 1 (excluded above) or (0, n - 1).
+    used = (j < n) & ~((i == 0) & (j == n - 1))
+
+    def orient(a, b, c):
+        return _cross(b - a, c - a)
+
+    a, b, c, d = p[:, i], q[:, i], p[:, j], q[:, j]
+    cross = (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
+    return jnp.any(cross & used, axis=-1)

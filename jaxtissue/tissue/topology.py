@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Int
 
 from ..errors import ParameterError
-from .geometry import cell_areas, cell_polygons
+from .geometry import cell_areas, edge_lengths, edge_vectors, self_intersecting
 from .mesh import Mesh
-
-
-def _segments_cross(a, b, c, d):
-    """Whether segments a-b and c-d cross properly (numpy, broadcast over leading axes)."""
-    def orient(p, q, r):
-        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - \
-               (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
-    return (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
 
 
 def validate_mesh(mesh: Mesh) -> None:
@@ -57,16 +52,10 @@ def validate_mesh(mesh: Mesh) -> None:
         if np.any(counts > 1):
             raise ParameterError(f"cell {c} is not a simple closed polygon: vertex "
                                  f"{values[counts > 1][0]} appears twice in its ring")
-    # Self-intersection: every pair of non-adjacent edge slots (i < j) of every cell.
-    poly = np.asarray(cell_polygons(mesh), dtype=float)
-    nxt = np.roll(poly, -1, axis=1)
-    i, j = np.triu_indices(k_max, 2)
-    n = sides[:, None]
-    pair_used = (j < n) & ~((i == 0) & (j == n - 1)) & alive[:, None]
-    crossing = _segments_cross(poly[:, i], nxt[:, i], poly[:, j], nxt[:, j]) & pair_used
+    crossing = np.asarray(self_intersecting(mesh)) & alive
     if np.any(crossing):
-        c = np.flatnonzero(crossing.any(axis=1))[0]
-        raise ParameterError(f"cell {c} is self-intersecting (its ring is not a simple polygon)")
+        raise ParameterError(f"cell {np.flatnonzero(crossing)[0]} is self-intersecting "
+                             "(its ring is not a simple polygon)")
     area = np.asarray(cell_areas(mesh), dtype=float)
     bad = cells[area[cells] <= 0]
     if bad.size:
@@ -138,3 +127,146 @@ def check_topology(mesh: Mesh) -> TopologyReport:
                              f"expected {expected_euler(mesh)} for periodic={mesh.periodic}")
     counts = np.bincount(sides[alive], minlength=ring.shape[1] + 1)
     return TopologyReport(v, e, f, euler, {int(n): int(counts[n]) for n in np.flatnonzero(counts)})
+
+
+class T1Result(NamedTuple):
+    """Outcome of one T1 pass.
+
+    Attributes:
+        mesh: the mesh after the swaps.
+        count: () int32, number of T1 transitions performed.
+        overflow: () int32, a cell that needed more than K_max sides for a pending T1
+            (that T1 was not performed), or -1. The host grows K_max and repeats.
+    """
+
+    mesh: Mesh
+    count: Int[Array, ""]
+    overflow: Int[Array, ""]
+
+
+def _slot_of(ring: Int[Array, "C K"], cell: Int[Array, "C K"], vertex: Int[Array, "C K"]):
+    """For every (c, k): the slot of ``vertex[c, k]`` in the ring of ``cell[c, k]``."""
+    return jnp.argmax(ring[cell] == vertex[..., None], axis=-1).astype(jnp.int32)
+
+
+def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
+    """One pass of T1 transitions on every inner edge shorter than ``threshold`` (jittable).
+
+    For an edge a->b of cell P, shared with Q, where a is also a vertex of R and b of S:
+    P loses b, Q loses a, R gains b and S gains a, so R and S become neighbours (side counts
+    n-1, n-1, n+1, n+1); a and b move to the ends of a new edge of length ``new_length``,
+    perpendicular to the old one about its midpoint (a on P's side). A cell takes part in at
+    most one T1 per pass: among candidates sharing a cell the one with the smallest
+    (cell, slot) index of its P half-edge wins, the others wait for the next pass. Skipped:
+    edges with a pinned or boundary vertex, edges of triangles (P or Q with 3 sides), T1s
+    that would leave one of the four cells non-simple or clockwise, and edges whose R or S
+    already has K_max sides (reported in ``overflow``).
+    """
+    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    n_cells, k_max = ring.shape
+    k = jnp.arange(k_max, dtype=jnp.int32)
+    n = sides[:, None]
+    cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
+    nxt = jnp.where(k + 1 < n, k + 1, 0)
+    prv = jnp.where(k == 0, n - 1, k - 1)
+    a, b = ring, jnp.take_along_axis(ring, nxt, axis=1)
+    q = nbrs
+    r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
+    s = jnp.take_along_axis(nbrs, nxt, axis=1)
+    qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
+    e = edge_vectors(mesh)
+    length = edge_lengths(mesh)
+    # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
+    short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
+             & (r != s) & (r != q) & (s != q) & (r != cell) & (s != cell)
+             & ~mesh.pinned[a] & ~mesh.pinned[b] & (length < threshold)
+             & (n > 3) & (sides[qc] > 3))
+    room = (sides[rc] < k_max) & (sides[sc] < k_max)
+    full = jnp.where(sides[rc] >= k_max, rc, sc)
+    overflow = jnp.max(jnp.where(short & ~room, full, -1))
+    cand = short & room
+    # Conflicts: a candidate wins iff it has the smallest key at all four of its cells.
+    no_key = n_cells * k_max
+    key = jnp.where(cand, cell * k_max + k, no_key)
+    roles = jnp.stack([cell, qc, rc, sc])
+    best = jnp.full(n_cells, no_key, jnp.int32).at[roles.ravel()].min(
+        jnp.broadcast_to(key, roles.shape).ravel())
+    accepted = cand & jnp.all(best[roles] == key, axis=0)
+    j_q = _slot_of(ring, qc, a)
+    j_r = _slot_of(ring, rc, a)
+    j_s = _slot_of(ring, sc, b)
+    # The new edge: perpendicular to the old one about its midpoint, a towards P.
+    mid = mesh.vertices[a] + 0.5 * e
+    safe = jnp.where(length > 0, length, 1.0)[..., None]
+    unit = jnp.where(length[..., None] > 0, e / safe, jnp.array([1.0, 0.0], e.dtype))
+    half = 0.5 * jnp.asarray(new_length, e.dtype) * jnp.stack([-unit[..., 1], unit[..., 0]], -1)
+
+    def swap(accepted):
+        """The mesh with the accepted T1s applied (their four cells are all distinct)."""
+        def scatter(values_per_role, fill):
+            out = jnp.full(n_cells, fill, jnp.int32)
+            for role, value in zip(roles, values_per_role):
+                target = jnp.where(accepted, role, n_cells)  # rejected: dropped
+                out = out.at[target.ravel()].set(
+                    jnp.broadcast_to(value, ring.shape).ravel().astype(jnp.int32), mode="drop")
+            return out
+
+        # Per-cell operations: 0 none, 1 remove the vertex at slot, 2 insert one before slot.
+        op = scatter([1, 1, 2, 2], 0)
+        new_ring, new_nbrs = _apply_ring_ops(
+            ring, nbrs, sides, op, scatter([nxt, j_q, j_r, j_s], 0), scatter([0, 0, b, a], 0),
+            scatter([0, 0, s, r], -1))
+        n_v = mesh.vertices.shape[0]
+        pos = mesh.vertices.at[jnp.where(accepted, a, n_v).ravel()].set(
+            (mid + half).reshape(-1, 2), mode="drop")
+        pos = pos.at[jnp.where(accepted, b, n_v).ravel()].set(
+            (mid - half).reshape(-1, 2), mode="drop")
+        return dataclasses.replace(mesh, vertices=pos, cell_vertices=new_ring,
+                                   cell_sides=(sides - (op == 1) + (op == 2)).astype(sides.dtype),
+                                   cell_neighbours=new_nbrs)
+
+    # Where the cells around the edge are strongly sheared, the perpendicular edge can leave
+    # one of the four cells non-simple or clockwise: such a T1 is undone (the edge waits).
+    # T1s share no cell and no vertex, so undoing one restores its cells and vertices only.
+    trial = swap(accepted)
+    good = (cell_areas(trial) > 0) & ~self_intersecting(trial)
+    ok = jnp.all(good[roles], axis=0)
+    undo = accepted & ~ok
+    undo_cell = jnp.zeros(n_cells + 1, bool).at[jnp.where(undo, roles, n_cells).ravel()].set(True)
+    undo_cell = undo_cell[:n_cells, None]
+    n_v = mesh.vertices.shape[0]
+    undo_vertex = jnp.zeros(n_v + 1, bool).at[
+        jnp.where(undo, jnp.stack([a, b]), n_v).ravel()].set(True)[:n_v, None]
+    final = dataclasses.replace(
+        trial, vertices=jnp.where(undo_vertex, mesh.vertices, trial.vertices),
+        cell_vertices=jnp.where(undo_cell, ring, trial.cell_vertices),
+        cell_sides=jnp.where(undo_cell[:, 0], sides, trial.cell_sides),
+        cell_neighbours=jnp.where(undo_cell, nbrs, trial.cell_neighbours))
+    return T1Result(final, jnp.sum(accepted & ok, dtype=jnp.int32), overflow.astype(jnp.int32))
+
+
+def _apply_ring_ops(ring, nbrs, sides, op, slot, new_vertex, new_nbr):
+    """Rebuild every ring after removing or inserting one vertex (one gather per array).
+
+    Removing slot j: the ring restarts after j (w_i = v_{j+1+i}); the merged edge
+    v_{j-1} -> v_{j+1} keeps the neighbour of the removed vertex's outgoing edge j.
+    Inserting u before slot j: the ring restarts at u (w_0 = u, w_i = v_{j+i-1}); the new edge
+    u -> v_j gets ``new_nbr`` and v_{j-1} -> u keeps the old edge j-1's neighbour.
+    """
+    k_max = ring.shape[1]
+    i = jnp.arange(k_max, dtype=jnp.int32)
+    n = jnp.maximum(sides, 1)[:, None]
+    j = slot[:, None]
+    op = op[:, None]
+    rm_v = jnp.where(i < n - 1, (j + 1 + i) % n, (j + 1) % n)
+    rm_nb = jnp.where(i < n - 2, (j + 1 + i) % n, jnp.where(i == n - 2, j, -1))
+    in_v = jnp.where((i >= 1) & (i <= n), (j + i - 1) % n, -1)
+    in_nb = jnp.where((i >= 1) & (i <= n), (j + i - 1) % n, jnp.where(i == 0, -2, -1))
+    src_v = jnp.select([op == 1, op == 2], [rm_v, in_v], i)
+    src_nb = jnp.select([op == 1, op == 2], [rm_nb, in_nb], i)
+    out_ring = jnp.where(src_v < 0, new_vertex[:, None],
+                         jnp.take_along_axis(ring, jnp.maximum(src_v, 0), axis=1))
+    out_nbrs = jnp.where(src_nb == -2, new_nbr[:, None],
+                         jnp.where(src_nb < 0, -1,
+                                   jnp.take_along_axis(nbrs, jnp.maximum(src_nb, 0), axis=1)))
+    return out_ring.astype(ring.dtype), out_nbrs.astype(nbrs.dtype)
