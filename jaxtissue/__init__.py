@@ -20,7 +20,8 @@ from .dde import solve_reference as solve_dde_reference
 from .errors import CapacityError, ParameterError
 from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
-from .params import PRESETS, KineticParams, preset, replace_params
+from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
+from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 
 __version__ = "0.1.0"
 
@@ -60,11 +61,17 @@ __all__ = [
     "tissue_rhs",
     "welch",
     "KineticParams",
+    "Mesh",
     "Neighbours",
     "PRESETS",
     "ParameterError",
+    "TissueParams",
+    "check_topology",
     "hex_centres",
     "hex_neighbours",
+    "neighbour_table",
     "preset",
     "replace_params",
+    "stripe",
+    "validate_mesh",
 ]

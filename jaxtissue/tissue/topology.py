@@ -1,0 +1,272 @@
+"""Topology of the mesh: validation (host) and T1 intercalation (jitted, fixed-size arrays)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Int
+
+from ..errors import ParameterError
+from .geometry import cell_areas, edge_lengths, edge_vectors, self_intersecting
+from .mesh import Mesh
+
+
+def validate_mesh(mesh: Mesh) -> None:
+    """Check that ``mesh`` is a valid tissue (host function); raise ParameterError if not.
+
+    Checked, for every alive cell (the message names the first offending cell or vertex):
+    3..K_max sides; vertex indices in range and alive; the ring closed (padding slots repeat
+    the first vertex); no vertex repeated in a ring; no two edges of a ring crossing (a simple
+    polygon); positive signed area (counter-clockwise); every directed edge used by one cell
+    only and every edge by at most two (inner edges in opposite orientations); the neighbour
+    lists equal to those implied by the rings; dead cell slots with 0 sides.
+    """
+    ring = np.asarray(mesh.cell_vertices)
+    sides = np.asarray(mesh.cell_sides)
+    nbrs = np.asarray(mesh.cell_neighbours)
+    alive = np.asarray(mesh.cell_alive)
+    v_alive = np.asarray(mesh.vertex_alive)
+    n_v, k_max = v_alive.shape[0], ring.shape[1]
+    slots = np.arange(k_max)
+    for c in np.flatnonzero(~alive):
+        if sides[c] != 0:
+            raise ParameterError(f"cell {c} is dead but has {sides[c]} sides (must be 0)")
+    cells = np.flatnonzero(alive)
+    for c in cells:
+        n = sides[c]
+        if not 3 <= n <= k_max:
+            raise ParameterError(f"cell {c} has {n} sides, must be 3..k_max={k_max}")
+        used = ring[c, :n]
+        bad = used[(used < 0) | (used >= n_v)]
+        if bad.size:
+            raise ParameterError(f"cell {c}: vertex index {bad[0]} out of range 0..{n_v - 1}")
+        if not np.all(v_alive[used]):
+            raise ParameterError(f"cell {c}: vertex {used[~v_alive[used]][0]} is not alive")
+        if np.any(ring[c, n:] != used[0]):
+            raise ParameterError(f"cell {c}: ring is not closed (padding slots must repeat "
+                                 f"its first vertex {used[0]}, got {ring[c, n:].tolist()})")
+        values, counts = np.unique(used, return_counts=True)
+        if np.any(counts > 1):
+            raise ParameterError(f"cell {c} is not a simple closed polygon: vertex "
+                                 f"{values[counts > 1][0]} appears twice in its ring")
+    crossing = np.asarray(self_intersecting(mesh)) & alive
+    if np.any(crossing):
+        raise ParameterError(f"cell {np.flatnonzero(crossing)[0]} is self-intersecting "
+                             "(its ring is not a simple polygon)")
+    area = np.asarray(cell_areas(mesh), dtype=float)
+    bad = cells[area[cells] <= 0]
+    if bad.size:
+        raise ParameterError(f"cell {bad[0]} has non-positive area {area[bad[0]]:.6g} "
+                             "(clockwise or degenerate ring; rings must be counter-clockwise)")
+    owner: dict[tuple[int, int], int] = {}
+    for c in cells:
+        for k in range(sides[c]):
+            edge = (int(ring[c, k]), int(ring[c, (k + 1) % sides[c]]))
+            if edge in owner:
+                raise ParameterError(f"cells {owner[edge]} and {c} both use edge {edge[0]}->"
+                                     f"{edge[1]} in the same orientation (overlapping cells)")
+            owner[edge] = int(c)
+    for c in cells:
+        for k in slots:
+            if k >= sides[c]:
+                expected = -1
+            else:
+                expected = owner.get((int(ring[c, (k + 1) % sides[c]]), int(ring[c, k])), -1)
+            if nbrs[c, k] != expected:
+                raise ParameterError(f"cell {c}: neighbour of edge slot {k} is {nbrs[c, k]}, "
+                                     f"but the rings imply {expected}")
+
+
+class TopologyReport(NamedTuple):
+    """Counts of a valid mesh: alive vertices, edges, cells, V - E + F, cells by side count."""
+
+    vertices: int
+    edges: int
+    faces: int
+    euler: int
+    sides: dict[int, int]
+
+
+def expected_euler(mesh: Mesh) -> int:
+    """V - E + F (cells only, no outer face) of a connected tissue without holes.
+
+    1 for an open patch (a disc), 0 with one periodic axis (a cylinder; the stripe) or two
+    (a torus).
+    """
+    return 0 if any(mesh.periodic) else 1
+
+
+def check_topology(mesh: Mesh) -> TopologyReport:
+    """Validate ``mesh`` (:func:`validate_mesh`) and its global topology; return its counts.
+
+    Also checked: every alive vertex is used by an alive cell and no dead one is, and the
+    Euler characteristic V - E + F equals :func:`expected_euler`. Raises ParameterError.
+    """
+    validate_mesh(mesh)
+    ring = np.asarray(mesh.cell_vertices)
+    sides = np.asarray(mesh.cell_sides)
+    alive = np.asarray(mesh.cell_alive)
+    mask = np.arange(ring.shape[1]) < sides[:, None]
+    used = np.zeros(mesh.vertices.shape[0], dtype=bool)
+    used[ring[mask]] = True
+    v_alive = np.asarray(mesh.vertex_alive)
+    if np.any(used != v_alive):
+        v = np.flatnonzero(used != v_alive)[0]
+        raise ParameterError(f"vertex {v} is {'alive' if v_alive[v] else 'dead'} but "
+                             f"{'used' if used[v] else 'unused'} by the cells")
+    nbrs = np.asarray(mesh.cell_neighbours)
+    boundary = int(np.sum(mask & (nbrs < 0)))
+    inner = int(np.sum(mask & (nbrs >= 0)))
+    v, e, f = int(used.sum()), boundary + inner // 2, int(alive.sum())
+    euler = v - e + f
+    if euler != expected_euler(mesh):
+        raise ParameterError(f"Euler characteristic V - E + F = {v} - {e} + {f} = {euler}, "
+                             f"expected {expected_euler(mesh)} for periodic={mesh.periodic}")
+    counts = np.bincount(sides[alive], minlength=ring.shape[1] + 1)
+    return TopologyReport(v, e, f, euler, {int(n): int(counts[n]) for n in np.flatnonzero(counts)})
+
+
+class T1Result(NamedTuple):
+    """Outcome of one T1 pass.
+
+    Attributes:
+        mesh: the mesh after the swaps.
+        count: () int32, number of T1 transitions performed.
+        overflow: () int32, a cell that needed more than K_max sides for a pending T1
+            (that T1 was not performed), or -1. The host grows K_max and repeats.
+    """
+
+    mesh: Mesh
+    count: Int[Array, ""]
+    overflow: Int[Array, ""]
+
+
+def _slot_of(ring: Int[Array, "C K"], cell: Int[Array, "C K"], vertex: Int[Array, "C K"]):
+    """For every (c, k): the slot of ``vertex[c, k]`` in the ring of ``cell[c, k]``."""
+    return jnp.argmax(ring[cell] == vertex[..., None], axis=-1).astype(jnp.int32)
+
+
+def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
+    """One pass of T1 transitions on every inner edge shorter than ``threshold`` (jittable).
+
+    For an edge a->b of cell P, shared with Q, where a is also a vertex of R and b of S:
+    P loses b, Q loses a, R gains b and S gains a, so R and S become neighbours (side counts
+    n-1, n-1, n+1, n+1); a and b move to the ends of a new edge of length ``new_length``,
+    perpendicular to the old one about its midpoint (a on P's side). A cell takes part in at
+    most one T1 per pass: among candidates sharing a cell the one with the smallest
+    (cell, slot) index of its P half-edge wins, the others wait for the next pass. Skipped:
+    edges with a pinned or boundary vertex, edges of triangles (P or Q with 3 sides), T1s
+    that would leave one of the four cells non-simple or clockwise, and edges whose R or S
+    already has K_max sides (reported in ``overflow``).
+    """
+    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    n_cells, k_max = ring.shape
+    k = jnp.arange(k_max, dtype=jnp.int32)
+    n = sides[:, None]
+    cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
+    nxt = jnp.where(k + 1 < n, k + 1, 0)
+    prv = jnp.where(k == 0, n - 1, k - 1)
+    a, b = ring, jnp.take_along_axis(ring, nxt, axis=1)
+    q = nbrs
+    r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
+    s = jnp.take_along_axis(nbrs, nxt, axis=1)
+    qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
+    e = edge_vectors(mesh)
+    length = edge_lengths(mesh)
+    # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
+    short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
+             & (r != s) & (r != q) & (s != q) & (r != cell) & (s != cell)
+             & ~mesh.pinned[a] & ~mesh.pinned[b] & (length < threshold)
+             & (n > 3) & (sides[qc] > 3))
+    room = (sides[rc] < k_max) & (sides[sc] < k_max)
+    full = jnp.where(sides[rc] >= k_max, rc, sc)
+    overflow = jnp.max(jnp.where(short & ~room, full, -1))
+    cand = short & room
+    # Conflicts: a candidate wins iff it has the smallest key at all four of its cells.
+    no_key = n_cells * k_max
+    key = jnp.where(cand, cell * k_max + k, no_key)
+    roles = jnp.stack([cell, qc, rc, sc])
+    best = jnp.full(n_cells, no_key, jnp.int32).at[roles.ravel()].min(
+        jnp.broadcast_to(key, roles.shape).ravel())
+    accepted = cand & jnp.all(best[roles] == key, axis=0)
+    j_q = _slot_of(ring, qc, a)
+    j_r = _slot_of(ring, rc, a)
+    j_s = _slot_of(ring, sc, b)
+    # The new edge: perpendicular to the old one about its midpoint, a towards P.
+    mid = mesh.vertices[a] + 0.5 * e
+    safe = jnp.where(length > 0, length, 1.0)[..., None]
+    unit = jnp.where(length[..., None] > 0, e / safe, jnp.array([1.0, 0.0], e.dtype))
+    half = 0.5 * jnp.asarray(new_length, e.dtype) * jnp.stack([-unit[..., 1], unit[..., 0]], -1)
+
+    def swap(accepted):
+        """The mesh with the accepted T1s applied (their four cells are all distinct)."""
+        def scatter(values_per_role, fill):
+            out = jnp.full(n_cells, fill, jnp.int32)
+            for role, value in zip(roles, values_per_role):
+                target = jnp.where(accepted, role, n_cells)  # rejected: dropped
+                out = out.at[target.ravel()].set(
+                    jnp.broadcast_to(value, ring.shape).ravel().astype(jnp.int32), mode="drop")
+            return out
+
+        # Per-cell operations: 0 none, 1 remove the vertex at slot, 2 insert one before slot.
+        op = scatter([1, 1, 2, 2], 0)
+        new_ring, new_nbrs = _apply_ring_ops(
+            ring, nbrs, sides, op, scatter([nxt, j_q, j_r, j_s], 0), scatter([0, 0, b, a], 0),
+            scatter([0, 0, s, r], -1))
+        n_v = mesh.vertices.shape[0]
+        pos = mesh.vertices.at[jnp.where(accepted, a, n_v).ravel()].set(
+            (mid + half).reshape(-1, 2), mode="drop")
+        pos = pos.at[jnp.where(accepted, b, n_v).ravel()].set(
+            (mid - half).reshape(-1, 2), mode="drop")
+        return dataclasses.replace(mesh, vertices=pos, cell_vertices=new_ring,
+                                   cell_sides=(sides - (op == 1) + (op == 2)).astype(sides.dtype),
+                                   cell_neighbours=new_nbrs)
+
+    # Where the cells around the edge are strongly sheared, the perpendicular edge can leave
+    # one of the four cells non-simple or clockwise: such a T1 is undone (the edge waits).
+    # T1s share no cell and no vertex, so undoing one restores its cells and vertices only.
+    trial = swap(accepted)
+    good = (cell_areas(trial) > 0) & ~self_intersecting(trial)
+    ok = jnp.all(good[roles], axis=0)
+    undo = accepted & ~ok
+    undo_cell = jnp.zeros(n_cells + 1, bool).at[jnp.where(undo, roles, n_cells).ravel()].set(True)
+    undo_cell = undo_cell[:n_cells, None]
+    n_v = mesh.vertices.shape[0]
+    undo_vertex = jnp.zeros(n_v + 1, bool).at[
+        jnp.where(undo, jnp.stack([a, b]), n_v).ravel()].set(True)[:n_v, None]
+    final = dataclasses.replace(
+        trial, vertices=jnp.where(undo_vertex, mesh.vertices, trial.vertices),
+        cell_vertices=jnp.where(undo_cell, ring, trial.cell_vertices),
+        cell_sides=jnp.where(undo_cell[:, 0], sides, trial.cell_sides),
+        cell_neighbours=jnp.where(undo_cell, nbrs, trial.cell_neighbours))
+    return T1Result(final, jnp.sum(accepted & ok, dtype=jnp.int32), overflow.astype(jnp.int32))
+
+
+def _apply_ring_ops(ring, nbrs, sides, op, slot, new_vertex, new_nbr):
+    """Rebuild every ring after removing or inserting one vertex (one gather per array).
+
+    Removing slot j: the ring restarts after j (w_i = v_{j+1+i}); the merged edge
+    v_{j-1} -> v_{j+1} keeps the neighbour of the removed vertex's outgoing edge j.
+    Inserting u before slot j: the ring restarts at u (w_0 = u, w_i = v_{j+i-1}); the new edge
+    u -> v_j gets ``new_nbr`` and v_{j-1} -> u keeps the old edge j-1's neighbour.
+    """
+    k_max = ring.shape[1]
+    i = jnp.arange(k_max, dtype=jnp.int32)
+    n = jnp.maximum(sides, 1)[:, None]
+    j = slot[:, None]
+    op = op[:, None]
+    rm_v = jnp.where(i < n - 1, (j + 1 + i) % n, (j + 1) % n)
+    rm_nb = jnp.where(i < n - 2, (j + 1 + i) % n, jnp.where(i == n - 2, j, -1))
+    in_v = jnp.where((i >= 1) & (i <= n), (j + i - 1) % n, -1)
+    in_nb = jnp.where((i >= 1) & (i <= n), (j + i - 1) % n, jnp.where(i == 0, -2, -1))
+    src_v = jnp.select([op == 1, op == 2], [rm_v, in_v], i)
+    src_nb = jnp.select([op == 1, op == 2], [rm_nb, in_nb], i)
+    out_ring = jnp.where(src_v < 0, new_vertex[:, None],
+                         jnp.take_along_axis(ring, jnp.maximum(src_v, 0), axis=1))
+    out_nbrs = jnp.where(src_nb == -2, new_nbr[:, None],
+                         jnp.where(src_nb < 0, -1,
+                                   jnp.take_along_axis(nbrs, jnp.maximum(src_nb, 0), axis=1)))
+    return out_ring.astype(ring.dtype), out_nbrs.astype(nbrs.dtype)
