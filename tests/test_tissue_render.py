@@ -4,23 +4,25 @@ import numpy as np
 import pytest
 
 from jaxtissue.errors import ParameterError
-from jaxtissue.tissue.render import (Frame, cell_polygons, draw_tissue, save_animation,
+from jaxtissue.tissue import Mesh
+from jaxtissue.tissue.render import (Frame, draw_tissue, frame_polygons, save_animation,
                                      save_tissue_png, value_range)
 
 NX, NY = 6, 4
 
 
-def square_lattice(shift=0.5):
-    """A periodic NX x NY lattice of unit squares (box NX along x), shifted so that one column
-    of cells straddles the seam x = 0 = NX."""
+def square_lattice(shift=0.5, cell_capacity=None):
+    """A lattice of NX x NY unit squares, periodic along x (box NX), shifted by ``shift`` so
+    that one column of cells straddles the seam x = 0 = NX."""
     pos = np.array([[(i + shift) % NX, j] for j in range(NY + 1) for i in range(NX)], float)
 
     def vid(i, j):
         return j * NX + (i % NX)
 
-    cells = np.array([[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)]
-                      for j in range(NY) for i in range(NX)])
-    return pos, cells
+    cells = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)]
+             for j in range(NY) for i in range(NX)]
+    return Mesh.from_polygons(pos, cells, box=(NX, 0.0), periodic=(True, False), k_max=6,
+                              cell_capacity=cell_capacity)
 
 
 def shoelace(p):
@@ -28,32 +30,25 @@ def shoelace(p):
     return 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
 
 
-def frame(t=0.0, values=None, shift=0.5, alive=None):
-    pos, cells = square_lattice(shift)
-    mask = np.ones_like(cells, bool)
-    alive = np.ones(len(cells), bool) if alive is None else alive
-    return Frame(t=t, positions=pos, cells=cells, mask=mask, alive=alive, values=values,
-                 period=np.array([float(NX), 0.0]))
+def frame(t=0.0, values=None, shift=0.5):
+    return Frame(t=t, mesh=square_lattice(shift), values=values)
 
 
 def test_polygons_unwrapped_across_the_seam():
-    f = frame()
-    polys = cell_polygons(f.positions, f.cells, f.mask, f.alive, f.period)
-    areas = np.array([shoelace(p) for p in polys])
-    np.testing.assert_allclose(areas, 1.0, atol=1e-12)  # CCW unit squares, seam cells whole
-    # Without the period the seam cells smear across the box: the check above can fail.
-    raw = cell_polygons(f.positions, f.cells, f.mask, f.alive, None)
-    assert np.sum(~np.isclose([shoelace(p) for p in raw], 1.0)) == NY
+    polys = frame_polygons(frame())
+    assert len(polys) == NX * NY and all(p.shape == (4, 2) for p in polys)
+    np.testing.assert_allclose([shoelace(p) for p in polys], 1.0, atol=1e-6)
+    # The seam column (drawn whole, sticking out of the box on the right).
+    right = [p[:, 0].max() for p in polys]
+    assert np.sum(np.isclose(right, NX + 0.5)) == NY
 
 
-def test_polygons_skip_dead_cells_and_padding():
-    f = frame()
-    cells = np.concatenate([f.cells, np.zeros((len(f.cells), 2), int)], axis=1)
-    mask = np.concatenate([f.mask, np.zeros((len(f.cells), 2), bool)], axis=1)
-    alive = np.arange(len(cells)) % 3 != 0
-    polys = cell_polygons(f.positions, cells, mask, alive, f.period)
-    assert len(polys) == alive.sum()
-    assert all(p.shape == (4, 2) for p in polys)
+def test_dead_slots_are_not_drawn():
+    mesh = square_lattice(cell_capacity=NX * NY + 5)
+    f = Frame(0.0, mesh, np.arange(NX * NY + 5, dtype=float))
+    assert len(frame_polygons(f)) == NX * NY
+    # The colour range ignores the dead slots' values (the largest ones).
+    assert value_range([f]) == (0.0, NX * NY - 1.0)
 
 
 def _pixel(fig, ax, xy):
@@ -74,7 +69,7 @@ def test_cells_take_the_colour_of_their_value():
     coll = draw_tissue(ax, f, cmap="viridis", vrange=(0.0, 1.0), colorbar=True)
     np.testing.assert_allclose(coll.get_array(), values)
     cmap = matplotlib.colormaps["viridis"]
-    polys = cell_polygons(f.positions, f.cells, f.mask, f.alive, f.period)
+    polys = frame_polygons(f)
     for c in (0, 5, 11, 17, 23):  # 5, 11, ... straddle the seam: their centre is outside the box
         centre = polys[c].mean(axis=0)
         np.testing.assert_allclose(_pixel(fig, ax, centre)[:3], cmap(values[c])[:3], atol=0.02)
@@ -82,12 +77,9 @@ def test_cells_take_the_colour_of_their_value():
     plt.close(fig)
 
 
-def test_value_range_is_shared_over_frames_and_alive_cells():
+def test_value_range_is_shared_over_frames():
     v0 = np.arange(NX * NY, dtype=float)
-    alive = np.ones(NX * NY, bool)
-    alive[-1] = False  # the largest value belongs to a dead slot and must not count
-    frames = [frame(values=v0, alive=alive), frame(values=v0 - 5.0)]
-    assert value_range(frames) == (-5.0, NX * NY - 2.0)
+    assert value_range([frame(values=v0), frame(values=v0 - 5.0)]) == (-5.0, NX * NY - 1.0)
     assert value_range([frame()]) is None
     with pytest.raises(ParameterError, match="values"):
         value_range([frame(values=np.zeros(3))])

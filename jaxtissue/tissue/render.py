@@ -1,9 +1,9 @@
 """Pictures of the tissue: cells as polygons coloured by a per-cell field, and animations.
 
 Everything here runs on the host with numpy and matplotlib (it is output, not model code).
-A periodic box is handled by drawing each cell unwrapped: its vertices are taken by minimum
-image relative to the cell's first vertex, so a cell that crosses the seam is drawn whole (it
-sticks out of the box) instead of as a polygon smeared across the whole box.
+A periodic box is handled by drawing each cell unwrapped (:func:`jaxtissue.tissue.cell_polygons`:
+its vertices are minimum images relative to its first vertex), so a cell that crosses the seam
+is drawn whole, sticking out of the box, instead of smeared across the whole box.
 """
 
 from __future__ import annotations
@@ -13,77 +13,43 @@ from pathlib import Path
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from jaxtyping import ArrayLike, Bool, Float, Int
+from jaxtyping import ArrayLike, Float
 
 from ..errors import ParameterError
+from .geometry import cell_polygons
+from .mesh import Mesh
 
 
 class Frame(NamedTuple):
-    """One recorded state of the tissue, as host arrays (the layout of the padded mesh).
+    """One recorded state of the tissue.
 
     Attributes:
         t: time of the frame (dimensionless time units).
-        positions: (V, 2) vertex positions (length units).
-        cells: (C, K) vertex indices of each cell, counter-clockwise; padding entries ignored.
-        mask: (C, K) True where ``cells`` holds a real vertex.
-        alive: (C,) True for cells that exist (free slots of the capacity are False).
+        mesh: the tissue (a :class:`~jaxtissue.tissue.Mesh`, best with host arrays).
         values: (C,) the per-cell field the cells are coloured by, or None for plain cells.
-        period: (2,) box lengths along x and y for periodic axes, 0 for open ones; None: open.
     """
 
     t: float
-    positions: Float[np.ndarray, "V 2"]
-    cells: Int[np.ndarray, "C K"]
-    mask: Bool[np.ndarray, "C K"]
-    alive: Bool[np.ndarray, " C"]
-    values: Float[np.ndarray, " C"] | None = None
-    period: Float[np.ndarray, " 2"] | None = None
+    mesh: Mesh
+    values: Float[ArrayLike, " C"] | None = None
 
 
-def cell_polygons(positions: Float[ArrayLike, "V 2"], cells: Int[ArrayLike, "C K"],
-                  mask: Bool[ArrayLike, "C K"], alive: Bool[ArrayLike, " C"] | None = None,
-                  period: Float[ArrayLike, " 2"] | None = None) -> list[np.ndarray]:
-    """The polygon of every alive cell, unwrapped across periodic boundaries.
-
-    Args:
-        positions: (V, 2) vertex positions.
-        cells, mask: (C, K) padded vertex lists of the cells and their validity mask.
-        alive: (C,) which cells to return (default: all).
-        period: (2,) box lengths of periodic axes (0 for an open axis), or None.
-
-    Returns:
-        One (n_c, 2) float array per alive cell, in cell order, each vertex the minimum image
-        of the one before it, so consecutive vertices are never more than half a box apart.
-    """
-    pos = np.asarray(positions, dtype=float)
-    cells = np.asarray(cells)
-    mask = np.asarray(mask, dtype=bool)
-    alive = np.ones(len(cells), bool) if alive is None else np.asarray(alive, dtype=bool)
-    per = np.zeros(2) if period is None else np.asarray(period, dtype=float)
-    polys = []
-    for c in np.flatnonzero(alive):
-        pts = pos[cells[c][mask[c]]]
-        if np.any(per > 0):
-            steps = np.diff(pts, axis=0)
-            wrap = np.where(per > 0, per, 1.0)
-            steps = np.where(per > 0, steps - wrap * np.round(steps / wrap), steps)
-            pts = np.concatenate([pts[:1], pts[:1] + np.cumsum(steps, axis=0)])
-        polys.append(pts)
-    return polys
-
-
-def _frame_polys(frame: Frame) -> list[np.ndarray]:
-    return cell_polygons(frame.positions, frame.cells, frame.mask, frame.alive, frame.period)
+def frame_polygons(frame: Frame) -> list[np.ndarray]:
+    """The (n_c, 2) polygon of every alive cell of a frame, in slot order, unwrapped."""
+    rings = np.asarray(cell_polygons(frame.mesh), dtype=float)
+    sides = np.asarray(frame.mesh.cell_sides)
+    return [rings[c, :sides[c]] for c in np.flatnonzero(np.asarray(frame.mesh.cell_alive))]
 
 
 def _alive_values(frame: Frame) -> np.ndarray | None:
     if frame.values is None:
         return None
     values = np.asarray(frame.values, dtype=float)
-    if values.shape != (len(frame.cells),):
-        raise ParameterError(f"values must have one entry per cell slot ({len(frame.cells)}), "
+    alive = np.asarray(frame.mesh.cell_alive, bool)
+    if values.shape != alive.shape:
+        raise ParameterError(f"values must have one entry per cell slot ({alive.shape[0]}), "
                              f"got shape {values.shape}")
-    return values[np.asarray(frame.alive, bool)]
+    return values[alive]
 
 
 def value_range(frames: Sequence[Frame]) -> tuple[float, float] | None:
@@ -109,7 +75,7 @@ def draw_tissue(ax, frame: Frame, *, cmap: str = "viridis",
     """
     from matplotlib.collections import PolyCollection
 
-    polys = _frame_polys(frame)
+    polys = frame_polygons(frame)
     values = _alive_values(frame)
     coll = PolyCollection(polys, edgecolors=edgecolor, linewidths=linewidth)
     if values is not None:
@@ -135,7 +101,7 @@ def draw_tissue(ax, frame: Frame, *, cmap: str = "viridis",
 def _figure(frames: Sequence[Frame], nrows: int):
     import matplotlib.pyplot as plt
 
-    pts = np.concatenate([np.concatenate(_frame_polys(f)) for f in frames[:1]])
+    pts = np.concatenate([np.concatenate(frame_polygons(f)) for f in frames[:1]])
     aspect = np.ptp(pts[:, 1]) / max(np.ptp(pts[:, 0]), 1e-9)
     width = 10.0
     return plt.subplots(nrows, 1, figsize=(width, max(2.0, nrows * (width * aspect + 1.0))),
@@ -183,7 +149,7 @@ def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
     fig, axes = _figure(frames, 1)
     ax = axes[0, 0]
     # The limits of the whole run, so the view does not jump when the tissue moves.
-    pts = np.concatenate([np.concatenate(_frame_polys(f)) for f in frames])
+    pts = np.concatenate([np.concatenate(frame_polygons(f)) for f in frames])
     pad = 0.02 * max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 1.0)
     lims = ((pts[:, 0].min() - pad, pts[:, 0].max() + pad),
             (pts[:, 1].min() - pad, pts[:, 1].max() + pad))
