@@ -15,6 +15,18 @@ import numpy as np
 PAPER_POINTS = ((3000.0, 30.0), (120.0, 30.0))
 
 
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Lay out, write (format from the suffix, parent folders created) and close a figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
                     points: Sequence[tuple[float, float]] = PAPER_POINTS,
                     title: str = "") -> Path:
@@ -44,12 +56,44 @@ def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: s
         ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
+
+
+# --- trajectories ---
+
+
+def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
+    """Plot a trajectory table as written by ``jaxtissue dde`` and save it to ``path``.
+
+    A lone cell (columns t, x) is one curve; a tissue (t, x_mean, x_std, x_min, x_max,
+    theta_mean) shows the mean of x with its min-max band and mean +- std, and theta_mean on a
+    second axis.
+    """
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(columns["t"])
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if "x" in columns:
+        ax.plot(t, columns["x"], lw=1, color="C0", label="x")
+    else:
+        mean, std = np.asarray(columns["x_mean"]), np.asarray(columns["x_std"])
+        ax.fill_between(t, columns["x_min"], columns["x_max"], color="C0", alpha=0.15,
+                        lw=0, label="x min-max")
+        ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.3, lw=0,
+                        label="x mean +- std")
+        ax.plot(t, mean, lw=1, color="C0", label="x mean")
+        other = ax.twinx()
+        other.plot(t, columns["theta_mean"], lw=1, color="C1", label="theta mean")
+        other.set_ylabel("theta (mean)", color="C1")
+    ax.set_xlabel("t (dimensionless)")
+    ax.set_ylabel("x (concentration)")
+    ax.legend(loc="upper right", fontsize="small")
+    if title:
+        ax.set_title(title)
+    return save_figure(fig, path)
+
+
+# --- stability ---
 
 
 def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
@@ -77,9 +121,4 @@ def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.nda
         ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
