@@ -11,6 +11,34 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
+                          lone: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """Growth rate of the uniform tissue state against B_T (MODEL.md section 8).
+
+    Args:
+        B_T: (n,) conversion rates (log axis).
+        max_real: (n,) largest real part of the rightmost roots over all spatial modes.
+        uniform: (n,) complex rightmost root of the uniform mode.
+        lone: (n,) complex rightmost root of the lone cell (no T) at the same A, B, tau.
+        path: the image file to write.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    ax.plot(B_T, max_real, "o-", lw=2, label="tissue: max Re over spatial modes")
+    ax.plot(B_T, np.real(uniform), "s--", ms=4, label="tissue: uniform mode")
+    ax.plot(B_T, np.real(lone), "k:", lw=2, label="lone cell, no T")
+    ax.axhline(0.0, color="grey", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$B_T$")
+    ax.set_ylabel(r"Re $\lambda$ of the rightmost root")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return save_figure(fig, path)
+
+
 # The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (MODEL.md section 4).
 PAPER_POINTS = ((3000.0, 30.0), (120.0, 30.0))
 
@@ -92,33 +120,3 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
         ax.set_title(title)
     return save_figure(fig, path)
 
-
-# --- stability ---
-
-
-def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
-                          lone: np.ndarray, path: str | Path, title: str = "") -> Path:
-    """Growth rate of the uniform tissue state against B_T (MODEL.md section 8).
-
-    Args:
-        B_T: (n,) conversion rates (log axis).
-        max_real: (n,) largest real part of the rightmost roots over all spatial modes.
-        uniform: (n,) complex rightmost root of the uniform mode.
-        lone: (n,) complex rightmost root of the lone cell (no T) at the same A, B, tau.
-        path: the image file to write.
-    """
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.0, 4.5))
-    ax.plot(B_T, max_real, "o-", lw=2, label="tissue: max Re over spatial modes")
-    ax.plot(B_T, np.real(uniform), "s--", ms=4, label="tissue: uniform mode")
-    ax.plot(B_T, np.real(lone), "k:", lw=2, label="lone cell, no T")
-    ax.axhline(0.0, color="grey", lw=1)
-    ax.set_xscale("log")
-    ax.set_xlabel(r"$B_T$")
-    ax.set_ylabel(r"Re $\lambda$ of the rightmost root")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    return save_figure(fig, path)
