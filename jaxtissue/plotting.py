@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+
 def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
                           lone: np.ndarray, path: str | Path, title: str = "") -> Path:
     """Growth rate of the uniform tissue state against B_T (MODEL.md section 8).
@@ -119,4 +120,3 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
     if title:
         ax.set_title(title)
     return save_figure(fig, path)
-
