@@ -337,8 +337,9 @@ def linearise(params: KineticParams, lone: bool = False
     """Jacobians of Eqs. 10-11 at the uniform steady state, by autodiff of the right-hand side.
 
     Returns (J0, J1, Jc): derivatives of dy/dt with respect to y(t), y(t - tau) and the coupling
-    sum, so that a spatial mode with Laplacian eigenvalue ``-mu`` has ``J0 - alpha mu Jc e_theta``
-    (the coupling is ``alpha sum_j L_ij (theta_j - theta_i)``). For ``lone=True`` the matrices
+    sum, times the unit vector of theta (so Jc is 2x2): a spatial mode with Laplacian
+    eigenvalue ``-mu`` has the matrices ``J0 - alpha mu Jc`` and ``J1`` (the coupling is
+    ``alpha sum_j L_ij (theta_j - theta_i)``). For ``lone=True`` the matrices
     are the 1x1 ones of the x equation alone (theta = 0) and Jc is zero.
     """
     y = steady_state(params, lone)
