@@ -159,3 +159,11 @@ def test_steady_state_bad_input():
         bf.steady_state(jt.preset("fig2b", B=0.0), lone=True)
     with pytest.raises(jt.ParameterError, match="B_T"):
         bf.tissue_stability(jt.preset("fig3"), [0.1, -1.0], np.array([0.0]))
+
+
+def test_continue_curve_stop_reasons_and_bad_start():
+    F = lambda u: jnp.atleast_1d(u[0] ** 2 + u[1] ** 2 - 1.0)  # noqa: E731
+    curve = bf.continue_curve(F, np.array([0.0, 1.0]), [-2.0, -2.0], [2.0, 2.0], max_points=4)
+    assert curve.ends == ("max_points", "max_points") and curve.points.shape == (7, 2)
+    with pytest.raises(jt.ParameterError, match="outside the box"):
+        bf.continue_curve(F, np.array([0.0, 1.0]), [-2.0, -2.0], [2.0, 0.5])
