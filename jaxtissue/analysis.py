@@ -162,10 +162,11 @@ def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_promine
     return np.sort(np.array([f for _, f in found], dtype=float))
 
 
-def _dominant(x: Float[Array, "... T"], dt: float) -> Float[Array, "..."]:
-    """Angular frequency of the largest periodogram bin (DC excluded) of each signal."""
+def _dominant(x: Float[Array, "... T"], dt: float) -> Float[Array, ""]:
+    """Angular frequency of the largest bin (DC excluded) of the mean periodogram of x."""
     spec = jnp.abs(jnp.fft.rfft(x - x.mean(axis=-1, keepdims=True), axis=-1)) ** 2
-    k = jnp.argmax(spec[..., 1:], axis=-1) + 1
+    mean = spec.reshape(-1, spec.shape[-1]).mean(axis=0)
+    k = jnp.argmax(mean[1:]) + 1
     return 2.0 * jnp.pi * k / (x.shape[-1] * dt)
 
 
@@ -173,7 +174,7 @@ def phases(x: Float[Array, "... T"], dt: float,
            band: tuple[float, float] | None = None) -> Float[Array, "... T"]:
     """Oscillation phase of each signal (MODEL.md section 6), in radians in (-pi, pi].
 
-    The mean-removed signal is band-pass filtered around its dominant frequency and turned into
+    The mean-removed signal is band-pass filtered around the dominant frequency and turned into
     its analytic signal in one FFT step: bins outside the band and at negative frequencies are
     zeroed and positive ones doubled (the FFT Hilbert transform); the phase is its angle, so a
     pure sinusoid ``cos(omega t + phi0)`` gives ``omega t + phi0``.
@@ -181,15 +182,17 @@ def phases(x: Float[Array, "... T"], dt: float,
     Args:
         x: signals with time along the last axis (any leading cell/seed axes).
         dt: sampling interval (time units).
-        band: (low, high) angular-frequency pass band; default ``(0.5, 1.5)`` times each signal's
-            dominant frequency (the largest periodogram bin).
+        band: (low, high) angular-frequency pass band; default ``(0.5, 1.5)`` times the
+            dominant frequency (largest bin of the periodogram averaged over all signals), so
+            every cell gets the same filter and phase differences are not distorted (under
+            ``vmap`` each mapped slice is its own ensemble).
     """
     check_positive("dt", dt)
     x = jnp.asarray(x)
     n = x.shape[-1]
     omega = 2.0 * jnp.pi * jnp.fft.fftfreq(n, dt)
     if band is None:
-        w0 = _dominant(x, dt)[..., None]
+        w0 = _dominant(x, dt)
         lo, hi = 0.5 * w0, 1.5 * w0
     else:
         lo, hi = band

@@ -157,6 +157,16 @@ def test_phases_of_a_sinusoid_and_order_parameters():
     assert np.asarray(r1)[100:-100].mean() < 0.4
 
 
+def test_phases_use_one_band_for_all_cells():
+    # Cell 1's own largest peak is at 3 w, but the ensemble's is at w: both are filtered
+    # around w, so cell 1's phase advances at w.
+    dt, w = 0.1, 2 * np.pi / 5.0
+    t = np.arange(1000) * dt
+    x = np.stack([2.0 * np.cos(w * t), 0.3 * np.cos(w * t + 1.0) + np.cos(3 * w * t)])
+    ph = np.unwrap(np.asarray(jax.jit(lambda v: an.phases(v, dt))(x)), axis=-1)
+    np.testing.assert_allclose(np.polyfit(t[100:-100], ph[1, 100:-100], 1)[0], w, rtol=1e-6)
+
+
 def test_bad_input():
     x = np.zeros(100)
     with pytest.raises(jt.ParameterError, match="segment_length"):
