@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
+from . import kinetics
 from .errors import ParameterError
 from .lattice import Neighbours, laplacian
 from .params import KineticParams, check_nonnegative, check_positive
@@ -269,67 +270,18 @@ def hopf_system(char_fn: Callable[[Complex[Array, ""], Float[Array, " q"]], Comp
 
 
 def _cell_rhs(params: KineticParams, y, y_tau, coupling):
-    """Eqs. 10-11 of one cell: y = (x, theta), ``coupling = sum_j alpha L_ij (theta_j - theta_i)``.
-
-    Returns dy/dt. The x equation is divided by its mass factor g = 1 + 4 c x.
-    """
-    x, theta = y[0], y[1]
-    x_tau = y_tau[0]
-    p = params
-    fx = (p.A / (1.0 + p.K * x_tau**2) + p.B_T * theta - p.B * x) / (1.0 + 4.0 * p.c * x)
-    ft = p.N * p.A_T * p.sigma * x / (1.0 + p.sigma * x) - p.B_T * theta + coupling
-    return jnp.stack([fx, ft])
+    """Eqs. 10-11 of one cell as a stacked vector y = (x, theta), for autodiff Jacobians."""
+    return jnp.stack(kinetics.cell_kinetics(params, (y[0], y[1]), (y_tau[0], y_tau[1]), coupling))
 
 
 def _lone_cell_rhs(params: KineticParams, y, y_tau):
     """Eq. 10 of a lone cell (theta = 0): y = (x,)."""
-    zero = jnp.zeros((), y.dtype)
-    return _cell_rhs(params, jnp.stack([y[0], zero]), jnp.stack([y_tau[0], zero]), zero)[:1]
-
-
-def _bisect(fn, lo, hi, iters: int = 64):
-    """A root of the scalar fn on [lo, hi] with fn(lo) > 0 >= fn(hi), by bisection."""
-
-    def body(_, bracket):
-        a, b = bracket
-        mid = 0.5 * (a + b)
-        pos = fn(mid) > 0
-        return jnp.where(pos, mid, a), jnp.where(pos, b, mid)
-
-    a, b = jax.lax.fori_loop(0, iters, body, (lo, hi))
-    return 0.5 * (a + b)
+    return kinetics.cell_rhs(None, y, y_tau, params)
 
 
 def steady_state(params: KineticParams, lone: bool = False) -> Float[Array, " 2"]:
-    """Uniform steady state (x*, theta*) of Eqs. 10-11 (theta* = 0 for ``lone=True`` or N = 0).
-
-    x* is the root of the x equation with theta at its own steady state for that x, found by
-    bisection on ``[0, (A + N A_T)/B]`` (the right-hand side is positive at 0 and negative at
-    the top), then one Newton step on the full right-hand side whose value is stopped from the
-    gradient: the result is exact to rounding and its derivatives with respect to the
-    parameters are the implicit-function ones. Needs B > 0 and, with T (N > 0), B_T > 0.
-    """
-    p = params
-    check_positive("B", p.B)
-    if not lone and not isinstance(p.N, jax.core.Tracer) and np.any(np.asarray(p.N) > 0):
-        check_positive("B_T", p.B_T)  # T is produced but never converted: no steady state
-    n_eff = 0.0 if lone else p.N
-    b_t = jnp.where(n_eff > 0, p.B_T, 1.0)
-
-    def theta_of(x):
-        return n_eff * p.A_T * p.sigma * x / (1.0 + p.sigma * x) / b_t
-
-    def full(y):
-        y = jnp.stack([y[0], y[1]])
-        return _cell_rhs(p.replace(N=n_eff) if lone else p, y, y, 0.0)
-
-    def reduced(x):
-        return full(jnp.stack([x, theta_of(x)]))[0]
-
-    x_hi = (p.A + n_eff * p.A_T) / p.B
-    x0 = _bisect(reduced, jnp.zeros_like(x_hi), x_hi)
-    y0 = jax.lax.stop_gradient(jnp.stack([x0, theta_of(x0)]))
-    return y0 - jnp.linalg.solve(jax.jacfwd(full)(y0), full(y0))
+    """:func:`jaxtissue.kinetics.steady_state` as a stacked vector (x*, theta*)."""
+    return jnp.stack(kinetics.steady_state(params, coupled=not lone))
 
 
 def linearise(params: KineticParams, lone: bool = False

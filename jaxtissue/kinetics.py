@@ -18,10 +18,11 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .lattice import Neighbours
-from .params import KineticParams
+from .params import KineticParams, check_positive
 
 
 def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
@@ -32,8 +33,8 @@ def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
     ``t`` is unused (the model is autonomous) but kept for the solver's signature.
     """
     del t
-    production = params.A / (1.0 + params.K * x_delayed**2)
-    return (production - params.B * x) / (1.0 + 4.0 * params.c * x)
+    zero = jnp.zeros_like(x)
+    return cell_kinetics(params, (x, zero), (x_delayed, zero), zero)[0]
 
 
 def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]:
@@ -50,6 +51,23 @@ def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]
     return total
 
 
+def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Array, "*C"]],
+                  y_delayed: tuple[Float[Array, "*C"], Float[Array, "*C"]],
+                  exchange: Float[Array, "*C"]) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
+    """(dx/dt, dtheta/dt) of cells given the T they exchange with their neighbours, Eqs. 10-11.
+
+    ``y = (x, theta)``, ``y_delayed`` its value at t - tau (only its x is used) and ``exchange``
+    the transport term ``alpha sum_j L_ij (theta_j - theta_i)``. The one place where the
+    reduced model's kinetics is written: the tissue right-hand side and the linearisation of
+    :mod:`jaxtissue.bifurcation` both call it.
+    """
+    x, theta = y
+    production = params.A / (1.0 + params.K * y_delayed[0] ** 2)
+    dx = (production + params.B_T * theta - params.B * x) / (1.0 + 4.0 * params.c * x)
+    activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+    return dx, activation - params.B_T * theta + exchange
+
+
 def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
                y_delayed: tuple[Float[Array, " C"], Float[Array, " C"]],
                args: tuple[KineticParams, Neighbours]
@@ -62,13 +80,7 @@ def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
     """
     del t
     params, nbrs = args
-    x, theta = y
-    x_delayed = y_delayed[0]
-    production = params.A / (1.0 + params.K * x_delayed**2)
-    dx = (production + params.B_T * theta - params.B * x) / (1.0 + 4.0 * params.c * x)
-    activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
-    dtheta = activation - params.B_T * theta + params.alpha * neighbour_sum(theta, nbrs)
-    return dx, dtheta
+    return cell_kinetics(params, y, y_delayed, params.alpha * neighbour_sum(y[1], nbrs))
 
 
 def _x_balance(x, params: KineticParams, coupled: bool):
@@ -91,9 +103,12 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
     bisection and polished by Newton steps with the derivative from autodiff; gradients with
     respect to the parameters come from the Newton steps, which gives the implicit-function
     derivative at the root. Works in the dtype of the parameters (float64 under
-    ``jax.enable_x64``). Needs B > 0. Where the tissue balance has several roots, this returns
+    ``jax.enable_x64``). Needs B > 0 and, with T (N > 0), B_T > 0. Where the tissue balance has several roots, this returns
     the one bisection finds.
     """
+    check_positive("B", params.B)
+    if coupled and not isinstance(params.N, jax.core.Tracer) and np.any(np.asarray(params.N) > 0):
+        check_positive("B_T", params.B_T)  # T is produced but never converted: no steady state
     A = jnp.asarray(params.A)
     upper = A / params.B
     if coupled:
