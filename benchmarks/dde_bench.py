@@ -3,11 +3,12 @@
 Problems (Fig. 3 parameters, preset "fig3", B_T = 1, to t = 340): the lone cell (no T, it
 oscillates; history x = 10) and the 1560-cell tissue (24 x 65 hexagonal stripe, all L_ij = 1;
 history x_i = 10 (1 + 0.5 sin(pi t / tau + phi_i)), theta_i = 0, phases phi_i from seed 0).
-Every run's error is the largest |x - x_ref| over the cells and the save times t = 10, 11, ...,
+Every run's error is the largest |x - x_ref| over the cells and the save times t = 20, 21, ...,
 t1, divided by max |x_ref|, where x_ref is diffrax's method of steps (Dopri8, float64) at a tight
 tolerance. jitcdde runs in its own process with the interpreter of benchmarks/.bench-env-dde
 (create it with ``bash benchmarks/setup_dde.sh``). Timings: "compile" is the first call minus a
-second, identical call ("run"); for jitcdde, compile is its C code generation + compilation.
+second, identical call ("run"); for jitcdde, compile is its C code generation + compilation;
+the reference is called once (its run time includes compilation).
 The ratio column is jitcdde's run time (first jitcdde row of the same problem) / the row's run
 time.
 
@@ -29,7 +30,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 JITCDDE_PYTHON = HERE / ".bench-env-dde" / "bin" / "python"
-SAVE_FROM = 10.0
+# jitcdde's step_on_discontinuities integrates past t = 10 on the tissue; errors count from 20.
+SAVE_FROM = 20.0
 
 
 def spec_of(problem: str, t1: float) -> dict:
@@ -95,7 +97,7 @@ def run_jaxtissue(spec, method, dt, x64):
     return x_of(ys, spec["problem"]), max(first - run, 0.0), run
 
 
-def run_diffrax(spec, rtol):
+def run_diffrax(spec, rtol, repeat=True):
     import jax
 
     from jaxtissue import dde
@@ -105,7 +107,9 @@ def run_diffrax(spec, rtol):
         go = lambda: dde.solve_reference(f, history, spec["t1"], spec["tau"], args,  # noqa: E731
                                          saveat=np.asarray(spec["save"]), rtol=rtol, atol=rtol,
                                          max_steps=2048)[1]
-        _, first = timed(go)
+        ys, first = timed(go)
+        if not repeat:  # the reference: one call, reported as run time with compile included
+            return x_of(ys, spec["problem"]), float("nan"), first
         ys, run = timed(go)
     return x_of(ys, spec["problem"]), max(first - run, 0.0), run
 
@@ -200,7 +204,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problem", choices=("lone", "lattice", "both"), default="both")
     parser.add_argument("--t1", type=float, default=340.0)
-    parser.add_argument("--jitcdde-rtol", type=float, nargs="+", default=[1e-6, 1e-8])
+    parser.add_argument("--jitcdde-rtol", type=float, nargs="+", default=[1e-6, 1e-8],
+                        help="jitcdde tolerances of the lone cell")
+    parser.add_argument("--lattice-jitcdde-rtol", type=float, nargs="+", default=[1e-6],
+                        help="jitcdde tolerances of the tissue (each run takes minutes)")
     parser.add_argument("--diffrax-rtol", type=float, default=1e-6)
     parser.add_argument("--reference-rtol", type=float, default=1e-11)
     parser.add_argument("--advance-only", action="store_true",
@@ -215,7 +222,7 @@ def main() -> None:
         spec = spec_of(problem, opts.t1)
         save = np.asarray(spec["save"])
         keep = save >= SAVE_FROM
-        ref, ref_compile, ref_run = run_diffrax(spec, opts.reference_rtol)
+        ref, ref_compile, ref_run = run_diffrax(spec, opts.reference_rtol, repeat=False)
         ref = ref[keep]
         scale = np.max(np.abs(ref))
         rows = [("diffrax Dopri8 (reference)", f"rtol={opts.reference_rtol:g}", "f64",
@@ -226,13 +233,13 @@ def main() -> None:
             x = x[keep] if masked else x
             rows.append((name, setting, dtype, comp, run, np.max(np.abs(x - ref)) / scale))
 
-        for rtol in opts.jitcdde_rtol:
+        for rtol in opts.jitcdde_rtol if problem == "lone" else opts.lattice_jitcdde_rtol:
             add("jitcdde (adaptive RK 3(2))", f"rtol=atol={rtol:g}", "f64",
                 run_jitcdde(spec, rtol), masked=False)
         add("diffrax Dopri8", f"rtol=atol={opts.diffrax_rtol:g}", "f64",
             run_diffrax(spec, opts.diffrax_rtol))
         for method, dt, x64 in (("euler", 0.005, False), ("rk4", 0.02, False),
-                                ("rk4", 0.02, True), ("rk4", 0.05, False)):
+                                ("rk4", 0.02, True), ("rk4", 0.05, False), ("rk4", 0.05, True)):
             add(f"jaxtissue {method}", f"dt={dt:g}", "f64" if x64 else "f32",
                 run_jaxtissue(spec, method, dt, x64))
         jit_run = next(r[4] for r in rows if r[0].startswith("jitcdde"))

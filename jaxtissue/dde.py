@@ -135,7 +135,8 @@ def init(history: Callable[[Float[Array, ""]], PyTree] | PyTree, tau: float, dt:
     t0 = float(_concrete_float("t0", t0))
     tau, dt = float(tau), float(dt)
     fn = _as_history(history)
-    y0 = fn(jnp.asarray(t0))
+    # An integer history (x = 0) still gives a floating state.
+    y0 = tmap(lambda a: jnp.asarray(a, jnp.result_type(a, float)), fn(jnp.asarray(t0)))
     grid = t0 + (jnp.arange(m) - m) * dt
 
     def sample(times):
@@ -148,7 +149,7 @@ def init(history: Callable[[Float[Array, ""]], PyTree] | PyTree, tau: float, dt:
     except (ValueError, TypeError) as err:
         raise ParameterError(f"history must return the same shapes at every time as at t0 "
                              f"({tmap(jnp.shape, y0)}): {err}") from err
-    return DDEState(n=jnp.zeros((), jnp.int32), y=tmap(jnp.asarray, y0), past=past,
+    return DDEState(n=jnp.zeros((), jnp.int32), y=y0, past=past,
                     past_mid=past_mid, t0=t0, dt=dt, tau=tau, method=method)
 
 
@@ -206,12 +207,13 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
 
             # A rolled loop over the four stages: each stage's state is materialised. Unrolled,
             # XLA fuses every stage into the gathers of the next one (a neighbour sum) and the
-            # step of the 1560-cell tissue costs ~5x more (measured 500 vs 116 us).
+            # step of the 1560-cell tissue costs ~4.5x more (measured ~480 vs ~105 us).
             c, b, w = (jnp.asarray(v) for v in (_RK4_C, _RK4_B, _RK4_MID))
 
             def stage(j, acc):
                 y_stage, y_new, mid = acc
-                yd = tmap(lambda a, b, c: jnp.where(j == 0, a, jnp.where(j == 3, c, b)),
+                yd = tmap(lambda at0, atmid, at1: jnp.where(j == 0, at0,
+                                                            jnp.where(j == 3, at1, atmid)),
                           yd0, ydh, yd1)
                 k = f(t + c[j] * dt, y_stage, yd, args)
                 return (_axpy(y, c[j + 1] * dt, k), _axpy(y_new, b[j] * dt, k),

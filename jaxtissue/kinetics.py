@@ -86,13 +86,13 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
 
     The lone cell (``coupled=False``, or N = 0) solves ``B x (1 + K x^2) = A`` and theta* = 0.
     The uniform tissue (no neighbour flux) solves ``A/(1+K x^2) + N A_T sigma x/(1+sigma x) =
-    B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T``. The root is bracketed in
-    [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the upper end), found by
-    bisection and polished by Newton steps with the derivative from autodiff; gradients with
-    respect to the parameters come from the Newton steps, which gives the implicit-function
-    derivative at the root. Works in the dtype of the parameters (float64 under
-    ``jax.enable_x64``). Needs B > 0. Where the tissue balance has several roots, this returns
-    the one bisection finds.
+    B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T`` (inf if B_T = 0 < N A_T). The
+    root is bracketed in [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the
+    upper end), found by bisection and polished by Newton steps with the derivative from
+    autodiff; gradients with respect to the parameters come from the Newton steps, which gives
+    the implicit-function derivative at the root. Works in the dtype of the parameters (float64
+    under ``jax.enable_x64``). Needs B > 0. Where the tissue balance has several roots, this
+    returns the one bisection finds.
     """
     A = jnp.asarray(params.A)
     upper = A / params.B
@@ -114,7 +114,9 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
     for _ in range(newton_steps):
         x = x - _x_balance(x, params, coupled) / slope(x, params, coupled)
     if coupled:
-        theta = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x) / params.B_T
+        activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+        # No T production (N = 0 or A_T = 0) means theta* = 0 even where B_T = 0.
+        theta = jnp.where(activation == 0, 0.0, activation / params.B_T)
     else:
         theta = jnp.zeros_like(x)
     return x, theta

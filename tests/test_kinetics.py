@@ -107,3 +107,14 @@ def test_steady_state_grad_and_vmap():
         batched = jax.vmap(x_of)(As)
         np.testing.assert_allclose(batched, [float(x_of(a)) for a in As], rtol=1e-14)
         np.testing.assert_allclose(jax.jit(x_of)(A), x, rtol=1e-14)
+
+
+def test_tissue_without_T_is_a_set_of_lone_cells():
+    """N = 0 and theta = 0: each cell of the tissue follows the lone-cell equation (jit, vmap)."""
+    p = params.preset("fig2b")
+    nb = lattice.hex_neighbours(3, 4)
+    x, xd = (jnp.asarray(np.random.default_rng(4).uniform(0, 10, (5, 12))) for _ in range(2))
+    tissue = jax.vmap(lambda a, b: kinetics.tissue_rhs(0.0, (a, jnp.zeros(12)), (b, None),
+                                                       (p, nb)))(x, xd)
+    np.testing.assert_allclose(tissue[0], jax.jit(kinetics.cell_rhs)(0.0, x, xd, p), rtol=1e-6)
+    np.testing.assert_allclose(tissue[1], 0.0, atol=0)
