@@ -208,7 +208,10 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
             # A rolled loop over the four stages: each stage's state is materialised. Unrolled,
             # XLA fuses every stage into the gathers of the next one (a neighbour sum) and the
             # step of the 1560-cell tissue costs ~4.5x more (measured ~480 vs ~105 us).
-            c, b, w = (jnp.asarray(v) for v in (_RK4_C, _RK4_B, _RK4_MID))
+            # An explicit dtype: jnp.asarray of a module-level numpy constant is cached, and a
+            # float32 copy made outside enable_x64 was seen to be reused inside it.
+            real = jnp.result_type(float)
+            c, b, w = (jnp.array(v, dtype=real) for v in (_RK4_C, _RK4_B, _RK4_MID))
 
             def stage(j, acc):
                 y_stage, y_new, mid = acc

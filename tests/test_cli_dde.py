@@ -11,7 +11,7 @@ from jaxtissue import cli, dde, kinetics, lattice, params
 from jaxtissue.io import read_csv
 
 
-def test_lone_cell_matches_reference(tmp_path):
+def test_lone_cell_matches_a_finer_solve(tmp_path):
     out = tmp_path / "lone"
     code = cli.main(["dde", "--preset", "fig2b", "--set", "A=40", "--t1", "12", "--dt", "0.01",
                      "--method", "rk4", "--save-dt", "0.5", "--x0", "2", "--out", str(out)])
@@ -19,9 +19,11 @@ def test_lone_cell_matches_reference(tmp_path):
     table = read_csv(out / "trajectory.csv")
     assert list(table) == ["t", "x"]
     np.testing.assert_allclose(table["t"], np.arange(0, 12.01, 0.5), atol=1e-12)
+    # The solver itself is validated against diffrax in test_dde; here the wiring of the
+    # parameters and history, against a float64 solve with a 4x finer step.
     p = params.preset("fig2b", A=40)
     with jax.enable_x64(True):
-        _, ref = dde.solve_reference(kinetics.cell_rhs, 2.0, 12.0, 6.0, p, saveat=table["t"])
+        ref = dde.solve(kinetics.cell_rhs, 2.0, 12.0, 0.0025, 6.0, p, saveat=table["t"]).ys
     np.testing.assert_allclose(table["x"], ref, rtol=1e-5)
     assert (out / "trajectory.png").stat().st_size > 10_000
     run = json.loads((out / "run.json").read_text())
@@ -41,9 +43,8 @@ def test_uniform_tissue_matches_one_coupled_cell(tmp_path):
     one = lattice.Neighbours(jnp.zeros((1, 1), jnp.int32), jnp.zeros((1, 1)))
     p = params.preset("fig3", B_T=0.5)
     with jax.enable_x64(True):
-        _, (x, theta) = dde.solve_reference(kinetics.tissue_rhs, (jnp.full(1, 10.0),
-                                            jnp.zeros(1)), 12.0, 6.0, (p, one),
-                                            saveat=table["t"])
+        x, theta = dde.solve(kinetics.tissue_rhs, (jnp.full(1, 10.0), jnp.zeros(1)), 12.0,
+                             0.0125, 6.0, (p, one), saveat=table["t"]).ys
     np.testing.assert_allclose(table["x_mean"], x[:, 0], rtol=1e-5)
     np.testing.assert_allclose(table["theta_mean"], theta[:, 0], rtol=1e-5, atol=1e-4)
 
