@@ -1,6 +1,7 @@
 """Tests of the fixed-step delay solver: closed forms, orders, the diffrax reference, gradients,
 jit/vmap, resumability and bad input."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,8 +95,10 @@ def test_tissue_agrees_with_reference():
             return 12.0 + 4.0 * jnp.sin(0.5 * t + phase), 3.0 + jnp.cos(t + phase)
 
         ts = np.arange(0.0, 12.01, 1.0)
+        # Tsit5 (5th order, 4th-order dense output) compiles faster than the default Dopri8.
         _, (rx, rth) = dde.solve_reference(kinetics.tissue_rhs, history, 12.0, 6.0, (p, nb),
-                                           saveat=ts, rtol=1e-11, atol=1e-11)
+                                           saveat=ts, rtol=1e-11, atol=1e-11,
+                                           solver=diffrax.Tsit5())
         sol = dde.solve(kinetics.tissue_rhs, history, 12.0, 0.02, 6.0, (p, nb), saveat=ts)
         np.testing.assert_allclose(sol.ys[0], rx, rtol=1e-7)
         np.testing.assert_allclose(sol.ys[1], rth, rtol=1e-7)
@@ -113,9 +116,10 @@ def test_gradient_matches_finite_differences():
 
         ab = jnp.array([500.0, 5.0])
         g = jax.jit(jax.grad(loss))(ab)
+        value = jax.jit(loss)
         for i, h in enumerate((1e-3, 1e-5)):
             e = jnp.zeros(2).at[i].set(h)
-            fd = (loss(ab + e) - loss(ab - e)) / (2 * h)
+            fd = (value(ab + e) - value(ab - e)) / (2 * h)
             np.testing.assert_allclose(g[i], fd, rtol=1e-6)
 
 
@@ -129,8 +133,9 @@ def test_jit_and_vmap_over_parameters_and_histories():
         return dde.solve(lone_cell, x0, 18.0, 0.05, 6.0, p.replace(A=A), saveat=ts).ys
 
     batched = jax.jit(jax.vmap(run))(As, x0s)
+    single = jax.jit(run)
     for i in range(3):
-        np.testing.assert_allclose(batched[i], run(As[i], x0s[i]), rtol=2e-5, atol=1e-5)
+        np.testing.assert_allclose(batched[i], single(As[i], x0s[i]), rtol=2e-5, atol=1e-5)
     # vmap over history functions (one phase per lane), Euler.
     phases = jnp.array([0.0, 1.0, 2.0])
 
@@ -139,8 +144,9 @@ def test_jit_and_vmap_over_parameters_and_histories():
                          method="euler", saveat=ts).ys
 
     batched = jax.vmap(run_phase)(phases)
+    single = jax.jit(run_phase)
     for i in range(3):
-        np.testing.assert_allclose(batched[i], run_phase(phases[i]), rtol=2e-5, atol=1e-5)
+        np.testing.assert_allclose(batched[i], single(phases[i]), rtol=2e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("method", ["euler", "rk4"])
