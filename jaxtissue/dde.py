@@ -343,8 +343,8 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
         saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
 
     Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)) and the final
-    state, from which :func:`advance` continues. Pure: works under jit (f, t1, dt, tau,
-    method, saveat static), vmap (over args and histories) and grad.
+    state, from which :func:`advance` continues. Pure: works under jit (close over f, t1, dt,
+    tau, method and saveat, which fix shapes), vmap (over args and histories) and grad.
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
