@@ -72,16 +72,17 @@ def lone_reference():
                                    rtol=1e-12, atol=1e-12)[1]
 
 
-@pytest.mark.parametrize("method,dts,order", [("euler", (0.02, 0.01, 0.005), 1),
-                                              ("rk4", (0.2, 0.1, 0.05), 4)])
-def test_convergence_order_against_reference(method, dts, order, lone_reference):
+@pytest.mark.parametrize("method,dts,order,slack", [("euler", (0.02, 0.01, 0.005), 1, 0.1),
+                                                    ("rk4", (0.2, 0.1, 0.05), 4, 0.3)])
+def test_convergence_order_against_reference(method, dts, order, slack, lone_reference):
+    """Measured slopes: 1.00 (Euler), 4.11 (RK4); RK4 ends at 5e-7 (dt = 0.05)."""
     with jax.enable_x64(True):
         p, history, ts, ref = params.preset("fig3"), lone_history, ORDER_TS, lone_reference
         errs = [np.max(np.abs(np.asarray(dde.solve(lone_cell, history, 18.0, dt, 6.0, p,
                                                    method=method, saveat=ts).ys) - ref))
                 for dt in dts]
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
-    assert abs(slope - order) < 0.25 * order, (slope, errs)
+    assert abs(slope - order) < slack, (slope, errs)
 
 
 def test_tissue_agrees_with_reference():
