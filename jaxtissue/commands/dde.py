@@ -43,7 +43,7 @@ def add_arguments(parser):
                         "theta = 0 for t <= 0 in both")
     parser.add_argument("--x0", type=float, default=1.0,
                         help="history level of x (concentration, default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random phases")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random phases (default 0)")
     parser.add_argument("--save-dt", type=float, default=None,
                         help="time between saved rows, a multiple of --dt "
                         f"(default: about {AUTO_ROWS} rows)")
