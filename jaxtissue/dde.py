@@ -225,6 +225,8 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
             _, y_new, mid = jax.lax.fori_loop(0, 4, stage, (y, y, y))
             return (i + 1, y_new), (y_new, mid)
 
+    # Not unrolled: with unroll=2..8 XLA fuses consecutive steps through the neighbour gathers
+    # and the 1560-cell Euler step gets 4-25x slower (measured).
     (_, y_end), (post, mid) = jax.lax.scan(step, (jnp.zeros((), n.dtype), state.y), xs,
                                            length=s)
     ext = tmap(lambda y, p: jnp.concatenate([y[None], p]), state.y, post)
