@@ -51,11 +51,25 @@ def test_tissue_rhs_matches_numpy_with_random_weights(prefactor):
     np.testing.assert_allclose(dth, eth, rtol=2e-5, atol=1e-3)
 
 
-def test_neighbour_sum_is_the_laplacian():
+def test_neighbour_sum_is_the_laplacian_under_jit_and_vmap():
     nb = lattice.hex_neighbours(6, 7)
-    f = np.random.default_rng(2).normal(size=42)
-    np.testing.assert_allclose(kinetics.neighbour_sum(jnp.asarray(f), nb),
-                               lattice.laplacian(nb) @ f, atol=1e-5)
+    f = np.random.default_rng(2).normal(size=(3, 42))
+    got = jax.jit(jax.vmap(kinetics.neighbour_sum, in_axes=(0, None)))(jnp.asarray(f), nb)
+    np.testing.assert_allclose(got, f @ lattice.laplacian(nb).T, atol=1e-5)
+
+
+def test_cell_rhs_gradient_is_the_linearisation():
+    """d/dx(t - tau) of the lone-cell field is -p / g at the steady state (MODEL.md section 4)."""
+    with jax.enable_x64(True):
+        p = params.preset("fig2a")
+        x, _ = kinetics.steady_state(p, coupled=False)
+        x = float(x)
+        dfd = jax.grad(kinetics.cell_rhs, argnums=2)(0.0, x, x, p)
+        g = 1 + 4 * p.c * x
+        slope = 2 * p.A * p.K * x / (1 + p.K * x**2) ** 2
+        np.testing.assert_allclose(dfd, -slope / g, rtol=1e-12)
+        dfx = jax.grad(kinetics.cell_rhs, argnums=1)(0.0, x, x, p)
+        np.testing.assert_allclose(dfx, -p.B / g, rtol=1e-12)  # f = 0 there: only -B/g left
 
 
 @pytest.mark.parametrize("preset,prefactor", [("fig2a", "derived"), ("fig2b", "paper"),
