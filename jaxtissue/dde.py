@@ -135,7 +135,8 @@ def init(history: Callable[[Float[Array, ""]], PyTree] | PyTree, tau: float, dt:
     t0 = float(_concrete_float("t0", t0))
     tau, dt = float(tau), float(dt)
     fn = _as_history(history)
-    y0 = fn(jnp.asarray(t0))
+    # An integer history (x = 0) still gives a floating state.
+    y0 = tmap(lambda a: jnp.asarray(a, jnp.result_type(a, float)), fn(jnp.asarray(t0)))
     grid = t0 + (jnp.arange(m) - m) * dt
 
     def sample(times):
@@ -148,7 +149,7 @@ def init(history: Callable[[Float[Array, ""]], PyTree] | PyTree, tau: float, dt:
     except (ValueError, TypeError) as err:
         raise ParameterError(f"history must return the same shapes at every time as at t0 "
                              f"({tmap(jnp.shape, y0)}): {err}") from err
-    return DDEState(n=jnp.zeros((), jnp.int32), y=tmap(jnp.asarray, y0), past=past,
+    return DDEState(n=jnp.zeros((), jnp.int32), y=y0, past=past,
                     past_mid=past_mid, t0=t0, dt=dt, tau=tau, method=method)
 
 
@@ -211,10 +212,16 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
             # by JAX's trace cache in the other mode (seen: float32 weights in a float64 solve).
             dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
             c, b, w = (jnp.asarray(v, dtype) for v in (_RK4_C, _RK4_B, _RK4_MID))
+            # step of the 1560-cell tissue costs ~4.5x more (measured ~480 vs ~105 us).
+            # An explicit dtype: jnp.asarray of a module-level numpy constant is cached, and a
+            # float32 copy made outside enable_x64 was seen to be reused inside it.
+            real = jnp.result_type(float)
+            c, b, w = (jnp.array(v, dtype=real) for v in (_RK4_C, _RK4_B, _RK4_MID))
 
             def stage(j, acc):
                 y_stage, y_new, mid = acc
-                yd = tmap(lambda a, b, c: jnp.where(j == 0, a, jnp.where(j == 3, c, b)),
+                yd = tmap(lambda at0, atmid, at1: jnp.where(j == 0, at0,
+                                                            jnp.where(j == 3, at1, atmid)),
                           yd0, ydh, yd1)
                 k = f(t + c[j] * dt, y_stage, yd, args)
                 return (_axpy(y, c[j + 1] * dt, k), _axpy(y_new, b[j] * dt, k),
@@ -223,6 +230,8 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
             _, y_new, mid = jax.lax.fori_loop(0, 4, stage, (y, y, y))
             return (i + 1, y_new), (y_new, mid)
 
+    # Not unrolled: with unroll=2..8 XLA fuses consecutive steps through the neighbour gathers
+    # and the 1560-cell Euler step gets 4-25x slower (measured).
     (_, y_end), (post, mid) = jax.lax.scan(step, (jnp.zeros((), n.dtype), state.y), xs,
                                            length=s)
     ext = tmap(lambda y, p: jnp.concatenate([y[None], p]), state.y, post)
@@ -341,8 +350,8 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
         saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
 
     Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)) and the final
-    state, from which :func:`advance` continues. Pure: works under jit (f, t1, dt, tau,
-    method, saveat static), vmap (over args and histories) and grad.
+    state, from which :func:`advance` continues. Pure: works under jit (close over f, t1, dt,
+    tau, method and saveat, which fix shapes), vmap (over args and histories) and grad.
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
@@ -397,16 +406,18 @@ class _HistoryInterp(eqx.Module):
 
 def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float, args: Any = None,
                     *, t0: float = 0.0, saveat: Any = None, rtol: float = 1e-10,
-                    atol: float = 1e-10, max_steps: int = 4096) -> tuple[np.ndarray, PyTree]:
+                    atol: float = 1e-10, max_steps: int = 4096, solver: Any = None
+                    ) -> tuple[np.ndarray, PyTree]:
     """Adaptive reference solution by the method of steps with diffrax (Dopri8, dense output).
 
     One adaptive solve per delay interval [t0 + k tau, t0 + (k+1) tau] (the breakpoints, where
     derivatives jump, are interval ends); the delayed value is the previous interval's dense
-    interpolant (7th order), or the history on the first interval. Run it under
-    ``jax.enable_x64(True)`` for tight tolerances. ``max_steps`` bounds the adaptive steps of
-    one interval (diffrax allocates the dense output for all of them: memory ~ 7 * max_steps *
-    the size of y). Returns (ts, ys) at ``saveat`` (any increasing times in [t0, t1]; default
-    (t1,)).
+    interpolant (7th order for Dopri8), or the history on the first interval. Run it under
+    ``jax.enable_x64(True)`` for tight tolerances. ``solver`` is any diffrax solver with dense
+    output (default ``diffrax.Dopri8()``; ``Tsit5()`` compiles faster). ``max_steps`` bounds the
+    adaptive steps of one interval (diffrax allocates the dense output for all of them: memory
+    ~ 7 * max_steps * the size of y). Returns (ts, ys) at ``saveat`` (any increasing times in
+    [t0, t1]; default (t1,)).
     """
     tau = _concrete_float("tau", tau)
     t0, t1 = float(t0), float(t1)
@@ -415,14 +426,18 @@ def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float,
     ts = np.array([t1]) if saveat is None else np.asarray(saveat, dtype=float)
     if ts.ndim != 1 or np.any(np.diff(ts) <= 0) or ts[0] < t0 or ts[-1] > t1:
         raise ParameterError(f"saveat must be increasing times in [t0, t1], got {saveat!r}")
+    if solver is None:
+        import diffrax
+
+        solver = diffrax.Dopri8()
     past: Any = _HistoryInterp(_as_history(history))
     y = past.evaluate(jnp.asarray(t0))
     outputs = []
     n_intervals = math.ceil((t1 - t0) / tau - 1e-12)
     for k in range(n_intervals):
         a, b = t0 + k * tau, min(t0 + (k + 1) * tau, t1)
-        sol = _reference_solve(f, past, y, jnp.asarray(a), jnp.asarray(b), tau, args, rtol, atol,
-                               max_steps)
+        sol = _reference_solve(f, solver, past, y, jnp.asarray(a), jnp.asarray(b), tau, args,
+                               rtol, atol, max_steps)
         inside = ts[(ts >= a) & ((ts < b) | (k == n_intervals - 1))]
         if inside.size:
             outputs.append(jax.vmap(sol.evaluate)(jnp.asarray(inside)))
@@ -432,14 +447,14 @@ def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float,
 
 
 @eqx.filter_jit
-def _reference_solve(f, past, y0, a, b, tau, args, rtol, atol, max_steps):
+def _reference_solve(f, solver, past, y0, a, b, tau, args, rtol, atol, max_steps):
     import diffrax
 
     def field(t, y, args):
         return f(t, y, past.evaluate(t - tau), args)
 
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8(), a, b, None, y0, args,
+        diffrax.ODETerm(field), solver, a, b, None, y0, args,
         saveat=diffrax.SaveAt(t1=True, dense=True),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         max_steps=max_steps)
