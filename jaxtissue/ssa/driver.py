@@ -1,0 +1,149 @@
+"""Chunked host driver of the SSA: records on an output grid, grows queues, loses no event.
+
+A jitted chunk advances all lanes through a few grid times (``lax.scan`` over
+:func:`~jaxtissue.ssa.engine.advance`) and records the counts at each. Between chunks the host
+shows progress, and checks the overflow flags: when a lane's queue was full, the chunk is
+repeated from its start with a larger queue (``grow=True``, the default; the repeat gives
+exactly the trajectory a large queue would have given, since a lane's random stream does not
+depend on the capacity), or a :class:`~jaxtissue.errors.CapacityError` names the lane and the
+capacity it needs.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..driver import progress as progress_bar
+from ..errors import CapacityError, ParameterError
+from . import queue as q
+from .engine import SSAState, advance
+from .network import Network
+
+
+class Record(NamedTuple):
+    """Output of :func:`simulate`.
+
+    Attributes:
+        times: (T,) the output grid.
+        counts: (L, T, S) int32 numpy array, counts at each grid time (after all events
+            strictly before it).
+        state: the final :class:`SSAState` (continue from it with another call).
+        events: (L,) int64 numpy array, events per lane during the call (reactions fired plus
+            delayed completions).
+    """
+
+    times: np.ndarray
+    counts: np.ndarray
+    state: SSAState
+    events: np.ndarray
+
+
+@partial(jax.jit, static_argnames=("block", "inner", "unroll"))
+def _chunk(network: Network, state: SSAState, times: Float[Array, " k"], block: int, inner: int,
+           unroll: int):
+    def one(st, t):
+        st = advance(network, st, t, block=block, inner=inner, unroll=unroll)
+        return st, st.counts
+
+    return jax.lax.scan(one, state, times)
+
+
+def check_grid(times, t_start=None) -> np.ndarray:
+    """Validate an output grid: 1-d, finite, strictly increasing, not before ``t_start``."""
+    arr = np.asarray(times, dtype=float)
+    if arr.ndim != 1 or arr.size == 0:
+        raise ParameterError(f"times must be a non-empty 1-d grid, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"times must be finite, got {arr!r}")
+    bad = np.flatnonzero(np.diff(arr) <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(f"times must be strictly increasing, got times[{i}] = {arr[i]:g} "
+                             f">= times[{i + 1}] = {arr[i + 1]:g}")
+    if t_start is not None and arr[0] < t_start:
+        raise ParameterError(f"times start at {arr[0]:g}, before the state's clock {t_start:g}")
+    return arr
+
+
+def grow_capacity(state: SSAState, capacity: int) -> SSAState:
+    """The same state with queues of ``capacity`` slots per channel and lane (host call)."""
+    pending = int(np.max(np.asarray(state.tail - state.head), initial=0))
+    if capacity < pending:
+        raise CapacityError(f"queue capacity {capacity} is below the {pending} pending events")
+    buf = jnp.stack([q.regrow(state.queue[k], state.head[k], state.tail[k], capacity)
+                     for k in range(state.queue.shape[0])]) if state.queue.shape[0] else \
+        jnp.zeros((0, state.n_lanes, capacity + 1), state.queue.dtype)
+    return eqx.tree_at(lambda s: s.queue, state, buf)
+
+
+def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
+             chunk: int | None = None, progress: bool | None = None, block: int = 16,
+             inner: int = 16, unroll: int = 2) -> Record:
+    """Run all lanes through the output grid ``times`` and record the counts there.
+
+    Args:
+        network: the reaction network.
+        state: the start state (e.g. :func:`init_state`); its clocks must not be after times[0].
+        times: (T,) strictly increasing output times.
+        grow: on a queue overflow, double the capacity and repeat the chunk (default), else
+            raise CapacityError.
+        chunk: grid times per jitted chunk (default: about 50 chunks in all).
+        progress: show a progress bar (None: only on a terminal, see driver.progress).
+        block, inner, unroll: loop tuning of :func:`advance` (speed only).
+    """
+    grid = check_grid(times, float(np.max(np.asarray(state.t))))
+    T = grid.size
+    if chunk is None:
+        chunk = max(1, -(-T // 50))
+    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ParameterError(f"chunk must be a positive integer, got {chunk!r}")
+    n_chunks = -(-T // chunk)
+    # Pad the last chunk with the final time (advancing to the current time is a no-op), so
+    # every chunk has the same shape and compiles once.
+    padded = np.concatenate([grid, np.full(n_chunks * chunk - T, grid[-1])])
+    dtype = state.t.dtype
+    out = []
+    events = np.zeros(state.n_lanes, np.int64)
+    for i in progress_bar(range(n_chunks), total=n_chunks, desc="ssa", enabled=progress):
+        ts = jnp.asarray(padded[i * chunk:(i + 1) * chunk], dtype)
+        while True:
+            new, counts = _chunk(network, state, ts, block, inner, unroll)
+            _check_negative(network, new)
+            ovf = np.asarray(new.overflow)
+            if not ovf.any():
+                break
+            k, lane = np.unravel_index(int(np.argmax(ovf)), ovf.shape)
+            needed = int(ovf.max())
+            if not grow:
+                raise CapacityError(
+                    f"event queue of delayed channel {k} ({_channel_name(network, k)!r}) in lane "
+                    f"{lane} is full at t = {float(new.t[lane]):.6g}: capacity {state.capacity}, "
+                    f"needs at least {needed}; raise the capacity or use grow=True")
+            state = grow_capacity(state, max(2 * state.capacity, needed))
+        events += (np.asarray(new.events).astype(np.int64) - np.asarray(state.events)) % 2 ** 32
+        state = new
+        out.append(np.asarray(counts))
+    counts = np.concatenate(out)[:T].transpose(1, 0, 2)
+    return Record(times=grid, counts=counts, state=state, events=events)
+
+
+def _channel_name(network: Network, k: int) -> str:
+    return network.names[list(network.channel).index(k)]
+
+
+def _check_negative(network: Network, state: SSAState) -> None:
+    neg = np.asarray(state.negative)
+    if neg.any():
+        lane = int(np.argmax(neg))
+        counts = np.asarray(state.counts[lane])
+        bad = [f"{s} = {c}" for s, c in zip(network.species, counts) if c < 0]
+        raise ParameterError(f"counts of lane {lane} went negative ({', '.join(bad)}) at "
+                             f"t = {float(state.t[lane]):.6g}: a user propensity is not 0 where "
+                             "its reaction's reactants are absent")

@@ -1,0 +1,253 @@
+"""Reaction networks for the stochastic engine: species, stoichiometry, propensities, delays.
+
+A :class:`Network` is built from :class:`Reaction` descriptions. A reaction has reactants and
+products (species name -> stoichiometric coefficient), a rate constant and a propensity, which is
+either mass action or a user function. A reaction with a ``delay`` is a delayed channel:
+
+- non-consuming (default): nothing changes at initiation; after ``delay`` the net change
+  (products - reactants) is applied, e.g. transcription ``D0 -> D0 + X`` (the promoter is not
+  held). Its net change may not remove molecules, since they were never reserved.
+- consuming (``consuming=True``): the reactants are removed at initiation, the products appear
+  after ``delay``.
+
+Each delayed channel has one constant delay, so its completions leave in the order they were
+initiated (a FIFO queue per channel, see :mod:`jaxtissue.ssa.queue`).
+
+Mass action follows ``convention``: ``"mass_action"`` uses falling factorials,
+``rate * prod_s X_s (X_s - 1) ... (X_s - nu_s + 1)`` (MODEL.md's default ``kpd X (X-1)``), and
+``"combinatorial"`` divides by ``prod_s nu_s!`` (Gillespie's per-combination constant).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..errors import ParameterError
+from ..params import KineticParams, check_nonnegative, check_option, check_positive
+
+CONVENTIONS = ("mass_action", "combinatorial")
+
+PropensityFn = Callable[[Mapping[str, Array], Array], Array]
+"""A user propensity ``f(x, rate) -> a``: ``x`` maps species names to float count arrays of one
+shape (the lanes), ``rate`` is the reaction's rate constant; returns the propensity (per unit
+time, same shape). It must be 0 wherever the reaction's reactants are absent."""
+
+
+class Reaction(eqx.Module):
+    """One reaction channel.
+
+    Attributes:
+        name: label used in messages.
+        reactants: species name -> stoichiometric coefficient (positive integers).
+        products: species name -> stoichiometric coefficient (positive integers).
+        rate: rate constant (per unit time, >= 0).
+        delay: None for an instantaneous reaction, else the constant delay (> 0, time units).
+        consuming: for a delayed reaction, whether reactants are removed at initiation.
+        propensity: None for mass action, else a :data:`PropensityFn`.
+    """
+
+    name: str = eqx.field(static=True)
+    reactants: tuple[tuple[str, int], ...] = eqx.field(static=True)
+    products: tuple[tuple[str, int], ...] = eqx.field(static=True)
+    rate: Any
+    delay: Any = None
+    consuming: bool = eqx.field(default=False, static=True)
+    propensity: PropensityFn | None = eqx.field(default=None, static=True)
+
+    def __init__(self, name: str, reactants: Mapping[str, int], products: Mapping[str, int],
+                 rate: Any, delay: Any = None, consuming: bool = False,
+                 propensity: PropensityFn | None = None):
+        self.name = str(name)
+        self.reactants = _stoich(name, "reactants", reactants)
+        self.products = _stoich(name, "products", products)
+        check_nonnegative(f"rate of reaction {name!r}", rate)
+        self.rate = rate
+        if delay is not None:
+            check_positive(f"delay of reaction {name!r}", delay)
+        self.delay = delay
+        self.consuming = bool(consuming)
+        if propensity is not None and not callable(propensity):
+            raise ParameterError(f"propensity of reaction {name!r} must be callable, got {propensity!r}")
+        self.propensity = propensity
+
+
+def _stoich(reaction: str, what: str, mapping: Mapping[str, int]) -> tuple[tuple[str, int], ...]:
+    if not isinstance(mapping, Mapping):
+        raise ParameterError(f"{what} of reaction {reaction!r} must be a mapping species -> "
+                             f"coefficient, got {mapping!r}")
+    out = []
+    for species, nu in mapping.items():
+        if not isinstance(nu, (int, np.integer)) or isinstance(nu, bool) or nu < 1:
+            raise ParameterError(f"{what} of reaction {reaction!r}: coefficient of {species!r} "
+                                 f"must be a positive integer, got {nu!r}")
+        out.append((str(species), int(nu)))
+    return tuple(out)
+
+
+class Network(eqx.Module):
+    """A reaction network compiled into the tables the engine uses.
+
+    Attributes:
+        species: species names, the order of the count axis.
+        names: reaction names, the order of the reaction axis.
+        reactants: per reaction, its (species index, coefficient) pairs (for mass action).
+        functions: per reaction, its user propensity function or None (mass action).
+        convention: ``"mass_action"`` or ``"combinatorial"`` (see the module docstring).
+        rates: (R,) rate constants (a pytree leaf: vmappable).
+        delays: (C,) delays of the delayed channels, in reaction order (a pytree leaf).
+        change_now: (R, S) ints, change applied when reaction r fires (initiation).
+        change_late: (C, S) ints, change applied when a queued event of channel c completes.
+        channel: (R,) ints, delayed channel of reaction r, or -1 for an instantaneous one.
+    """
+
+    species: tuple[str, ...] = eqx.field(static=True)
+    names: tuple[str, ...] = eqx.field(static=True)
+    reactants: tuple[tuple[tuple[int, int], ...], ...] = eqx.field(static=True)
+    functions: tuple[PropensityFn | None, ...] = eqx.field(static=True)
+    convention: str = eqx.field(static=True)
+    rates: Float[Array, " R"]
+    delays: Float[Array, " C"]
+    # Integer tables as nested tuples: static fields must be hashable.
+    change_now: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    change_late: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    channel: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, species, reactions, convention: str = "mass_action"):
+        species = tuple(str(s) for s in species)
+        if not species:
+            raise ParameterError("species must name at least one species, got ()")
+        if len(set(species)) != len(species):
+            raise ParameterError(f"species names must be unique, got {species!r}")
+        reactions = tuple(reactions)
+        if not reactions:
+            raise ParameterError("reactions must contain at least one reaction, got ()")
+        check_option("convention", convention, CONVENTIONS)
+        index = {s: i for i, s in enumerate(species)}
+        S, R = len(species), len(reactions)
+        now = np.zeros((R, S), np.int32)
+        late = []
+        channel = -np.ones(R, np.int32)
+        for r, rx in enumerate(reactions):
+            if not isinstance(rx, Reaction):
+                raise ParameterError(f"reactions[{r}] must be a Reaction, got {rx!r}")
+            vec = {}
+            for what, terms in (("reactants", rx.reactants), ("products", rx.products)):
+                for s, nu in terms:
+                    if s not in index:
+                        raise ParameterError(f"{what} of reaction {rx.name!r} name species {s!r}, "
+                                             f"which is not in species {species!r}")
+                    vec.setdefault(what, np.zeros(S, np.int32))[index[s]] += nu
+            reac = vec.get("reactants", np.zeros(S, np.int32))
+            prod = vec.get("products", np.zeros(S, np.int32))
+            if rx.delay is None:
+                now[r] = prod - reac
+            elif rx.consuming:
+                channel[r] = len(late)
+                now[r] = -reac
+                late.append(prod)
+            else:
+                net = prod - reac
+                if np.any(net < 0):
+                    raise ParameterError(
+                        f"delayed reaction {rx.name!r} is non-consuming but its net change removes "
+                        f"{', '.join(species[i] for i in np.flatnonzero(net < 0))}: molecules "
+                        "not held during the delay could be gone at completion; use consuming=True")
+                channel[r] = len(late)
+                late.append(net)
+        self.species = species
+        self.names = tuple(rx.name for rx in reactions)
+        self.reactants = tuple(tuple((index[s], nu) for s, nu in rx.reactants) for rx in reactions)
+        self.functions = tuple(rx.propensity for rx in reactions)
+        self.convention = convention
+        self.rates = jnp.asarray([rx.rate for rx in reactions], dtype=float)
+        self.delays = jnp.asarray([rx.delay for rx in reactions if rx.delay is not None],
+                                  dtype=float).reshape(-1)
+        self.change_now = tuple(map(tuple, now.tolist()))
+        self.change_late = tuple(tuple(v.tolist()) for v in late)
+        self.channel = tuple(channel.tolist())
+
+    @property
+    def n_reactions(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_species(self) -> int:
+        return len(self.species)
+
+    @property
+    def n_channels(self) -> int:
+        """Number of delayed channels (each has its own FIFO queue)."""
+        return len(self.change_late)
+
+    def index(self, name: str) -> int:
+        """Position of species ``name`` on the count axis."""
+        if name not in self.species:
+            raise ParameterError(f"unknown species {name!r} (known: {', '.join(self.species)})")
+        return self.species.index(name)
+
+    def propensities(self, x: Float[Array, "S *lanes"]) -> Float[Array, "R *lanes"]:
+        """Propensities (per unit time) of every reaction at counts ``x`` (species first)."""
+        named = {s: x[i] for i, s in enumerate(self.species)}
+        rates = self.rates.astype(x.dtype)
+        out = []
+        for r, (fn, reactants) in enumerate(zip(self.functions, self.reactants)):
+            if fn is not None:
+                a = fn(named, rates[r])
+            else:
+                a = jnp.broadcast_to(rates[r], x.shape[1:])
+                for s, nu in reactants:
+                    for k in range(nu):
+                        # Falling factorial: X (X-1) ... is 0 once fewer than nu molecules remain.
+                        a = a * (x[s] - k if k == 0 else jnp.maximum(x[s] - k, 0))
+                    if self.convention == "combinatorial":
+                        a = a / math.factorial(nu)
+            out.append(jnp.broadcast_to(jnp.asarray(a, x.dtype), x.shape[1:]))
+        return jnp.stack(out)
+
+
+# --- the model's network (MODEL.md section 2) ---
+
+AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
+
+
+def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
+    """The auto-repressor + T network of one cell (MODEL.md section 2, reactions 1-10).
+
+    System size ``params.omega`` scales the rates (MODEL.md section 1): the production rates
+    A and A_T (zeroth order in the molecules they make) by omega, the second-order rates kpd,
+    kp1, kp2 by 1/omega. Dimerisation uses ``params.propensity`` (kpd X(X-1), or half that with
+    "combinatorial"). ``with_T`` (default: ``params.N > 0``) includes reactions 7-10; without
+    them the species T, D0T, D1T stay but never change.
+    """
+    p = params
+    if with_T is None:
+        with_T = bool(np.asarray(p.N) > 0)
+    w = p.omega
+    rx = [
+        Reaction("dimerisation", {"X": 2}, {"XD": 1}, p.kpd / w),
+        Reaction("dissociation", {"XD": 1}, {"X": 2}, p.kmd),
+        Reaction("degradation", {"X": 1}, {}, p.B),
+        Reaction("production", {"D0": 1}, {"D0": 1, "X": 1}, p.A * w, delay=p.tau),
+        Reaction("repression", {"D0": 1, "XD": 1}, {"D1": 1}, p.kp1 / w),
+        Reaction("derepression", {"D1": 1}, {"D0": 1, "XD": 1}, p.km1),
+    ]
+    if with_T:
+        rx += [
+            Reaction("T production", {"D1T": 1}, {"D1T": 1, "T": 1}, p.A_T * w),
+            Reaction("T operator binding", {"D0T": 1, "X": 1}, {"D1T": 1}, p.kp2 / w),
+            Reaction("T operator unbinding", {"D1T": 1}, {"D0T": 1, "X": 1}, p.km2),
+            Reaction("T conversion", {"T": 1}, {"X": 1}, p.B_T),
+        ]
+    return Network(AUTOREPRESSOR_SPECIES, rx, convention=p.propensity)
+
+
+def autorepressor_counts(params: KineticParams, X: Any = 0, XD: Any = 0, T: Any = 0) -> np.ndarray:
+    """Initial counts (S,) of the auto-repressor: free promoter (D0 = 1) and free T operators
+    (D0T = N), with the given X, XD, T counts."""
+    return np.array([X, XD, 1, 0, T, params.N, 0])

@@ -1,0 +1,282 @@
+"""The delayed SSA: exact distributions (DSMTS-style statistical tests), queues, streams, errors.
+
+Statistical tests follow DSMTS (Evans et al., "The SBML discrete stochastic models test suite",
+Bioinformatics 24 (2008) 285): for n independent runs, z = sqrt(n) (mean - mu) / sigma must lie in
+[-3, 3] and y = sqrt(n/2) (S^2 / sigma^2 - 1) in [-5, 5]. Under the CLT each z check fails with
+probability 0.27% and each y check with < 1e-6 for near-normal counts, so with the checks below
+(about 40 in all) a correct engine fails a given seed with probability < 15%; the seeds are fixed,
+so the suite is deterministic. Expected means and variances come from closed forms, or (for the
+dimerisation 003-01) from the master equation solved with scipy.linalg.expm.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import jaxtissue as jt
+from jaxtissue import CapacityError, ParameterError
+from jaxtissue.ssa import (Network, Reaction, advance, autorepressor, autorepressor_counts,
+                           init_state, simulate)
+from jaxtissue.ssa.queue import pending_times
+
+
+def dsmts_check(samples, mu, var, label=""):
+    """Assert the DSMTS z and y scores of ``samples`` (n, T) against means/variances (T,)."""
+    samples = np.asarray(samples, float)
+    n = samples.shape[0]
+    mu, var = np.asarray(mu, float), np.asarray(var, float)
+    z = np.sqrt(n) * (samples.mean(0) - mu) / np.sqrt(var)
+    y = np.sqrt(n / 2) * (samples.var(0, ddof=1) / var - 1)
+    assert np.all(np.abs(z) <= 3), f"{label} z = {z}"
+    assert np.all(np.abs(y) <= 5), f"{label} y = {y}"
+
+
+# --- non-delayed DSMTS models ---
+
+def test_dsmts_001_01_birth_death():
+    lam, mu, x0 = 0.1, 0.11, 100
+    net = Network(("X",), [Reaction("birth", {"X": 1}, {"X": 2}, lam),
+                           Reaction("death", {"X": 1}, {}, mu)])
+    ts = np.array([5.0, 20.0, 50.0])
+    rec = simulate(net, init_state(net, [x0], jax.random.key(11), lanes=3000), ts, chunk=3)
+    r = lam - mu
+    mean = x0 * np.exp(r * ts)
+    var = x0 * (lam + mu) / r * np.exp(r * ts) * (np.exp(r * ts) - 1)
+    dsmts_check(rec.counts[:, :, 0], mean, var, "001-01")
+
+
+def test_dsmts_002_01_immigration_death():
+    net = Network(("X",), [Reaction("immigration", {}, {"X": 1}, 1.0),
+                           Reaction("death", {"X": 1}, {}, 0.1)])
+    ts = np.array([2.0, 10.0, 40.0])
+    rec = simulate(net, init_state(net, [0], jax.random.key(12), lanes=3000), ts, chunk=3)
+    mean = 10 * (1 - np.exp(-0.1 * ts))
+    dsmts_check(rec.counts[:, :, 0], mean, mean, "002-01")
+
+
+def test_dsmts_003_01_dimerisation_against_master_equation():
+    # 2P -> P2 (k1 = 0.001, propensity k1 P (P-1)/2), P2 -> 2P (k2 = 0.01); P = 100, P2 = 0.
+    k1, k2, p0 = 0.001, 0.01, 100
+    net = Network(("P", "P2"), [Reaction("dimerisation", {"P": 2}, {"P2": 1}, k1),
+                                Reaction("dissociation", {"P2": 1}, {"P": 2}, k2)],
+                  convention="combinatorial")
+    ts = np.array([5.0, 20.0, 50.0])
+    rec = simulate(net, init_state(net, [p0, 0], jax.random.key(13), lanes=3000), ts, chunk=3)
+    # Master equation on the states P2 = 0..50 (P = 100 - 2 P2), an independent method.
+    d = np.arange(p0 // 2 + 1)
+    p = p0 - 2 * d
+    up = k1 * p * (p - 1) / 2
+    down = k2 * d
+    Q = np.diag(-(up + down)) + np.diag(up[:-1], -1) + np.diag(down[1:], 1)
+    start = np.zeros(d.size)
+    start[0] = 1
+    for i, t in enumerate(ts):
+        prob = scipy.linalg.expm(Q * t) @ start
+        for name, values, col in (("P", p, 0), ("P2", d, 1)):
+            m = prob @ values
+            v = prob @ values ** 2 - m ** 2
+            dsmts_check(rec.counts[:, i:i + 1, col], [m], [v], f"003-01 {name} t={t}")
+
+
+# --- delayed channels ---
+
+def test_delayed_production_is_poisson():
+    A, B, tau = 10.0, 1.0, 1.5
+    net = Network(("X",), [Reaction("production", {}, {"X": 1}, A, delay=tau),
+                           Reaction("degradation", {"X": 1}, {}, B)])
+    ts = np.array([1.0, 1.49, 2.0, 3.0, 8.0])
+    rec = simulate(net, init_state(net, [0], jax.random.key(21), lanes=3000), ts, chunk=5)
+    x = rec.counts[:, :, 0]
+    assert np.all(x[:, :2] == 0)       # nothing completes before tau
+    mean = A / B * (1 - np.exp(-B * (ts[2:] - tau)))
+    dsmts_check(x[:, 2:], mean, mean, "delayed production")
+
+
+def test_consuming_channel_holds_molecules_for_tau_and_grid_is_exact():
+    # S -> Y with delay tau, consuming, at constant rate k: the molecules in transit,
+    # M - S - Y, are Poisson(k min(t, tau)); Y is Poisson(k max(t - tau, 0)).
+    k, tau, M = 5.0, 2.0, 100000
+    net = Network(("S", "Y"), [Reaction("transit", {"S": 1}, {"Y": 1}, k, delay=tau,
+                                        consuming=True,
+                                        propensity=lambda x, rate: rate * (x["S"] > 0))])
+    ts = np.array([0.5, 2.0, 3.0, 6.0])
+    rec = simulate(net, init_state(net, [M, 0], jax.random.key(22), lanes=3000), ts, chunk=4)
+    S, Y = rec.counts[:, :, 0], rec.counts[:, :, 1]
+    transit = M - S - Y
+    dsmts_check(transit, k * np.minimum(ts, tau), k * np.minimum(ts, tau), "in transit")
+    assert np.all(Y[:, :2] == 0)
+    dsmts_check(Y[:, 2:], k * (ts[2:] - tau), k * (ts[2:] - tau), "completed")
+    # Exact-grid rule at the final time: pending completions are those initiated in
+    # (t - tau, t), i.e. due in [t, t + tau), and the queue holds exactly the molecules in transit.
+    st = rec.state
+    pend = pending_times(st.queue[0], st.head[0], st.tail[0])
+    t = float(st.t[0])
+    assert t == ts[-1]
+    assert all(np.all((p >= t) & (p < t + tau + 1e-5)) for p in pend)
+    assert np.array_equal([len(p) for p in pend], transit[:, -1])
+    assert all(np.all(np.diff(p) >= 0) for p in pend)          # FIFO order
+
+
+def test_lone_autorepressor_balance_A_D0_equals_B_X():
+    # At stationarity total protein is made at rate A<D0> and lost at rate B<X>.
+    p = jt.preset("fig2b")
+    net = autorepressor(p)
+    st = init_state(net, autorepressor_counts(p, X=4), jax.random.key(31), lanes=48, capacity=256)
+    ts = np.arange(20.0, 60.0, 0.1)
+    rec = simulate(net, st, ts)
+    X, D0 = rec.counts[:, :, 0], rec.counts[:, :, 2]
+    d = (p.A * D0 - p.B * X).mean(axis=1)           # one independent value per lane
+    z = np.sqrt(d.size) * d.mean() / d.std(ddof=1)
+    assert abs(z) < 3, z
+    # The promoter conserves D0 + D1 = 1, and T stays untouched without reactions 7-10.
+    assert np.all(rec.counts[:, :, 2] + rec.counts[:, :, 3] == 1)
+    assert np.all(rec.counts[:, :, 4:] == [0, 0, 0])
+
+
+def _reduced_dde_no_history(p, ts, dt=1e-3):
+    """Heun integration of Eq. 10 (theta = 0, prefactor c = delta) with no production before
+    tau (the SSA starts with an empty queue): an independent reference for the SSA mean."""
+    n = int(round(ts[-1] / dt)) + 1
+    lag = int(round(p.tau / dt))
+    x = np.zeros(n)
+    prod = lambda i: p.A / (1 + p.K * x[i - lag] ** 2) if i >= lag else 0.0
+    f = lambda i, xi: (prod(i) - p.B * xi) / (1 + 4 * p.c * xi)
+    for i in range(n - 1):
+        k1 = f(i, x[i])
+        k2 = f(i + 1, x[i] + dt * k1)       # x[i + 1 - lag] is known since lag >= 1
+        x[i + 1] = x[i] + dt / 2 * (k1 + k2)
+    return np.interp(ts, np.arange(n) * dt, x)
+
+
+def test_mean_converges_to_dde_as_omega_grows():
+    p0 = jt.preset("fig2b")
+    ts = np.array([6.5, 7.0, 8.0, 10.0, 14.0])
+    ref = _reduced_dde_no_history(p0, ts)
+    errors = []
+    for omega, lanes in ((1.0, 96), (8.0, 24)):
+        p = p0.replace(omega=omega)
+        net = autorepressor(p)
+        rec = simulate(net, init_state(net, autorepressor_counts(p), jax.random.key(41),
+                                       lanes=lanes), ts, chunk=5)
+        x = rec.counts[:, :, 0] / omega
+        se = x.std(0, ddof=1) / np.sqrt(lanes)
+        errors.append(np.abs(x.mean(0) - ref))
+        if omega > 1:
+            # Within 3 standard errors plus the quasi-steady-state error of the fast reactions
+            # (rates ~1000 vs B = 5: a few percent).
+            assert np.all(errors[-1] <= 3 * se + 0.05 * ref), (x.mean(0), ref, se)
+    assert np.mean(errors[1]) < 0.5 * np.mean(errors[0]), errors
+
+
+# --- queues: no event lost ---
+
+def _burst_network(rate=50.0, tau=1.0):
+    return Network(("X",), [Reaction("production", {}, {"X": 1}, rate, delay=tau),
+                            Reaction("degradation", {"X": 1}, {}, 1.0)])
+
+
+def test_queue_growth_repeats_the_chunk_exactly():
+    net = _burst_network()
+    ts = np.array([0.5, 1.0, 1.5, 3.0])
+    key = jax.random.key(51)
+    big = simulate(net, init_state(net, [0], key, lanes=8, capacity=256), ts, chunk=2)
+    small = simulate(net, init_state(net, [0], key, lanes=8, capacity=4), ts, chunk=2)
+    assert small.state.capacity >= 64 > 4      # ~50 pending at once needs the growth
+    np.testing.assert_array_equal(small.counts, big.counts)
+    np.testing.assert_array_equal(small.events, big.events)
+
+
+def test_queue_overflow_raises_with_lane_and_capacity():
+    net = _burst_network()
+    st = init_state(net, [0], jax.random.key(52), lanes=4, capacity=8)
+    adv = jax.jit(lambda s: advance(net, s, 1.0))(st)
+    ovf = np.asarray(adv.overflow)
+    assert np.all(ovf[0] == 9)                      # every lane needed more than 8 slots
+    with pytest.raises(CapacityError, match=r"lane 0 .*capacity 8, needs at least 9"):
+        simulate(net, st, np.array([1.0]), grow=False)
+
+
+def test_tuning_and_chunking_do_not_change_trajectories():
+    # With T (A_T small so the counts stay small) and a queue that crosses the head block.
+    p = jt.preset("fig2b", N=1, A_T=5.0)
+    net = autorepressor(p)
+    st = init_state(net, autorepressor_counts(p, X=3), jax.random.key(53), lanes=6, capacity=256)
+    a = jax.jit(lambda s: advance(net, s, 7.0))(st)
+    b = jax.jit(lambda s: advance(net, s, 7.0, block=4, inner=3, unroll=1))(st)
+    assert np.all(np.asarray(a.head) > 4) and np.all(np.asarray(a.tail - a.head) > 4)
+    for f in ("t", "counts", "rng", "head", "tail", "events"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+# --- random streams, jit, vmap ---
+
+def test_same_key_same_result_and_vmap_over_keys_equals_separate_runs():
+    net = _burst_network(rate=5.0)
+    run = jax.jit(lambda key: advance(net, init_state(net, [0], key, lanes=3), 4.0).counts)
+    keys = jax.random.split(jax.random.key(61), 4)
+    separate = np.stack([np.asarray(run(k)) for k in keys])
+    np.testing.assert_array_equal(np.asarray(jax.vmap(run)(keys)), separate)
+    np.testing.assert_array_equal(np.asarray(run(keys[0])), separate[0])
+    assert not np.array_equal(separate[0], separate[1])
+
+
+def test_uniforms_pass_moment_and_serial_correlation_checks():
+    from jaxtissue.ssa.rng import next_uniform, seed_lanes
+
+    s = seed_lanes(jax.random.key(62), 1000).T
+
+    def body(s, _):
+        s, u = next_uniform(s, jnp.float32)
+        return s, u
+
+    _, u = jax.lax.scan(body, s, None, length=200)
+    u = np.asarray(u, float)                        # (200, 1000)
+    n = u.size
+    assert abs(np.sqrt(n) * (u.mean() - 0.5) / np.sqrt(1 / 12)) < 4     # p ~ 6e-5
+    assert u.min() > 0 and u.max() <= 1
+    lag1 = np.mean((u[1:] - 0.5) * (u[:-1] - 0.5)) / (1 / 12)
+    assert abs(lag1) * np.sqrt(n) < 4
+    across = np.mean((u[:, 1:] - 0.5) * (u[:, :-1] - 0.5)) / (1 / 12)     # neighbouring lanes
+    assert abs(across) * np.sqrt(n) < 4
+
+
+def test_counts_never_negative_and_user_propensity_error():
+    net = Network(("X",), [Reaction("death", {"X": 1}, {}, 1.0),
+                           Reaction("bad", {"X": 1}, {}, 1.0, propensity=lambda x, k: k + 0 * x["X"])])
+    with pytest.raises(ParameterError, match=r"lane \d+ went negative \(X = -1\)"):
+        simulate(net, init_state(net, [2], jax.random.key(63), lanes=4), np.array([20.0]))
+    p = jt.preset("fig4")
+    net = autorepressor(p)
+    rec = simulate(net, init_state(net, autorepressor_counts(p, X=5), jax.random.key(64),
+                                   lanes=4), np.linspace(0.01, 0.05, 5))
+    assert rec.counts.min() >= 0
+    assert np.all(rec.counts[:, :, 5] + rec.counts[:, :, 6] == p.N)   # T operators conserved
+
+
+# --- bad input (issue item 8) ---
+
+@pytest.mark.parametrize("build, fragment", [
+    (lambda: Reaction("r", {"X": 1}, {}, -1.0), "rate of reaction 'r' must be >= 0"),
+    (lambda: Reaction("r", {}, {"X": 1}, 1.0, delay=0.0), "delay of reaction 'r' must be > 0"),
+    (lambda: Reaction("r", {}, {"X": 1}, 1.0, delay=-2.0), "delay of reaction 'r' must be > 0"),
+    (lambda: Reaction("r", {"X": 1.5}, {}, 1.0), "coefficient of 'X' must be a positive integer"),
+    (lambda: Network(("X",), [Reaction("r", {"Y": 1}, {}, 1.0)]),
+     "reactants of reaction 'r' name species 'Y', which is not in species"),
+    (lambda: Network(("X", "X"), [Reaction("r", {"X": 1}, {}, 1.0)]), "species names must be unique"),
+    (lambda: Network(("X",), [Reaction("r", {"X": 1}, {}, 1.0, delay=1.0)]),
+     "non-consuming but its net change removes X"),
+    (lambda: init_state(_burst_network(), [1.5], jax.random.key(0)),
+     "counts must be a non-negative integer"),
+    (lambda: init_state(_burst_network(), [-1], jax.random.key(0)), "counts must be >= 0"),
+    (lambda: init_state(_burst_network(), [1, 2], jax.random.key(0)),
+     r"counts must have shape \(S,\) or \(L, S\) with S = 1"),
+    (lambda: simulate(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)),
+                      [1.0, 3.0, 2.0]), r"times must be strictly increasing, got times\[1\] = 3 >="),
+])
+def test_bad_input_names_what_is_wrong(build, fragment):
+    with pytest.raises(ParameterError, match=fragment):
+        build()
