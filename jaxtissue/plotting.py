@@ -1,0 +1,122 @@
+"""Figures: matplotlib functions that take computed results and write an image file.
+
+Each function draws one figure from arrays (no computation beyond what the picture needs) and
+returns the path it wrote. The command line selects the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+
+def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
+                          lone: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """Growth rate of the uniform tissue state against B_T (MODEL.md section 8).
+
+    Args:
+        B_T: (n,) conversion rates (log axis).
+        max_real: (n,) largest real part of the rightmost roots over all spatial modes.
+        uniform: (n,) complex rightmost root of the uniform mode.
+        lone: (n,) complex rightmost root of the lone cell (no T) at the same A, B, tau.
+        path: the image file to write.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    ax.plot(B_T, max_real, "o-", lw=2, label="tissue: max Re over spatial modes")
+    ax.plot(B_T, np.real(uniform), "s--", ms=4, label="tissue: uniform mode")
+    ax.plot(B_T, np.real(lone), "k:", lw=2, label="lone cell, no T")
+    ax.axhline(0.0, color="grey", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$B_T$")
+    ax.set_ylabel(r"Re $\lambda$ of the rightmost root")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return save_figure(fig, path)
+
+
+# The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (MODEL.md section 4).
+PAPER_POINTS = ((3000.0, 30.0), (120.0, 30.0))
+
+
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Lay out, write (format from the suffix, parent folders created) and close a figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
+                    points: Sequence[tuple[float, float]] = PAPER_POINTS,
+                    title: str = "") -> Path:
+    """The neutral curve(s) of the lone cell in the (tau*A, tau*B) plane (paper Fig. 2a).
+
+    Args:
+        curves: label (e.g. the prefactor option) -> (tau_A, tau_B) arrays of one curve.
+        path: the image file to write (format from its suffix).
+        points: (tau*A, tau*B) points drawn as black squares (default: the paper's two).
+        title: optional title.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    for label, (tau_a, tau_b) in curves.items():
+        ax.plot(tau_a, tau_b, lw=2, label=f"prefactor = {label}")
+    for ta, tb in points:
+        ax.plot([ta], [tb], "ks", ms=7)
+        ax.annotate(f"({ta:g}, {tb:g})", (ta, tb), textcoords="offset points", xytext=(6, -12),
+                    fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$\tau A$")
+    ax.set_ylabel(r"$\tau B$")
+    ax.text(0.97, 0.95, "inside the U: oscillatory\noutside: stable steady state",
+            transform=ax.transAxes, ha="right", va="top", fontsize=8)
+    if title:
+        ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return save_figure(fig, path)
+
+
+# --- trajectories ---
+
+
+def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
+    """Plot a trajectory table as written by ``jaxtissue dde`` and save it to ``path``.
+
+    A lone cell (columns t, x) is one curve; a tissue (t, x_mean, x_std, x_min, x_max,
+    theta_mean) shows the mean of x with its min-max band and mean +- std, and theta_mean on a
+    second axis.
+    """
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(columns["t"])
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if "x" in columns:
+        ax.plot(t, columns["x"], lw=1, color="C0", label="x")
+    else:
+        mean, std = np.asarray(columns["x_mean"]), np.asarray(columns["x_std"])
+        ax.fill_between(t, columns["x_min"], columns["x_max"], color="C0", alpha=0.15,
+                        lw=0, label="x min-max")
+        ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.3, lw=0,
+                        label="x mean +- std")
+        ax.plot(t, mean, lw=1, color="C0", label="x mean")
+        other = ax.twinx()
+        other.plot(t, columns["theta_mean"], lw=1, color="C1", label="theta mean")
+        other.set_ylabel("theta (mean)", color="C1")
+    ax.set_xlabel("t (dimensionless)")
+    ax.set_ylabel("x (concentration)")
+    ax.legend(loc="upper right", fontsize="small")
+    if title:
+        ax.set_title(title)
+    return save_figure(fig, path)
