@@ -13,10 +13,24 @@ from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, con
 from .errors import CapacityError, ParameterError
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, preset, replace_params
+from .ssa import (Network, Reaction, Record, SSAState, advance, autorepressor,
+                  autorepressor_counts, init_state, simulate)
+from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Network",
+    "Reaction",
+    "Record",
+    "SSAState",
+    "SpectrumResult",
+    "advance",
+    "autorepressor",
+    "autorepressor_counts",
+    "init_state",
+    "lone_cell_spectrum",
+    "simulate",
     "CapacityError",
     "Curve",
     "HopfCurve",

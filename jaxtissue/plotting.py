@@ -120,3 +120,36 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
     if title:
         ax.set_title(title)
     return save_figure(fig, path)
+
+
+# --- spectra ---
+
+
+def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, path: str | Path,
+                  peaks: Sequence[float] = (), marks: Mapping[str, float] | None = None,
+                  title: str = "") -> Path:
+    """Log power against angular frequency, with the linear-noise curve and marked frequencies.
+
+    Args:
+        omega, power, power_lna: (F,) frequencies and the two spectra.
+        path: the image file to write.
+        peaks: detected peak frequencies (drawn as dots on the spectrum).
+        marks: label -> frequency, drawn as vertical lines (e.g. {"pi/tau": 0.524}).
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    keep = omega > 0
+    ax.semilogy(omega[keep], power[keep], lw=1.5, label="SSA (Welch, ensemble mean)")
+    ax.semilogy(omega[keep], power_lna[keep], "k--", lw=1.2, label="linear noise")
+    if len(peaks):
+        ax.semilogy(peaks, np.interp(peaks, omega, power), "ro", ms=4, label="peaks")
+    for i, (label, w) in enumerate((marks or {}).items()):
+        ax.axvline(w, color=f"C{i + 2}", ls=":", lw=1.2, label=f"{label} = {w:.3f}")
+    ax.set_xlabel(r"angular frequency $\omega$")
+    ax.set_ylabel(r"power of $x = X/\Omega$")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return save_figure(fig, path)

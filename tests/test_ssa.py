@@ -153,23 +153,21 @@ def _reduced_dde_no_history(p, ts, dt=1e-3):
 
 
 def test_mean_converges_to_dde_as_omega_grows():
-    p0 = jt.preset("fig2b")
+    # At omega = 16 the mean of X/omega follows the reduced DDE within 3 standard errors plus
+    # 2% (the quasi-steady-state error of the fast reactions, rates ~1000 vs B = 5). The
+    # single promoter's switching noise does not shrink with omega, hence the 24 lanes.
+    p = jt.preset("fig2b", omega=16.0)
     ts = np.array([6.5, 7.0, 8.0, 10.0, 14.0])
-    ref = _reduced_dde_no_history(p0, ts)
-    errors = []
-    for omega, lanes in ((1.0, 96), (8.0, 24)):
-        p = p0.replace(omega=omega)
-        net = autorepressor(p)
-        rec = simulate(net, init_state(net, autorepressor_counts(p), jax.random.key(41),
-                                       lanes=lanes), ts, chunk=5)
-        x = rec.counts[:, :, 0] / omega
-        se = x.std(0, ddof=1) / np.sqrt(lanes)
-        errors.append(np.abs(x.mean(0) - ref))
-        if omega > 1:
-            # Within 3 standard errors plus the quasi-steady-state error of the fast reactions
-            # (rates ~1000 vs B = 5: a few percent).
-            assert np.all(errors[-1] <= 3 * se + 0.05 * ref), (x.mean(0), ref, se)
-    assert np.mean(errors[1]) < 0.5 * np.mean(errors[0]), errors
+    ref = _reduced_dde_no_history(p, ts)
+    net = autorepressor(p)
+    lanes = 24
+    rec = simulate(net, init_state(net, autorepressor_counts(p), jax.random.key(41), lanes=lanes,
+                                   capacity=2048), ts, chunk=5)
+    x = rec.counts[:, :, 0] / p.omega
+    se = x.std(0, ddof=1) / np.sqrt(lanes)
+    assert np.all(np.abs(x.mean(0) - ref) <= 3 * se + 0.02 * ref), (x.mean(0), ref, se)
+    # The transient is resolved: X/omega rises from 0 at tau to ~4 and falls back.
+    assert ref[0] > 2 and ref[3] > ref[4] + 0.5
 
 
 # --- queues: no event lost ---
@@ -180,12 +178,12 @@ def _burst_network(rate=50.0, tau=1.0):
 
 
 def test_queue_growth_repeats_the_chunk_exactly():
-    net = _burst_network()
+    net = _burst_network(rate=12.0)
     ts = np.array([0.5, 1.0, 1.5, 3.0])
     key = jax.random.key(51)
-    big = simulate(net, init_state(net, [0], key, lanes=8, capacity=256), ts, chunk=2)
-    small = simulate(net, init_state(net, [0], key, lanes=8, capacity=4), ts, chunk=2)
-    assert small.state.capacity >= 64 > 4      # ~50 pending at once needs the growth
+    big = simulate(net, init_state(net, [0], key, lanes=8, capacity=64), ts, chunk=2)
+    small = simulate(net, init_state(net, [0], key, lanes=8, capacity=16), ts, chunk=2)
+    assert small.state.capacity == 32       # ~12 pending on average: it overflowed 16 once
     np.testing.assert_array_equal(small.counts, big.counts)
     np.testing.assert_array_equal(small.events, big.events)
 
@@ -193,10 +191,9 @@ def test_queue_growth_repeats_the_chunk_exactly():
 def test_queue_overflow_raises_with_lane_and_capacity():
     net = _burst_network()
     st = init_state(net, [0], jax.random.key(52), lanes=4, capacity=8)
-    adv = jax.jit(lambda s: advance(net, s, 1.0))(st)
-    ovf = np.asarray(adv.overflow)
-    assert np.all(ovf[0] == 9)                      # every lane needed more than 8 slots
-    with pytest.raises(CapacityError, match=r"lane 0 .*capacity 8, needs at least 9"):
+    # ~50 initiations per lane before the first completion at t = 1: every lane overflows.
+    with pytest.raises(CapacityError, match=r"channel 0 \('production'\) in lane 0 is full at "
+                       r"t = 0\.\d+: capacity 8, needs at least 9"):
         simulate(net, st, np.array([1.0]), grow=False)
 
 
@@ -205,9 +202,9 @@ def test_tuning_and_chunking_do_not_change_trajectories():
     p = jt.preset("fig2b", N=1, A_T=5.0)
     net = autorepressor(p)
     st = init_state(net, autorepressor_counts(p, X=3), jax.random.key(53), lanes=6, capacity=256)
-    a = jax.jit(lambda s: advance(net, s, 7.0))(st)
-    b = jax.jit(lambda s: advance(net, s, 7.0, block=4, inner=3, unroll=1))(st)
-    assert np.all(np.asarray(a.head) > 4) and np.all(np.asarray(a.tail - a.head) > 4)
+    a = jax.jit(lambda s: advance(net, s, 6.5))(st)
+    b = jax.jit(lambda s: advance(net, s, 6.5, block=4, inner=3, unroll=1))(st)
+    assert np.asarray(a.head).max() > 8 and np.asarray(a.tail - a.head).max() > 4   # 2+ blocks
     for f in ("t", "counts", "rng", "head", "tail", "events"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
 

@@ -43,6 +43,19 @@ from .network import Network
 from .rng import next_uniform, seed_lanes
 
 
+def _materialise(fn, args, pred):
+    """``fn(*args)`` inside a conditional, so that XLA stores its outputs once.
+
+    Without it, XLA's CPU fusion recomputes the propensities and random draws inside the fusion
+    of every state update that uses them (measured several times slower at 1560 lanes).
+    ``pred`` false (no lane active) gives all-False flags at no cost."""
+    def skip(*a):
+        out = jax.eval_shape(fn, *a)
+        return jax.tree.map(lambda o: jnp.zeros(o.shape, o.dtype), out)
+
+    return jax.lax.cond(pred, fn, skip, *args)
+
+
 class SSAState(eqx.Module):
     """State of L lanes of a network with S species and C delayed channels.
 
@@ -155,18 +168,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
             act = act & (ovf[k] == 0)
         return act
 
-    def step(carry, blk):
-        (s, x, rng, hp, extra, frontier, tail, buf, events, ovf, neg, done, stalled) = carry
-        block_t, n_block, head0 = blk
-        active = lane_active(done, stalled, neg, ovf)
-        # Next pending completion per channel: in the head block, else the frontier.
-        t_comp = jnp.full((L,), inf)
-        which = jnp.zeros((L,), jnp.int32)
-        for k in range(C):
-            in_blk = jnp.take_along_axis(block_t[k], jnp.minimum(hp[k], block - 1)[None], 0)[0]
-            nxt = jnp.where(hp[k] < n_block[k], in_blk, frontier[k])
-            which = jnp.where(nxt < t_comp, k, which)
-            t_comp = jnp.minimum(t_comp, nxt)
+    def decide(s, x, rng, t_comp, active):
+        """Draw the next reaction and decide each lane's event: (j, rng, t_react, flags)."""
         a = network.propensities(x.astype(dtype))
         cum = jnp.cumsum(a, axis=0)
         a0 = cum[-1]
@@ -179,6 +182,22 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         # Reaction j fires when cum[j-1] < u2 a0 <= cum[j]; since u2 a0 <= a0 = cum[-1], j < R
         # and a zero-propensity reaction is never chosen.
         j = jnp.minimum(jnp.sum((cum < (u2 * a0)[None]).astype(jnp.int32), axis=0), R - 1)
+        return j, rng2, t_react, comp, react, finish
+
+    def step(carry, blk):
+        (s, x, rng, hp, extra, frontier, tail, buf, events, ovf, neg, done, stalled) = carry
+        block_t, n_block, head0 = blk
+        active = lane_active(done, stalled, neg, ovf)
+        # Next pending completion per channel: in the head block, else the frontier.
+        t_comp = jnp.full((L,), inf)
+        which = jnp.zeros((L,), jnp.int32)
+        for k in range(C):
+            in_blk = jnp.take_along_axis(block_t[k], jnp.minimum(hp[k], block - 1)[None], 0)[0]
+            nxt = jnp.where(hp[k] < n_block[k], in_blk, frontier[k])
+            which = jnp.where(nxt < t_comp, k, which)
+            t_comp = jnp.minimum(t_comp, nxt)
+        j, rng2, t_react, comp, react, finish = _materialise(
+            decide, (s, x, rng, t_comp, active), jnp.any(active))
         chan = channel[j]
         new_ovf, push = [], []
         fired = react

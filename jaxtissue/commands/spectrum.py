@@ -1,0 +1,71 @@
+"""``jaxtissue spectrum``: power spectrum of the stochastic lone cell (paper Fig. 2b)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..cli import add_out_option, add_preset_option, add_progress_option, add_set_option
+
+NAME = "spectrum"
+HELP = ("exact delayed SSA of the lone cell over an ensemble of seeds: Welch power spectrum "
+        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, spectrum.png")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = ("spectrum.csv has columns omega (angular frequency), power (Welch spectrum "
+                     "of X/omega averaged over seeds) and power_lna (linear-noise spectrum); "
+                     "peaks.json lists the peak frequencies, omega_1 per independent group of "
+                     "seeds with its mean and standard error, pi/tau, the LNA peak and the "
+                     "parameters used (including the propensity convention).")
+    add_preset_option(parser, default="fig2b")
+    add_set_option(parser, "model parameter (e.g. propensity=combinatorial, omega=4)")
+    parser.add_argument("--seeds", type=int, default=200,
+                        help="independent lanes (default 200)")
+    parser.add_argument("--t1", type=float, default=800.0,
+                        help="end time of each run (default 800)")
+    parser.add_argument("--t-drop", type=float, default=100.0,
+                        help="initial transient dropped before the spectrum (default 100)")
+    parser.add_argument("--dt", type=float, default=0.25,
+                        help="sampling step of X (default 0.25)")
+    parser.add_argument("--segment", type=float, default=256.0,
+                        help="Welch segment length in time units (default 256)")
+    parser.add_argument("--groups", type=int, default=4,
+                        help="independent groups of seeds for the error of omega_1 (default 4)")
+    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    add_progress_option(parser)
+    add_out_option(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from ..io import write_csv, write_json
+    from ..params import parse_assignments, preset
+    from ..plotting import plot_spectrum
+    from ..ssa.spectrum import lone_cell_spectrum
+
+    p = preset(args.preset, **parse_assignments(args.set))
+    res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,
+                             t_drop=args.t_drop, dt=args.dt, segment=args.segment,
+                             groups=args.groups, progress=args.progress)
+    out = args.out
+    write_csv(out / "spectrum.csv", {"omega": res.omega, "power": res.power,
+                                     "power_lna": res.power_lna})
+    pi_tau = math.pi / float(p.tau)
+    write_json(out / "peaks.json", {
+        "peaks": res.peaks, "omega1": res.omega1, "omega1_err": res.omega1_err,
+        "omega1_groups": res.omega1_groups, "pi_over_tau": pi_tau, "lna_peak": res.lna_peak,
+        "events": res.events, "seeds": args.seeds, "t1": args.t1, "t_drop": args.t_drop,
+        "dt": args.dt, "segment": args.segment,
+        "params": {f: getattr(p, f) for f in type(p).__dataclass_fields__},
+    })
+    plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png", peaks=res.peaks,
+                  marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
+                  title=f"lone cell, {p.propensity}, omega = {float(p.omega):g}, "
+                  f"{args.seeds} seeds")
+    print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
+          f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "
+          + ", ".join(f"{w:.3f}" for w in res.peaks))
+    print(f"wrote {out / 'spectrum.csv'}, {out / 'peaks.json'} and {out / 'spectrum.png'}")
+    return 0

@@ -1,0 +1,124 @@
+"""Power spectrum of the stochastic lone cell (paper Fig. 2b), beside its linear-noise spectrum.
+
+An ensemble of independent lanes (seeds) of the lone-cell auto-repressor (no T) is run with the
+exact delayed SSA, X / omega is recorded every ``dt``, the first ``t_drop`` is discarded, and the
+Welch spectra (:func:`jaxtissue.analysis.welch`) are averaged over lanes. The ensemble is split
+into ``groups`` independent sub-ensembles; the fundamental omega_1 (the dominant peak) of each
+group's spectrum gives the statistical uncertainty of omega_1 (standard error of the group mean).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from ..analysis import find_peaks, lna_spectrum, welch
+from ..errors import ParameterError
+from ..params import KineticParams, check_positive
+from .driver import simulate
+from .engine import init_state
+from .network import autorepressor, autorepressor_counts
+
+
+class SpectrumResult(NamedTuple):
+    """Ensemble spectrum of the lone cell.
+
+    Attributes:
+        omega: (F,) angular frequencies (rad per time unit).
+        power: (F,) Welch spectrum of X / omega_size, averaged over all lanes.
+        power_lna: (F,) linear-noise spectrum at the same frequencies (of :func:`lna_params`).
+        peaks: (P,) peak frequencies of ``power``, ascending.
+        omega1_groups: (G,) fundamental (dominant peak) of each independent group's spectrum.
+        omega1: mean of ``omega1_groups``; omega1_err: its standard error.
+        lna_peak: frequency of the LNA spectrum's maximum.
+        events: total events simulated.
+        lane_power: (seeds, F) each lane's Welch spectrum.
+    """
+
+    omega: np.ndarray
+    power: np.ndarray
+    power_lna: np.ndarray
+    peaks: np.ndarray
+    omega1_groups: np.ndarray
+    omega1: float
+    omega1_err: float
+    lna_peak: float
+    events: int
+    lane_power: np.ndarray
+
+
+def lna_params(params: KineticParams) -> KineticParams:
+    """Parameters whose reduced model is the deterministic limit of the SSA's propensities.
+
+    The reduced model (and so the LNA) is written for ``kpd X (X-1)``; the combinatorial
+    propensity ``kpd X (X-1) / 2`` halves the effective dimerisation rate (MODEL.md 2)."""
+    if params.propensity == "combinatorial":
+        return params.replace(kpd=params.kpd / 2, propensity="mass_action")
+    return params
+
+
+def dominant_peak(omega, power, skip: int = 2) -> float:
+    """Frequency of the largest spectral value above the lowest ``skip`` bins (which feel the
+    mean removal), refined by a parabola through log power at the three samples around it."""
+    y = np.log(np.asarray(power, float))
+    i = skip + int(np.argmax(y[skip:-1]))
+    a, b, c = y[i - 1], y[i], y[i + 1]
+    denom = a - 2 * b + c
+    shift = 0.5 * (a - c) / denom if denom != 0 else 0.0
+    return float(omega[i] + shift * (omega[1] - omega[0]))
+
+
+def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
+                       t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
+                       groups: int = 4, min_prominence: float = 0.2,
+                       progress: bool | None = None) -> SpectrumResult:
+    """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
+
+    Args:
+        params: kinetic parameters (T is ignored: the lone cell has no T); ``params.propensity``
+            and ``params.omega`` select the dimerisation convention and system size.
+        key: jax PRNG key of the ensemble.
+        seeds: number of independent lanes (a multiple of ``groups``).
+        t1, t_drop: end of the run and the initial transient dropped (time units).
+        dt: sampling step of X; segment: Welch segment length (time units).
+        groups: independent sub-ensembles for the uncertainty of omega_1.
+        min_prominence: least prominence (decades) of the listed peaks (analysis.find_peaks).
+    """
+    for name, value in (("t1", t1), ("dt", dt), ("segment", segment)):
+        check_positive(name, value)
+    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
+    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
+        raise ParameterError(f"groups must be a positive divisor of seeds={seeds}, got {groups!r}")
+    if not 0 <= t_drop < t1 - segment:
+        raise ParameterError(f"t_drop must be in [0, t1 - segment) = [0, {t1 - segment:g}), "
+                             f"got {t_drop!r}")
+    p = params
+    net = autorepressor(p, with_T=False)
+    # Pending productions never exceed A omega tau in expectation; start a little above.
+    capacity = int(1.5 * float(p.A) * float(p.omega) * float(p.tau)) + 16
+    state = init_state(net, autorepressor_counts(p, X=round(min(float(p.A / p.B), 10) * float(p.omega))),
+                       key, lanes=seeds, capacity=capacity)
+    times = np.arange(t_drop, t1 + dt / 2, dt)
+    rec = simulate(net, state, times, progress=progress)
+    x = rec.counts[:, :, net.index("X")] / float(p.omega)
+    omega, power = welch(x, dt, segment)
+    omega = np.asarray(omega, float)
+    power = np.asarray(power, float)                       # (seeds, F)
+    mean = power.mean(0)
+    fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
+    lna_p = lna_params(p)
+    with jax.enable_x64(True):
+        lna = np.asarray(lna_spectrum(lna_p, omega), float)
+        lna_fine = np.asarray(lna_spectrum(lna_p, fine), float)
+    per_group = power.reshape(groups, seeds // groups, -1).mean(1)
+    w1 = np.array([dominant_peak(omega, g) for g in per_group])
+    ok = w1[np.isfinite(w1)]
+    err = float(ok.std(ddof=1) / np.sqrt(ok.size)) if ok.size > 1 else float("nan")
+    return SpectrumResult(omega=omega, power=mean, power_lna=lna,
+                          peaks=find_peaks(omega[1:], mean[1:], min_prominence=min_prominence),
+                          omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
+                          omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
+                          events=int(rec.events.sum()), lane_power=power)
