@@ -22,10 +22,25 @@ from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
+from .params import PRESETS, KineticParams, preset, replace_params
+from .ssa import (Network, Reaction, Record, SSAState, advance, autorepressor,
+                  autorepressor_counts, init_state, simulate)
+from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Network",
+    "Reaction",
+    "Record",
+    "SSAState",
+    "SpectrumResult",
+    "advance",
+    "autorepressor",
+    "autorepressor_counts",
+    "init_state",
+    "lone_cell_spectrum",
+    "simulate",
     "CapacityError",
     "Curve",
     "HopfCurve",
