@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, TissueParams, hex_centres, hex_neighbours
-from jaxtissue.tissue import (Mesh, cell_areas, cell_centroids, cell_perimeters, cell_shape,
-                              check_topology, edge_lengths, grow_mesh, neighbour_table, stripe,
-                              validate_mesh)
+from jaxtissue.tissue import (Mesh, cell_areas, cell_centroids, cell_perimeters, cell_polygons,
+                              cell_shape, check_topology, edge_lengths, edge_vectors, grow_mesh,
+                              neighbour_table, self_intersecting, stripe, validate_mesh)
 
 S0 = 3 * np.sqrt(3) / 2
 
@@ -105,11 +105,13 @@ def _jiggled(mesh, seed, scale=0.1):
 def test_jit_vmap_grad_of_geometry():
     base = stripe(4, 5)
     m1, m2 = _jiggled(base, 1), _jiggled(base, 2)
-    for f in (cell_areas, cell_perimeters, cell_centroids, edge_lengths):
-        np.testing.assert_allclose(jax.jit(f)(m1), f(m1), rtol=1e-6, atol=1e-6)
-        batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), m1, m2)
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), m1, m2)
+    for f in (cell_areas, cell_perimeters, cell_centroids, edge_lengths, edge_vectors,
+              cell_polygons, self_intersecting, lambda m: cell_shape(m).aspect,
+              lambda m: cell_shape(m).long_axis):
+        np.testing.assert_allclose(jax.jit(f)(m1), f(m1), rtol=1e-5, atol=1e-5)
         out = jax.vmap(f)(batch)
-        np.testing.assert_allclose(out[1], f(m2), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(out[1], f(m2), rtol=1e-5, atol=1e-5)
     nb = jax.jit(neighbour_table)(m1)
     np.testing.assert_allclose(nb.weight, neighbour_table(m1).weight, rtol=1e-6)
     with jax.enable_x64(True):

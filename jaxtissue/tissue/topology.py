@@ -5,9 +5,10 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from ..errors import ParameterError
 from .geometry import cell_areas, edge_lengths, edge_vectors, self_intersecting
@@ -149,6 +150,20 @@ def _slot_of(ring: Int[Array, "C K"], cell: Int[Array, "C K"], vertex: Int[Array
     return jnp.argmax(ring[cell] == vertex[..., None], axis=-1).astype(jnp.int32)
 
 
+class _Edges(NamedTuple):
+    """Every half-edge (c, k) as a T1 candidate: its vertices a -> b, the cells around it
+    (P = c, Q across it, R at a, S at b; clipped to valid indices), the slot of b in P, the
+    edge vector (minimum image) and length, and whether it is flipped this pass."""
+
+    a: Int[Array, "C K"]
+    b: Int[Array, "C K"]
+    roles: Int[Array, "4 C K"]
+    nxt: Int[Array, "C K"]
+    vec: Float[Array, "C K 2"]
+    length: Float[Array, "C K"]
+    cand: Bool[Array, "C K"]
+
+
 def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     """One pass of T1 transitions on every inner edge shorter than ``threshold`` (jittable).
 
@@ -174,7 +189,6 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
     s = jnp.take_along_axis(nbrs, nxt, axis=1)
     qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
-    e = edge_vectors(mesh)
     length = edge_lengths(mesh)
     # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
     short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
@@ -183,66 +197,81 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
              & (n > 3) & (sides[qc] > 3))
     room = (sides[rc] < k_max) & (sides[sc] < k_max)
     full = jnp.where(sides[rc] >= k_max, rc, sc)
-    overflow = jnp.max(jnp.where(short & ~room, full, -1))
-    cand = short & room
+    overflow = jnp.max(jnp.where(short & ~room, full, -1)).astype(jnp.int32)
+    edges = _Edges(a, b, jnp.stack([cell, qc, rc, sc]), nxt, edge_vectors(mesh), length,
+                   short & room)
+    # Most passes have no candidate: skip the swap machinery (under vmap both branches run).
+    new_mesh, count = jax.lax.cond(jnp.any(edges.cand), _flip,
+                                   lambda m, *_: (m, jnp.zeros((), jnp.int32)),
+                                   mesh, edges, new_length)
+    return T1Result(new_mesh, count, overflow)
+
+
+def _flip(mesh: Mesh, edges: _Edges, new_length) -> tuple[Mesh, Int[Array, ""]]:
+    """Resolve conflicts among the candidates, apply the winners, undo the invalid ones."""
+    ring, roles = mesh.cell_vertices, edges.roles
+    n_cells, k_max = ring.shape
     # Conflicts: a candidate wins iff it has the smallest key at all four of its cells.
     no_key = n_cells * k_max
-    key = jnp.where(cand, cell * k_max + k, no_key)
-    roles = jnp.stack([cell, qc, rc, sc])
+    key = jnp.where(edges.cand, roles[0] * k_max + jnp.arange(k_max), no_key)
     best = jnp.full(n_cells, no_key, jnp.int32).at[roles.ravel()].min(
         jnp.broadcast_to(key, roles.shape).ravel())
-    accepted = cand & jnp.all(best[roles] == key, axis=0)
-    j_q = _slot_of(ring, qc, a)
-    j_r = _slot_of(ring, rc, a)
-    j_s = _slot_of(ring, sc, b)
-    # The new edge: perpendicular to the old one about its midpoint, a towards P.
-    mid = mesh.vertices[a] + 0.5 * e
-    safe = jnp.where(length > 0, length, 1.0)[..., None]
-    unit = jnp.where(length[..., None] > 0, e / safe, jnp.array([1.0, 0.0], e.dtype))
-    half = 0.5 * jnp.asarray(new_length, e.dtype) * jnp.stack([-unit[..., 1], unit[..., 0]], -1)
-
-    def swap(accepted):
-        """The mesh with the accepted T1s applied (their four cells are all distinct)."""
-        def scatter(values_per_role, fill):
-            out = jnp.full(n_cells, fill, jnp.int32)
-            for role, value in zip(roles, values_per_role):
-                target = jnp.where(accepted, role, n_cells)  # rejected: dropped
-                out = out.at[target.ravel()].set(
-                    jnp.broadcast_to(value, ring.shape).ravel().astype(jnp.int32), mode="drop")
-            return out
-
-        # Per-cell operations: 0 none, 1 remove the vertex at slot, 2 insert one before slot.
-        op = scatter([1, 1, 2, 2], 0)
-        new_ring, new_nbrs = _apply_ring_ops(
-            ring, nbrs, sides, op, scatter([nxt, j_q, j_r, j_s], 0), scatter([0, 0, b, a], 0),
-            scatter([0, 0, s, r], -1))
-        n_v = mesh.vertices.shape[0]
-        pos = mesh.vertices.at[jnp.where(accepted, a, n_v).ravel()].set(
-            (mid + half).reshape(-1, 2), mode="drop")
-        pos = pos.at[jnp.where(accepted, b, n_v).ravel()].set(
-            (mid - half).reshape(-1, 2), mode="drop")
-        return dataclasses.replace(mesh, vertices=pos, cell_vertices=new_ring,
-                                   cell_sides=(sides - (op == 1) + (op == 2)).astype(sides.dtype),
-                                   cell_neighbours=new_nbrs)
-
+    accepted = edges.cand & jnp.all(best[roles] == key, axis=0)
+    trial = _swap(mesh, edges, accepted, new_length)
     # Where the cells around the edge are strongly sheared, the perpendicular edge can leave
     # one of the four cells non-simple or clockwise: such a T1 is undone (the edge waits).
     # T1s share no cell and no vertex, so undoing one restores its cells and vertices only.
-    trial = swap(accepted)
     good = (cell_areas(trial) > 0) & ~self_intersecting(trial)
-    ok = jnp.all(good[roles], axis=0)
-    undo = accepted & ~ok
-    undo_cell = jnp.zeros(n_cells + 1, bool).at[jnp.where(undo, roles, n_cells).ravel()].set(True)
-    undo_cell = undo_cell[:n_cells, None]
+    undo = accepted & ~jnp.all(good[roles], axis=0)
     n_v = mesh.vertices.shape[0]
+    undo_cell = jnp.zeros(n_cells + 1, bool).at[
+        jnp.where(undo, roles, n_cells).ravel()].set(True)[:n_cells]
     undo_vertex = jnp.zeros(n_v + 1, bool).at[
-        jnp.where(undo, jnp.stack([a, b]), n_v).ravel()].set(True)[:n_v, None]
+        jnp.where(undo, jnp.stack([edges.a, edges.b]), n_v).ravel()].set(True)[:n_v]
     final = dataclasses.replace(
-        trial, vertices=jnp.where(undo_vertex, mesh.vertices, trial.vertices),
-        cell_vertices=jnp.where(undo_cell, ring, trial.cell_vertices),
-        cell_sides=jnp.where(undo_cell[:, 0], sides, trial.cell_sides),
-        cell_neighbours=jnp.where(undo_cell, nbrs, trial.cell_neighbours))
-    return T1Result(final, jnp.sum(accepted & ok, dtype=jnp.int32), overflow.astype(jnp.int32))
+        trial, vertices=jnp.where(undo_vertex[:, None], mesh.vertices, trial.vertices),
+        cell_vertices=jnp.where(undo_cell[:, None], ring, trial.cell_vertices),
+        cell_sides=jnp.where(undo_cell, mesh.cell_sides, trial.cell_sides),
+        cell_neighbours=jnp.where(undo_cell[:, None], mesh.cell_neighbours,
+                                  trial.cell_neighbours))
+    return final, jnp.sum(accepted & ~undo, dtype=jnp.int32)
+
+
+def _swap(mesh: Mesh, edges: _Edges, accepted: Bool[Array, "C K"], new_length) -> Mesh:
+    """The mesh with the accepted T1s applied (no two of them share a cell)."""
+    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    n_cells = ring.shape[0]
+    a, b, roles = edges.a, edges.b, edges.roles
+
+    def scatter(values_per_role, fill):
+        out = jnp.full(n_cells, fill, jnp.int32)
+        for role, value in zip(roles, values_per_role):
+            target = jnp.where(accepted, role, n_cells)  # not accepted: dropped
+            out = out.at[target.ravel()].set(
+                jnp.broadcast_to(value, ring.shape).ravel().astype(jnp.int32), mode="drop")
+        return out
+
+    # Per cell: op 0 none, 1 remove the vertex at slot, 2 insert a vertex before slot.
+    op = scatter([1, 1, 2, 2], 0)
+    slot = scatter([edges.nxt, _slot_of(ring, roles[1], a), _slot_of(ring, roles[2], a),
+                    _slot_of(ring, roles[3], b)], 0)
+    new_ring, new_nbrs = _apply_ring_ops(ring, nbrs, sides, op, slot, scatter([0, 0, b, a], 0),
+                                         scatter([0, 0, roles[3], roles[2]], -1))
+    # The new edge: perpendicular to the old one about its midpoint, a towards P.
+    mid = mesh.vertices[a] + 0.5 * edges.vec
+    ok = edges.length[..., None] > 0
+    unit = jnp.where(ok, edges.vec / jnp.where(ok, edges.length[..., None], 1.0),
+                     jnp.array([1.0, 0.0], edges.vec.dtype))
+    half = 0.5 * jnp.asarray(new_length, unit.dtype) * jnp.stack([-unit[..., 1], unit[..., 0]],
+                                                                 axis=-1)
+    n_v = mesh.vertices.shape[0]
+    pos = mesh.vertices.at[jnp.where(accepted, a, n_v).ravel()].set(
+        (mid + half).reshape(-1, 2), mode="drop")
+    pos = pos.at[jnp.where(accepted, b, n_v).ravel()].set((mid - half).reshape(-1, 2),
+                                                          mode="drop")
+    return dataclasses.replace(mesh, vertices=pos, cell_vertices=new_ring,
+                               cell_sides=(sides - (op == 1) + (op == 2)).astype(sides.dtype),
+                               cell_neighbours=new_nbrs)
 
 
 def _apply_ring_ops(ring, nbrs, sides, op, slot, new_vertex, new_nbr):

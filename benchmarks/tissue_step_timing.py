@@ -1,0 +1,75 @@
+"""Time jaxtissue's vertex-model kernels on the default stripe and larger ones (jaxtissue only).
+
+Prints, per size: one force evaluation (jax.grad of Eq. 1), one mechanics step (Eq. 2 with
+noise), one full tissue step (mechanics + T1 pass), all jitted, as the median over repeats of
+a scan of ``--steps`` steps divided by the number of steps (so dispatch is amortised). The
+side-by-side comparison with tyssue is benchmarks/mechanics_bench.py.
+
+    python benchmarks/tissue_step_timing.py --rows 24 --cols 65 --scale 1 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtissue import TissueParams
+from jaxtissue.tissue import forces, mechanics_step, run_steps, stripe
+
+
+def _time(fn, repeats):
+    jax.block_until_ready(fn())  # compile
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        out.append(time.perf_counter() - t)
+    return float(np.median(out))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=24)
+    ap.add_argument("--cols", type=int, default=65)
+    ap.add_argument("--scale", type=int, nargs="+", default=[1, 10],
+                    help="multiply the number of rows by each (1560 -> 15600 cells for 10)")
+    ap.add_argument("--steps", type=int, default=50, help="steps per timed scan")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    p = TissueParams()
+    key = jax.random.key(0)
+    print(f"device: {jax.devices()[0].device_kind}")
+    print(f"{'cells':>8} {'force ms':>10} {'mech step ms':>13} {'full step ms':>13} "
+          f"{'full us/cell':>13}")
+    for s in args.scale:
+        mesh = stripe(args.rows * s, args.cols)
+        n = int(mesh.cell_alive.sum())
+
+        @jax.jit
+        def force_scan(m):
+            # The carry feeds each evaluation, so XLA cannot hoist it out of the loop.
+            def body(v, _):
+                return v + 1e-6 * forces(dataclasses.replace(m, vertices=v), p), None
+            return jax.lax.scan(body, m.vertices, None, length=args.steps)[0]
+
+        @jax.jit
+        def mech_scan(m):
+            def body(c, t):
+                return mechanics_step(c, p, jax.random.fold_in(key, t)), None
+            return jax.lax.scan(body, m, jnp.arange(args.steps))[0].vertices
+
+        t_force = _time(lambda: force_scan(mesh), args.repeats) / args.steps
+        t_mech = _time(lambda: mech_scan(mesh), args.repeats) / args.steps
+        t_full = _time(lambda: run_steps(mesh, p, key, 0, args.steps)[0].vertices,
+                       args.repeats) / args.steps
+        print(f"{n:>8} {1e3 * t_force:>10.3f} {1e3 * t_mech:>13.3f} {1e3 * t_full:>13.3f} "
+              f"{1e6 * t_full / n:>13.3f}")
+
+
+if __name__ == "__main__":
+    main()
