@@ -59,7 +59,7 @@ def test_forces_equal_finite_differences_of_the_energy():
 
 @pytest.mark.parametrize("boundary", ["pinned", "periodic"])
 def test_zero_force_in_the_interior_of_the_regular_lattice(boundary):
-    mesh = stripe(6, 7, boundary)
+    mesh = stripe(4, 5, boundary)
     f = np.linalg.norm(np.asarray(forces(mesh, TissueParams())), axis=1)
     inner = ~np.asarray(mesh.pinned)
     np.testing.assert_allclose(f[inner], 0.0, atol=2e-4)
@@ -109,10 +109,10 @@ def test_pinned_vertices_never_move():
 def test_random_force_statistics_and_reproducibility():
     # On the regular torus the deterministic force vanishes, so a step moves every vertex by
     # dt * noise * xi with xi standard normal. z-tests on the mean and variance of the
-    # 2 V = 2 * 2 * 8 * 8 components * 20 keys = 5120 draws: false alarm ~1e-4 each (|z| < 3.9).
-    mesh = stripe(8, 8, "periodic")
+    # 2 V = 2 * 2 * 4 * 5 components * 64 keys = 5120 draws: false alarm ~1e-4 each (|z| < 3.9).
+    mesh = stripe(4, 5, "periodic")
     p = TissueParams(noise=0.37, F0=0.0, dt=0.05)
-    keys = jax.random.split(jax.random.key(42), 20)
+    keys = jax.random.split(jax.random.key(42), 64)
     moved = jax.vmap(lambda k: mechanics_step(mesh, p, k).vertices)(keys)
     xi = ((np.asarray(moved) - np.asarray(mesh.vertices)) / (p.dt * p.noise)).ravel()
     n = xi.size

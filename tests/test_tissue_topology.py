@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxtissue import CapacityError, TissueParams
-from jaxtissue.tissue import (check_topology, edge_lengths, grow_mesh, neighbour_table, simulate,
-                              stripe, t1_pass)
+from jaxtissue.tissue import (check_topology, edge_lengths, grow_mesh, neighbour_table,
+                              shared_edge_slots, simulate, stripe, t1_pass)
 
 t1 = jax.jit(t1_pass)
 
@@ -67,6 +67,27 @@ def test_one_forced_t1_on_a_patch():
     w = np.asarray(edge_lengths(out.mesh))
     slot = list(np.asarray(out.mesh.cell_neighbours)[r_]).index(s_)
     np.testing.assert_allclose(w[r_, slot], 0.15, rtol=1e-5)  # L_RS is the new edge
+
+
+def _assert_shared_edge_slots(mesh):
+    ring, nbrs = np.asarray(mesh.cell_vertices), np.asarray(mesh.cell_neighbours)
+    sides = np.asarray(mesh.cell_sides)
+    slots = np.asarray(jax.jit(shared_edge_slots)(mesh))
+    for c in range(ring.shape[0]):
+        for k in range(sides[c]):
+            n, j = nbrs[c, k], slots[c, k]
+            if n < 0:
+                assert j == -1
+                continue
+            assert nbrs[n, j] == c
+            assert (ring[n, j], ring[n, (j + 1) % sides[n]]) == (ring[c, (k + 1) % sides[c]],
+                                                                 ring[c, k])
+
+
+def test_shared_edge_slots_before_and_after_a_t1():
+    mesh = _squeeze(stripe(4, 5, "pinned"), [(6, 0)])
+    _assert_shared_edge_slots(mesh)
+    _assert_shared_edge_slots(t1(mesh, 0.1, 0.15).mesh)
 
 
 def test_no_t1_on_long_edges_or_at_the_pinned_boundary():

@@ -6,8 +6,8 @@ from .geometry import (CellShape, cell_areas, cell_centroids, cell_perimeters, c
 from .mechanics import (RunResult, StepInfo, energy, forces, mechanics_step, run_steps, simulate,
                         tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
-from .topology import (T1Result, TopologyReport, check_topology, expected_euler, t1_pass,
-                       validate_mesh)
+from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
+                       shared_edge_slots, t1_pass, validate_mesh)
 
 __all__ = [
     "BOUNDARIES",
@@ -33,6 +33,7 @@ __all__ = [
     "neighbour_table",
     "run_steps",
     "self_intersecting",
+    "shared_edge_slots",
     "simulate",
     "stripe",
     "t1_pass",

@@ -150,6 +150,19 @@ def _slot_of(ring: Int[Array, "C K"], cell: Int[Array, "C K"], vertex: Int[Array
     return jnp.argmax(ring[cell] == vertex[..., None], axis=-1).astype(jnp.int32)
 
 
+def shared_edge_slots(mesh: Mesh) -> Int[Array, "C K"]:
+    """(C, K) the slot of edge k of cell c in the ring of its neighbour (-1 without one).
+
+    Edge k of c runs a -> b; in the neighbour n = ``cell_neighbours[c, k]`` the same edge runs
+    b -> a, i.e. it is the edge slot of n whose first vertex is b.
+    """
+    ring, nbrs = mesh.cell_vertices, mesh.cell_neighbours
+    k = jnp.arange(ring.shape[1])
+    nxt = jnp.where(k + 1 < mesh.cell_sides[:, None], k + 1, 0)
+    b = jnp.take_along_axis(ring, nxt, axis=1)
+    return jnp.where(nbrs >= 0, _slot_of(ring, jnp.maximum(nbrs, 0), b), -1)
+
+
 class _Edges(NamedTuple):
     """Every half-edge (c, k) as a T1 candidate: its vertices a -> b, the cells around it
     (P = c, Q across it, R at a, S at b; clipped to valid indices), the slot of b in P, the
