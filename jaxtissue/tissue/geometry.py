@@ -42,9 +42,12 @@ def edge_vectors(mesh: Mesh) -> Float[Array, "C K 2"]:
     return jnp.roll(ring, -1, axis=-2) - ring
 
 
-def edge_lengths(mesh: Mesh) -> Float[Array, "C K"]:
-    """(C, K) length of edge k of every cell (the shared-edge length L_ij); 0 for padding."""
-    e = edge_vectors(mesh)
+def edge_lengths(mesh: Mesh, vectors: Float[Array, "C K 2"] | None = None) -> Float[Array, "C K"]:
+    """(C, K) length of edge k of every cell (the shared-edge length L_ij); 0 for padding.
+
+    ``vectors``: the :func:`edge_vectors` of ``mesh`` when the caller already has them.
+    """
+    e = edge_vectors(mesh) if vectors is None else vectors
     mask = mesh.edge_mask
     # A safe norm: padding edges have length 0, where sqrt has an infinite derivative.
     d2 = jnp.where(mask, jnp.sum(e * e, axis=-1), 1.0)

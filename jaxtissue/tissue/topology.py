@@ -202,7 +202,8 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
     s = jnp.take_along_axis(nbrs, nxt, axis=1)
     qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
-    length = edge_lengths(mesh)
+    vec = edge_vectors(mesh)
+    length = edge_lengths(mesh, vec)
     # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
     short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
              & (r != s) & (r != q) & (s != q) & (r != cell) & (s != cell)
@@ -211,8 +212,7 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     room = (sides[rc] < k_max) & (sides[sc] < k_max)
     full = jnp.where(sides[rc] >= k_max, rc, sc)
     overflow = jnp.max(jnp.where(short & ~room, full, -1)).astype(jnp.int32)
-    edges = _Edges(a, b, jnp.stack([cell, qc, rc, sc]), nxt, edge_vectors(mesh), length,
-                   short & room)
+    edges = _Edges(a, b, jnp.stack([cell, qc, rc, sc]), nxt, vec, length, short & room)
     # Most passes have no candidate: skip the swap machinery (under vmap both branches run).
     new_mesh, count = jax.lax.cond(jnp.any(edges.cand), _flip,
                                    lambda m, *_: (m, jnp.zeros((), jnp.int32)),
