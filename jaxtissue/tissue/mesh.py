@@ -124,27 +124,24 @@ class Mesh(eqx.Module):
             raise ParameterError(f"cell_capacity must be >= {n_c}, got {c_cap}")
         if any(periodic) and box is None:
             raise ParameterError("box is required when an axis is periodic")
-        ring = np.zeros((c_cap, k_max), dtype=np.int64)
         sides = np.zeros(c_cap, dtype=np.int64)
-        for c, cell in enumerate(cells):
-            cell = [int(v) for v in cell]
-            if not 3 <= len(cell) <= k_max:
-                raise ParameterError(f"cell {c} must have 3..k_max={k_max} vertices, "
-                                     f"got {len(cell)}")
-            bad = [v for v in cell if not 0 <= v < n_v]
-            if bad:
-                raise ParameterError(f"cell {c}: vertex index {bad[0]} out of range 0..{n_v - 1}")
-            ring[c, :len(cell)] = cell
-            ring[c, len(cell):] = cell[0]
-            sides[c] = len(cell)
-        owner = {}
-        for c in range(n_c):
-            for k in range(sides[c]):
-                owner[(ring[c, k], ring[c, (k + 1) % sides[c]])] = c
-        nbrs = np.full((c_cap, k_max), -1, dtype=np.int64)
-        for c in range(n_c):
-            for k in range(sides[c]):
-                nbrs[c, k] = owner.get((ring[c, (k + 1) % sides[c]], ring[c, k]), -1)
+        sides[:n_c] = [len(cell) for cell in cells]
+        bad = np.flatnonzero((sides[:n_c] < 3) | (sides[:n_c] > k_max))
+        if bad.size:
+            raise ParameterError(f"cell {bad[0]} must have 3..k_max={k_max} vertices, "
+                                 f"got {sides[bad[0]]}")
+        ring = np.zeros((c_cap, k_max), dtype=np.int64)
+        if n_c and np.all(sides[:n_c] == sides[0]):
+            ring[:n_c, :sides[0]] = np.asarray(cells, dtype=np.int64)
+        else:
+            for c, cell in enumerate(cells):
+                ring[c, :sides[c]] = cell
+        ring = np.where(np.arange(k_max) < sides[:, None], ring, ring[:, :1])
+        out = (ring < 0) | (ring >= n_v)
+        if np.any(out):
+            c, k = np.argwhere(out)[0]
+            raise ParameterError(f"cell {c}: vertex index {ring[c, k]} out of range 0..{n_v - 1}")
+        nbrs, _ = ring_neighbours(ring, sides, n_v)
         pos_full = np.zeros((v_cap, 2))
         pos_full[:n_v] = pos
         pin = np.zeros(v_cap, dtype=bool)
@@ -161,6 +158,32 @@ class Mesh(eqx.Module):
                    periodic=(bool(periodic[0]), bool(periodic[1])))
         validate_mesh(mesh)
         return mesh
+
+
+def ring_neighbours(ring: np.ndarray, sides: np.ndarray, n_vertices: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbours implied by vertex rings (host, numpy, vectorised).
+
+    Returns ``(nbrs, twin)``, both (C, K): the cell holding the reverse of each directed edge
+    (-1 if none, and for padding), and, for a directed edge also used by a cell of lower
+    (cell, slot) index (overlapping or wrongly oriented cells), the first such cell (else -1).
+    """
+    k_max = ring.shape[1]
+    k = np.arange(k_max)
+    used = k < sides[:, None]
+    u = ring.astype(np.int64)
+    v = np.take_along_axis(u, np.where(k + 1 < sides[:, None], k + 1, 0), axis=1)
+    key = np.where(used, u * n_vertices + v, -1).ravel()
+    order = np.argsort(key, kind="stable")
+    flat = key[order]
+    starts = np.r_[True, flat[1:] != flat[:-1]]
+    run_start = np.maximum.accumulate(np.where(starts, np.arange(flat.size), 0))
+    twin = np.empty(flat.size, dtype=np.int64)
+    twin[order] = np.where(~starts & (flat >= 0), order[run_start] // k_max, -1)
+    reverse = np.where(used, v * n_vertices + u, -2).ravel()
+    pos = np.clip(np.searchsorted(flat, reverse), 0, flat.size - 1)
+    nbrs = np.where(flat[pos] == reverse, order[pos] // k_max, -1)
+    return nbrs.reshape(ring.shape), twin.reshape(ring.shape)
 
 
 def stripe(rows: int = 24, cols: int = 65, boundary: str = "pinned", *,
@@ -196,12 +219,11 @@ def stripe(rows: int = 24, cols: int = 65, boundary: str = "pinned", *,
     pos = np.stack([keys[:, 1] * np.sqrt(3) / 2, keys[:, 0] / 2], axis=1)
     ring = ring.reshape(rows * cols, 6)
     # Boundary vertices are those of the long edges: on an edge with one cell only.
-    owner = {(a, b) for cell in ring for a, b in zip(cell, np.roll(cell, -1))}
-    edge_vertices = {v for cell in ring for a, b in zip(cell, np.roll(cell, -1))
-                     if (b, a) not in owner for v in (a, b)}
+    nbrs, _ = ring_neighbours(ring, np.full(len(ring), 6), len(pos))
     pinned = np.zeros(len(pos), dtype=bool)
     if boundary == "pinned":
-        pinned[list(edge_vertices)] = True
+        pinned[ring[nbrs < 0]] = True
+        pinned[np.roll(ring, -1, axis=1)[nbrs < 0]] = True
     return Mesh.from_polygons(pos, ring, box=(np.sqrt(3) * cols, 1.5 * rows),
                               periodic=(True, torus), pinned=pinned, k_max=k_max,
                               cell_capacity=cell_capacity, vertex_capacity=vertex_capacity)

@@ -12,7 +12,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ..errors import ParameterError
 from .geometry import cell_areas, edge_lengths, edge_vectors, self_intersecting
-from .mesh import Mesh
+from .mesh import Mesh, ring_neighbours
 
 
 def validate_mesh(mesh: Mesh) -> None:
@@ -31,54 +31,46 @@ def validate_mesh(mesh: Mesh) -> None:
     alive = np.asarray(mesh.cell_alive)
     v_alive = np.asarray(mesh.vertex_alive)
     n_v, k_max = v_alive.shape[0], ring.shape[1]
-    slots = np.arange(k_max)
-    for c in np.flatnonzero(~alive):
-        if sides[c] != 0:
-            raise ParameterError(f"cell {c} is dead but has {sides[c]} sides (must be 0)")
-    cells = np.flatnonzero(alive)
-    for c in cells:
-        n = sides[c]
-        if not 3 <= n <= k_max:
-            raise ParameterError(f"cell {c} has {n} sides, must be 3..k_max={k_max}")
-        used = ring[c, :n]
-        bad = used[(used < 0) | (used >= n_v)]
-        if bad.size:
-            raise ParameterError(f"cell {c}: vertex index {bad[0]} out of range 0..{n_v - 1}")
-        if not np.all(v_alive[used]):
-            raise ParameterError(f"cell {c}: vertex {used[~v_alive[used]][0]} is not alive")
-        if np.any(ring[c, n:] != used[0]):
-            raise ParameterError(f"cell {c}: ring is not closed (padding slots must repeat "
-                                 f"its first vertex {used[0]}, got {ring[c, n:].tolist()})")
-        values, counts = np.unique(used, return_counts=True)
-        if np.any(counts > 1):
-            raise ParameterError(f"cell {c} is not a simple closed polygon: vertex "
-                                 f"{values[counts > 1][0]} appears twice in its ring")
-    crossing = np.asarray(self_intersecting(mesh)) & alive
-    if np.any(crossing):
-        raise ParameterError(f"cell {np.flatnonzero(crossing)[0]} is self-intersecting "
-                             "(its ring is not a simple polygon)")
+    used = np.arange(k_max) < sides[:, None]
+
+    def first(bad_per_cell, message):
+        if np.any(bad_per_cell):
+            c = int(np.flatnonzero(bad_per_cell)[0])
+            raise ParameterError(message(c))
+
+    first(~alive & (sides != 0), lambda c: f"cell {c} is dead but has {sides[c]} sides (must be 0)")
+    first(alive & ((sides < 3) | (sides > k_max)),
+          lambda c: f"cell {c} has {sides[c]} sides, must be 3..k_max={k_max}")
+    live = used & alive[:, None]
+    out_of_range = live & ((ring < 0) | (ring >= n_v))
+    first(out_of_range.any(axis=1), lambda c: f"cell {c}: vertex index "
+          f"{ring[c][out_of_range[c]][0]} out of range 0..{n_v - 1}")
+    dead_vertex = live & ~v_alive[np.clip(ring, 0, n_v - 1)]
+    first(dead_vertex.any(axis=1),
+          lambda c: f"cell {c}: vertex {ring[c][dead_vertex[c]][0]} is not alive")
+    open_ring = alive[:, None] & ~used & (ring != ring[:, :1])
+    first(open_ring.any(axis=1), lambda c: f"cell {c}: ring is not closed (padding slots must "
+          f"repeat its first vertex {ring[c, 0]}, got {ring[c, sides[c]:].tolist()})")
+    # Repeated vertices: sort each ring with distinct negative stand-ins for the padding.
+    sorted_rings = np.sort(np.where(used, ring, -1 - np.arange(k_max)), axis=1)
+    repeat = (sorted_rings[:, 1:] == sorted_rings[:, :-1]) & (sorted_rings[:, 1:] >= 0)
+    first(alive & repeat.any(axis=1), lambda c: f"cell {c} is not a simple closed polygon: "
+          f"vertex {sorted_rings[c, 1:][repeat[c]][0]} appears twice in its ring")
+    first(np.asarray(self_intersecting(mesh)) & alive,
+          lambda c: f"cell {c} is self-intersecting (its ring is not a simple polygon)")
     area = np.asarray(cell_areas(mesh), dtype=float)
-    bad = cells[area[cells] <= 0]
-    if bad.size:
-        raise ParameterError(f"cell {bad[0]} has non-positive area {area[bad[0]]:.6g} "
-                             "(clockwise or degenerate ring; rings must be counter-clockwise)")
-    owner: dict[tuple[int, int], int] = {}
-    for c in cells:
-        for k in range(sides[c]):
-            edge = (int(ring[c, k]), int(ring[c, (k + 1) % sides[c]]))
-            if edge in owner:
-                raise ParameterError(f"cells {owner[edge]} and {c} both use edge {edge[0]}->"
-                                     f"{edge[1]} in the same orientation (overlapping cells)")
-            owner[edge] = int(c)
-    for c in cells:
-        for k in slots:
-            if k >= sides[c]:
-                expected = -1
-            else:
-                expected = owner.get((int(ring[c, (k + 1) % sides[c]]), int(ring[c, k])), -1)
-            if nbrs[c, k] != expected:
-                raise ParameterError(f"cell {c}: neighbour of edge slot {k} is {nbrs[c, k]}, "
-                                     f"but the rings imply {expected}")
+    first(alive & (area <= 0), lambda c: f"cell {c} has non-positive area {area[c]:.6g} "
+          "(clockwise or degenerate ring; rings must be counter-clockwise)")
+    expected, twin = ring_neighbours(ring, np.where(alive, sides, 0), n_v)
+    if np.any(twin >= 0):
+        c, k = np.argwhere(twin >= 0)[0]
+        raise ParameterError(f"cells {twin[c, k]} and {c} both use edge {ring[c, k]}->"
+                             f"{ring[c, (k + 1) % sides[c]]} in the same orientation "
+                             "(overlapping cells)")
+    if np.any(nbrs != expected):
+        c, k = np.argwhere(nbrs != expected)[0]
+        raise ParameterError(f"cell {c}: neighbour of edge slot {k} is {nbrs[c, k]}, "
+                             f"but the rings imply {expected[c, k]}")
 
 
 class TopologyReport(NamedTuple):
