@@ -162,8 +162,9 @@ def test_vmap_over_meshes_equals_separate_calls():
     batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), small, large)
     s0 = jnp.ones((2, 26))
     out = jax.jit(jax.vmap(lambda m, s: proliferate(m, s, params, 4)))(batch, s0)
+    single = jax.jit(proliferate, static_argnums=3)
     for k, m in enumerate((small, large)):
-        want = proliferate(m, s0[k], params, 4)
+        want = single(m, s0[k], params, 4)
         for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(out)):
             np.testing.assert_allclose(np.asarray(a, float), np.asarray(b[k], float), atol=1e-5)
     assert int(out[2].count[0]) == 0 and int(out[2].count[1]) == 4

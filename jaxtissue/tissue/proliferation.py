@@ -27,10 +27,6 @@ from ..params import TissueParams
 from .geometry import cell_areas, cell_centroids, cell_shape
 from .mesh import Mesh
 
-# The cut points are kept this fraction of an edge away from its vertices: when the cut line
-# passes through a vertex (a regular cell cut along a symmetry axis) a new vertex there would
-# make an edge of length 0, where the perimeter's gradient is singular.
-CUT_MARGIN = 0.05
 
 
 class Divisions(eqx.Module):
@@ -97,7 +93,7 @@ def _daughter_rows(ring, nb, n, start, length, first, last, other, k_max):
     return jnp.where(used, d_ring, first), jnp.where(used, d_nb, -1)
 
 
-def _divide_one(mesh: Mesh, s0, c, active, centroid, axis, s0_new):
+def _divide_one(mesh: Mesh, s0, params: TissueParams, c, active, centroid, axis, s0_new):
     """Divide cell ``c`` if ``active`` (its centroid and long axis given): the new mesh and
     reference areas, the daughter slot, whether it was done, and the three overflow
     conditions (each only when ``active``)."""
@@ -118,9 +114,14 @@ def _divide_one(mesh: Mesh, s0, c, active, centroid, axis, s0_new):
     j = jnp.argmax(leave).astype(jnp.int32)
 
     def cut_point(k):
+        # The new vertex is kept t1_new_length from the edge's ends (at the middle of a
+        # shorter edge): a cut through or next to a vertex (a regular cell cut along a
+        # symmetry axis) would make an edge that is singular (length 0) or flipped by the
+        # next T1 pass, or, on the boundary, where no T1 acts, turned inside out by the noise.
         t = side[k] / (side[k] - side[nxt[k]])
-        t = jnp.clip(t, CUT_MARGIN, 1.0 - CUT_MARGIN)
-        return mesh.vertices[ring[k]] + t * edge[k]
+        length = jnp.sqrt(jnp.sum(edge[k] ** 2))
+        margin = jnp.minimum(params.t1_new_length / jnp.maximum(length, 1e-12), 0.5)
+        return mesh.vertices[ring[k]] + jnp.clip(t, margin, 1.0 - margin) * edge[k]
 
     n1 = (j - i) % n + 2
     n2 = (i - j) % n + 2
@@ -200,7 +201,9 @@ def divide_cells(mesh: Mesh, s0: Float[Array, " C"], params: TissueParams,
 
     Candidates are taken in slot order, at most ``max_divisions`` (static) per call; further
     candidates keep their area and divide in a later call. A cell whose cut line crosses its
-    boundary more than twice (strongly non-convex) waits as well. Divisions that do not fit
+    boundary more than twice (strongly non-convex) waits as well. A new vertex is kept at
+    least ``params.t1_new_length`` from the ends of its edge (so a cut next to a vertex
+    misses the centroid by up to that much). Divisions that do not fit
     the capacities are not done and set the overflow flags of the returned :class:`Divisions`.
 
     Args:
@@ -223,7 +226,8 @@ def divide_cells(mesh: Mesh, s0: Float[Array, " C"], params: TissueParams,
     def body(k, carry):
         m, s, todo, mothers, daughters, count, of_c, of_v, of_s = carry
         c = jnp.argmax(todo).astype(jnp.int32)
-        m, s, d, done, oc, ov, os = _divide_one(m, s, c, todo[c], centroids[c], axis[c], s0_new)
+        m, s, d, done, oc, ov, os = _divide_one(m, s, params, c, todo[c], centroids[c], axis[c],
+                                                s0_new)
         mothers = mothers.at[k].set(jnp.where(done, c, -1))
         daughters = daughters.at[k].set(d)
         return (m, s, todo.at[c].set(False), mothers, daughters, count + done,

@@ -1,0 +1,75 @@
+"""``jaxtissue tissue``: run the tissue mechanics alone (Eqs. 1-2, T1, optional division)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ..cli import add_out_option, add_progress_option, add_set_option
+from ..errors import ParameterError
+from ..params import TissueParams, check_positive, parse_assignments
+
+NAME = "tissue"
+HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "
+        "tissue.gif and topology.csv")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--t1", type=float, required=True, metavar="T",
+                        help="end time of the run (dimensionless time; steps of dt = 0.05 "
+                        "unless --set dt=...)")
+    add_set_option(parser, "tissue parameter (TissueParams: kappa, eta, S0, F0, noise, dt, "
+                   "t1_threshold, t1_new_length, boundary, division, growth_rate, "
+                   "division_area)")
+    parser.add_argument("--rows", type=int, default=24,
+                        help="rows of hexagons across the stripe (default 24)")
+    parser.add_argument("--cols", type=int, default=65,
+                        help="hexagons along the periodic axis (default 65)")
+    parser.add_argument("--frames", type=int, default=50,
+                        help="number of recorded frames after t = 0, for the GIF and the "
+                        "topology table (default 50)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random force (default 0)")
+    parser.add_argument("--color", choices=("area", "sides"), default="area",
+                        help="per-cell field the cells are coloured by (default area)")
+    add_out_option(parser)
+    add_progress_option(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from ..io import write_csv
+    from ..tissue import run_tissue, save_animation, save_tissue_png, stripe
+    from ..tissue.render import Frame
+
+    check_positive("--t1", args.t1)
+    check_positive("--frames", args.frames)
+    params = TissueParams().replace(**parse_assignments(args.set))
+    n_steps = int(round(args.t1 / float(params.dt)))
+    if n_steps < 1:
+        raise ParameterError(f"--t1 must be at least one step dt={params.dt}, got {args.t1}")
+    cells = args.rows * args.cols
+    # With division, room for every cell to divide once (each division takes 2 vertex slots);
+    # the run grows the arrays further when that is not enough.
+    spare = cells if params.division else 0
+    mesh = stripe(args.rows, args.cols, params.boundary, cell_capacity=cells + spare,
+                  vertex_capacity=2 * args.cols * (args.rows + 1) + 2 * spare)
+    chunk = max(1, -(-n_steps // args.frames))
+    result = run_tissue(mesh, params, jax.random.key(args.seed), n_steps, chunk=chunk,
+                        progress=args.progress)
+    frames = result.frames
+    label = "cell area"
+    if args.color == "sides":
+        frames = [Frame(f.t, f.mesh, np.asarray(f.mesh.cell_sides, float)) for f in frames]
+        label = "sides"
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    save_tissue_png(out / "tissue.png", frames, label=label)
+    save_animation(out / "tissue.gif", frames, label=label)
+    write_csv(out / "topology.csv", result.topology)
+    last = result.topology
+    print(f"{NAME}: t = {last['t'][-1]:g}, {last['cells'][-1]} cells, "
+          f"{last['t1_events'][-1]} T1 events, {last['divisions'][-1]} divisions; "
+          f"wrote {out}/tissue.png, tissue.gif, topology.csv")
+    return 0

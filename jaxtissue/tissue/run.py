@@ -1,0 +1,229 @@
+"""A mechanics-only tissue run: mechanics + T1 + proliferation, in jitted chunks from the host.
+
+The jitted step is :func:`jaxtissue.tissue.tissue_step` (Eq. 2 and one T1 pass) followed, when
+``params.division`` is on, by :func:`jaxtissue.tissue.proliferate` (growth of the reference
+areas and division). :func:`run_chunk` scans it over a chunk of steps; :func:`run_tissue`
+drives the chunks from a host loop: progress bar, overflow flags (the arrays grow and the
+chunk is repeated from its start, which gives the result of a run that had the capacity from
+the beginning), one recorded frame per chunk, and the topology table of the ``tissue`` command.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+from ..driver import progress as progress_bar
+from ..errors import CapacityError, ParameterError
+from ..params import TissueParams
+from .mechanics import tissue_step
+from .mesh import Mesh, grow_mesh
+from .proliferation import Divisions, proliferate
+from .render import Frame
+
+SIDE_COLUMNS = ("sides_3", "sides_4", "sides_5", "sides_6", "sides_7", "sides_8", "sides_more")
+
+
+class TissueState(eqx.Module):
+    """State of a mechanics-only run.
+
+    Attributes:
+        mesh: the tissue.
+        target_area: (C,) reference area S0 of each cell slot (area units); grows with
+            proliferation, reset to S0 in both daughters.
+        step: () int32, global index of the next step (its noise key is fold_in(key, step)).
+        t1_events: () int32, T1 transitions so far.
+        divisions: () int32, divisions so far.
+    """
+
+    mesh: Mesh
+    target_area: Float[Array, " C"]
+    step: Int[Array, ""]
+    t1_events: Int[Array, ""]
+    divisions: Int[Array, ""]
+
+
+class StepRecord(eqx.Module):
+    """What one step did (stacked over the steps of a chunk by :func:`run_chunk`).
+
+    Attributes:
+        t1: () int32, T1 transitions of the step.
+        t1_overflow: () int32, a cell that needed more than K_max sides for a T1, or -1.
+        divisions: the step's :class:`~jaxtissue.tissue.Divisions` (mother, daughter pairs
+            and the capacity flags); all -1 / False when division is off.
+    """
+
+    t1: Int[Array, ""]
+    t1_overflow: Int[Array, ""]
+    divisions: Divisions
+
+
+def init_state(mesh: Mesh, params: TissueParams) -> TissueState:
+    """The state at t = 0: every alive cell with the reference area ``params.S0``."""
+    s0 = jnp.where(mesh.cell_alive, jnp.asarray(params.S0, mesh.vertices.dtype), 0.0)
+    zero = jnp.zeros((), jnp.int32)
+    return TissueState(mesh, s0, zero, zero, zero)
+
+
+def grow_state(state: TissueState, *, k_max: int | None = None, cells: int | None = None,
+               vertices: int | None = None) -> TissueState:
+    """A copy with larger capacities (host function; see :func:`jaxtissue.tissue.grow_mesh`)."""
+    mesh = grow_mesh(state.mesh, k_max=k_max, cells=cells, vertices=vertices)
+    extra = mesh.cell_sides.shape[0] - state.target_area.shape[0]
+    return eqx.tree_at(lambda s: (s.mesh, s.target_area), state,
+                       (mesh, jnp.pad(state.target_area, (0, extra))))
+
+
+def _no_divisions(max_divisions: int) -> Divisions:
+    none = jnp.full((max_divisions,), -1, jnp.int32)
+    false = jnp.zeros((), bool)
+    return Divisions(none, none, jnp.zeros((), jnp.int32), false, false, false)
+
+
+def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
+         max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
+    """One step of duration ``params.dt``: mechanics, a T1 pass, then (when ``params.division``
+    is on) growth and division, at most ``max_divisions`` (static) of them (jittable)."""
+    mesh, info = tissue_step(state.mesh, params, jax.random.fold_in(key, state.step),
+                             state.target_area)
+    if params.division:
+        mesh, target, div = proliferate(mesh, state.target_area, params, max_divisions)
+    else:
+        target, div = state.target_area, _no_divisions(max_divisions)
+    new = TissueState(mesh, target, state.step + 1, state.t1_events + info.t1,
+                      state.divisions + div.count)
+    return new, StepRecord(info.t1, info.overflow, div)
+
+
+@eqx.filter_jit
+def run_chunk(state: TissueState, params: TissueParams, key: PRNGKeyArray, n_steps: int,
+              max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
+    """``n_steps`` (static) steps in one ``lax.scan``; the records stacked, shape (n_steps,...).
+
+    Same key, same result, however a run is cut into chunks (step t uses fold_in(key, t)).
+    Batch over states or keys with ``vmap``.
+    """
+    return jax.lax.scan(lambda s, _: step(s, params, key, max_divisions), state, None,
+                        length=n_steps)
+
+
+def side_counts(mesh: Mesh) -> dict[str, int]:
+    """Alive cells by number of sides: the SIDE_COLUMNS counts (3..8 and more than 8)."""
+    sides = np.asarray(mesh.cell_sides)[np.asarray(mesh.cell_alive)]
+    counts = {f"sides_{n}": int(np.sum(sides == n)) for n in range(3, 9)}
+    counts["sides_more"] = int(np.sum(sides > 8))
+    return counts
+
+
+class TissueRun(NamedTuple):
+    """Result of :func:`run_tissue`.
+
+    Attributes:
+        state: the final :class:`TissueState`.
+        frames: the recorded :class:`~jaxtissue.tissue.render.Frame` s (t = 0 and every chunk),
+            coloured by cell area.
+        topology: columns ``t, cells, sides_3 .. sides_8, sides_more, t1_events, divisions``
+            (the last two cumulative), one row per frame.
+        divisions: (n, 3) int array of every division: step index, mother slot, daughter slot.
+        t1_per_step: (n_steps,) int array of T1 transitions per step.
+    """
+
+    state: TissueState
+    frames: list[Frame]
+    topology: dict[str, np.ndarray]
+    divisions: np.ndarray
+    t1_per_step: np.ndarray
+
+
+def _host(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int, *,
+               chunk: int = 100, max_divisions: int = 8, grow: bool = True,
+               k_limit: int = 32, cell_limit: int | None = None,
+               on_chunk: Callable[[TissueState], None] | None = None,
+               progress: bool | None = None) -> TissueRun:
+    """Run ``n_steps`` steps of duration ``params.dt`` in jitted chunks of ``chunk`` steps.
+
+    Between chunks the host checks the overflow flags. A T1 or a division that needs a
+    longer ring grows K_max by 2 (up to ``k_limit``); a division without a free cell or vertex
+    slot doubles the cell slots (at least ``max_divisions`` more, and two vertex slots per new
+    cell slot; up to ``cell_limit`` cells when given); then the chunk is repeated from its
+    start. With
+    ``grow=False``, or past a limit, a CapacityError names what ran out and the size needed.
+    A frame (coloured by cell area) and a row of the topology table are recorded at t = 0 and
+    after every chunk; ``on_chunk(state)`` is called after every chunk.
+    """
+    from .geometry import cell_areas
+
+    if n_steps < 0 or chunk < 1:
+        raise ParameterError(f"n_steps must be >= 0 and chunk >= 1, got {n_steps}, {chunk}")
+    state = init_state(mesh, params)
+    dt = float(params.dt)
+    frames, rows, divisions, t1 = [], [], [], []
+
+    def record(state):
+        m = _host(state.mesh)
+        t = int(state.step) * dt
+        frames.append(Frame(t, m, np.asarray(cell_areas(state.mesh))))
+        rows.append(dict(t=t, cells=int(m.cell_alive.sum()), **side_counts(m),
+                         t1_events=int(state.t1_events), divisions=int(state.divisions)))
+
+    record(state)
+    starts = range(0, n_steps, chunk)
+    for start in progress_bar(starts, total=len(starts), desc="tissue", enabled=progress):
+        steps = min(chunk, n_steps - start)
+        while True:
+            new, rec = run_chunk(state, params, key, steps, max_divisions)
+            grown = _grown(state, rec, grow, k_limit, cell_limit, max_divisions)
+            if grown is None:
+                break
+            state = grown
+        state = new
+        div = rec.divisions
+        for k, (mothers, daughters) in enumerate(zip(np.asarray(div.mother),
+                                                     np.asarray(div.daughter))):
+            for m_, d_ in zip(mothers[mothers >= 0], daughters[mothers >= 0]):
+                divisions.append((start + k, int(m_), int(d_)))
+        t1.append(np.asarray(rec.t1))
+        record(state)
+        if on_chunk is not None:
+            on_chunk(state)
+    topology = {name: np.array([r[name] for r in rows]) for name in
+                ("t", "cells", *SIDE_COLUMNS, "t1_events", "divisions")}
+    return TissueRun(state, frames, topology,
+                     np.array(divisions, dtype=np.int64).reshape(-1, 3),
+                     np.concatenate(t1) if t1 else np.zeros(0, np.int32))
+
+
+def _grown(state: TissueState, rec: StepRecord, grow: bool, k_limit: int,
+           cell_limit: int | None, max_divisions: int) -> TissueState | None:
+    """The state with the capacities a chunk ran out of, or None when nothing ran out."""
+    t1_over = np.asarray(rec.t1_overflow)
+    div = rec.divisions
+    sides = bool(np.any(np.asarray(div.overflow_sides))) or bool(np.any(t1_over >= 0))
+    slots = bool(np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)))
+    if not (sides or slots):
+        return None
+    k_max = state.mesh.k_max
+    n_cells, n_verts = state.mesh.cell_sides.shape[0], state.mesh.vertices.shape[0]
+    if sides:
+        where = (f"cell {int(t1_over[t1_over >= 0][0])}" if np.any(t1_over >= 0)
+                 else "a dividing cell or its neighbour")
+        if not grow or k_max + 2 > k_limit:
+            raise CapacityError(f"{where} needs more than k_max={k_max} sides; "
+                                f"use a mesh with k_max >= {k_max + 1}")
+        return grow_state(state, k_max=k_max + 2)
+    # Doubling keeps the number of growths (each one a new compilation) logarithmic.
+    extra = max(max_divisions, n_cells)
+    if not grow or (cell_limit is not None and n_cells + extra > cell_limit):
+        raise CapacityError(f"a dividing cell found no free slot: the cell capacity {n_cells} "
+                            f"and vertex capacity {n_verts} are full; cells capacity needed "
+                            f"> {n_cells} (and 2 vertex slots per division)")
+    return grow_state(state, cells=n_cells + extra, vertices=n_verts + 2 * extra)

@@ -1,0 +1,131 @@
+"""The mechanics-only run: long runs with division stay valid, capacity growth changes
+nothing, the records agree with the meshes, vmap over keys, and the ``tissue`` command."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from PIL import Image
+
+from jaxtissue.cli import main
+from jaxtissue.errors import CapacityError
+from jaxtissue.io import read_csv
+from jaxtissue.params import TissueParams
+from jaxtissue.tissue import (check_topology, init_state, run_chunk, run_tissue, stripe)
+from jaxtissue.tissue.run import SIDE_COLUMNS
+
+# A free stripe with weak contractility grows when its reference areas grow (with the default
+# kappa = 1 the perimeter term wins and cells shrink; a pinned stripe or a torus keeps its
+# total area, so there cells divide only while their area exceeds division_area).
+GROWING = TissueParams(division=True, boundary="free", kappa=0.05, growth_rate=0.5, noise=0.05)
+
+
+def check_records(run, n0):
+    """The topology table against the recorded meshes, and the division list against both."""
+    topo = run.topology
+    for k, frame in enumerate(run.frames):
+        report = check_topology(frame.mesh)  # valid rings, neighbours, V - E + F
+        assert topo["cells"][k] == report.faces
+        for n in range(3, 9):
+            assert topo[f"sides_{n}"][k] == report.sides.get(n, 0)
+        assert topo["sides_more"][k] == sum(v for n, v in report.sides.items() if n > 8)
+    assert np.all(sum(topo[c] for c in SIDE_COLUMNS) == topo["cells"])
+    # Every division adds one cell; the cumulative counts agree with the per-step records.
+    np.testing.assert_array_equal(topo["cells"] - n0, topo["divisions"])
+    assert len(run.divisions) == topo["divisions"][-1]
+    assert topo["t1_events"][-1] == run.t1_per_step.sum()
+    if len(run.divisions):
+        daughters = run.divisions[:, 2]
+        assert len(set(daughters.tolist())) == len(daughters)  # each slot filled once
+        assert np.all(np.asarray(run.state.mesh.cell_alive)[run.divisions[:, 1:]])
+
+
+def test_long_run_with_division_keeps_a_valid_topology():
+    # On a torus (no boundary edges, which T1 leaves alone) with a division area below the
+    # cells' area: all cells divide, most daughters divide again, and the crowding drives T1s.
+    params = GROWING.replace(boundary="periodic", division_area=0.45 * GROWING.S0)
+    mesh = stripe(4, 6, "periodic", cell_capacity=120, vertex_capacity=260)
+    run = run_tissue(mesh, params, jax.random.key(1), 400, chunk=50)
+    check_records(run, 24)
+    assert run.topology["divisions"][-1] > 24  # daughters divided too
+    assert run.topology["t1_events"][-1] > 0
+    # Daughters start from S0 and grow: no reference area exceeds S0 + growth over the run.
+    s0 = np.asarray(run.state.target_area)[np.asarray(run.state.mesh.cell_alive)]
+    assert np.all(s0 >= params.S0 - 1e-6)
+    assert np.all(s0 <= params.S0 + 400 * params.dt * params.growth_rate + 1e-4)
+
+
+# Short runs in which some cells divide. The tests below share the array shapes and
+# the parameters (static for the jitted chunk), so that they share its compilation.
+QUICK = GROWING.replace(division_area=1.05 * GROWING.S0, growth_rate=1.0)
+GROWN = dict(cell_capacity=48, vertex_capacity=60 + 48)  # 4 x 6 stripe: 60 vertices
+
+
+def test_capacity_growth_gives_the_same_run_as_enough_capacity():
+    params = QUICK
+    key = jax.random.key(3)
+    small = run_tissue(stripe(4, 6, "free"), params, key, 24, chunk=12)
+    grown = small.state.mesh
+    assert grown.cell_sides.shape[0] == GROWN["cell_capacity"]  # it had to grow (doubled)
+    assert grown.vertices.shape[0] == GROWN["vertex_capacity"]
+    assert small.topology["divisions"][-1] > 0
+    big = stripe(4, 6, "free", cell_capacity=grown.cell_sides.shape[0],
+                 vertex_capacity=grown.vertices.shape[0], k_max=grown.k_max)
+    ref = run_tissue(big, params, key, 24, chunk=12)
+    for a, b in zip(jax.tree.leaves(small.state), jax.tree.leaves(ref.state)):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=1e-5)
+    np.testing.assert_array_equal(small.divisions, ref.divisions)
+    check_records(small, 24)
+    with pytest.raises(CapacityError, match="capacity 24"):
+        run_tissue(stripe(4, 6, "free"), params, key, 60, chunk=30, grow=False)
+
+
+def test_run_chunk_under_vmap_over_keys():
+    mesh = stripe(4, 6, "free", **GROWN)
+    params = QUICK
+    state = init_state(mesh, params)
+    keys = jax.random.split(jax.random.key(5), 2)
+    batched = jax.vmap(lambda k: run_chunk(state, params, k, 12))(keys)
+    for i in range(2):
+        want = run_chunk(state, params, keys[i], 12)
+        for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(batched)):
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b[i], float), atol=1e-5)
+    # Different keys, different runs.
+    assert not np.allclose(batched[0].mesh.vertices[0], batched[0].mesh.vertices[1])
+
+
+def test_tissue_command_writes_consistent_files(tmp_path):
+    sets = dict(division="true", boundary="free", kappa=QUICK.kappa, noise=QUICK.noise,
+                growth_rate=QUICK.growth_rate, division_area=repr(float(QUICK.division_area)))
+    argv = ["tissue", "--t1", "1.2", "--rows", "4", "--cols", "6", "--frames", "2", "--seed", "3",
+            "--out", str(tmp_path)]
+    for name, value in sets.items():
+        argv += ["--set", f"{name}={value}"]
+    assert main(argv) == 0
+    topo = read_csv(tmp_path / "topology.csv")
+    assert list(topo) == ["t", "cells", *SIDE_COLUMNS, "t1_events", "divisions"]
+    np.testing.assert_allclose(topo["t"], [0.0, 0.6, 1.2])
+    np.testing.assert_array_equal(sum(topo[c] for c in SIDE_COLUMNS), topo["cells"])
+    np.testing.assert_array_equal(topo["cells"] - 24, topo["divisions"])
+    assert np.all(np.diff(topo["t1_events"]) >= 0)
+    # The same run through the library (the command gives each cell room to divide once):
+    # the table's last row describes its final mesh.
+    run = run_tissue(stripe(4, 6, "free", **GROWN), QUICK, jax.random.key(3), 24, chunk=12)
+    report = check_topology(run.state.mesh)
+    assert topo["cells"][-1] == report.faces > 24
+    for n in range(3, 9):
+        assert topo[f"sides_{n}"][-1] == report.sides.get(n, 0)
+    assert topo["t1_events"][-1] == run.t1_per_step.sum()
+    with Image.open(tmp_path / "tissue.gif") as gif:
+        assert gif.n_frames == 3
+    with Image.open(tmp_path / "tissue.png") as png:
+        assert png.size[0] > 500
+
+
+def test_tissue_command_rejects_bad_values(tmp_path, capsys):
+    assert main(["tissue", "--t1", "1", "--set", "kappa=-1", "--out", str(tmp_path)]) == 2
+    assert "kappa" in capsys.readouterr().err
+    assert main(["tissue", "--t1", "0", "--out", str(tmp_path)]) == 2
+    assert "--t1" in capsys.readouterr().err
+    assert main(["tissue", "--t1", "1", "--set", "boundary=round", "--out", str(tmp_path)]) == 2
+    assert "boundary" in capsys.readouterr().err
