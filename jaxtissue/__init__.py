@@ -8,6 +8,7 @@ from .errors import CapacityError, ParameterError
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
+from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"
 
@@ -24,7 +25,11 @@ __all__ = [
     "hex_neighbours",
     "neighbour_table",
     "preset",
+    "proliferate",
     "replace_params",
+    "run_tissue",
+    "save_animation",
+    "save_tissue_png",
     "stripe",
     "validate_mesh",
 ]
