@@ -26,6 +26,7 @@ from .params import PRESETS, KineticParams, preset, replace_params
 from .ssa import (Network, Reaction, Record, SSAState, advance, autorepressor,
                   autorepressor_counts, init_state, simulate)
 from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
+from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"
 
@@ -86,7 +87,11 @@ __all__ = [
     "hex_neighbours",
     "neighbour_table",
     "preset",
+    "proliferate",
     "replace_params",
+    "run_tissue",
+    "save_animation",
+    "save_tissue_png",
     "stripe",
     "validate_mesh",
 ]

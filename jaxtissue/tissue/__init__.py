@@ -9,6 +9,11 @@ from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
 from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
                        shared_edge_slots, t1_pass, validate_mesh)
 
+# Proliferation, the mechanics-only run and its pictures.
+from .proliferation import Divisions, divide_cells, grow_reference_areas, proliferate
+from .render import Frame, draw_tissue, frame_polygons, save_animation, save_tissue_png
+from .run import TissueRun, TissueState, grow_state, init_state, run_chunk, run_tissue
+
 __all__ = [
     "BOUNDARIES",
     "CellShape",
@@ -39,4 +44,20 @@ __all__ = [
     "t1_pass",
     "tissue_step",
     "validate_mesh",
+    # proliferation, run, render
+    "Divisions",
+    "Frame",
+    "TissueRun",
+    "TissueState",
+    "divide_cells",
+    "draw_tissue",
+    "frame_polygons",
+    "grow_reference_areas",
+    "grow_state",
+    "init_state",
+    "proliferate",
+    "run_chunk",
+    "run_tissue",
+    "save_animation",
+    "save_tissue_png",
 ]
