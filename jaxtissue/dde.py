@@ -207,11 +207,6 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
 
             # A rolled loop over the four stages: each stage's state is materialised. Unrolled,
             # XLA fuses every stage into the gathers of the next one (a neighbour sum) and the
-            # step of the 1560-cell tissue costs ~5x more (measured 500 vs 116 us).
-            # Explicit dtype: a constant built from the x64 mode at trace time would be reused
-            # by JAX's trace cache in the other mode (seen: float32 weights in a float64 solve).
-            dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
-            c, b, w = (jnp.asarray(v, dtype) for v in (_RK4_C, _RK4_B, _RK4_MID))
             # step of the 1560-cell tissue costs ~4.5x more (measured ~480 vs ~105 us).
             # An explicit dtype: jnp.asarray of a module-level numpy constant is cached, and a
             # float32 copy made outside enable_x64 was seen to be reused inside it.

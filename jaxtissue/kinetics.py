@@ -103,15 +103,8 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
     bisection and polished by Newton steps with the derivative from autodiff; gradients with
     respect to the parameters come from the Newton steps, which gives the implicit-function
     derivative at the root. Works in the dtype of the parameters (float64 under
-    ``jax.enable_x64``). Needs B > 0 and, with T (N > 0), B_T > 0. Where the tissue balance has several roots, this returns
-    the one bisection finds.
-    B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T`` (inf if B_T = 0 < N A_T). The
-    root is bracketed in [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the
-    upper end), found by bisection and polished by Newton steps with the derivative from
-    autodiff; gradients with respect to the parameters come from the Newton steps, which gives
-    the implicit-function derivative at the root. Works in the dtype of the parameters (float64
-    under ``jax.enable_x64``). Needs B > 0. Where the tissue balance has several roots, this
-    returns the one bisection finds.
+    ``jax.enable_x64``). Needs B > 0 and, where T is made (N > 0), B_T > 0 (ParameterError
+    otherwise). Where the tissue balance has several roots, this returns the one bisection finds.
     """
     check_positive("B", params.B)
     if coupled and not isinstance(params.N, jax.core.Tracer) and np.any(np.asarray(params.N) > 0):
