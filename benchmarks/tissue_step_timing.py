@@ -1,7 +1,7 @@
 """Time jaxtissue's vertex-model kernels on the default stripe and larger ones (jaxtissue only).
 
 Prints, per size: one force evaluation (jax.grad of Eq. 1), one mechanics step (Eq. 2 with
-noise), one full tissue step (mechanics + T1 pass), all jitted, as the median over repeats of
+noise), one full tissue step (mechanics + T1 pass), all jitted, as the fastest of the repeats of
 a scan of ``--steps`` steps divided by the number of steps (so dispatch is amortised). The
 side-by-side comparison with tyssue is benchmarks/mechanics_bench.py.
 
@@ -29,7 +29,7 @@ def _time(fn, repeats):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         out.append(time.perf_counter() - t)
-    return float(np.median(out))
+    return float(np.min(out))  # the least disturbed repeat: the machine is shared
 
 
 def main():

@@ -182,6 +182,18 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     that would leave one of the four cells non-simple or clockwise, and edges whose R or S
     already has K_max sides (reported in ``overflow``).
     """
+    vec = edge_vectors(mesh)
+    length = edge_lengths(mesh, vec)
+    # Most passes have no short edge at all: only then is the full search worth its gathers
+    # (under vmap both branches run).
+    return jax.lax.cond(jnp.any(mesh.edge_mask & (length < threshold)), _search_and_flip,
+                        lambda m, *_: T1Result(m, jnp.zeros((), jnp.int32),
+                                               jnp.full((), -1, jnp.int32)),
+                        mesh, vec, length, threshold, new_length)
+
+
+def _search_and_flip(mesh: Mesh, vec, length, threshold, new_length) -> T1Result:
+    """Find the candidate edges of :func:`t1_pass` and flip them (when there are any)."""
     ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
     n_cells, k_max = ring.shape
     k = jnp.arange(k_max, dtype=jnp.int32)
@@ -194,8 +206,6 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
     s = jnp.take_along_axis(nbrs, nxt, axis=1)
     qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
-    vec = edge_vectors(mesh)
-    length = edge_lengths(mesh, vec)
     # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
     short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
              & (r != s) & (r != q) & (s != q) & (r != cell) & (s != cell)
@@ -205,7 +215,6 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     full = jnp.where(sides[rc] >= k_max, rc, sc)
     overflow = jnp.max(jnp.where(short & ~room, full, -1)).astype(jnp.int32)
     edges = _Edges(a, b, jnp.stack([cell, qc, rc, sc]), nxt, vec, length, short & room)
-    # Most passes have no candidate: skip the swap machinery (under vmap both branches run).
     new_mesh, count = jax.lax.cond(jnp.any(edges.cand), _flip,
                                    lambda m, *_: (m, jnp.zeros((), jnp.int32)),
                                    mesh, edges, new_length)
