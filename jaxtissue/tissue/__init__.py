@@ -6,8 +6,8 @@ from .geometry import (CellShape, cell_areas, cell_centroids, cell_perimeters, c
 from .mechanics import (RunResult, StepInfo, energy, forces, mechanics_step, run_steps, simulate,
                         tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
-from .topology import (T1Result, TopologyReport, check_topology, expected_euler, t1_pass,
-                       validate_mesh)
+from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
+                       shared_edge_slots, t1_pass, validate_mesh)
 
 # Proliferation, the mechanics-only run and its pictures.
 from .proliferation import Divisions, divide_cells, grow_reference_areas, proliferate
@@ -38,6 +38,7 @@ __all__ = [
     "neighbour_table",
     "run_steps",
     "self_intersecting",
+    "shared_edge_slots",
     "simulate",
     "stripe",
     "t1_pass",
