@@ -22,7 +22,6 @@ column of cells that straddles its seam. Vertices are jittered so that every for
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import resource
 import subprocess

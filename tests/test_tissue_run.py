@@ -2,7 +2,6 @@
 nothing, the records agree with the meshes, vmap over keys, and the ``tissue`` command."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
