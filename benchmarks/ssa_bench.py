@@ -55,7 +55,7 @@ def case_delayed(t1: float, rows: list):
     sec, ev, _ = jt_run(net, [0], 1, t1, 100)
     rows.append(("(i) delayed birth-death, 1 trajectory", "jaxtissue", ev, sec))
     try:
-        from bioscrape.simulator import DelaySSASimulator, py_simulate_model  # noqa: F401
+        from bioscrape.simulator import py_simulate_model
         from bioscrape.types import Model
 
         # bioscrape's delay reactions: delay_type "fixed" on the birth channel.

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import jaxtissue as jt
-from jaxtissue.analysis import welch
 from jaxtissue.cli import main
 from jaxtissue.io import read_csv
 from jaxtissue.ssa.spectrum import dominant_peak
@@ -18,7 +17,7 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
                  "--groups", "2", "--no-progress", "--out", str(tmp_path)])
     assert code == 0
     table = read_csv(tmp_path / "spectrum.csv")
-    assert list(table) == ["omega", "power", "power_lna"]
+    assert list(table) == ["omega", "power", "power_lna", "power_slow"]
     w = table["omega"]
     np.testing.assert_allclose(np.diff(w), 2 * np.pi / 64, rtol=1e-5)
     p = jt.preset("fig2b")
@@ -26,6 +25,12 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
         np.testing.assert_allclose(table["power_lna"], np.asarray(jt.lna_spectrum(p, w)),
                                    rtol=1e-5)
     assert np.all(table["power"][1:] > 0)
+    # Fast version of the slow LNA test below: the slow variable follows the LNA level, the
+    # monomer sits above it (aliased dimerisation noise).
+    band = (w > 0.2) & (w < 1.6)
+    slow = np.median(table["power_slow"][band] / table["power_lna"][band])
+    mono = np.median(table["power"][band] / table["power_lna"][band])
+    assert 0.7 < slow < 1.5 and mono > slow + 0.2, (slow, mono)
     peaks = json.loads((tmp_path / "peaks.json").read_text())
     assert peaks["pi_over_tau"] == pytest.approx(np.pi / 6)
     assert peaks["params"]["propensity"] == "mass_action" and peaks["params"]["A"] == 20.0
@@ -56,3 +61,25 @@ def test_dominant_peak_refines_between_bins():
     w = np.linspace(0, 3, 61)
     p = np.exp(-((w - 1.013) / 0.2) ** 2)          # log power is a parabola: exact refinement
     assert dominant_peak(w, p) == pytest.approx(1.013, abs=1e-9)
+
+
+def _band_ratio(res, power, lo=0.2, hi=1.6):
+    band = (res.omega > lo) & (res.omega < hi)
+    return np.median(power[band] / res.power_lna[band])
+
+
+@pytest.mark.slow
+def test_spectrum_approaches_linear_noise_as_omega_grows():
+    # The LNA describes the slow variable, total protein / g. Its noise, production and
+    # degradation shot noise, scales as 1/Omega like the LNA; the promoter's telegraph noise
+    # adds ~2 A Omega (1 - D0) / km1 (~6% at Omega = 8) and nonlinear corrections shrink with
+    # Omega. The monomer X also carries fast dimerisation noise, aliased to a flat floor, so its
+    # spectrum stays above the LNA at every Omega.
+    from jaxtissue.ssa.spectrum import lone_cell_spectrum
+
+    p = jt.preset("fig2b", omega=8.0)
+    res = lone_cell_spectrum(p, jax.random.key(5), seeds=32, t1=400.0, t_drop=50.0,
+                             segment=128.0, groups=4)
+    assert 0.85 < _band_ratio(res, res.power_slow) < 1.2, _band_ratio(res, res.power_slow)
+    assert _band_ratio(res, res.power) > 1.3
+    assert abs(res.omega1 - res.lna_peak) < 3 * res.omega1_err + 0.03, (res.omega1, res.lna_peak)

@@ -9,7 +9,6 @@ so the suite is deterministic. Expected means and variances come from closed for
 dimerisation 003-01) from the master equation solved with scipy.linalg.expm.
 """
 
-import math
 
 import jax
 import jax.numpy as jnp

@@ -14,7 +14,9 @@ HELP = ("exact delayed SSA of the lone cell over an ensemble of seeds: Welch pow
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = ("spectrum.csv has columns omega (angular frequency), power (Welch spectrum "
-                     "of X/omega averaged over seeds) and power_lna (linear-noise spectrum); "
+                     "of X/omega averaged over seeds), power_lna (linear-noise spectrum) and "
+                     "power_slow (spectrum of the total protein (X + 2 XD + 2 D1)/omega over g^2, "
+                     "the slow variable the LNA describes); "
                      "peaks.json lists the peak frequencies, omega_1 per independent group of "
                      "seeds with its mean and standard error, pi/tau, the LNA peak and the "
                      "parameters used (including the propensity convention).")
@@ -51,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
                              groups=args.groups, progress=args.progress)
     out = args.out
     write_csv(out / "spectrum.csv", {"omega": res.omega, "power": res.power,
-                                     "power_lna": res.power_lna})
+                                     "power_lna": res.power_lna, "power_slow": res.power_slow})
     pi_tau = math.pi / float(p.tau)
     write_json(out / "peaks.json", {
         "peaks": res.peaks, "omega1": res.omega1, "omega1_err": res.omega1_err,

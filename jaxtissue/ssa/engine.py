@@ -37,7 +37,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, UInt32
 
 from ..errors import ParameterError
-from ..params import check_count, check_finite, check_positive
+from ..params import check_count, check_finite
 from . import queue as q
 from .network import Network
 from .rng import next_uniform, seed_lanes
@@ -156,7 +156,6 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     s_end = jnp.maximum(t_end - t0, 0)
     delays = network.delays.astype(dtype)
     inf = jnp.asarray(jnp.inf, dtype)
-    lane_ids = jnp.arange(L)
 
     change_now = jnp.asarray(np.asarray(network.change_now, np.int32).reshape(R, S).T)
     change_late = jnp.asarray(np.asarray(network.change_late, np.int32).reshape(C, S).T)

@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from ..analysis import find_peaks, lna_spectrum, welch
+from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
 from ..params import KineticParams, check_positive
 from .driver import simulate
@@ -29,6 +30,10 @@ class SpectrumResult(NamedTuple):
         omega: (F,) angular frequencies (rad per time unit).
         power: (F,) Welch spectrum of X / omega_size, averaged over all lanes.
         power_lna: (F,) linear-noise spectrum at the same frequencies (of :func:`lna_params`).
+        power_slow: (F,) Welch spectrum of the total protein (X + 2 XD + 2 D1) / omega_size
+            divided by g^2 (g = 1 + 4 c x*): the slow variable the LNA describes. The monomer
+            X also carries the fast dimerisation noise (correlation time ~1/(kmd + 4 kpd x*)),
+            which sampling at ``dt`` aliases into a flat floor under ``power``.
         peaks: (P,) peak frequencies of ``power``, ascending.
         omega1_groups: (G,) fundamental (dominant peak) of each independent group's spectrum.
         omega1: mean of ``omega1_groups``; omega1_err: its standard error.
@@ -40,6 +45,7 @@ class SpectrumResult(NamedTuple):
     omega: np.ndarray
     power: np.ndarray
     power_lna: np.ndarray
+    power_slow: np.ndarray
     peaks: np.ndarray
     omega1_groups: np.ndarray
     omega1: float
@@ -59,15 +65,17 @@ def lna_params(params: KineticParams) -> KineticParams:
     return params
 
 
-def dominant_peak(omega, power, skip: int = 2) -> float:
-    """Frequency of the largest spectral value above the lowest ``skip`` bins (which feel the
-    mean removal), refined by a parabola through log power at the three samples around it."""
+def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
+    """Frequency of a spectrum's dominant peak: the vertex of a parabola fitted (least squares)
+    to log power over ``half_width`` bins either side of the largest value above the lowest
+    ``skip`` bins (which feel the mean removal). Fitting several bins, rather than three,
+    keeps the estimate stable on a broad, noisy peak."""
+    w = np.asarray(omega, float)
     y = np.log(np.asarray(power, float))
     i = skip + int(np.argmax(y[skip:-1]))
-    a, b, c = y[i - 1], y[i], y[i + 1]
-    denom = a - 2 * b + c
-    shift = 0.5 * (a - c) / denom if denom != 0 else 0.0
-    return float(omega[i] + shift * (omega[1] - omega[0]))
+    sl = slice(max(i - half_width, 1), min(i + half_width + 1, y.size))
+    c2, c1, _ = np.polyfit(w[sl], y[sl], 2)
+    return float(-c1 / (2 * c2)) if c2 < 0 else float(w[i])
 
 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
@@ -103,10 +111,15 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
                        key, lanes=seeds, capacity=capacity)
     times = np.arange(t_drop, t1 + dt / 2, dt)
     rec = simulate(net, state, times, progress=progress)
-    x = rec.counts[:, :, net.index("X")] / float(p.omega)
+    counts = rec.counts.astype(float) / float(p.omega)
+    x = counts[:, :, net.index("X")]
+    total = x + 2 * counts[:, :, net.index("XD")] + 2 * counts[:, :, net.index("D1")]
     omega, power = welch(x, dt, segment)
     omega = np.asarray(omega, float)
     power = np.asarray(power, float)                       # (seeds, F)
+    # The slow variable of the reduced model: total protein, which fluctuates by g dx.
+    g = steady_state_summary(lna_params(p), lone=True)["g"]
+    power_slow = np.asarray(welch(total, dt, segment, average=True)[1], float) / g ** 2
     mean = power.mean(0)
     fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
     lna_p = lna_params(p)
@@ -117,7 +130,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     w1 = np.array([dominant_peak(omega, g) for g in per_group])
     ok = w1[np.isfinite(w1)]
     err = float(ok.std(ddof=1) / np.sqrt(ok.size)) if ok.size > 1 else float("nan")
-    return SpectrumResult(omega=omega, power=mean, power_lna=lna,
+    return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
                           peaks=find_peaks(omega[1:], mean[1:], min_prominence=min_prominence),
                           omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
                           omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
