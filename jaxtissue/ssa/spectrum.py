@@ -80,7 +80,7 @@ def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
-                       groups: int = 4, min_prominence: float = 0.2,
+                       groups: int = 4, min_prominence: float = 0.1,
                        progress: bool | None = None) -> SpectrumResult:
     """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
 
