@@ -30,7 +30,8 @@ import numpy as np
 import jaxtissue as jt
 
 
-def timed(fn, repeat=1):
+def timed(fn, repeat=3):
+    """Best wall time of ``repeat`` calls (the machine is shared: the best is the least disturbed)."""
     best = np.inf
     out = None
     for _ in range(repeat):
@@ -113,14 +114,16 @@ def case_tissue(lanes: int, steps: int, rows: list):
     step = jax.jit(lambda s, t: jt.advance(net, s, t))
     state = step(state, 0.05)
     jax.block_until_ready(state)
-    e0 = np.asarray(state.events).astype(np.int64)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        state = step(state, 0.05 * (k + 2))
-    jax.block_until_ready(state)
-    sec = time.perf_counter() - t0
-    ev = int(((np.asarray(state.events).astype(np.int64) - e0) % 2 ** 32).sum())
-    assert not np.asarray(state.overflow).any()
+
+    def window():
+        st = state
+        for k in range(steps):
+            st = step(st, 0.05 * (k + 2))
+        return jax.block_until_ready(st)
+
+    sec, end = timed(window)
+    ev = int(((np.asarray(end.events).astype(np.int64) - np.asarray(state.events)) % 2 ** 32).sum())
+    assert not np.asarray(end.overflow).any()
     qbytes = state.queue.dtype.itemsize * state.queue.shape[0] * state.queue.shape[2]
     rows.append((f"(iii) auto-repressor + T, {lanes} lanes, {steps} x dt 0.05 "
                  f"(queue {qbytes} B/lane)", "jaxtissue", ev, sec))
