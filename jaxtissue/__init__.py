@@ -14,7 +14,7 @@ from .errors import CapacityError, ParameterError
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, preset, replace_params
 from .ssa import (Network, Reaction, Record, SSAState, advance, autorepressor,
-                  autorepressor_counts, init_state, simulate)
+                  autorepressor_counts, divide, init_state, simulate)
 from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
 
 __version__ = "0.1.0"
@@ -28,6 +28,7 @@ __all__ = [
     "advance",
     "autorepressor",
     "autorepressor_counts",
+    "divide",
     "init_state",
     "lone_cell_spectrum",
     "simulate",

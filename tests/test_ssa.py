@@ -19,7 +19,7 @@ import scipy.linalg
 import jaxtissue as jt
 from jaxtissue import CapacityError, ParameterError
 from jaxtissue.ssa import (Network, Reaction, advance, autorepressor, autorepressor_counts,
-                           init_state, simulate)
+                           divide, init_state, simulate)
 from jaxtissue.ssa.queue import pending_times
 
 
@@ -206,6 +206,37 @@ def test_tuning_and_chunking_do_not_change_trajectories():
     assert np.asarray(a.head).max() > 8 and np.asarray(a.tail - a.head).max() > 4   # 2+ blocks
     for f in ("t", "counts", "rng", "head", "tail", "events"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_divide_splits_molecules_and_queued_events_binomially():
+    # 400 parents with 100 X and ~50 pending completions each; children in lanes 400..799.
+    net = Network(("X", "Y"), [Reaction("production", {}, {"X": 1}, 50.0, delay=1.0),
+                               Reaction("idle", {"Y": 1}, {}, 0.0)])
+    n = 400
+    st = init_state(net, np.tile([100, 0], (2 * n, 1)), jax.random.key(71), capacity=128)
+    st = jax.jit(lambda s: advance(net, s, 0.99))(st)
+    before = pending_times(st.queue[0], st.head[0], st.tail[0])
+    parent, child = jnp.arange(n), jnp.arange(n, 2 * n)
+    out = jax.jit(divide)(st, parent, child, jax.random.key(72))
+    counts, t = np.asarray(out.counts), np.asarray(out.t)
+    np.testing.assert_array_equal(counts[:n] + counts[n:], np.asarray(st.counts[:n]))
+    np.testing.assert_array_equal(t[n:], t[:n])
+    after = pending_times(out.queue[0], out.head[0], out.tail[0])
+    for i in range(n):
+        a, b = after[i], after[n + i]
+        assert np.all(np.diff(a) >= 0) and np.all(np.diff(b) >= 0)          # FIFO kept
+        np.testing.assert_array_equal(np.sort(np.concatenate([a, b])), before[i])
+    # Binomial(100, 1/2) molecules and Binomial(m, 1/2) events to the child (DSMTS scores).
+    dsmts_check(counts[n:, :1], [50.0], [25.0], "divided X")
+    m = np.array([len(b) for b in before[:n]])
+    got = np.array([len(a) for a in after[n:]])
+    z = (got - m / 2).sum() / np.sqrt((m / 4).sum())
+    assert abs(z) < 3, z
+    # Both daughters go on: every queued event completes by t = 2 and no lane is flagged.
+    done = jax.jit(lambda s: advance(net, s, 2.0))(out)
+    x_gain = np.asarray(done.counts[:, 0]) - counts[:, 0]
+    assert np.all(x_gain >= np.array([len(a) for a in after]))
+    assert not np.asarray(done.overflow).any() and not np.asarray(done.negative).any()
 
 
 # --- random streams, jit, vmap ---

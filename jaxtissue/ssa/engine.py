@@ -282,3 +282,46 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     return SSAState(t=t, counts=x.T, rng=rng.T, queue=join(buf, state.queue),
                     head=join(head, state.head), tail=join(tail, state.tail), events=events,
                     overflow=join(ovf, state.overflow), negative=neg)
+
+
+def divide(state: SSAState, parent: Int[Array, " k"], child: Int[Array, " k"],
+           key: PRNGKeyArray) -> SSAState:
+    """Split lanes at cell division (MODEL.md 5): each molecule of lane ``parent[i]`` and each
+    of its queued delayed events goes to lane ``child[i]`` with probability 1/2, independently.
+
+    Both daughters keep the parent's clock; their queues keep FIFO order (rewritten from slot 0);
+    the child gets a fresh random stream from ``key`` and an event counter of 0. ``child`` lanes
+    are overwritten, and all indices must be distinct. Pure and jittable (k is static).
+    """
+    Q = state.capacity
+    C = state.queue.shape[0]
+    k_counts, k_queue, k_rng = jax.random.split(key, 3)
+    n = state.counts[parent]
+    to_child = jax.random.binomial(k_counts, n.astype(state.t.dtype), 0.5).astype(n.dtype)
+    to_child = jnp.clip(to_child, 0, n)
+    counts = state.counts.at[parent].set(n - to_child).at[child].set(to_child)
+    slots = jnp.arange(Q)
+    queue, head, tail = state.queue, state.head, state.tail
+    coins = jax.random.bernoulli(k_queue, 0.5, (C, parent.shape[0], Q))
+    for c in range(C):
+        h, t = state.head[c, parent], state.tail[c, parent]
+        entries = h[:, None] + slots[None, :]                    # oldest first
+        pending = entries < t[:, None]
+        times = jnp.take_along_axis(state.queue[c, parent], entries % Q, axis=1)
+        rows = []
+        for keep in (pending & ~coins[c], pending & coins[c]):
+            # Stable compaction: the j-th kept event goes to slot j; the rest to the scratch slot.
+            dest = jnp.where(keep, jnp.cumsum(keep, axis=1) - 1, Q)
+            row = jnp.full((parent.shape[0], Q + 1), jnp.inf, times.dtype)
+            rows.append((row.at[jnp.arange(parent.shape[0])[:, None], dest].set(times)
+                         .at[:, Q].set(jnp.inf), keep.sum(axis=1).astype(head.dtype)))
+        (q_parent, n_parent), (q_child, n_child) = rows
+        queue = queue.at[c, parent].set(q_parent).at[c, child].set(q_child)
+        head = head.at[c, parent].set(0).at[c, child].set(0)
+        tail = tail.at[c, parent].set(n_parent).at[c, child].set(n_child)
+    return SSAState(
+        t=state.t.at[child].set(state.t[parent]), counts=counts,
+        rng=state.rng.at[child].set(seed_lanes(k_rng, parent.shape[0])), queue=queue,
+        head=head, tail=tail, events=state.events.at[child].set(0),
+        overflow=state.overflow.at[:, child].set(0),
+        negative=state.negative.at[child].set(False))
