@@ -24,7 +24,7 @@ from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 from .params import PRESETS, KineticParams, preset, replace_params
 from .ssa import (Network, Reaction, Record, SSAState, advance, autorepressor,
-                  autorepressor_counts, init_state, simulate)
+                  autorepressor_counts, divide, init_state, simulate)
 from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
@@ -39,6 +39,7 @@ __all__ = [
     "advance",
     "autorepressor",
     "autorepressor_counts",
+    "divide",
     "init_state",
     "lone_cell_spectrum",
     "simulate",
