@@ -16,6 +16,7 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 
 from ..errors import ParameterError
+from ..plotting import save_figure
 from .geometry import cell_polygons
 from .mesh import Mesh
 
@@ -111,8 +112,6 @@ def _figure(frames: Sequence[Frame], nrows: int):
 def save_tissue_png(path: str | Path, frames: Sequence[Frame], *, label: str = "",
                     cmap: str = "viridis", dpi: int = 120) -> Path:
     """Write the first and last of ``frames`` (one panel each, one colour scale) to a PNG."""
-    import matplotlib.pyplot as plt
-
     if not frames:
         raise ParameterError("frames must hold at least one frame, got 0")
     shown = [frames[0]] if len(frames) == 1 else [frames[0], frames[-1]]
@@ -120,12 +119,7 @@ def save_tissue_png(path: str | Path, frames: Sequence[Frame], *, label: str = "
     fig, axes = _figure(shown, len(shown))
     for ax, frame in zip(axes[:, 0], shown):
         draw_tissue(ax, frame, cmap=cmap, vrange=vrange, label=label)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=dpi)
 
 
 def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
