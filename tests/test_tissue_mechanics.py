@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import TissueParams
+from jaxtissue import ParameterError, TissueParams
 from jaxtissue.tissue import (Mesh, cell_perimeters, energy, forces, mechanics_step, run_steps,
-                              simulate, stripe, tissue_step)
+                              run_tissue, stripe, tissue_step)
 
 
 def _with(mesh, pos):
@@ -143,14 +143,30 @@ def test_chunked_runs_are_reproducible_and_chunk_independent():
     mesh = stripe(4, 5, "periodic")
     p = TissueParams(noise=0.2, boundary="periodic")
     key = jax.random.key(7)
-    a = simulate(mesh, p, key, 30, chunk=10)
-    b = simulate(mesh, p, key, 30, chunk=30)
-    np.testing.assert_array_equal(a.mesh.vertices, b.mesh.vertices)
+    a = run_tissue(mesh, p, key, 30, chunk=10)
+    b = run_tissue(mesh, p, key, 30, chunk=30)
+    np.testing.assert_array_equal(a.state.mesh.vertices, b.state.mesh.vertices)
     assert a.t1_per_step.shape == (30,)
     c, info = run_steps(mesh, p, key, jnp.asarray(0), 30)
-    np.testing.assert_array_equal(c.vertices, a.mesh.vertices)
-    d = simulate(mesh, p, jax.random.key(8), 30, chunk=30)
-    assert not np.array_equal(d.mesh.vertices, a.mesh.vertices)
+    np.testing.assert_array_equal(c.vertices, a.state.mesh.vertices)
+    d = run_tissue(mesh, p, jax.random.key(8), 30, chunk=30)
+    assert not np.array_equal(d.state.mesh.vertices, a.state.mesh.vertices)
+
+
+def test_run_tissue_per_cell_target_area_equals_run_steps():
+    mesh = stripe(4, 5, "periodic")
+    p = TissueParams(noise=0.1, boundary="periodic")
+    target = np.linspace(2.0, 3.0, mesh.cell_alive.shape[0]).astype(np.float32)
+    key = jax.random.key(2)
+    res = run_tissue(mesh, p, key, 12, chunk=5, target_area=target)
+    ref, _ = run_steps(mesh, p, key, jnp.asarray(0), 12, jnp.asarray(target))
+    np.testing.assert_array_equal(res.state.mesh.vertices, ref.vertices)
+    plain = run_tissue(mesh, p, key, 12, chunk=5)
+    assert not np.array_equal(plain.state.mesh.vertices, ref.vertices)
+    with pytest.raises(ParameterError, match="target_area must have shape"):
+        run_tissue(mesh, p, key, 2, target_area=target[:-1])
+    with pytest.raises(ParameterError, match="target_area must be > 0"):
+        run_tissue(mesh, p, key, 2, target_area=-target)
 
 
 def test_tissue_step_under_vmap_over_keys_equals_a_loop():

@@ -9,7 +9,7 @@ import pytest
 
 from jaxtissue import CapacityError, TissueParams
 from jaxtissue.tissue import (check_topology, edge_lengths, grow_mesh, neighbour_table,
-                              shared_edge_slots, simulate, stripe, t1_pass)
+                              run_tissue, shared_edge_slots, stripe, t1_pass)
 
 t1 = jax.jit(t1_pass)
 
@@ -137,12 +137,12 @@ def test_side_count_overflow_is_flagged_then_grown_or_raised():
     np.testing.assert_array_equal(out.mesh.cell_vertices, mesh.cell_vertices)
     frozen = TissueParams(noise=0.0, F0=1e9)  # nothing moves: the T1 is the only change
     with pytest.raises(CapacityError, match=f"cell {int(out.overflow)} needs more than k_max=6"):
-        simulate(mesh, frozen, jax.random.key(0), 3, grow=False)
-    grown = simulate(mesh, frozen, jax.random.key(0), 3)
-    assert grown.mesh.k_max == 8 and grown.t1_per_step.tolist() == [1, 0, 0]
-    direct = simulate(grow_mesh(mesh, k_max=8), frozen, jax.random.key(0), 3)
-    np.testing.assert_array_equal(grown.mesh.cell_vertices, direct.mesh.cell_vertices)
-    check_topology(grown.mesh)
+        run_tissue(mesh, frozen, jax.random.key(0), 3, grow=False)
+    grown = run_tissue(mesh, frozen, jax.random.key(0), 3)
+    assert grown.state.mesh.k_max == 8 and grown.t1_per_step.tolist() == [1, 0, 0]
+    direct = run_tissue(grow_mesh(mesh, k_max=8), frozen, jax.random.key(0), 3)
+    np.testing.assert_array_equal(grown.state.mesh.cell_vertices, direct.state.mesh.cell_vertices)
+    check_topology(grown.state.mesh)
 
 
 # A soft tissue (small kappa) with strong noise, a small dt and a raised T1 threshold: many
@@ -154,8 +154,8 @@ def _noisy_run(boundary, n_steps, seed):
     mesh = stripe(6, 6, boundary)
     p = TissueParams(boundary=boundary, **NOISY)
     reports = []
-    res = simulate(mesh, p, jax.random.key(seed), n_steps, chunk=500,
-                   on_chunk=lambda step, m: reports.append(check_topology(m)))
+    res = run_tissue(mesh, p, jax.random.key(seed), n_steps, chunk=500,
+                     on_chunk=lambda state: reports.append(check_topology(state.mesh)))
     assert len(reports) == n_steps // 500
     return res, reports
 

@@ -3,8 +3,7 @@
 from .geometry import (CellShape, cell_areas, cell_centroids, cell_perimeters, cell_polygons,
                        cell_shape, edge_lengths, edge_vectors, neighbour_table,
                        self_intersecting)
-from .mechanics import (RunResult, StepInfo, energy, forces, mechanics_step, run_steps, simulate,
-                        tissue_step)
+from .mechanics import StepInfo, energy, forces, mechanics_step, run_steps, tissue_step
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
 from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
                        shared_edge_slots, t1_pass, validate_mesh)
@@ -18,7 +17,6 @@ __all__ = [
     "BOUNDARIES",
     "CellShape",
     "Mesh",
-    "RunResult",
     "StepInfo",
     "T1Result",
     "TopologyReport",
@@ -39,7 +37,6 @@ __all__ = [
     "run_steps",
     "self_intersecting",
     "shared_edge_slots",
-    "simulate",
     "stripe",
     "t1_pass",
     "tissue_step",

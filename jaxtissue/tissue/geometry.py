@@ -19,27 +19,49 @@ from ..lattice import Neighbours
 from .mesh import Mesh
 
 
-def _local_rings(mesh: Mesh) -> tuple[Float[Array, "C 2"], Float[Array, "C K 2"]]:
-    """(origin, ring): each cell's first vertex and its ring relative to that vertex."""
-    ring = mesh.vertices[mesh.cell_vertices]
-    origin = ring[:, 0, :]
-    return origin, mesh.minimum_image(ring - origin[:, None, :])
+class _Rings(NamedTuple):
+    """Each cell's first vertex (ox, oy: (C,)) and its ring relative to it (x, y: (C, K))."""
+
+    ox: Float[Array, " C"]
+    oy: Float[Array, " C"]
+    x: Float[Array, "C K"]
+    y: Float[Array, "C K"]
 
 
-def _cross(a, b):
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+def _local_rings(mesh: Mesh) -> _Rings:
+    """The rings gathered per coordinate: (C, K) arrays instead of a trailing axis of 2.
+
+    Why: element-wise geometry on (C, K, 2) arrays (slicing the last axis, stacking it back)
+    dominated the energy and its gradient; separate x and y arrays are ~2-3x faster.
+    """
+    x = mesh.vertices[:, 0][mesh.cell_vertices]
+    y = mesh.vertices[:, 1][mesh.cell_vertices]
+    ox, oy = x[:, 0], y[:, 0]
+    return _Rings(ox, oy, mesh.wrap(x - ox[:, None], 0), mesh.wrap(y - oy[:, None], 1))
+
+
+def _next(a: Float[Array, "C K"]) -> Float[Array, "C K"]:
+    """Ring slot k -> k+1 (cyclic); padding slots repeat the first vertex, so this closes it."""
+    return jnp.roll(a, -1, axis=-1)
+
+
+def _lengths(mask: Bool[Array, "C K"], ex: Float[Array, "C K"], ey: Float[Array, "C K"]
+             ) -> Float[Array, "C K"]:
+    """Edge lengths, 0 for padding, with finite gradients (sqrt is not differentiable at 0)."""
+    d2 = jnp.where(mask, ex * ex + ey * ey, 1.0)
+    return jnp.where(mask, jnp.sqrt(d2), 0.0)
 
 
 def cell_polygons(mesh: Mesh) -> Float[Array, "C K 2"]:
     """(C, K, 2) unwrapped ring coordinates of every cell (first vertex as stored), for drawing."""
-    origin, ring = _local_rings(mesh)
-    return origin[:, None, :] + ring
+    r = _local_rings(mesh)
+    return jnp.stack([r.ox[:, None] + r.x, r.oy[:, None] + r.y], axis=-1)
 
 
 def edge_vectors(mesh: Mesh) -> Float[Array, "C K 2"]:
     """(C, K, 2) vector of edge k (vertex slot k -> k+1) of every cell; 0 for padding."""
-    _, ring = _local_rings(mesh)
-    return jnp.roll(ring, -1, axis=-2) - ring
+    r = _local_rings(mesh)
+    return jnp.stack([_next(r.x) - r.x, _next(r.y) - r.y], axis=-1)
 
 
 def edge_lengths(mesh: Mesh, vectors: Float[Array, "C K 2"] | None = None) -> Float[Array, "C K"]:
@@ -47,17 +69,19 @@ def edge_lengths(mesh: Mesh, vectors: Float[Array, "C K 2"] | None = None) -> Fl
 
     ``vectors``: the :func:`edge_vectors` of ``mesh`` when the caller already has them.
     """
-    e = edge_vectors(mesh) if vectors is None else vectors
-    mask = mesh.edge_mask
-    # A safe norm: padding edges have length 0, where sqrt has an infinite derivative.
-    d2 = jnp.where(mask, jnp.sum(e * e, axis=-1), 1.0)
-    return jnp.where(mask, jnp.sqrt(d2), 0.0)
+    if vectors is not None:
+        return _lengths(mesh.edge_mask, vectors[..., 0], vectors[..., 1])
+    r = _local_rings(mesh)
+    return _lengths(mesh.edge_mask, _next(r.x) - r.x, _next(r.y) - r.y)
+
+
+def _shoelace(r: _Rings) -> Float[Array, " C"]:
+    return 0.5 * jnp.sum(r.x * _next(r.y) - r.y * _next(r.x), axis=-1)
 
 
 def cell_areas(mesh: Mesh) -> Float[Array, " C"]:
     """(C,) signed areas (shoelace formula): positive for counter-clockwise rings."""
-    _, ring = _local_rings(mesh)
-    return 0.5 * jnp.sum(_cross(ring, jnp.roll(ring, -1, axis=-2)), axis=-1)
+    return _shoelace(_local_rings(mesh))
 
 
 def cell_perimeters(mesh: Mesh) -> Float[Array, " C"]:
@@ -65,12 +89,19 @@ def cell_perimeters(mesh: Mesh) -> Float[Array, " C"]:
     return jnp.sum(edge_lengths(mesh), axis=-1)
 
 
+def areas_and_perimeters(mesh: Mesh) -> tuple[Float[Array, " C"], Float[Array, " C"]]:
+    """(C,) areas and (C,) perimeters from one gather of the rings (the energy's inputs)."""
+    r = _local_rings(mesh)
+    ex, ey = _next(r.x) - r.x, _next(r.y) - r.y
+    return _shoelace(r), jnp.sum(_lengths(mesh.edge_mask, ex, ey), axis=-1)
+
+
 def _moments(mesh: Mesh):
     """Area, first and second moments of every ring about its first vertex (polygon formulas)."""
-    origin, p = _local_rings(mesh)
-    p1 = jnp.roll(p, -1, axis=-2)
-    w = _cross(p, p1)
-    x0, y0, x1, y1 = p[..., 0], p[..., 1], p1[..., 0], p1[..., 1]
+    r = _local_rings(mesh)
+    x0, y0, x1, y1 = r.x, r.y, _next(r.x), _next(r.y)
+    w = x0 * y1 - y0 * x1
+    origin = jnp.stack([r.ox, r.oy], axis=-1)
     area = 0.5 * jnp.sum(w, axis=-1)
     sx = jnp.sum(w * (x0 + x1), axis=-1) / 6.0
     sy = jnp.sum(w * (y0 + y1), axis=-1) / 6.0
@@ -136,8 +167,8 @@ def neighbour_table(mesh: Mesh) -> Neighbours:
 
 def self_intersecting(mesh: Mesh) -> Bool[Array, " C"]:
     """(C,) whether two non-adjacent edges of a cell's ring cross (the ring is not simple)."""
-    _, p = _local_rings(mesh)
-    q = jnp.roll(p, -1, axis=-2)
+    r = _local_rings(mesh)
+    p, q = (r.x, r.y), (_next(r.x), _next(r.y))
     k_max = mesh.k_max
     i, j = np.triu_indices(k_max, 2)
     n = mesh.cell_sides[:, None]
@@ -145,8 +176,12 @@ def self_intersecting(mesh: Mesh) -> Bool[Array, " C"]:
     used = (j < n) & ~((i == 0) & (j == n - 1))
 
     def orient(a, b, c):
-        return _cross(b - a, c - a)
+        """Sign of the turn a -> b -> c (points as (x, y) pairs of arrays)."""
+        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 
-    a, b, c, d = p[:, i], q[:, i], p[:, j], q[:, j]
+    def ends(e, k):
+        return e[0][:, k], e[1][:, k]
+
+    a, b, c, d = ends(p, i), ends(q, i), ends(p, j), ends(q, j)
     cross = (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
     return jnp.any(cross & used, axis=-1)

@@ -1,5 +1,6 @@
 """Mechanics of the vertex model: the energy of Eq. 1, forces by ``jax.grad``, the threshold
-overdamped step of Eq. 2 with a random force, T1 after every step, and a chunked host driver.
+overdamped step of Eq. 2 with a random force, and T1 after every step. The host driver (chunks,
+progress, capacity growth) is :func:`jaxtissue.tissue.run_tissue`.
 
 The jitted pieces are pure and shape-static; randomness comes from a JAX key, folded with the
 global step index so that a run does not depend on how it is cut into chunks.
@@ -8,19 +9,16 @@ global step index so that a run does not depend on how it is cut into chunks.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray, Scalar
 
-from ..driver import progress as progress_bar
-from ..errors import CapacityError
 from ..params import TissueParams
-from .geometry import cell_areas, cell_perimeters
-from .mesh import Mesh, grow_mesh
+from .geometry import areas_and_perimeters
+from .mesh import Mesh
 from .topology import t1_pass
 
 
@@ -31,7 +29,8 @@ def energy(mesh: Mesh, params: TissueParams,
     ``target_area`` (C,) overrides the reference area S0 per cell (growing cells).
     """
     s0 = params.S0 if target_area is None else target_area
-    per_cell = params.kappa * cell_perimeters(mesh) ** 2 + params.eta * (cell_areas(mesh) - s0) ** 2
+    area, perimeter = areas_and_perimeters(mesh)
+    per_cell = params.kappa * perimeter ** 2 + params.eta * (area - s0) ** 2
     return 0.5 * jnp.sum(jnp.where(mesh.cell_alive, per_cell, 0.0))
 
 
@@ -97,46 +96,3 @@ def _run_steps(mesh, params, key, start, n_steps, target_area):
         return tissue_step(m, params, jax.random.fold_in(key, t), target_area)
 
     return jax.lax.scan(body, mesh, start + jnp.arange(n_steps))
-
-
-class RunResult(NamedTuple):
-    """Result of :func:`simulate`: the final mesh and the T1 events per step (n_steps,)."""
-
-    mesh: Mesh
-    t1_per_step: np.ndarray
-
-
-def simulate(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int, *,
-             chunk: int = 200, grow: bool = True, k_limit: int = 32,
-             target_area: Float[Array, " C"] | None = None,
-             on_chunk: Callable[[int, Mesh], None] | None = None,
-             progress: bool | None = None) -> RunResult:
-    """Run ``n_steps`` steps in jitted chunks from a host loop (progress, overflow checks).
-
-    When a chunk reports a cell that needs more than K_max sides, the mesh is grown
-    (K_max + 2, up to ``k_limit``) and the chunk repeated from its start, which gives the
-    same result as a run with the larger K_max from the beginning; with ``grow=False`` (or
-    past ``k_limit``) a CapacityError names the cell. ``on_chunk(step, mesh)`` is called
-    after every chunk (snapshots). Same key, same result, whatever ``chunk`` is.
-    """
-    t1 = []
-    done = 0
-    chunks = range(0, n_steps, chunk)
-    for start in progress_bar(chunks, total=len(chunks), desc="tissue", enabled=progress):
-        steps = min(chunk, n_steps - start)
-        while True:
-            new, info = run_steps(mesh, params, key, start, steps, target_area)
-            overflow = np.asarray(info.overflow)
-            if np.all(overflow < 0):
-                break
-            cell = int(overflow[overflow >= 0][0])
-            if not grow or mesh.k_max + 2 > k_limit:
-                raise CapacityError(f"cell {cell} needs more than k_max={mesh.k_max} sides "
-                                    f"for a T1; use a mesh with k_max >= {mesh.k_max + 1}")
-            mesh = grow_mesh(mesh, k_max=mesh.k_max + 2)
-        mesh = new
-        t1.append(np.asarray(info.t1))
-        done += steps
-        if on_chunk is not None:
-            on_chunk(done, mesh)
-    return RunResult(mesh, np.concatenate(t1) if t1 else np.zeros(0, np.int32))

@@ -87,10 +87,14 @@ class Mesh(eqx.Module):
 
     def minimum_image(self, d: Float[Array, "*N 2"]) -> Float[Array, "*N 2"]:
         """Difference vectors reduced to the minimum image along the periodic axes."""
-        # The axes are static, so non-periodic axes cost nothing and carry no NaN gradient.
-        shift = [self.box[..., i] * jnp.round(d[..., i] / self.box[..., i]) if self.periodic[i]
-                 else jnp.zeros_like(d[..., i]) for i in range(2)]
-        return d - jnp.stack(shift, axis=-1)
+        return jnp.stack([self.wrap(d[..., 0], 0), self.wrap(d[..., 1], 1)], axis=-1)
+
+    def wrap(self, d: Float[Array, "*N"], axis: int) -> Float[Array, "*N"]:
+        """Differences of one coordinate (``axis`` 0 = x, 1 = y, static) as minimum images."""
+        # The axes are static, so a non-periodic axis costs nothing and carries no NaN gradient.
+        if not self.periodic[axis]:
+            return d
+        return d - self.box[..., axis] * jnp.round(d / self.box[..., axis])
 
     @classmethod
     def from_polygons(cls, vertices, cells: Sequence[Sequence[int]], *, box=None,

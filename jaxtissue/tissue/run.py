@@ -20,7 +20,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..driver import progress as progress_bar
 from ..errors import CapacityError, ParameterError
-from ..params import TissueParams
+from ..params import TissueParams, check_positive
 from .mechanics import tissue_step
 from .mesh import Mesh, grow_mesh
 from .proliferation import Divisions, proliferate
@@ -63,9 +63,12 @@ class StepRecord(eqx.Module):
     divisions: Divisions
 
 
-def init_state(mesh: Mesh, params: TissueParams) -> TissueState:
-    """The state at t = 0: every alive cell with the reference area ``params.S0``."""
-    s0 = jnp.where(mesh.cell_alive, jnp.asarray(params.S0, mesh.vertices.dtype), 0.0)
+def init_state(mesh: Mesh, params: TissueParams,
+               target_area: Float[Array, " C"] | None = None) -> TissueState:
+    """The state at t = 0: every alive cell with the reference area ``params.S0``, or with
+    ``target_area`` (C,) per cell slot when given (area units)."""
+    s0 = jnp.asarray(params.S0 if target_area is None else target_area, mesh.vertices.dtype)
+    s0 = jnp.where(mesh.cell_alive, jnp.broadcast_to(s0, mesh.cell_alive.shape), 0.0)
     zero = jnp.zeros((), jnp.int32)
     return TissueState(mesh, s0, zero, zero, zero)
 
@@ -147,6 +150,7 @@ def _host(tree):
 def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int, *,
                chunk: int = 100, max_divisions: int = 8, grow: bool = True,
                k_limit: int = 32, cell_limit: int | None = None,
+               target_area: Float[Array, " C"] | None = None,
                on_chunk: Callable[[TissueState], None] | None = None,
                progress: bool | None = None) -> TissueRun:
     """Run ``n_steps`` steps of duration ``params.dt`` in jitted chunks of ``chunk`` steps.
@@ -158,13 +162,21 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     start. With
     ``grow=False``, or past a limit, a CapacityError names what ran out and the size needed.
     A frame (coloured by cell area) and a row of the topology table are recorded at t = 0 and
-    after every chunk; ``on_chunk(state)`` is called after every chunk.
+    after every chunk; ``on_chunk(state)`` is called after every chunk (``state.mesh`` is the
+    mesh). ``target_area`` (C,): the initial reference area of each cell slot (default S0).
+    Same key, same result, whatever ``chunk`` is.
     """
     from .geometry import cell_areas
 
     if n_steps < 0 or chunk < 1:
         raise ParameterError(f"n_steps must be >= 0 and chunk >= 1, got {n_steps}, {chunk}")
-    state = init_state(mesh, params)
+    if target_area is not None:
+        n_cells = mesh.cell_alive.shape[0]
+        if np.shape(target_area) != (n_cells,):
+            raise ParameterError(f"target_area must have shape ({n_cells},), "
+                                 f"got {np.shape(target_area)}")
+        check_positive("target_area", np.asarray(target_area)[np.asarray(mesh.cell_alive)])
+    state = init_state(mesh, params, target_area)
     dt = float(params.dt)
     frames, rows, divisions, t1 = [], [], [], []
 
