@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, TissueParams, hex_centres, hex_neighbours
-from jaxtissue.tissue import (Mesh, cell_areas, cell_centroids, cell_perimeters, cell_polygons,
-                              cell_shape, check_topology, edge_lengths, edge_vectors, grow_mesh,
-                              neighbour_table, self_intersecting, stripe, validate_mesh)
+from jaxtissue.tissue import (Mesh, areas_and_perimeters, cell_areas, cell_centroids,
+                              cell_perimeters, cell_polygons, cell_shape, check_topology,
+                              edge_lengths, edge_vectors, grow_mesh, neighbour_table,
+                              self_intersecting, stripe, validate_mesh)
 
 S0 = 3 * np.sqrt(3) / 2
 
@@ -108,10 +109,15 @@ def test_jit_vmap_grad_of_geometry():
     batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), m1, m2)
     for f in (cell_areas, cell_perimeters, cell_centroids, edge_lengths, edge_vectors,
               cell_polygons, self_intersecting, lambda m: cell_shape(m).aspect,
-              lambda m: cell_shape(m).long_axis):
+              lambda m: cell_shape(m).long_axis, lambda m: areas_and_perimeters(m)[0],
+              lambda m: areas_and_perimeters(m)[1]):
         np.testing.assert_allclose(jax.jit(f)(m1), f(m1), rtol=1e-5, atol=1e-5)
         out = jax.vmap(f)(batch)
         np.testing.assert_allclose(out[1], f(m2), rtol=1e-5, atol=1e-5)
+    # The energy's one-gather helper agrees with the two separate functions.
+    area, perimeter = areas_and_perimeters(m1)
+    np.testing.assert_allclose(area, cell_areas(m1), rtol=1e-6)
+    np.testing.assert_allclose(perimeter, cell_perimeters(m1), rtol=1e-6)
     nb = jax.jit(neighbour_table)(m1)
     np.testing.assert_allclose(nb.weight, neighbour_table(m1).weight, rtol=1e-6)
     with jax.enable_x64(True):
@@ -122,7 +128,9 @@ def test_jit_vmap_grad_of_geometry():
         @jax.jit
         def objective(v):
             mm = dataclasses.replace(m, vertices=v)
-            return jnp.sum(weights * (cell_areas(mm) ** 2 + cell_perimeters(mm)))
+            area, perimeter = areas_and_perimeters(mm)  # padding edges: finite gradients
+            return jnp.sum(weights * (cell_areas(mm) ** 2 + cell_perimeters(mm)
+                                      + 0.3 * area * perimeter ** 2))
 
         g = np.asarray(jax.grad(objective)(m.vertices))
         h = 1e-6

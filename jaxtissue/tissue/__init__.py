@@ -1,8 +1,8 @@
 """The vertex-model tissue (MODEL.md section 5): mesh arrays, geometry, mechanics, topology."""
 
-from .geometry import (CellShape, cell_areas, cell_centroids, cell_perimeters, cell_polygons,
-                       cell_shape, edge_lengths, edge_vectors, neighbour_table,
-                       self_intersecting)
+from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroids,
+                       cell_perimeters, cell_polygons, cell_shape, edge_lengths, edge_vectors,
+                       neighbour_table, self_intersecting)
 from .mechanics import StepInfo, energy, forces, mechanics_step, run_steps, tissue_step
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
 from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
@@ -20,6 +20,7 @@ __all__ = [
     "StepInfo",
     "T1Result",
     "TopologyReport",
+    "areas_and_perimeters",
     "cell_areas",
     "cell_centroids",
     "cell_perimeters",
