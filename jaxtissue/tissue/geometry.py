@@ -1,8 +1,8 @@
 """Cell geometry from gathered vertex coordinates: areas, perimeters, centroids, edges, shape.
 
 Every function is pure and works on one :class:`~jaxtissue.tissue.Mesh`; ``vmap`` batches it
-over stacked meshes. Each cell's ring is gathered once as (C, K, 2) coordinates relative to
-its first vertex (minimum image along periodic axes), which keeps float32 sums accurate far
+over stacked meshes. Each cell's ring is gathered as (C, K) x and y coordinates relative to
+its first vertex (minimum image per periodic axis), which keeps float32 sums accurate far
 from the origin and makes the padding slots (copies of the first vertex) contribute nothing.
 Lengths are in units of the initial hexagon side, areas in its square. Dead cell slots give 0.
 """
