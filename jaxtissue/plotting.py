@@ -127,11 +127,13 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
 
 def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, path: str | Path,
                   peaks: Sequence[float] = (), marks: Mapping[str, float] | None = None,
-                  title: str = "") -> Path:
+                  title: str = "", power_slow: np.ndarray | None = None) -> Path:
     """Log power against angular frequency, with the linear-noise curve and marked frequencies.
 
     Args:
         omega, power, power_lna: (F,) frequencies and the two spectra.
+        power_slow: optional (F,) spectrum of the slow variable (total protein / g^2), the one
+            the linear-noise curve describes (the monomer also carries fast dimer noise).
         path: the image file to write.
         peaks: detected peak frequencies (drawn as dots on the spectrum).
         marks: label -> frequency, drawn as vertical lines (e.g. {"pi/tau": 0.524}).
@@ -141,6 +143,9 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     keep = omega > 0
     ax.semilogy(omega[keep], power[keep], lw=1.5, label="SSA (Welch, ensemble mean)")
+    if power_slow is not None:
+        ax.semilogy(omega[keep], np.asarray(power_slow)[keep], lw=1.2, color="C1",
+                    label="SSA, slow variable (total protein / $g^2$)")
     ax.semilogy(omega[keep], power_lna[keep], "k--", lw=1.2, label="linear noise")
     if len(peaks):
         ax.semilogy(peaks, np.interp(peaks, omega, power), "ro", ms=4, label="peaks")

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png", peaks=res.peaks,
                   marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
                   title=f"lone cell, {p.propensity}, omega = {float(p.omega):g}, "
-                  f"{args.seeds} seeds")
+                  f"{args.seeds} seeds", power_slow=res.power_slow)
     print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
           f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "
           + ", ".join(f"{w:.3f}" for w in res.peaks))
