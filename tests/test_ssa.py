@@ -95,6 +95,43 @@ def test_delayed_production_is_poisson():
     dsmts_check(x[:, 2:], mean, mean, "delayed production")
 
 
+def test_prefilled_queue_gives_a_start_under_way():
+    # Production initiated at rate A during (-tau, 0] completes during (0, tau]: with those
+    # events pre-filled, births form a Poisson process of rate A from t = 0 on, so from an empty
+    # start X(t) ~ Poisson((A/B)(1 - exp(-B t))) at every t, before tau too (M/M/inf).
+    A, B, tau, lanes = 10.0, 1.0, 1.5, 3000
+    net = Network(("X",), [Reaction("production", {}, {"X": 1}, A, delay=tau),
+                           Reaction("degradation", {"X": 1}, {}, B)])
+    rng = np.random.default_rng(5)
+    n = rng.poisson(A * tau, lanes)
+    pending = np.full((lanes, n.max()), np.inf)
+    for lane, k in enumerate(n):
+        pending[lane, :k] = np.sort(rng.uniform(0.0, tau, k))
+    state = init_state(net, [0], jax.random.key(23), lanes=lanes, capacity=4,
+                       pending={"production": pending})
+    assert state.capacity >= n.max()  # grown to hold the pre-filled events
+    ts = np.array([0.3, 1.0, 1.49, 2.0, 4.0])
+    x = simulate(net, state, ts, chunk=5).counts[:, :, 0]
+    mean = A / B * (1 - np.exp(-B * ts))
+    dsmts_check(x, mean, mean, "pre-filled delayed production")
+
+
+@pytest.mark.parametrize("pending, fragment", [
+    ({"nothing": [0.5]}, "unknown reaction 'nothing'"),
+    ({"degradation": [0.5]}, "'degradation' has no delay"),
+    ({"production": [0.9, 0.5]}, "must be increasing"),
+    ({"production": [np.inf, 0.5]}, "padded at the end with inf"),
+    ({"production": [2.0]}, "outside [t0, t0 + delay] = [0, 1.5]: 2.0"),
+    ({"production": [[0.5]] * 3}, "must have shape (n,) or (2, n)"),
+])
+def test_prefilled_queue_bad_input(pending, fragment):
+    net = Network(("X",), [Reaction("production", {}, {"X": 1}, 1.0, delay=1.5),
+                           Reaction("degradation", {"X": 1}, {}, 1.0)])
+    with pytest.raises(ParameterError) as info:
+        init_state(net, [0], jax.random.key(0), lanes=2, pending=pending)
+    assert fragment in str(info.value)
+
+
 def test_consuming_channel_holds_molecules_for_tau_and_grid_is_exact():
     # S -> Y with delay tau, consuming, at constant rate k: the molecules in transit,
     # M - S - Y, are Poisson(k min(t, tau)); Y is Poisson(k max(t - tau, 0)).

@@ -28,7 +28,7 @@ of ~1e-6 are not lost against a large clock in float32.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 import equinox as eqx
 import jax
@@ -95,9 +95,45 @@ class SSAState(eqx.Module):
         return int(self.t.shape[0])
 
 
+def _pending_times(network: Network, pending: Mapping[str, Any] | None, lanes: int,
+                   t0: Any) -> list[np.ndarray]:
+    """Validated (L, n_c) completion times per delayed channel, inf-padded (host)."""
+    queued = [np.full((lanes, 0), np.inf) for _ in range(network.n_channels)]
+    start = np.broadcast_to(np.asarray(t0, float), (lanes,))[:, None]
+    for name, times in (pending or {}).items():
+        if name not in network.names:
+            raise ParameterError(f"pending: unknown reaction {name!r} (reactions: "
+                                 f"{', '.join(network.names)})")
+        r = network.names.index(name)
+        c = network.channel[r]
+        if c < 0:
+            raise ParameterError(f"pending: reaction {name!r} has no delay, so nothing of it "
+                                 "can be under way")
+        q = np.asarray(times, dtype=float)
+        q = np.broadcast_to(q, (lanes, q.shape[0])) if q.ndim == 1 else q
+        if q.ndim != 2 or q.shape[0] != lanes:
+            raise ParameterError(f"pending[{name!r}] must have shape (n,) or ({lanes}, n), got "
+                                 f"shape {np.shape(times)}")
+        finite = np.isfinite(q)
+        if np.isnan(q).any() or np.any(~finite[:, :-1] & finite[:, 1:]) or np.any(
+                finite[:, 1:] & (q[:, 1:] < q[:, :-1])):
+            raise ParameterError(f"pending[{name!r}] must be increasing along each lane, padded "
+                                 "at the end with inf")
+        delay = float(np.asarray(network.delays)[c])
+        late = finite & ((q < start) | (q > start + delay))
+        if late.any():
+            lane = int(np.argwhere(late)[0, 0])
+            raise ParameterError(f"pending[{name!r}]: lane {lane} has a completion time outside "
+                                 f"[t0, t0 + delay] = [{start[lane, 0]:g}, "
+                                 f"{start[lane, 0] + delay:g}]: {float(q[late][0])!r}")
+        queued[c] = q
+    return queued
+
+
 def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | None = None,
-               t0: Any = 0.0, capacity: int = 64, dtype=None) -> SSAState:
-    """Initial state with empty queues.
+               t0: Any = 0.0, capacity: int = 64, dtype=None,
+               pending: Mapping[str, Any] | None = None) -> SSAState:
+    """Initial state, with empty queues or with delayed events already under way.
 
     Args:
         network: the reaction network.
@@ -107,6 +143,10 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
         t0: start time (scalar or (L,)).
         capacity: queue slots per delayed channel and lane (grown by the driver as needed).
         dtype: float dtype of times (default: jax's default float).
+        pending: optional ``{reaction name: completion times}`` of delayed events initiated
+            before t0 (a start consistent with a history, MODEL.md section 6). Times are (n,)
+            for every lane or (L, n) per lane, increasing along n, padded at the end with inf,
+            each in [t0, t0 + delay]. The capacity grows to hold them if needed.
     """
     check_count("counts", counts)
     arr = np.asarray(counts)
@@ -124,13 +164,19 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
     check_finite("t0", t0)
     dtype = jnp.zeros(()).dtype if dtype is None else jnp.dtype(dtype)
     C = network.n_channels
+    queued = _pending_times(network, pending, lanes, t0)
+    filled = [np.isfinite(q).sum(axis=1) for q in queued]
+    capacity = max([capacity] + [int(f.max(initial=0)) for f in filled])
+    queue = np.full((C, lanes, capacity + 1), np.inf)
+    for c, q in enumerate(queued):
+        queue[c, :, :q.shape[1]] = q
     return SSAState(
         t=jnp.broadcast_to(jnp.asarray(t0, dtype), (lanes,)),
         counts=jnp.broadcast_to(jnp.asarray(arr, jnp.int32), (lanes, network.n_species)),
         rng=seed_lanes(key, lanes),
-        queue=jnp.full((C, lanes, capacity + 1), jnp.inf, dtype),
+        queue=jnp.asarray(queue, dtype),
         head=jnp.zeros((C, lanes), jnp.int32),
-        tail=jnp.zeros((C, lanes), jnp.int32),
+        tail=jnp.asarray(np.stack(filled) if C else np.zeros((0, lanes)), jnp.int32),
         events=jnp.zeros((lanes,), jnp.uint32),
         overflow=jnp.zeros((C, lanes), jnp.int32),
         negative=jnp.zeros((lanes,), bool),
