@@ -239,10 +239,13 @@ def test_tuning_and_chunking_do_not_change_trajectories():
     net = autorepressor(p)
     st = init_state(net, autorepressor_counts(p, X=3), jax.random.key(53), lanes=6, capacity=256)
     a = jax.jit(lambda s: advance(net, s, 6.5))(st)
-    b = jax.jit(lambda s: advance(net, s, 6.5, block=4, inner=3, unroll=1))(st)
-    assert np.asarray(a.head).max() > 8 and np.asarray(a.tail - a.head).max() > 4   # 2+ blocks
-    for f in ("t", "counts", "rng", "head", "tail", "events"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert np.asarray(a.head).max() > 8 and np.asarray(a.tail - a.head).max() > 4   # 2+ windows
+    # Tiny windows and tail blocks (lanes stall at nearly every delayed event), and large ones.
+    for tuning in (dict(block=2, inner=5, tail=1), dict(block=16, inner=40, tail=40)):
+        b = jax.jit(lambda s: advance(net, s, 6.5, **tuning))(st)
+        for f in ("t", "counts", "rng", "head", "tail", "events"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{f} {tuning}")
+        np.testing.assert_array_equal(a.queue[..., :-1], b.queue[..., :-1])  # not the scratch slot
 
 
 def test_divide_splits_molecules_and_queued_events_binomially():

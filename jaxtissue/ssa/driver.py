@@ -45,11 +45,11 @@ class Record(NamedTuple):
     events: np.ndarray
 
 
-@partial(jax.jit, static_argnames=("block", "inner", "unroll"))
+@partial(jax.jit, static_argnames=("block", "inner", "tail"))
 def _chunk(network: Network, state: SSAState, times: Float[Array, " k"], block: int, inner: int,
-           unroll: int):
+           tail: int):
     def one(st, t):
-        st = advance(network, st, t, block=block, inner=inner, unroll=unroll)
+        st = advance(network, st, t, block=block, inner=inner, tail=tail)
         return st, st.counts
 
     return jax.lax.scan(one, state, times)
@@ -84,8 +84,8 @@ def grow_capacity(state: SSAState, capacity: int) -> SSAState:
 
 
 def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
-             chunk: int | None = None, progress: bool | None = None, block: int = 16,
-             inner: int = 16, unroll: int = 2) -> Record:
+             chunk: int | None = None, progress: bool | None = None, block: int = 4,
+             inner: int = 16, tail: int = 4) -> Record:
     """Run all lanes through the output grid ``times`` and record the counts there.
 
     Args:
@@ -96,7 +96,7 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
             raise CapacityError.
         chunk: grid times per jitted chunk (default: about 50 chunks in all).
         progress: show a progress bar (None: only on a terminal, see driver.progress).
-        block, inner, unroll: loop tuning of :func:`advance` (speed only).
+        block, inner, tail: loop tuning of :func:`advance` (speed only).
     """
     grid = check_grid(times, float(np.max(np.asarray(state.t))))
     T = grid.size
@@ -114,7 +114,7 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
     for i in progress_bar(range(n_chunks), total=n_chunks, desc="ssa", enabled=progress):
         ts = jnp.asarray(padded[i * chunk:(i + 1) * chunk], dtype)
         while True:
-            new, counts = _chunk(network, state, ts, block, inner, unroll)
+            new, counts = _chunk(network, state, ts, block, inner, tail)
             _check_negative(network, new)
             ovf = np.asarray(new.overflow)
             if not ovf.any():

@@ -28,6 +28,8 @@ of ~1e-6 are not lost against a large clock in float32.
 
 from __future__ import annotations
 
+import functools
+import itertools
 from typing import Any, Mapping
 
 import equinox as eqx
@@ -40,20 +42,7 @@ from ..errors import ParameterError
 from ..params import check_count, check_finite
 from . import queue as q
 from .network import Network
-from .rng import next_uniform, seed_lanes
-
-
-def _materialise(fn, args, pred):
-    """``fn(*args)`` inside a conditional, so that XLA stores its outputs once.
-
-    Without it, XLA's CPU fusion recomputes the propensities and random draws inside the fusion
-    of every state update that uses them (measured several times slower at 1560 lanes).
-    ``pred`` false (no lane active) gives all-False flags at no cost."""
-    def skip(*a):
-        out = jax.eval_shape(fn, *a)
-        return jax.tree.map(lambda o: jnp.zeros(o.shape, o.dtype), out)
-
-    return jax.lax.cond(pred, fn, skip, *args)
+from .rng import next_uniform_words, seed_lanes
 
 
 class SSAState(eqx.Module):
@@ -183,151 +172,270 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
     )
 
 
-def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, block: int = 16,
-            inner: int = 16, unroll: int = 2) -> SSAState:
+# Bits of the per-lane flags; a lane is active while its flags are 0. Overflow of channel k
+# sets bit _OVERFLOW << k.
+_DONE, _STALLED, _NEGATIVE, _OVERFLOW = 1, 2, 4, 8
+
+
+class _Events:
+    """The event word that the decision kernel hands to the update kernels.
+
+    Event indices: r < R, reaction r fired; R + k, a completion of channel k; then NOTHING
+    (inactive lane), FINISH (reached t_end), NEGATIVE (a count below 0) and FULL + k (channel
+    k's queue was full). The counter rows (species counts, events, and per channel pops and
+    pushes) change by ``table[:, index]``. When the changes fit, they are packed into the
+    word above the index bits, so that each counter row is updated by a shift and a mask; a
+    select chain over the event indices (the fallback) costs ~10x more at 1560 lanes, and
+    XLA's CPU gather more still.
+    """
+
+    def __init__(self, network: Network):
+        R, C, S = network.n_reactions, network.n_channels, network.n_species
+        self.R, self.C = R, C
+        self.NOTHING, self.FINISH, self.NEGATIVE, self.FULL = R + C, R + C + 1, R + C + 2, R + C + 3
+        n = R + 2 * C + 3
+        # Rows: species, events, pops of each channel, pushes of each channel.
+        self.EVENTS, self.POPS, self.PUSHES = S, S + 1, S + 1 + C
+        table = np.zeros((S + 1 + 2 * C, n), np.int64)
+        for r in range(R):
+            table[:S, r] = network.change_now[r]
+            table[self.EVENTS, r] = 1
+            if network.channel[r] >= 0:
+                table[self.PUSHES + network.channel[r], r] = 1
+        for k in range(C):
+            table[:S, R + k] = network.change_late[k]
+            table[self.EVENTS, R + k] = 1
+            table[self.POPS + k, R + k] = 1
+        self.table = table
+        self.index_bits = max(1, int(n - 1).bit_length())
+        self.mask = (1 << self.index_bits) - 1
+        lo = np.minimum(table.min(axis=1), 0)
+        width = np.array([int(w).bit_length() for w in table.max(axis=1) - lo])
+        shift = self.index_bits + np.concatenate([[0], np.cumsum(width)[:-1]])
+        self.packed = bool(self.index_bits + width.sum() <= 31)
+        if self.packed:
+            self.lo, self.width, self.shift = lo, width, shift
+            self.words = np.arange(n) | ((table - lo[:, None]) << shift[:, None]).sum(axis=0)
+        else:
+            self.words = np.arange(n)
+
+    def word(self, index):
+        """Lane event words from lane event indices (a select chain over the indices)."""
+        out = index
+        if self.packed:
+            for i, w in enumerate(self.words):
+                if w != i:
+                    out = jnp.where(index == i, int(w), out)
+        return out
+
+    def index(self, word):
+        return word & self.mask
+
+    def counter_change(self, word):
+        """(rows, L) change of the counter rows."""
+        if self.packed:
+            col = lambda v: jnp.asarray(v, jnp.int32)[:, None]
+            return ((word[None] >> col(self.shift)) & col((1 << self.width) - 1)) + col(self.lo)
+        index = self.index(word)
+        return functools.reduce(jnp.add, [
+            jnp.where(index[None] == i, jnp.asarray(self.table[:, i:i + 1], jnp.int32), 0)
+            for i in np.flatnonzero(np.any(self.table, axis=0))])
+
+
+def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, block: int = 4,
+            inner: int = 16, tail: int = 4) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)); lanes already past it are unchanged.
 
-    Pure and jittable. ``block`` (head-block size), ``inner`` (event steps per refill) and
-    ``unroll`` (steps per loop iteration) tune speed only. Check ``state.overflow`` and
-    ``state.negative`` afterwards (the driver :func:`jaxtissue.ssa.simulate` does).
+    Pure and jittable. Loop tuning, speed only: ``block`` (queue window per channel),
+    ``tail`` (delayed initiations per channel held between ring writes) and ``inner`` (event
+    steps between refills). Check ``state.overflow`` and ``state.negative`` afterwards (the
+    driver :func:`jaxtissue.ssa.simulate` does).
     """
     L = state.t.shape[0]
-    C = network.n_channels
-    S = network.n_species
-    R = network.n_reactions
+    C, S, R = network.n_channels, network.n_species, network.n_reactions
+    W, M = block, tail
     dtype = state.t.dtype
     Q = state.capacity
     t0 = state.t
     t_end = jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,))
     s_end = jnp.maximum(t_end - t0, 0)
-    delays = network.delays.astype(dtype)
     inf = jnp.asarray(jnp.inf, dtype)
+    delays = network.delays.astype(dtype)
+    members = [[r for r in range(R) if network.channel[r] == k] for k in range(C)]
+    ev = _Events(network)
+    # Integer rows of each channel's queue: window length, pending past the window,
+    # tail-block length, window front offset.
+    N_WIN, BEYOND, NPUSH, WOFF = range(4)
 
-    change_now = jnp.asarray(np.asarray(network.change_now, np.int32).reshape(R, S).T)
-    change_late = jnp.asarray(np.asarray(network.change_late, np.int32).reshape(C, S).T)
-    channel = jnp.asarray(np.asarray(network.channel, np.int32))
+    def any_of(flags):
+        return functools.reduce(jnp.logical_or, flags)
 
-    def lane_active(done, stalled, neg, ovf):
-        act = ~(done | stalled | neg)
+    def times(s, x, rng, qf, qi):
+        """Shared part of the decision: next completion, propensities, reaction time."""
+        t_comp, which = jnp.full((L,), inf), jnp.zeros((L,), jnp.int32)
         for k in range(C):
-            act = act & (ovf[k] == 0)
-        return act
-
-    def decide(s, x, rng, t_comp, active):
-        """Draw the next reaction and decide each lane's event: (j, rng, t_react, flags)."""
-        a = network.propensities(x.astype(dtype))
-        cum = jnp.cumsum(a, axis=0)
+            woff = qi[k, WOFF]
+            front = functools.reduce(lambda acc, i: jnp.where(woff == i, qf[k, i], acc),
+                                     range(1, W), qf[k, 0])
+            front = jnp.where(qi[k, N_WIN] > 0, front, inf)
+            which = jnp.where(front < t_comp, k, which)
+            t_comp = jnp.minimum(t_comp, front)
+        a = network.propensity_rows([x[i].astype(dtype) for i in range(S)])
+        cum = list(itertools.accumulate(a))
         a0 = cum[-1]
-        rng2, u1 = next_uniform(rng, dtype)
-        rng2, u2 = next_uniform(rng2, dtype)
+        words, u1 = next_uniform_words(tuple(rng[i] for i in range(4)), dtype)
+        _, u2 = next_uniform_words(words, dtype)
         t_react = s + jnp.where(a0 > 0, -jnp.log(u1) / jnp.where(a0 > 0, a0, 1), inf)
-        comp = active & (t_comp < jnp.minimum(t_react, s_end))
-        react = active & ~comp & (t_react < s_end)
-        finish = active & ~comp & ~react
+        return t_comp, which, cum, u2 * a0, t_react
+
+    def decide(c):
+        """Kernel 1: each lane's event word."""
+        s, flags, x, rng, qf, qi = c
+        t_comp, which, cum, target, t_react = times(s, x, rng, qf, qi)
+        comp = t_comp < jnp.minimum(t_react, s_end)
+        react = ~comp & (t_react < s_end)
         # Reaction j fires when cum[j-1] < u2 a0 <= cum[j]; since u2 a0 <= a0 = cum[-1], j < R
         # and a zero-propensity reaction is never chosen.
-        j = jnp.minimum(jnp.sum((cum < (u2 * a0)[None]).astype(jnp.int32), axis=0), R - 1)
-        return j, rng2, t_react, comp, react, finish
+        j = sum((c < target).astype(jnp.int32) for c in cum[:-1]) if R > 1 else \
+            jnp.zeros((L,), jnp.int32)
+        index = jnp.where(react, j, ev.FINISH)
+        for k in range(C):
+            full = react & any_of([j == r for r in members[k]]) & (
+                qi[k, N_WIN] + qi[k, BEYOND] >= Q)
+            index = jnp.where(full, ev.FULL + k, index)
+        index = jnp.where(comp, R + which, index)
+        index = jnp.where(any_of([x[i] < 0 for i in range(S)]), ev.NEGATIVE, index)
+        return ev.word(jnp.where(flags == 0, index, ev.NOTHING))
 
-    def step(carry, blk):
-        (s, x, rng, hp, extra, frontier, tail, buf, events, ovf, neg, done, stalled) = carry
-        block_t, n_block, head0 = blk
-        active = lane_active(done, stalled, neg, ovf)
-        # Next pending completion per channel: in the head block, else the frontier.
-        t_comp = jnp.full((L,), inf)
-        which = jnp.zeros((L,), jnp.int32)
-        for k in range(C):
-            in_blk = jnp.take_along_axis(block_t[k], jnp.minimum(hp[k], block - 1)[None], 0)[0]
-            nxt = jnp.where(hp[k] < n_block[k], in_blk, frontier[k])
-            which = jnp.where(nxt < t_comp, k, which)
-            t_comp = jnp.minimum(t_comp, nxt)
-        j, rng2, t_react, comp, react, finish = _materialise(
-            decide, (s, x, rng, t_comp, active), jnp.any(active))
-        chan = channel[j]
-        new_ovf, push = [], []
-        fired = react
-        for k in range(C):
-            want = react & (chan == k)
-            full = want & (tail[k] - (head0[k] + hp[k] + extra[k]) >= Q)
-            new_ovf.append(jnp.where(full, Q + 1, ovf[k]))
-            push.append(want & ~full)
-            fired = fired & ~full
-        dx = jnp.where(fired[None], jnp.take(change_now, j, axis=1), 0)
+    def clock(c, word):
+        """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
+        XLA would split one kernel with two outputs into two that each compute both."""
+        s, flags, x, rng, qf, qi = c
+        t_comp, _, _, _, t_react = times(s, x, rng, qf, qi)
+        index = ev.index(word)
+        return jnp.where(index < R, t_react, jnp.where(index < R + C, t_comp, jnp.where(
+            index == ev.FINISH, s_end, s)))
+
+    def apply(c, word, s_new):
+        """Kernels 3+: every state array after the decided events, each a cheap elementwise
+        update that reads the stored event word and clock."""
+        s, flags, x, rng, qf, qi = c
+        index = ev.index(word)
+        active = index != ev.NOTHING
+        x = x + ev.counter_change(word)
+        # Random words: two xoshiro steps in active lanes.
+        words, _ = next_uniform_words(tuple(rng[i] for i in range(4)), dtype)
+        words, _ = next_uniform_words(words, dtype)
+        rng = jnp.where(active[None], jnp.stack(words), rng)
+        flags = flags | jnp.where(index == ev.FINISH, _DONE, 0) | jnp.where(
+            index == ev.NEGATIVE, _NEGATIVE, 0)
         if C:
-            dx = dx + jnp.where(comp[None], jnp.take(change_late, which, axis=1), 0)
-        x = x + dx
-        new_hp, new_extra, new_front, new_tail, new_buf = [], [], [], [], []
-        stalled_now = stalled
+            pop = jnp.stack([index == R + k for k in range(C)])                     # (C, L)
+            push = jnp.stack([any_of([index == r for r in members[k]]) for k in range(C)])
+            n_win = qi[:, N_WIN] - pop
+            beyond, npush, woff = qi[:, BEYOND], qi[:, NPUSH], qi[:, WOFF]
+            into = push & (beyond == 0) & (n_win < W)
+            # Past the window lies ring or tail-block data: a lane that empties its window
+            # with more pending, or fills its tail block, waits for the refill.
+            stall = (pop & (n_win == 0) & (beyond > 0)) | (push & (npush + 1 == M))
+            for k in range(C):
+                flags = flags | jnp.where(stall[k], _STALLED, 0) | jnp.where(
+                    index == ev.FULL + k, _OVERFLOW << k, 0)
+            absolute = t0[None] + (s_new[None] + delays[:, None])
+            # Kept exactly as a refill reads it back from the ring, so a lane's event times do
+            # not depend on when its window is refilled.
+            when = absolute - t0[None]
+            # Ring positions without a remainder (slow for vector integers): woff, n_win < W.
+            wrap = lambda v: jnp.where(v >= W, v - W, v)
+            slot = jax.lax.broadcasted_iota(jnp.int32, (C, W + M, L), 1)
+            qf = jnp.where((slot < W) & into[:, None] & (slot == wrap(woff + n_win)[:, None]),
+                           when[:, None], jnp.where(
+                               (slot >= W) & (push[:, None] & (slot - W == npush[:, None])),
+                               absolute[:, None], qf))
+            qi = jnp.stack([n_win + into, beyond + (push & ~into), npush + push,
+                            wrap(woff + pop)], axis=1).astype(qi.dtype)
+        return s_new, flags, x, rng, qf, qi
+
+    def merge(c, buf):
+        """Append each channel's tail block to its ring buffer."""
+        s, flags, x, rng, qf, qi = c
+        lanes = jnp.arange(L)[:, None]
+        i = jnp.arange(M, dtype=jnp.int32)[None, :]
+        out = []
         for k in range(C):
-            when = t_react + delays[k]
-            # The queue past the head block is empty: the new event is the frontier.
-            fr = jnp.where(push[k] & (tail[k] == head0[k] + n_block[k] + extra[k]), when,
-                           frontier[k])
-            pop = comp & (which == k)
-            in_block = hp[k] < n_block[k]
-            pf = pop & ~in_block
-            ex = extra[k] + pf.astype(jnp.int32)
-            tl = tail[k] + push[k].astype(jnp.int32)
-            # After popping the frontier, the next pending event is not known until the refill.
-            stalled_now = stalled_now | (pf & (tl > head0[k] + n_block[k] + ex))
-            new_front.append(jnp.where(pf, inf, fr))
-            new_hp.append(hp[k] + (pop & in_block).astype(jnp.int32))
-            new_extra.append(ex)
-            new_tail.append(tl)
-            new_buf.append(q.push(buf[k], tail[k], push[k], t0 + when))
-        s = jnp.where(comp, t_comp, jnp.where(fired, t_react, jnp.where(finish, s_end, s)))
-        rng = jnp.where(active[None], rng2, rng)
-        events = events + (comp | fired).astype(jnp.uint32)
-        neg = neg | (active & jnp.any(x < 0, axis=0))
-        done = done | finish
-        return (s, x, rng, tuple(new_hp), tuple(new_extra), tuple(new_front), tuple(new_tail),
-                tuple(new_buf), events, tuple(new_ovf), neg, done, stalled_now)
+            npush = qi[k, NPUSH][:, None]
+            first = (state.tail[k] + x[ev.PUSHES + k])[:, None] - npush
+            slot = jnp.where(i < npush, (first + i) % Q, Q)
+            out.append(buf[k].at[lanes, slot].set(qf[k, W:].T, unique_indices=True))
+        return tuple(out)
+
+    def refill(c, buf):
+        """Merge the tail blocks into the rings and reload each window from its ring."""
+        buf = merge(c, buf)
+        s, flags, x, rng, qf, qi = c
+        if C:
+            pending = qi[:, N_WIN] + qi[:, BEYOND]
+            head = state.head + x[ev.POPS:ev.POPS + C]
+            win = [q.head_block(buf[k], head[k], head[k] + pending[k], t0, W)[0]
+                   for k in range(C)]
+            n_win = jnp.minimum(pending, W)
+            qf = qf.at[:, :W].set(jnp.stack(win))
+            qi = jnp.stack([n_win, pending - n_win, jnp.zeros_like(n_win),
+                            jnp.zeros_like(n_win)], axis=1)
+        return (s, flags & ~_STALLED, x, rng, qf, qi), buf
+
+    # Software-pipelined inner loop: each iteration applies the event word and clock carried
+    # in from the previous iteration and decides the next event. The decision then reaches
+    # the update kernels as a loop variable, which XLA stores once; decided in the same
+    # iteration, it is fused into every update kernel and recomputed there (measured 3x
+    # slower at 1560 lanes). The decision left over at the end of an inner loop is dropped:
+    # it drew nothing (random words advance in `apply`), and is made again after the refill.
+    def decision(carry):
+        word = decide(carry)
+        return word, clock(carry, word)
+
+    def inner_cond(c):
+        i, _, word, _ = c
+        return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
+
+    def inner_body(c):
+        i, carry, word, s_new = c
+        carry = apply(carry, word, s_new)
+        return (i + 1, carry) + decision(carry)
 
     def outer_body(c):
-        s, x, rng, head, tail, buf, events, ovf, neg, done = c
-        blocks = [q.head_block(buf[k], head[k], tail[k], t0, block) for k in range(C)]
-        block_t = tuple(b[0] for b in blocks)
-        n_block = tuple(b[1] for b in blocks)
-        frontier = tuple(b[2] for b in blocks)
-        zeros = tuple(jnp.zeros((L,), jnp.int32) for _ in range(C))
-        blk = (block_t, n_block, head)
-        carry = (s, x, rng, zeros, zeros, frontier, tail, buf, events, ovf, neg, done,
-                 jnp.zeros((L,), bool))
-
-        def inner_cond(ic):
-            i, carry = ic
-            (s, x, rng, hp, extra, frontier, tail, buf, events, ovf, neg, done, stalled) = carry
-            return (i < inner) & jnp.any(lane_active(done, stalled, neg, ovf))
-
-        def inner_body(ic):
-            i, carry = ic
-            for _ in range(unroll):
-                carry = step(carry, blk)
-            return i + unroll, carry
-
-        _, carry = jax.lax.while_loop(inner_cond, inner_body, (0, carry))
-        (s, x, rng, hp, extra, frontier, tail, buf, events, ovf, neg, done, _) = carry
-        head = tuple(head[k] + hp[k] + extra[k] for k in range(C))
-        return (s, x, rng, head, tail, buf, events, ovf, neg, done)
+        carry, buf = refill(*c)
+        _, carry, _, _ = jax.lax.while_loop(inner_cond, inner_body, (0, carry) + decision(carry))
+        return carry, buf
 
     def outer_cond(c):
-        s, x, rng, head, tail, buf, events, ovf, neg, done = c
-        return jnp.any(lane_active(done, jnp.zeros_like(done), neg, ovf))
+        return jnp.any((c[0][1] & ~_STALLED) == 0)
 
     done0 = s_end <= 0
-    # Per-channel arrays travel as tuples: stacking them inside the loop would copy the queues.
-    split = lambda a: tuple(a[k] for k in range(C))
-    init = (jnp.zeros((L,), dtype), state.counts.T, state.rng.T, split(state.head),
-            split(state.tail), split(state.queue), state.events, split(state.overflow),
-            state.negative, done0)
-    s, x, rng, head, tail, buf, events, ovf, neg, done = jax.lax.while_loop(
-        outer_cond, outer_body, init)
-    join = lambda parts, like: jnp.stack(parts) if C else like
+    flags0 = jnp.where(done0, _DONE, 0) | jnp.where(state.negative, _NEGATIVE, 0)
+    for k in range(C):
+        flags0 = flags0 | jnp.where(state.overflow[k] > 0, _OVERFLOW << k, 0)
+    zeros = jnp.zeros((C, L), jnp.int32)
+    counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
+    pending = (state.tail - state.head).astype(jnp.int32)
+    carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters, state.rng.T,
+             jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
+    carry, buf = jax.lax.while_loop(outer_cond, outer_body,
+                                    (carry, tuple(state.queue[k] for k in range(C))))
+    buf = merge(carry, buf)         # the pushes of the last inner loop
+    s, flags, x, rng, _, _ = carry
+    done = (flags & _DONE) != 0
     # Finished lanes sit exactly at t_end; stopped (overflow/negative) lanes keep their clock.
     t = jnp.where(done & ~done0, t_end, jnp.where(done0, t0, t0 + s))
-    return SSAState(t=t, counts=x.T, rng=rng.T, queue=join(buf, state.queue),
-                    head=join(head, state.head), tail=join(tail, state.tail), events=events,
-                    overflow=join(ovf, state.overflow), negative=neg)
+    join = lambda parts, like: jnp.stack(parts).astype(like.dtype) if C else like
+    return SSAState(
+        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng.T, queue=join(buf, state.queue),
+        head=join([state.head[k] + x[ev.POPS + k] for k in range(C)], state.head),
+        tail=join([state.tail[k] + x[ev.PUSHES + k] for k in range(C)], state.tail),
+        events=state.events + x[ev.EVENTS].astype(jnp.uint32),
+        overflow=join([jnp.where((flags & (_OVERFLOW << k)) != 0, jnp.maximum(
+            state.overflow[k], Q + 1), state.overflow[k]) for k in range(C)], state.overflow),
+        negative=(flags & _NEGATIVE) != 0)
 
 
 def divide(state: SSAState, parent: Int[Array, " k"], child: Int[Array, " k"],

@@ -191,24 +191,32 @@ class Network(eqx.Module):
             raise ParameterError(f"unknown species {name!r} (known: {', '.join(self.species)})")
         return self.species.index(name)
 
-    def propensities(self, x: Float[Array, "S *lanes"]) -> Float[Array, "R *lanes"]:
-        """Propensities (per unit time) of every reaction at counts ``x`` (species first)."""
-        named = {s: x[i] for i, s in enumerate(self.species)}
-        rates = self.rates.astype(x.dtype)
+    def propensity_rows(self, x) -> list:
+        """Propensities of every reaction as a list of R arrays, from a sequence of S count
+        arrays of one shape (the lanes); the engine's per-event step keeps every quantity a
+        separate lane vector so that XLA fuses the whole step (see engine.py)."""
+        named = dict(zip(self.species, x))
+        shape = jnp.shape(x[0])
+        dtype = x[0].dtype
+        rates = self.rates.astype(dtype)
         out = []
         for r, (fn, reactants) in enumerate(zip(self.functions, self.reactants)):
             if fn is not None:
                 a = fn(named, rates[r])
             else:
-                a = jnp.broadcast_to(rates[r], x.shape[1:])
+                a = jnp.broadcast_to(rates[r], shape)
                 for s, nu in reactants:
                     for k in range(nu):
                         # Falling factorial: X (X-1) ... is 0 once fewer than nu molecules remain.
                         a = a * (x[s] - k if k == 0 else jnp.maximum(x[s] - k, 0))
                     if self.convention == "combinatorial":
                         a = a / math.factorial(nu)
-            out.append(jnp.broadcast_to(jnp.asarray(a, x.dtype), x.shape[1:]))
-        return jnp.stack(out)
+            out.append(jnp.broadcast_to(jnp.asarray(a, dtype), shape))
+        return out
+
+    def propensities(self, x: Float[Array, "S *lanes"]) -> Float[Array, "R *lanes"]:
+        """Propensities (per unit time) of every reaction at counts ``x`` (species first)."""
+        return jnp.stack(self.propensity_rows([x[i] for i in range(self.n_species)]))
 
 
 # --- the model's network (MODEL.md section 2) ---

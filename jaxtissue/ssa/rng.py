@@ -36,10 +36,10 @@ def _rotl(x, k: int):
     return (x << k) | (x >> (32 - k))
 
 
-def next_uniform(s: UInt32[Array, "4 *lanes"], dtype) -> tuple[UInt32[Array, "4 *lanes"],
-                                                                 Float[Array, "*lanes"]]:
-    """One xoshiro128+ step per lane (state word-first): the new state and a uniform in (0, 1]."""
-    s0, s1, s2, s3 = s[0], s[1], s[2], s[3]
+def next_uniform_words(words, dtype):
+    """One xoshiro128+ step on the state held as four separate uint32 lane arrays: the new
+    four words and a uniform in (0, 1]."""
+    s0, s1, s2, s3 = words
     out = s0 + s3
     t = s1 << 9
     s2 = s2 ^ s0
@@ -49,4 +49,11 @@ def next_uniform(s: UInt32[Array, "4 *lanes"], dtype) -> tuple[UInt32[Array, "4 
     s2 = s2 ^ t
     s3 = _rotl(s3, 11)
     u = ((out >> 8) + 1).astype(dtype) * _SCALE
-    return jnp.stack([s0, s1, s2, s3]), u
+    return (s0, s1, s2, s3), u
+
+
+def next_uniform(s: UInt32[Array, "4 *lanes"], dtype) -> tuple[UInt32[Array, "4 *lanes"],
+                                                                 Float[Array, "*lanes"]]:
+    """One xoshiro128+ step per lane (state word-first): the new state and a uniform in (0, 1]."""
+    words, u = next_uniform_words(tuple(s[i] for i in range(4)), dtype)
+    return jnp.stack(words), u
