@@ -178,7 +178,7 @@ _DONE, _STALLED, _NEGATIVE, _OVERFLOW = 1, 2, 4, 8
 
 
 class _Events:
-    """The event word that the decision kernel hands to the update kernels.
+    """The event word (int32) that the decision kernel hands to the update kernels.
 
     Event indices: r < R, reaction r fired; R + k, a completion of channel k; then NOTHING
     (inactive lane), FINISH (reached t_end), NEGATIVE (a count below 0) and FULL + k (channel
@@ -219,14 +219,12 @@ class _Events:
         else:
             self.words = np.arange(n)
 
-    def word(self, index):
-        """Lane event words from lane event indices (a select chain over the indices)."""
-        out = index
+    def pushes(self, word, k):
+        """Whether the event of ``word`` initiates a delayed event of channel k."""
         if self.packed:
-            for i, w in enumerate(self.words):
-                if w != i:
-                    out = jnp.where(index == i, int(w), out)
-        return out
+            return ((word >> int(self.shift[self.PUSHES + k])) & 1) == 1
+        return functools.reduce(jnp.logical_or, [
+            self.index(word) == r for r in np.flatnonzero(self.table[self.PUSHES + k])])
 
     def index(self, word):
         return word & self.mask
@@ -240,6 +238,13 @@ class _Events:
         return functools.reduce(jnp.add, [
             jnp.where(index[None] == i, jnp.asarray(self.table[:, i:i + 1], jnp.int32), 0)
             for i in np.flatnonzero(np.any(self.table, axis=0))])
+
+
+# From this many lanes on, the inner loop runs its full length instead of testing after every
+# step whether any lane is still active: that test is a reduction over the lanes (three
+# small kernels per step), while all lanes rarely stop together. Either way a lane that is
+# done or waits for a refill draws nothing, so trajectories are the same.
+_FIXED_INNER_LANES = 256
 
 
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, block: int = 4,
@@ -270,6 +275,20 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     def any_of(flags):
         return functools.reduce(jnp.logical_or, flags)
 
+    def draw(rng, advance=True):
+        """Random rows of the lanes: xoshiro state (4 words) moved past one decision's two
+        draws (``advance``), then the next decision's draws ready for use: -log(u1) (an
+        exponential) and u2, float32 bit-cast. Drawn here, in the update kernel, so that the
+        two decision kernels do not each compute them."""
+        words = tuple(rng[i] for i in range(4))
+        if advance:
+            words, _ = next_uniform_words(words, jnp.float32)
+            words, _ = next_uniform_words(words, jnp.float32)
+        nxt, u1 = next_uniform_words(words, jnp.float32)
+        _, u2 = next_uniform_words(nxt, jnp.float32)
+        bits = lambda v: jax.lax.bitcast_convert_type(v, jnp.uint32)
+        return jnp.stack(words + (bits(-jnp.log(u1)), bits(u2)))
+
     def times(s, x, rng, qf, qi):
         """Shared part of the decision: next completion, propensities, reaction time."""
         t_comp, which = jnp.full((L,), inf), jnp.zeros((L,), jnp.int32)
@@ -283,10 +302,9 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         a = network.propensity_rows([x[i].astype(dtype) for i in range(S)])
         cum = list(itertools.accumulate(a))
         a0 = cum[-1]
-        words, u1 = next_uniform_words(tuple(rng[i] for i in range(4)), dtype)
-        _, u2 = next_uniform_words(words, dtype)
-        t_react = s + jnp.where(a0 > 0, -jnp.log(u1) / jnp.where(a0 > 0, a0, 1), inf)
-        return t_comp, which, cum, u2 * a0, t_react
+        expo, u = (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
+        t_react = s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), inf)
+        return t_comp, which, cum, u * a0, t_react
 
     def decide(c):
         """Kernel 1: each lane's event word."""
@@ -295,17 +313,17 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         comp = t_comp < jnp.minimum(t_react, s_end)
         react = ~comp & (t_react < s_end)
         # Reaction j fires when cum[j-1] < u2 a0 <= cum[j]; since u2 a0 <= a0 = cum[-1], j < R
-        # and a zero-propensity reaction is never chosen.
-        j = sum((c < target).astype(jnp.int32) for c in cum[:-1]) if R > 1 else \
-            jnp.zeros((L,), jnp.int32)
-        index = jnp.where(react, j, ev.FINISH)
+        # and a zero-propensity reaction is never chosen. Its word is summed up along the way.
+        word = jnp.full((L,), ev.words[0], jnp.int32)
+        for r in range(R - 1):
+            word = word + jnp.where(cum[r] < target, int(ev.words[r + 1] - ev.words[r]), 0)
+        word = jnp.where(react, word, int(ev.words[ev.FINISH]))
         for k in range(C):
-            full = react & any_of([j == r for r in members[k]]) & (
-                qi[k, N_WIN] + qi[k, BEYOND] >= Q)
-            index = jnp.where(full, ev.FULL + k, index)
-        index = jnp.where(comp, R + which, index)
-        index = jnp.where(any_of([x[i] < 0 for i in range(S)]), ev.NEGATIVE, index)
-        return ev.word(jnp.where(flags == 0, index, ev.NOTHING))
+            full = react & ev.pushes(word, k) & (qi[k, N_WIN] + qi[k, BEYOND] >= Q)
+            word = jnp.where(full, int(ev.words[ev.FULL + k]), word)
+            word = jnp.where(comp & (which == k), int(ev.words[R + k]), word)
+        word = jnp.where(any_of([x[i] < 0 for i in range(S)]), int(ev.words[ev.NEGATIVE]), word)
+        return jnp.where(flags == 0, word, int(ev.words[ev.NOTHING]))
 
     def clock(c, word):
         """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
@@ -323,10 +341,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         index = ev.index(word)
         active = index != ev.NOTHING
         x = x + ev.counter_change(word)
-        # Random words: two xoshiro steps in active lanes.
-        words, _ = next_uniform_words(tuple(rng[i] for i in range(4)), dtype)
-        words, _ = next_uniform_words(words, dtype)
-        rng = jnp.where(active[None], jnp.stack(words), rng)
+        rng = jnp.where(active[None], draw(rng), rng)
         flags = flags | jnp.where(index == ev.FINISH, _DONE, 0) | jnp.where(
             index == ev.NEGATIVE, _NEGATIVE, 0)
         if C:
@@ -396,6 +411,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
 
     def inner_cond(c):
         i, _, word, _ = c
+        if L >= _FIXED_INNER_LANES:
+            return i < inner
         return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
 
     def inner_body(c):
@@ -418,7 +435,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     zeros = jnp.zeros((C, L), jnp.int32)
     counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
     pending = (state.tail - state.head).astype(jnp.int32)
-    carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters, state.rng.T,
+    carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
+             draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), advance=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
     carry, buf = jax.lax.while_loop(outer_cond, outer_body,
                                     (carry, tuple(state.queue[k] for k in range(C))))
@@ -429,7 +447,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     t = jnp.where(done & ~done0, t_end, jnp.where(done0, t0, t0 + s))
     join = lambda parts, like: jnp.stack(parts).astype(like.dtype) if C else like
     return SSAState(
-        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng.T, queue=join(buf, state.queue),
+        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng[:4].T, queue=join(buf, state.queue),
         head=join([state.head[k] + x[ev.POPS + k] for k in range(C)], state.head),
         tail=join([state.tail[k] + x[ev.PUSHES + k] for k in range(C)], state.tail),
         events=state.events + x[ev.EVENTS].astype(jnp.uint32),
