@@ -84,8 +84,8 @@ def grow_capacity(state: SSAState, capacity: int) -> SSAState:
 
 
 def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
-             chunk: int | None = None, progress: bool | None = None, block: int = 4,
-             inner: int = 16, tail: int = 4) -> Record:
+             chunk: int | None = None, progress: bool | None = None, block: int | None = None,
+             inner: int | None = None, tail: int | None = None) -> Record:
     """Run all lanes through the output grid ``times`` and record the counts there.
 
     Args:
@@ -96,7 +96,7 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
             raise CapacityError.
         chunk: grid times per jitted chunk (default: about 50 chunks in all).
         progress: show a progress bar (None: only on a terminal, see driver.progress).
-        block, inner, tail: loop tuning of :func:`advance` (speed only).
+        block, inner, tail: loop tuning of :func:`advance` (speed only; None: its default).
     """
     grid = check_grid(times, float(np.max(np.asarray(state.t))))
     T = grid.size

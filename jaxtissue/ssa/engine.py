@@ -14,13 +14,26 @@ counter; :func:`advance` moves every lane to ``t_end`` and is pure and shape-sta
 under ``jit`` and ``vmap`` and can be called in short steps (the coupled tissue changes T counts
 between steps). A lane's trajectory depends only on its own state and the sequence of
 ``t_end`` values it is advanced to, not on the other lanes, the queue capacity or the loop
-tuning (``block``, ``inner``).
+tuning (``block``, ``tail``, ``inner``).
 
-Loop structure: an outer ``while_loop`` refills each lane's head block (the first ``block``
-pending completions, see :mod:`.queue`), then an inner loop runs up to ``inner`` event steps
-that only read the head block and only append to the ring buffer. A lane whose next completion
-is not in its head block (it consumed the block and more events are pending) waits for the
-next refill; it does not draw random numbers while waiting.
+Loop structure, shaped by how XLA runs loops on a CPU (measured at 1560 lanes):
+- An outer ``while_loop`` refills; an inner one runs up to ``inner`` event steps. The ring
+  buffers of :mod:`.queue` are touched only at refills: the inner loop works on each lane's
+  *window* (its first ``block`` pending completions per channel, a small circular buffer)
+  and *tail block* (up to ``tail`` initiations made since the refill). A lane that empties
+  its window with more pending, or fills its tail block, waits for the next refill without
+  drawing random numbers.
+- Every per-lane quantity lives in a few (rows, lanes) arrays and each event step is a
+  handful of fused elementwise kernels. Many small independent kernels cost ~0.5 us each in
+  XLA's scheduling, and one kernel with several outputs is split by XLA into one kernel per
+  output that each recompute everything.
+- The inner loop is software-pipelined: an iteration applies the event decided in the
+  previous iteration (as an int32 event word, see :class:`_Events`, and the new clock), then
+  decides the next. The decision reaches the update kernels as a loop variable, which XLA
+  stores once; decided in the same iteration, XLA fuses it into every update kernel and
+  computes it again there (measured 3x slower).
+- Random draws for the next decision are prepared in the update kernel (xoshiro state plus
+  the exponential -log(u1) and u2, float32), so the two decision kernels only read them.
 
 Time precision: inside a call, time is measured from each lane's start time, so waiting times
 of ~1e-6 are not lost against a large clock in float32.
@@ -247,18 +260,35 @@ class _Events:
 _FIXED_INNER_LANES = 256
 
 
-def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, block: int = 4,
-            inner: int = 16, tail: int = 4) -> SSAState:
+def default_tuning(lanes: int) -> dict:
+    """Loop tuning of :func:`advance` by lane count (speed only; trajectories do not depend on
+    it). Many lanes: small windows and tail blocks, since every step rewrites them in every
+    lane. Few lanes: larger ones, so that a lane seldom waits for a refill (measured on a
+    2-core CPU: fig4 auto-repressor at 1560 lanes, delayed birth-death on 1 lane)."""
+    if lanes >= _FIXED_INNER_LANES:
+        return dict(block=2, tail=2, inner=16)
+    return dict(block=8, tail=8, inner=32)
+
+
+def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
+            block: int | None = None, inner: int | None = None,
+            tail: int | None = None) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)); lanes already past it are unchanged.
 
-    Pure and jittable. Loop tuning, speed only: ``block`` (queue window per channel),
-    ``tail`` (delayed initiations per channel held between ring writes) and ``inner`` (event
-    steps between refills). Check ``state.overflow`` and ``state.negative`` afterwards (the
+    Pure and jittable. Loop tuning, speed only (None: :func:`default_tuning`): ``block``
+    (queue window per channel), ``tail`` (delayed initiations per channel held between ring
+    writes) and ``inner`` (event steps between refills). Check ``state.overflow`` and ``state.negative`` afterwards (the
     driver :func:`jaxtissue.ssa.simulate` does).
     """
     L = state.t.shape[0]
     C, S, R = network.n_channels, network.n_species, network.n_reactions
-    W, M = block, tail
+    tuning = default_tuning(L)
+    W = tuning["block"] if block is None else block
+    M = tuning["tail"] if tail is None else tail
+    inner = tuning["inner"] if inner is None else inner
+    for name, value in (("block", W), ("tail", M), ("inner", inner)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
     dtype = state.t.dtype
     Q = state.capacity
     t0 = state.t
@@ -289,6 +319,9 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         bits = lambda v: jax.lax.bitcast_convert_type(v, jnp.uint32)
         return jnp.stack(words + (bits(-jnp.log(u1)), bits(u2)))
 
+    def drawn(rng):
+        return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
+
     def times(s, x, rng, qf, qi):
         """Shared part of the decision: next completion, propensities, reaction time."""
         t_comp, which = jnp.full((L,), inf), jnp.zeros((L,), jnp.int32)
@@ -302,7 +335,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
         a = network.propensity_rows([x[i].astype(dtype) for i in range(S)])
         cum = list(itertools.accumulate(a))
         a0 = cum[-1]
-        expo, u = (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
+        expo, u = drawn(rng)
         t_react = s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), inf)
         return t_comp, which, cum, u * a0, t_react
 
@@ -374,15 +407,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *, blo
     def merge(c, buf):
         """Append each channel's tail block to its ring buffer."""
         s, flags, x, rng, qf, qi = c
-        lanes = jnp.arange(L)[:, None]
-        i = jnp.arange(M, dtype=jnp.int32)[None, :]
-        out = []
-        for k in range(C):
-            npush = qi[k, NPUSH][:, None]
-            first = (state.tail[k] + x[ev.PUSHES + k])[:, None] - npush
-            slot = jnp.where(i < npush, (first + i) % Q, Q)
-            out.append(buf[k].at[lanes, slot].set(qf[k, W:].T, unique_indices=True))
-        return tuple(out)
+        return tuple(q.append(buf[k], state.tail[k] + x[ev.PUSHES + k] - qi[k, NPUSH],
+                              qi[k, NPUSH], qf[k, W:].T) for k in range(C))
 
     def refill(c, buf):
         """Merge the tail blocks into the rings and reload each window from its ring."""

@@ -6,11 +6,12 @@ channel's pending completion times form a FIFO: a ring buffer ``times[l, 0:Q]`` 
 slot ``i % Q`` and ``tail - head`` events are pending. Slot ``Q`` is a scratch slot that
 lanes not pushing write to, so a push never needs to read the buffer.
 
-Why a head block: a ``while_loop`` iteration that both reads the head and writes the tail of
-the same large buffer with dynamic indices makes XLA copy the whole buffer every iteration on
-CPU (measured: 1560 lanes x 256 slots, ~170 us per iteration). The engine's inner loop therefore
-only reads a small copy of the first ``H`` pending times per lane (:func:`head_block`, refilled
-between inner loops) and only writes the large buffer (:func:`push`).
+Why the engine's inner loop never touches these buffers: a ``while_loop`` iteration that both
+reads the head and writes the tail of the same large buffer with dynamic indices makes XLA
+copy the whole buffer every iteration on CPU (measured: 1560 lanes x 256 slots, ~170 us per
+iteration). The engine reads the first pending times into a small window
+(:func:`head_block`) and appends new ones to a small tail block, and moves data between them
+and the ring only between inner loops.
 """
 
 from __future__ import annotations
@@ -37,15 +38,15 @@ def head_block(times: Float[Array, "L Q1"], head: Int[Array, " L"], tail: Int[Ar
     return got[:, :size].T, jnp.minimum(tail - head, size), got[:, size]
 
 
-def push(times: Float[Array, "L Q1"], tail: Int[Array, " L"], when: Bool[Array, " L"],
-         value: Float[Array, " L"]) -> Float[Array, "L Q1"]:
-    """Append ``value`` to the lanes where ``when`` holds (others write the scratch slot).
-
-    The caller checks capacity first (``tail - head < Q``)."""
+def append(times: Float[Array, "L Q1"], first: Int[Array, " L"], count: Int[Array, " L"],
+           values: Float[Array, "L M"]) -> Float[Array, "L Q1"]:
+    """Write ``values[l, :count[l]]`` as entries ``first[l], first[l] + 1, ...`` of each lane
+    (the rest of ``values`` goes to the scratch slot). The caller checks capacity first."""
     capacity = times.shape[1] - 1
-    slot = jnp.where(when, tail % capacity, capacity)
-    return times.at[jnp.arange(times.shape[0]), slot].set(value.astype(times.dtype),
-                                                           unique_indices=True)
+    i = jnp.arange(values.shape[1], dtype=first.dtype)[None, :]
+    slot = jnp.where(i < count[:, None], (first[:, None] + i) % capacity, capacity)
+    return times.at[jnp.arange(times.shape[0])[:, None], slot].set(values.astype(times.dtype),
+                                                                   unique_indices=True)
 
 
 def regrow(times: Float[Array, "L Q1"], head: Int[Array, " L"], tail: Int[Array, " L"],
