@@ -5,13 +5,15 @@
 
 Cases:
   (i)   one long delayed birth-death trajectory (0 -> X at 10 after tau = 1, X -> 0 at 1):
-        jaxtissue (one lane) vs bioscrape (its delay simulator samples on the output grid, so
-        its delays are unbiased only with an output step much smaller than tau; we use
-        tau / 100) and StochPy's DelayedDirect.
+        jaxtissue (one lane, exact delays) vs bioscrape, whose delay queue rounds every
+        completion to the nearest output time (a delay error up to dt/2), at output steps
+        tau/10, tau/100 and tau/1000, and vs StochPy's DelayedDirect (exact).
   (ii)  non-delayed birth-death ensemble (DSMTS 001-01): jaxtissue lanes vs GillesPy2's
         compiled SSACSolver trajectories.
-  (iii) the auto-repressor with T (preset fig4) on 1560 lanes over dt_mech = 0.05 steps:
-        events per second and queue bytes per lane.
+  (iii) the auto-repressor with T (preset fig4) on 1560 lanes from X = 5, advanced in
+        dt_mech = 0.05 windows as the coupled tissue will (20 windows = 1 time unit by
+        default): events per second over the first two windows, over all, and over the
+        second half, and the queue bytes per lane.
 Events of the other tools are counted as the same expected number of events (same model,
 same time span), measured by jaxtissue. Timings are wall-clock on a shared machine: compare
 the ratios printed side by side.
@@ -49,32 +51,73 @@ def jt_run(net, x0, lanes, t1, n_out, capacity=64, key=0):
     return sec, int(rec.events.sum()), rec
 
 
+STOCHPY_MODEL = """# Delayed birth-death: 0 -> X completes tau after initiation; X -> 0.
+R1:
+    $pool > X
+    A
+
+R2:
+    X > $pool
+    B*X
+
+# InitPar
+A = {A}
+B = {B}
+
+# InitVar
+X = 0
+"""
+
+
 def case_delayed(t1: float, rows: list):
     A, B, tau = 10.0, 1.0, 1.0
     net = jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, A, delay=tau),
                               jt.Reaction("death", {"X": 1}, {}, B)])
     sec, ev, _ = jt_run(net, [0], 1, t1, 100)
-    rows.append(("(i) delayed birth-death, 1 trajectory", "jaxtissue", ev, sec))
+    label = "(i) delayed birth-death, 1 trajectory"
+    rows.append((label, "jaxtissue (exact delays)", ev, sec))
     try:
         from bioscrape.simulator import py_simulate_model
         from bioscrape.types import Model
 
-        # bioscrape's delay reactions: delay_type "fixed" on the birth channel.
+        # bioscrape's delay reactions: delay_type "fixed" on the birth channel. Its delay queue
+        # rounds each completion time to the nearest output time (bioscrape 1.4.1,
+        # simulator.pyx, ArrayDelayQueue.add_reaction), so a delay is off by up to dt/2 and
+        # completions happen only on the grid: dt must be small against tau. Its cost grows
+        # with the number of output times.
         m = Model(species=["X"],
                   reactions=[([], [], "massaction", {"k": A}, "fixed", [], ["X"], {"delay": tau}),
                              (["X"], [], "massaction", {"k": B})],
                   initial_condition_dict={"X": 0})
-        grid = np.arange(0, t1, tau / 100)
-        sec_b, _ = timed(lambda: py_simulate_model(grid, Model=m, stochastic=True, delay=True))
-        rows.append(("(i) delayed birth-death, 1 trajectory", "bioscrape (dt = tau/100)", ev, sec_b))
+        for div in (10, 100, 1000):
+            grid = np.arange(0, t1, tau / div)
+            sec_b, _ = timed(lambda: py_simulate_model(grid, Model=m, stochastic=True, delay=True),
+                             repeat=1 if div == 1000 else 3)
+            rows.append((label, f"bioscrape dt = tau/{div} (delay error <= {50 / div:g}%)", ev,
+                         sec_b))
     except Exception as err:  # noqa: BLE001 - any failure is reported in the table
-        rows.append(("(i) delayed birth-death, 1 trajectory", f"bioscrape: {type(err).__name__}: {err}"[:80], 0, np.nan))
+        rows.append((label, f"bioscrape: {type(err).__name__}: {err}"[:80], 0, np.nan))
     try:
-        import stochpy  # noqa: F401
+        import contextlib
+        import io
+        import tempfile
 
-        rows.append(("(i) delayed birth-death, 1 trajectory", "StochPy DelayedDirect: not run (needs a PSC model file)", 0, np.nan))
+        import stochpy
+
+        with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
+            with open(os.path.join(tmp, "bd.psc"), "w") as fh:
+                fh.write(STOCHPY_MODEL.format(A=A, B=B))
+            smod = stochpy.SSA(IsInteractive=False)
+            smod.Model("bd.psc", dir=tmp)
+            smod.SetDelayParameters({"R1": ("fixed", tau)})
+            # A shorter run, scaled to the same number of events (its cost is per event).
+            span = min(t1, 400.0)
+            sec_s, _ = timed(lambda: smod.DoDelayedStochSim(end=span, mode="time", trajectories=1,
+                                                            method="DelayedDirect", quiet=True),
+                             repeat=1)
+        rows.append((label, f"StochPy DelayedDirect (t = {span:g}, scaled)", ev, sec_s * t1 / span))
     except Exception as err:  # noqa: BLE001
-        rows.append(("(i) delayed birth-death, 1 trajectory", f"StochPy: {type(err).__name__}"[:80], 0, np.nan))
+        rows.append((label, f"StochPy: {type(err).__name__}: {err}"[:80], 0, np.nan))
 
 
 def case_ensemble(lanes: int, rows: list):
@@ -107,26 +150,33 @@ def case_ensemble(lanes: int, rows: list):
 
 
 def case_tissue(lanes: int, steps: int, rows: list):
+    """The fig4 auto-repressor with T from X = 5, advanced in dt_mech = 0.05 windows as the
+    coupled tissue will. Events per window grow from ~250 to ~30000 per lane over the first
+    time unit (X and T rise towards their steady state), and so does the engine's efficiency:
+    all lanes step together, so a window costs as many steps as its busiest lane needs."""
     p = jt.preset("fig4")
     net = jt.autorepressor(p, with_T=True)
-    state = jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
+    start = jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
                           capacity=256)
     step = jax.jit(lambda s, t: jt.advance(net, s, t))
-    state = step(state, 0.05)
-    jax.block_until_ready(state)
-
-    def window():
-        st = state
-        for k in range(steps):
-            st = step(st, 0.05 * (k + 2))
-        return jax.block_until_ready(st)
-
-    sec, end = timed(window)
-    ev = int(((np.asarray(end.events).astype(np.int64) - np.asarray(state.events)) % 2 ** 32).sum())
-    assert not np.asarray(end.overflow).any()
-    qbytes = state.queue.dtype.itemsize * state.queue.shape[0] * state.queue.shape[2]
-    rows.append((f"(iii) auto-repressor + T, {lanes} lanes, {steps} x dt 0.05 "
-                 f"(queue {qbytes} B/lane)", "jaxtissue", ev, sec))
+    jax.block_until_ready(step(start, 0.05))                  # compile
+    state, log = start, []
+    for k in range(steps):
+        e0 = np.asarray(state.events).astype(np.int64)
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(step(state, 0.05 * (k + 1)))
+        sec = time.perf_counter() - t0
+        ev = (np.asarray(state.events).astype(np.int64) - e0) % 2 ** 32
+        log.append((int(ev.sum()), sec, ev.mean() / max(ev.max(), 1)))
+    assert not np.asarray(state.overflow).any()
+    qbytes = start.queue.dtype.itemsize * start.queue.shape[0] * start.queue.shape[2]
+    label = f"(iii) auto-repressor + T, {lanes} lanes (queue {qbytes} B/lane)"
+    for name, part in ((f"windows 1-2 (t = 0-0.1)", log[:2]),
+                       (f"windows 1-{steps} (t = 0-{0.05 * steps:g})", log),
+                       (f"windows {steps // 2 + 1}-{steps}", log[steps // 2:])):
+        ev, sec = sum(e for e, _, _ in part), sum(t for _, t, _ in part)
+        util = np.mean([u for _, _, u in part])
+        rows.append((label, f"jaxtissue {name}, lanes busy {util:.0%}", ev, sec))
 
 
 def main():
@@ -134,20 +184,21 @@ def main():
     ap.add_argument("--t1", type=float, default=2000.0, help="length of case (i)")
     ap.add_argument("--ensemble", type=int, default=2000, help="runs of case (ii)")
     ap.add_argument("--lanes", type=int, default=1560, help="lanes of case (iii)")
-    ap.add_argument("--steps", type=int, default=2, help="dt_mech steps of case (iii)")
+    ap.add_argument("--steps", type=int, default=20, help="dt_mech windows of case (iii)")
     args = ap.parse_args()
     rows: list = []
     case_delayed(args.t1, rows)
     case_ensemble(args.ensemble, rows)
     case_tissue(args.lanes, args.steps, rows)
-    print(f"{'case':<62} {'tool':<40} {'events':>11} {'s':>8} {'Mev/s':>8} {'ratio':>7}")
+    print(f"{'case':<52} {'tool':<52} {'events':>11} {'s':>8} {'Mev/s':>8} {'ratio':>7}")
     base = {}
     for case, tool, ev, sec in rows:
         rate = ev / sec / 1e6 if np.isfinite(sec) and sec > 0 else np.nan
-        if tool == "jaxtissue":
-            base[case] = rate
-        ratio = base.get(case, np.nan) / rate if rate == rate and tool != "jaxtissue" else np.nan
-        print(f"{case:<62} {tool:<40} {ev:>11d} {sec:>8.3f} {rate:>8.3f} {ratio:>7.1f}")
+        if tool.startswith("jaxtissue"):
+            base.setdefault(case, rate)
+        ratio = base.get(case, np.nan) / rate if rate == rate and not tool.startswith(
+            "jaxtissue") else np.nan
+        print(f"{case:<52} {tool:<52} {ev:>11d} {sec:>8.3f} {rate:>8.3f} {ratio:>7.1f}")
     print("ratio = jaxtissue events/s over the tool's on the same case")
 
 

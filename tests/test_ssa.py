@@ -343,6 +343,10 @@ def test_counts_never_negative_and_user_propensity_error():
      r"counts must have shape \(S,\) or \(L, S\) with S = 1"),
     (lambda: simulate(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)),
                       [1.0, 3.0, 2.0]), r"times must be strictly increasing, got times\[1\] = 3 >="),
+    (lambda: advance(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)), 1.0,
+                     block=0), "block must be a positive integer, got 0"),
+    (lambda: advance(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)), 1.0,
+                     tail=2.5), "tail must be a positive integer, got 2.5"),
 ])
 def test_bad_input_names_what_is_wrong(build, fragment):
     with pytest.raises(ParameterError, match=fragment):
