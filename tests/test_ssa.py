@@ -351,3 +351,91 @@ def test_counts_never_negative_and_user_propensity_error():
 def test_bad_input_names_what_is_wrong(build, fragment):
     with pytest.raises(ParameterError, match=fragment):
         build()
+
+
+def _reference_lane(net, counts, words, t_ends):
+    """A plain per-event delay-rejection SSA of one lane (Python loop over events, list
+    queues), drawing from the same xoshiro128+ stream as the engine, in float32 like it.
+
+    It follows the engine's documented arithmetic: times relative to each call's start t0,
+    completion times stored absolute (t0 + (t + delay)) and read back relative, two draws per
+    decision (u1 for the waiting time, u2 for the reaction), a reaction j where
+    cum[j-1] < u2 a0 <= cum[j]."""
+    f32 = np.float32
+    words = [np.uint32(w) for w in words]
+
+    def uniform():
+        s0, s1, s2, s3 = words
+        out = np.uint32((int(s0) + int(s3)) & 0xFFFFFFFF)
+        t = np.uint32(s1 << np.uint32(9))
+        s2 ^= s0
+        s3 ^= s1
+        s1 ^= s2
+        s0 ^= s3
+        s2 ^= t
+        s3 = np.uint32((s3 << np.uint32(11)) | (s3 >> np.uint32(21)))
+        words[:] = [s0, s1, s2, s3]
+        return f32((out >> np.uint32(8)) + 1) * f32(2.0 ** -24)
+
+    x = np.array(counts, np.int64)
+    queues = [[] for _ in range(net.n_channels)]
+    delays = np.asarray(net.delays, f32)
+    rates = np.asarray(net.rates, f32)
+    t0, out = f32(0.0), []
+    for t_end in t_ends:
+        s, s_end = f32(0.0), f32(f32(t_end) - t0)
+        while True:
+            fronts = [f32(q[0] - t0) if q else f32(np.inf) for q in queues]
+            k = int(np.argmin(fronts)) if queues else 0
+            t_comp = fronts[k] if queues else f32(np.inf)
+            a = []
+            for r, reactants in enumerate(net.reactants):
+                v = rates[r]
+                for sp, nu in reactants:
+                    for m in range(nu):
+                        v = f32(v * f32(max(x[sp] - m, 0)))
+                a.append(v)
+            cum = np.cumsum(np.array(a, f32), dtype=f32)
+            u1, u2 = uniform(), uniform()
+            expo = f32(-np.asarray(jnp.log(jnp.float32(u1))))
+            t_react = f32(s + f32(expo / cum[-1])) if cum[-1] > 0 else f32(np.inf)
+            if t_comp < min(t_react, s_end):
+                x += net.change_late[k]
+                queues[k].pop(0)
+                s = t_comp
+            elif t_react < s_end:
+                j = int(np.sum(cum[:-1] < f32(u2 * cum[-1])))
+                x += net.change_now[j]
+                if net.channel[j] >= 0:
+                    c = net.channel[j]
+                    queues[c].append(f32(t0 + f32(t_react + delays[c])))
+                s = t_react
+            else:
+                break
+        t0 = f32(t_end)
+        out.append(x.copy())
+    return np.array(out), [np.array(q, f32) for q in queues], np.array(words, np.uint32)
+
+
+def test_engine_equals_a_plain_per_event_reference():
+    # A second implementation of the same method: the batched engine (windows, tail blocks,
+    # pipelined decisions) must make exactly the per-event loop's choices, lane by lane.
+    p = jt.preset("fig2b", N=1, A_T=5.0)
+    net = autorepressor(p)
+    st = init_state(net, autorepressor_counts(p, X=3), jax.random.key(61), lanes=3, capacity=256)
+    t_ends = [1.5, 4.0, 7.25]
+    step = jax.jit(lambda s, t: advance(net, s, t, block=2, tail=2, inner=7))
+    got, s = [], st
+    for t in t_ends:
+        s = step(s, t)
+        got.append(np.asarray(s.counts))
+    got = np.stack(got, axis=1)
+    pend = pending_times(s.queue[0], s.head[0], s.tail[0])
+    assert not np.asarray(s.overflow).any()
+    assert int(np.asarray(s.events).min()) > 300 and min(len(q) for q in pend) > 3
+    for lane in range(3):
+        counts, queues, words = _reference_lane(net, np.asarray(st.counts[lane]),
+                                                np.asarray(st.rng[lane]), t_ends)
+        np.testing.assert_array_equal(got[lane], counts, err_msg=f"lane {lane}")
+        np.testing.assert_array_equal(pend[lane], queues[0], err_msg=f"lane {lane} queue")
+        np.testing.assert_array_equal(np.asarray(s.rng[lane]), words, err_msg=f"lane {lane}")
