@@ -32,8 +32,8 @@ Loop structure, shaped by how XLA runs loops on a CPU (measured at 1560 lanes):
   decides the next. The decision reaches the update kernels as a loop variable, which XLA
   stores once; decided in the same iteration, XLA fuses it into every update kernel and
   computes it again there (measured 3x slower).
-- Each decision uses the next two outputs of the lane's xoshiro stream; the update kernel
-  moves the stream past them in active lanes only.
+- Random draws for the next decision are prepared in the update kernel (xoshiro state plus
+  the exponential -log(u1) and u2, float32), so the two decision kernels only read them.
 
 Time precision: inside a call, time is measured from each lane's start time, so waiting times
 of ~1e-6 are not lost against a large clock in float32.
@@ -305,13 +305,24 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     def any_of(flags):
         return functools.reduce(jnp.logical_or, flags)
 
-    def drawn(rng):
-        """The next decision's draws: the exponential -log(u1) and u2 (float32 uniforms of
-        24 bits, from the next two xoshiro outputs). Both decision kernels compute them; a
-        variant that stored them with the generator state was measured ~5% slower."""
-        nxt, u1 = next_uniform_words(tuple(rng[i] for i in range(4)), jnp.float32)
+    def draw(rng, advance=True):
+        """Random rows of the lanes: xoshiro state (4 words) moved past one decision's two
+        draws (``advance``), then the next decision's draws ready for use: -log(u1) (an
+        exponential) and u2, float32 bit-cast. Drawn here, in the update kernel, so that the
+        two decision kernels only read them: computed inside the decision kernels instead,
+        the draws ran 5% faster at 1560 lanes of the fig4 network but 2.4x slower on 2000
+        birth-death lanes (XLA then fused them into more kernels)."""
+        words = tuple(rng[i] for i in range(4))
+        if advance:
+            words, _ = next_uniform_words(words, jnp.float32)
+            words, _ = next_uniform_words(words, jnp.float32)
+        nxt, u1 = next_uniform_words(words, jnp.float32)
         _, u2 = next_uniform_words(nxt, jnp.float32)
-        return (-jnp.log(u1)).astype(dtype), u2.astype(dtype)
+        bits = lambda v: jax.lax.bitcast_convert_type(v, jnp.uint32)
+        return jnp.stack(words + (bits(-jnp.log(u1)), bits(u2)))
+
+    def drawn(rng):
+        return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
 
     def times(s, x, rng, qf, qi):
         """Shared part of the decision: next completion, propensities, reaction time."""
@@ -365,10 +376,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         index = ev.index(word)
         active = index != ev.NOTHING
         x = x + ev.counter_change(word)
-        words = tuple(rng[i] for i in range(4))
-        for _ in range(2):
-            words, _ = next_uniform_words(words, jnp.float32)
-        rng = jnp.where(active[None], jnp.stack(words), rng)
+        rng = jnp.where(active[None], draw(rng), rng)
         flags = flags | jnp.where(index == ev.FINISH, _DONE, 0) | jnp.where(
             index == ev.NEGATIVE, _NEGATIVE, 0)
         if C:
@@ -456,7 +464,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
     pending = (state.tail - state.head).astype(jnp.int32)
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
-             state.rng.T,
+             draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), advance=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
     carry, buf = jax.lax.while_loop(outer_cond, outer_body,
                                     (carry, tuple(state.queue[k] for k in range(C))))
@@ -467,7 +475,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     t = jnp.where(done & ~done0, t_end, jnp.where(done0, t0, t0 + s))
     join = lambda parts, like: jnp.stack(parts).astype(like.dtype) if C else like
     return SSAState(
-        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng.T, queue=join(buf, state.queue),
+        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng[:4].T, queue=join(buf, state.queue),
         head=join([state.head[k] + x[ev.POPS + k] for k in range(C)], state.head),
         tail=join([state.tail[k] + x[ev.PUSHES + k] for k in range(C)], state.tail),
         events=state.events + x[ev.EVENTS].astype(jnp.uint32),
