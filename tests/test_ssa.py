@@ -439,3 +439,28 @@ def test_engine_equals_a_plain_per_event_reference():
         np.testing.assert_array_equal(got[lane], counts, err_msg=f"lane {lane}")
         np.testing.assert_array_equal(pend[lane], queues[0], err_msg=f"lane {lane} queue")
         np.testing.assert_array_equal(np.asarray(s.rng[lane]), words, err_msg=f"lane {lane}")
+
+
+@pytest.mark.parametrize("delayed", [True, False])
+def test_narrowing_the_batch_does_not_change_trajectories(delayed):
+    # 600 lanes with very different event rates: the batch narrows to 300 and then 150 lanes
+    # as lanes finish; every lane must end exactly where a full-width run leaves it.
+    if delayed:
+        p = jt.preset("fig2b", N=1, A_T=5.0)
+        net = autorepressor(p)
+        counts = np.stack([autorepressor_counts(p, X=x) for x in np.arange(600) % 40])
+    else:
+        net = Network(("X",), [Reaction("birth", {"X": 1}, {"X": 2}, 0.1),
+                               Reaction("death", {"X": 1}, {}, 0.11)])
+        counts = (np.arange(600) % 200)[:, None]
+    st = init_state(net, counts, jax.random.key(71), capacity=256)
+    full = jax.jit(lambda s, t: advance(net, s, t, compact=False))
+    narrow = jax.jit(lambda s, t: advance(net, s, t))
+    a, b = st, st
+    for t in (0.5, 6.5):
+        a, b = full(a, t), narrow(b, t)
+    events = np.asarray(a.events)
+    assert events.max() > 1.5 * np.median(events) + 1     # lanes finish far apart
+    for f in ("t", "counts", "rng", "head", "tail", "events", "overflow", "negative"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    np.testing.assert_array_equal(a.queue[..., :-1], b.queue[..., :-1])

@@ -34,6 +34,10 @@ Loop structure, shaped by how XLA runs loops on a CPU (measured at 1560 lanes):
   computes it again there (measured 3x slower).
 - Random draws for the next decision are prepared in the update kernel (xoshiro state plus
   the exponential -log(u1) and u2, float32), so the two decision kernels only read them.
+- All lanes of a batch step together, so a call costs as many steps as its busiest lane
+  needs. Once half of the lanes have finished, the others are gathered into a batch half as
+  wide and go on there (down to 128 lanes): +30% events/s for the fig4 network at 1560 lanes
+  in dt_mech = 0.05 windows, where the busiest lane makes ~1.5x the mean number of events.
 
 Time precision: inside a call, time is measured from each lane's start time, so waiting times
 of ~1e-6 are not lost against a large clock in float32.
@@ -258,6 +262,8 @@ class _Events:
 # small kernels per step), while all lanes rarely stop together. Either way a lane that is
 # done or waits for a refill draws nothing, so trajectories are the same.
 _FIXED_INNER_LANES = 256
+# Batches are narrowed to half their width while the half has at least this many lanes.
+_COMPACT_MIN_LANES = 128
 
 
 def default_tuning(lanes: int) -> dict:
@@ -272,13 +278,14 @@ def default_tuning(lanes: int) -> dict:
 
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             block: int | None = None, inner: int | None = None,
-            tail: int | None = None) -> SSAState:
+            tail: int | None = None, compact: bool = True) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)); lanes already past it are unchanged.
 
     Pure and jittable. Loop tuning, speed only (None: :func:`default_tuning`): ``block``
     (queue window per channel), ``tail`` (delayed initiations per channel held between ring
-    writes) and ``inner`` (event steps between refills). Check ``state.overflow`` and ``state.negative`` afterwards (the
-    driver :func:`jaxtissue.ssa.simulate` does).
+    writes), ``inner`` (event steps between refills) and ``compact`` (narrow the batch to the
+    lanes still going as they finish). Check ``state.overflow`` and ``state.negative``
+    afterwards (the driver :func:`jaxtissue.ssa.simulate` does).
     """
     L = state.t.shape[0]
     C, S, R = network.n_channels, network.n_species, network.n_reactions
@@ -324,137 +331,165 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     def drawn(rng):
         return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
 
-    def times(s, x, rng, qf, qi):
-        """Shared part of the decision: next completion, propensities, reaction time."""
-        t_comp, which = jnp.full((L,), inf), jnp.zeros((L,), jnp.int32)
-        for k in range(C):
-            woff = qi[k, WOFF]
-            front = functools.reduce(lambda acc, i: jnp.where(woff == i, qf[k, i], acc),
-                                     range(1, W), qf[k, 0])
-            front = jnp.where(qi[k, N_WIN] > 0, front, inf)
-            which = jnp.where(front < t_comp, k, which)
-            t_comp = jnp.minimum(t_comp, front)
-        a = network.propensity_rows([x[i].astype(dtype) for i in range(S)])
-        cum = list(itertools.accumulate(a))
-        a0 = cum[-1]
-        expo, u = drawn(rng)
-        t_react = s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), inf)
-        return t_comp, which, cum, u * a0, t_react
-
-    def decide(c):
-        """Kernel 1: each lane's event word."""
-        s, flags, x, rng, qf, qi = c
-        t_comp, which, cum, target, t_react = times(s, x, rng, qf, qi)
-        comp = t_comp < jnp.minimum(t_react, s_end)
-        react = ~comp & (t_react < s_end)
-        # Reaction j fires when cum[j-1] < u2 a0 <= cum[j]; since u2 a0 <= a0 = cum[-1], j < R
-        # and a zero-propensity reaction is never chosen. Its word is summed up along the way.
-        word = jnp.full((L,), ev.words[0], jnp.int32)
-        for r in range(R - 1):
-            word = word + jnp.where(cum[r] < target, int(ev.words[r + 1] - ev.words[r]), 0)
-        word = jnp.where(react, word, int(ev.words[ev.FINISH]))
-        for k in range(C):
-            full = react & ev.pushes(word, k) & (qi[k, N_WIN] + qi[k, BEYOND] >= Q)
-            word = jnp.where(full, int(ev.words[ev.FULL + k]), word)
-            word = jnp.where(comp & (which == k), int(ev.words[R + k]), word)
-        word = jnp.where(any_of([x[i] < 0 for i in range(S)]), int(ev.words[ev.NEGATIVE]), word)
-        return jnp.where(flags == 0, word, int(ev.words[ev.NOTHING]))
-
-    def clock(c, word):
-        """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
-        XLA would split one kernel with two outputs into two that each compute both."""
-        s, flags, x, rng, qf, qi = c
-        t_comp, _, _, _, t_react = times(s, x, rng, qf, qi)
-        index = ev.index(word)
-        return jnp.where(index < R, t_react, jnp.where(index < R + C, t_comp, jnp.where(
-            index == ev.FINISH, s_end, s)))
-
-    def apply(c, word, s_new):
-        """Kernels 3+: every state array after the decided events, each a cheap elementwise
-        update that reads the stored event word and clock."""
-        s, flags, x, rng, qf, qi = c
-        index = ev.index(word)
-        active = index != ev.NOTHING
-        x = x + ev.counter_change(word)
-        rng = jnp.where(active[None], draw(rng), rng)
-        flags = flags | jnp.where(index == ev.FINISH, _DONE, 0) | jnp.where(
-            index == ev.NEGATIVE, _NEGATIVE, 0)
-        if C:
-            pop = jnp.stack([index == R + k for k in range(C)])                     # (C, L)
-            push = jnp.stack([any_of([index == r for r in members[k]]) for k in range(C)])
-            n_win = qi[:, N_WIN] - pop
-            beyond, npush, woff = qi[:, BEYOND], qi[:, NPUSH], qi[:, WOFF]
-            into = push & (beyond == 0) & (n_win < W)
-            # Past the window lies ring or tail-block data: a lane that empties its window
-            # with more pending, or fills its tail block, waits for the refill.
-            stall = (pop & (n_win == 0) & (beyond > 0)) | (push & (npush + 1 == M))
+    def lanes_loop(L, t0, s_end, head0, tail0):
+        """The event loop of L lanes with start times t0, windows s_end, and ring counters
+        head0, tail0 at the call's start: returns ``run`` and ``merge``."""
+        def times(s, x, rng, qf, qi):
+            """Shared part of the decision: next completion, propensities, reaction time."""
+            t_comp, which = jnp.full((L,), inf), jnp.zeros((L,), jnp.int32)
             for k in range(C):
-                flags = flags | jnp.where(stall[k], _STALLED, 0) | jnp.where(
-                    index == ev.FULL + k, _OVERFLOW << k, 0)
-            absolute = t0[None] + (s_new[None] + delays[:, None])
-            # Kept exactly as a refill reads it back from the ring, so a lane's event times do
-            # not depend on when its window is refilled.
-            when = absolute - t0[None]
-            # Ring positions without a remainder (slow for vector integers): woff, n_win < W.
-            wrap = lambda v: jnp.where(v >= W, v - W, v)
-            slot = jax.lax.broadcasted_iota(jnp.int32, (C, W + M, L), 1)
-            qf = jnp.where((slot < W) & into[:, None] & (slot == wrap(woff + n_win)[:, None]),
-                           when[:, None], jnp.where(
-                               (slot >= W) & (push[:, None] & (slot - W == npush[:, None])),
-                               absolute[:, None], qf))
-            qi = jnp.stack([n_win + into, beyond + (push & ~into), npush + push,
-                            wrap(woff + pop)], axis=1).astype(qi.dtype)
-        return s_new, flags, x, rng, qf, qi
+                woff = qi[k, WOFF]
+                front = functools.reduce(lambda acc, i: jnp.where(woff == i, qf[k, i], acc),
+                                         range(1, W), qf[k, 0])
+                front = jnp.where(qi[k, N_WIN] > 0, front, inf)
+                which = jnp.where(front < t_comp, k, which)
+                t_comp = jnp.minimum(t_comp, front)
+            a = network.propensity_rows([x[i].astype(dtype) for i in range(S)])
+            cum = list(itertools.accumulate(a))
+            a0 = cum[-1]
+            expo, u = drawn(rng)
+            t_react = s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), inf)
+            return t_comp, which, cum, u * a0, t_react
 
-    def merge(c, buf):
-        """Append each channel's tail block to its ring buffer."""
-        s, flags, x, rng, qf, qi = c
-        return tuple(q.append(buf[k], state.tail[k] + x[ev.PUSHES + k] - qi[k, NPUSH],
-                              qi[k, NPUSH], qf[k, W:].T) for k in range(C))
+        def decide(c):
+            """Kernel 1: each lane's event word."""
+            s, flags, x, rng, qf, qi = c
+            t_comp, which, cum, target, t_react = times(s, x, rng, qf, qi)
+            comp = t_comp < jnp.minimum(t_react, s_end)
+            react = ~comp & (t_react < s_end)
+            # Reaction j fires when cum[j-1] < u2 a0 <= cum[j]; since u2 a0 <= a0 = cum[-1], j < R
+            # and a zero-propensity reaction is never chosen. Its word is summed up along the way.
+            word = jnp.full((L,), ev.words[0], jnp.int32)
+            for r in range(R - 1):
+                word = word + jnp.where(cum[r] < target, int(ev.words[r + 1] - ev.words[r]), 0)
+            word = jnp.where(react, word, int(ev.words[ev.FINISH]))
+            for k in range(C):
+                full = react & ev.pushes(word, k) & (qi[k, N_WIN] + qi[k, BEYOND] >= Q)
+                word = jnp.where(full, int(ev.words[ev.FULL + k]), word)
+                word = jnp.where(comp & (which == k), int(ev.words[R + k]), word)
+            word = jnp.where(any_of([x[i] < 0 for i in range(S)]), int(ev.words[ev.NEGATIVE]), word)
+            return jnp.where(flags == 0, word, int(ev.words[ev.NOTHING]))
 
-    def refill(c, buf):
-        """Merge the tail blocks into the rings and reload each window from its ring."""
-        buf = merge(c, buf)
-        s, flags, x, rng, qf, qi = c
-        if C:
-            pending = qi[:, N_WIN] + qi[:, BEYOND]
-            head = state.head + x[ev.POPS:ev.POPS + C]
-            win = [q.head_block(buf[k], head[k], head[k] + pending[k], t0, W)[0]
-                   for k in range(C)]
-            n_win = jnp.minimum(pending, W)
-            qf = qf.at[:, :W].set(jnp.stack(win))
-            qi = jnp.stack([n_win, pending - n_win, jnp.zeros_like(n_win),
-                            jnp.zeros_like(n_win)], axis=1)
-        return (s, flags & ~_STALLED, x, rng, qf, qi), buf
+        def clock(c, word):
+            """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
+            XLA would split one kernel with two outputs into two that each compute both."""
+            s, flags, x, rng, qf, qi = c
+            t_comp, _, _, _, t_react = times(s, x, rng, qf, qi)
+            index = ev.index(word)
+            return jnp.where(index < R, t_react, jnp.where(index < R + C, t_comp, jnp.where(
+                index == ev.FINISH, s_end, s)))
 
-    # Software-pipelined inner loop: each iteration applies the event word and clock carried
-    # in from the previous iteration and decides the next event. The decision then reaches
-    # the update kernels as a loop variable, which XLA stores once; decided in the same
-    # iteration, it is fused into every update kernel and recomputed there (measured 3x
-    # slower at 1560 lanes). The decision left over at the end of an inner loop is dropped:
-    # it drew nothing (random words advance in `apply`), and is made again after the refill.
-    def decision(carry):
-        word = decide(carry)
-        return word, clock(carry, word)
+        def apply(c, word, s_new):
+            """Kernels 3+: every state array after the decided events, each a cheap elementwise
+            update that reads the stored event word and clock."""
+            s, flags, x, rng, qf, qi = c
+            index = ev.index(word)
+            active = index != ev.NOTHING
+            x = x + ev.counter_change(word)
+            rng = jnp.where(active[None], draw(rng), rng)
+            flags = flags | jnp.where(index == ev.FINISH, _DONE, 0) | jnp.where(
+                index == ev.NEGATIVE, _NEGATIVE, 0)
+            if C:
+                pop = jnp.stack([index == R + k for k in range(C)])                     # (C, L)
+                push = jnp.stack([any_of([index == r for r in members[k]]) for k in range(C)])
+                n_win = qi[:, N_WIN] - pop
+                beyond, npush, woff = qi[:, BEYOND], qi[:, NPUSH], qi[:, WOFF]
+                into = push & (beyond == 0) & (n_win < W)
+                # Past the window lies ring or tail-block data: a lane that empties its window
+                # with more pending, or fills its tail block, waits for the refill.
+                stall = (pop & (n_win == 0) & (beyond > 0)) | (push & (npush + 1 == M))
+                for k in range(C):
+                    flags = flags | jnp.where(stall[k], _STALLED, 0) | jnp.where(
+                        index == ev.FULL + k, _OVERFLOW << k, 0)
+                absolute = t0[None] + (s_new[None] + delays[:, None])
+                # Kept exactly as a refill reads it back from the ring, so a lane's event times do
+                # not depend on when its window is refilled.
+                when = absolute - t0[None]
+                # Ring positions without a remainder (slow for vector integers): woff, n_win < W.
+                wrap = lambda v: jnp.where(v >= W, v - W, v)
+                slot = jax.lax.broadcasted_iota(jnp.int32, (C, W + M, L), 1)
+                qf = jnp.where((slot < W) & into[:, None] & (slot == wrap(woff + n_win)[:, None]),
+                               when[:, None], jnp.where(
+                                   (slot >= W) & (push[:, None] & (slot - W == npush[:, None])),
+                                   absolute[:, None], qf))
+                qi = jnp.stack([n_win + into, beyond + (push & ~into), npush + push,
+                                wrap(woff + pop)], axis=1).astype(qi.dtype)
+            return s_new, flags, x, rng, qf, qi
 
-    def inner_cond(c):
-        i, _, word, _ = c
-        if L >= _FIXED_INNER_LANES:
-            return i < inner
-        return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
+        def merge(c, buf):
+            """Append each channel's tail block to its ring buffer."""
+            s, flags, x, rng, qf, qi = c
+            return tuple(q.append(buf[k], tail0[k] + x[ev.PUSHES + k] - qi[k, NPUSH],
+                                  qi[k, NPUSH], qf[k, W:].T) for k in range(C))
 
-    def inner_body(c):
-        i, carry, word, s_new = c
-        carry = apply(carry, word, s_new)
-        return (i + 1, carry) + decision(carry)
+        def refill(c, buf):
+            """Merge the tail blocks into the rings and reload each window from its ring."""
+            buf = merge(c, buf)
+            s, flags, x, rng, qf, qi = c
+            if C:
+                pending = qi[:, N_WIN] + qi[:, BEYOND]
+                head = head0 + x[ev.POPS:ev.POPS + C]
+                win = [q.head_block(buf[k], head[k], head[k] + pending[k], t0, W)[0]
+                       for k in range(C)]
+                n_win = jnp.minimum(pending, W)
+                qf = qf.at[:, :W].set(jnp.stack(win))
+                qi = jnp.stack([n_win, pending - n_win, jnp.zeros_like(n_win),
+                                jnp.zeros_like(n_win)], axis=1)
+            return (s, flags & ~_STALLED, x, rng, qf, qi), buf
 
-    def outer_body(c):
-        carry, buf = refill(*c)
-        _, carry, _, _ = jax.lax.while_loop(inner_cond, inner_body, (0, carry) + decision(carry))
-        return carry, buf
+        # Software-pipelined inner loop: each iteration applies the event word and clock carried
+        # in from the previous iteration and decides the next event. The decision then reaches
+        # the update kernels as a loop variable, which XLA stores once; decided in the same
+        # iteration, it is fused into every update kernel and recomputed there (measured 3x
+        # slower at 1560 lanes). The decision left over at the end of an inner loop is dropped:
+        # it drew nothing (random words advance in `apply`), and is made again after the refill.
+        def decision(carry):
+            word = decide(carry)
+            return word, clock(carry, word)
 
-    def outer_cond(c):
-        return jnp.any((c[0][1] & ~_STALLED) == 0)
+        def inner_cond(c):
+            i, _, word, _ = c
+            if L >= _FIXED_INNER_LANES:
+                return i < inner
+            return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
+
+        def inner_body(c):
+            i, carry, word, s_new = c
+            carry = apply(carry, word, s_new)
+            return (i + 1, carry) + decision(carry)
+
+        def outer_body(c):
+            carry, buf = refill(*c)
+            _, carry, _, _ = jax.lax.while_loop(inner_cond, inner_body, (0, carry) + decision(carry))
+            return carry, buf
+
+        def run(carry, buf, stop_at):
+            """Outer loop until at most ``stop_at`` lanes are still going (not done or stopped)."""
+            def outer_cond(c):
+                return jnp.sum(((c[0][1] & ~_STALLED) == 0).astype(jnp.int32)) > stop_at
+
+            return jax.lax.while_loop(outer_cond, outer_body, (carry, buf))
+
+        return run, merge
+
+    def run_compacting(carry, buf, L, t0, s_end, head0, tail0):
+        """Run L lanes to the end; once half of them have finished, go on with the others
+        gathered into a batch half as wide (and so on): every step costs time in all lanes
+        of the batch, and the last lanes of a window often need many more steps than the
+        typical one. The gathered lanes make the same steps (trajectories are unchanged)."""
+        run, _ = lanes_loop(L, t0, s_end, head0, tail0)
+        half = L // 2
+        if not compact or half < _COMPACT_MIN_LANES:
+            return run(carry, buf, 0)
+        carry, buf = run(carry, buf, half)
+        going = (carry[1] & ~_STALLED) == 0
+        # At most `half` lanes go on; the rest of the batch repeats a finished lane.
+        idx = jnp.nonzero(going, size=half, fill_value=jnp.argmin(going))[0]
+        sub = tuple(a[..., idx] for a in carry)
+        sub, sub_buf = run_compacting(sub, tuple(b[idx] for b in buf), half, t0[idx],
+                                      s_end[idx], head0[:, idx], tail0[:, idx])
+        carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
+        return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
 
     done0 = s_end <= 0
     flags0 = jnp.where(done0, _DONE, 0) | jnp.where(state.negative, _NEGATIVE, 0)
@@ -466,8 +501,9 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
              draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), advance=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
-    carry, buf = jax.lax.while_loop(outer_cond, outer_body,
-                                    (carry, tuple(state.queue[k] for k in range(C))))
+    carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
+                                state.head, state.tail)
+    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail)
     buf = merge(carry, buf)         # the pushes of the last inner loop
     s, flags, x, rng, _, _ = carry
     done = (flags & _DONE) != 0
