@@ -312,15 +312,15 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     def any_of(flags):
         return functools.reduce(jnp.logical_or, flags)
 
-    def draw(rng, advance=True):
+    def draw(rng, used=True):
         """Random rows of the lanes: xoshiro state (4 words) moved past one decision's two
-        draws (``advance``), then the next decision's draws ready for use: -log(u1) (an
+        draws (``used``), then the next decision's draws ready for use: -log(u1) (an
         exponential) and u2, float32 bit-cast. Drawn here, in the update kernel, so that the
         two decision kernels only read them: computed inside the decision kernels instead,
         the draws ran 5% faster at 1560 lanes of the fig4 network but 2.4x slower on 2000
         birth-death lanes (XLA then fused them into more kernels)."""
         words = tuple(rng[i] for i in range(4))
-        if advance:
+        if used:
             words, _ = next_uniform_words(words, jnp.float32)
             words, _ = next_uniform_words(words, jnp.float32)
         nxt, u1 = next_uniform_words(words, jnp.float32)
@@ -499,7 +499,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
     pending = (state.tail - state.head).astype(jnp.int32)
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
-             draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), advance=False),
+             draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
     carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
                                 state.head, state.tail)
