@@ -451,6 +451,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             i, _, word, _ = c
             if L >= _FIXED_INNER_LANES:
                 return i < inner
+            if L == 1:                  # a scalar test, not a reduction (two kernels fewer)
+                return (i < inner) & (ev.index(word[0]) != ev.NOTHING)
             return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
 
         def inner_body(c):
