@@ -33,11 +33,7 @@ def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.nda
     ax.set_xscale("log")
     ax.set_xlabel(r"$B_T$")
     ax.set_ylabel(r"Re $\lambda$ of the rightmost root")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    return save_figure(fig, path)
+    return _finish(fig, ax, path, title)
 
 
 # The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (MODEL.md section 4).
@@ -54,6 +50,15 @@ def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def _finish(fig, ax, path, title: str | None, legend_loc: str = "best") -> Path:
+    """The common end of a line plot: optional title, legend, log-friendly grid, saved."""
+    if title:
+        ax.set_title(title)
+    ax.legend(loc=legend_loc, fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return save_figure(fig, path)
 
 
 def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
@@ -81,11 +86,7 @@ def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: s
     ax.set_ylabel(r"$\tau B$")
     ax.text(0.97, 0.95, "inside the U: oscillatory\noutside: stable steady state",
             transform=ax.transAxes, ha="right", va="top", fontsize=8)
-    if title:
-        ax.set_title(title)
-    ax.legend(loc="lower right", fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    return save_figure(fig, path)
+    return _finish(fig, ax, path, title, legend_loc="lower right")
 
 
 # --- trajectories ---
@@ -153,8 +154,4 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
         ax.axvline(w, color=f"C{i + 2}", ls=":", lw=1.2, label=f"{label} = {w:.3f}")
     ax.set_xlabel(r"angular frequency $\omega$")
     ax.set_ylabel(r"power of $x = X/\Omega$")
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    return save_figure(fig, path)
+    return _finish(fig, ax, path, title)
