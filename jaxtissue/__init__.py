@@ -24,7 +24,7 @@ from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 from .ssa import (Network, Reaction, Record, SSAState, advance, advance_grid, autorepressor,
                   autorepressor_counts, divide, init_state, simulate)
-from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
+from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"

@@ -1,15 +1,17 @@
-"""Host-side helpers shared by the chunked drivers: progress display and checkpoints.
+"""The host side of chunked runs: one chunk loop, progress display, checkpoints, overflow.
 
-Long runs are driven in chunks: a jitted function advances k steps, the host loop shows
-progress, checks overflow flags and saves snapshots between chunks (STYLE.md, practice 4).
+Long runs are driven in chunks: a jitted function advances k steps, and :func:`run_chunks`
+shows progress, checks the overflow record of the chunk, grows what was full and repeats the
+chunk, records outputs, and saves checkpoints between chunks.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator, TypeVar
+from typing import Any, Callable, Iterable, Iterator, TypeVar
 
 from .errors import ParameterError
 from .io import load_checkpoint, save_checkpoint
@@ -33,6 +35,10 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str = "",
     from tqdm.auto import tqdm
 
     yield from tqdm(iterable, total=total, desc=desc, leave=False, file=sys.stderr)
+
+
+# run_chunks takes a ``progress`` flag, as every driver does.
+_bar = progress
 
 
 class Checkpoint:
@@ -72,3 +78,68 @@ class Checkpoint:
         save_checkpoint(self.path, tree, {"kind": self.kind, "run": self.run,
                                           "chunks_done": done, "chunks": total})
         self._saved = time.monotonic()
+
+
+@dataclasses.dataclass(frozen=True)
+class Overflow:
+    """A fixed-capacity buffer that a chunk found full: which one (``buffer``, e.g. "queue",
+    "cells", "k_max"), the size it needs (``needed``) and where (``where``, for messages)."""
+
+    buffer: str
+    needed: int
+    where: str = ""
+
+
+def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any]], *,
+               overflow: Callable[[T, Any], Overflow | None] | None = None,
+               grow: Callable[[T, Overflow], T] | None = None,
+               record: Callable[[T, Any, int], None] | None = None,
+               checkpoint: Checkpoint | None = None,
+               snapshot: Callable[[T], Any] | None = None,
+               restore: Callable[[Any], T] | None = None,
+               like: Callable[[int], Any] | None = None,
+               desc: str = "run", progress: bool | None = None, steps: int | None = None) -> T:
+    """The chunk loop of every driver: returns the state after ``n_chunks`` chunks.
+
+    - ``advance(state, c) -> (new, out)`` runs chunk c (a jitted function).
+    - ``overflow(new, out)`` returns an :class:`Overflow` when a buffer was full during the
+      chunk (its result is then not valid); ``grow(state, overflow)`` returns the state at the
+      chunk's start with room for it (or raises CapacityError), and the chunk is repeated.
+      Growth must not change the run, so a grown run equals one that had the room from the
+      start.
+    - ``record(new, out, c)`` keeps what the chunk produced (host side).
+    - ``checkpoint``: saved when due with ``snapshot(state)`` (the carry and everything
+      recorded so far); a saved run is resumed with ``restore(tree) -> state``, its structure
+      given by ``like(chunks_done)``.
+    - Progress: a bar on a terminal; elsewhere one start line and, after the first chunk, the
+      expected wall time, on stderr (``progress=False``: silent).
+    """
+    done = 0
+    if checkpoint is not None:
+        saved, done = checkpoint.load(like)
+        if saved is not None:
+            state = restore(saved)
+    quiet_bar = progress is None and not sys.stderr.isatty()
+    if quiet_bar and n_chunks - done > 1:
+        what = f" ({steps} steps)" if steps else ""
+        print(f"{desc}: {n_chunks - done} chunks{what}", file=sys.stderr, flush=True)
+    clock = time.monotonic()
+    for c in _bar(range(done, n_chunks), total=n_chunks - done, desc=desc, enabled=progress):
+        while True:
+            new, out = advance(state, c)
+            full = None if overflow is None else overflow(new, out)
+            if full is None:
+                break
+            state = grow(state, full)
+        state = new
+        if record is not None:
+            record(state, out, c)
+        if quiet_bar and c == done and n_chunks - done > 2:
+            took = time.monotonic() - clock
+            print(f"{desc}: first chunk took {took:.1f} s (compilation included); about "
+                  f"{took * (n_chunks - done - 1):.0f} s to go at most", file=sys.stderr,
+                  flush=True)
+        if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
+            checkpoint.save(snapshot(state), c + 1, n_chunks)
+    return state
+

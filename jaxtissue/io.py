@@ -157,3 +157,98 @@ def _fmt(v: Any) -> str:
     if isinstance(v, (float, np.floating)):
         return repr(float(v))
     return str(v)
+
+
+# --- fields.nc: every frame of a coupled run, redrawable from the file alone ---
+
+def _stack(frames: Sequence[Mapping[str, Any]], name: str, fill: Any) -> np.ndarray:
+    """One field over frames, each padded to the largest shape (capacities grow in a run)."""
+    arrays = [np.asarray(f[name]) for f in frames]
+    shape = tuple(max(s) for s in zip(*(a.shape for a in arrays)))
+    out = np.full((len(arrays),) + shape, fill, dtype=np.result_type(arrays[0], type(fill)))
+    for i, a in enumerate(arrays):
+        out[(i,) + tuple(slice(0, n) for n in a.shape)] = a
+    return out
+
+
+def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
+                 species: Sequence[str] = (), events: Sequence[int] | None = None,
+                 attrs: Mapping[str, Any] | None = None) -> Path:
+    """Write the frames of a coupled run (:class:`jaxtissue.coupled.CoupledRun`) to a netCDF4
+    file (via h5netcdf) as an xarray Dataset with dimensions ``(time, cell)``.
+
+    Variables: the kinetics (``x``, ``theta``, or one per species and ``x`` = X / omega),
+    ``centroid`` (time, cell, xy), ``area``, ``sides``, ``alive``, ``mother``, the mesh
+    (``vertices`` (time, vertex, xy), ``vertex_alive``, ``rings`` (time, cell, k)), and per
+    frame ``T_total``, ``T_drift``, ``t1_events``, ``divisions`` (and ``events``). Cells not
+    alive at a frame are NaN in every float field. ``attrs``: parameters and conventions
+    (values that netCDF cannot hold, such as None or booleans, are written as text)."""
+    import xarray as xr
+
+    path = Path(path)
+    alive = _stack(frames, "alive", False).astype(bool)
+    dead = ~alive
+
+    def cell_field(name):
+        a = _stack(frames, name, np.nan).astype(float)
+        a[dead] = np.nan
+        return ("time", "cell"), a
+
+    data = {"alive": (("time", "cell"), alive.astype(np.int8)),
+            "mother": (("time", "cell"), _stack(frames, "mother", -1).astype(np.int32)),
+            "sides": (("time", "cell"), np.where(alive, _stack(frames, "sides", 0), 0)
+                      .astype(np.int32)),
+            "area": cell_field("area"), "x": cell_field("x")}
+    if "theta" in frames[0]:
+        data["theta"] = cell_field("theta")
+    if "counts" in frames[0]:
+        counts = _stack(frames, "counts", 0).astype(float)
+        counts[dead] = np.nan
+        for k, name in enumerate(species):
+            data[name] = (("time", "cell"), counts[..., k])
+    centroid = _stack(frames, "centroid", np.nan).astype(float)
+    centroid[dead] = np.nan
+    data["centroid"] = (("time", "cell", "xy"), centroid)
+    data["vertices"] = (("time", "vertex", "xy"), _stack(frames, "vertices", np.nan).astype(float))
+    data["vertex_alive"] = (("time", "vertex"), _stack(frames, "vertex_alive", False)
+                            .astype(np.int8))
+    data["rings"] = (("time", "cell", "k"), _stack(frames, "rings", -1).astype(np.int32))
+    for name in ("T_total", "T_drift", "t1_events", "divisions"):
+        data[name] = (("time",), np.array([np.asarray(f[name]).item() for f in frames]))
+    if events is not None:
+        data["events"] = (("time",), np.asarray(events, np.int64))
+    ds = xr.Dataset(data, coords={"time": np.array([float(f["t"]) for f in frames])})
+    ds.attrs.update({k: (v if isinstance(v, (int, float, str, np.number)) and
+                         not isinstance(v, bool) else json.dumps(v, default=_jsonable))
+                     for k, v in (attrs or {}).items()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    encoding = {name: {"zlib": True, "complevel": 4} for name in data}
+    ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
+    return path
+
+
+def read_fields(path: str | Path):
+    """The xarray Dataset of a ``fields.nc`` file (loaded into memory)."""
+    import xarray as xr
+
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"no such fields file: {path}")
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.load()
+
+
+def frame_mesh(ds, i: int):
+    """The :class:`~jaxtissue.tissue.Mesh` of frame ``i`` of a fields Dataset (for drawing:
+    neighbours and pinning are not stored)."""
+    from .tissue.mesh import Mesh
+
+    rings = np.asarray(ds["rings"][i])
+    alive = np.asarray(ds["alive"][i]).astype(bool)
+    vertices = np.nan_to_num(np.asarray(ds["vertices"][i]))
+    return Mesh(vertices=vertices, cell_vertices=np.maximum(rings, 0),
+                cell_sides=np.asarray(ds["sides"][i]), cell_neighbours=np.full(rings.shape, -1),
+                cell_alive=alive, vertex_alive=np.asarray(ds["vertex_alive"][i]).astype(bool),
+                pinned=np.zeros(vertices.shape[0], bool),
+                box=np.asarray(json.loads(ds.attrs["box"]), float),
+                periodic=tuple(json.loads(ds.attrs["periodic"])))

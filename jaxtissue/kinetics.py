@@ -135,3 +135,13 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
     else:
         theta = jnp.zeros_like(x)
     return x, theta
+
+
+def lna_params(params: KineticParams) -> KineticParams:
+    """Parameters whose reduced model is the deterministic limit of the SSA's propensities.
+
+    The reduced model (and so the LNA) is written for ``kpd X (X-1)``; the combinatorial
+    propensity ``kpd X (X-1) / 2`` halves the effective dimerisation rate (MODEL.md 2)."""
+    if params.propensity == "combinatorial":
+        return params.replace(kpd=params.kpd / 2, propensity="mass_action")
+    return params

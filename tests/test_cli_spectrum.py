@@ -9,7 +9,7 @@ import pytest
 import jaxtissue as jt
 from jaxtissue.cli import main
 from jaxtissue.io import read_csv
-from jaxtissue.ssa.spectrum import dominant_peak
+from jaxtissue.workflows.spectrum import dominant_peak
 
 
 def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
@@ -75,7 +75,7 @@ def test_spectrum_approaches_linear_noise_as_omega_grows():
     # adds ~2 A Omega (1 - D0) / km1 (~6% at Omega = 8) and nonlinear corrections shrink with
     # Omega. The monomer X also carries fast dimerisation noise, aliased to a flat floor, so its
     # spectrum stays above the LNA at every Omega.
-    from jaxtissue.ssa.spectrum import lone_cell_spectrum
+    from jaxtissue.workflows.spectrum import lone_cell_spectrum
 
     p = jt.preset("fig2b", omega=8.0)
     res = lone_cell_spectrum(p, jax.random.key(5), seeds=32, t1=400.0, t_drop=50.0,

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io import write_csv, write_json
     from ..params import parse_assignments, preset
     from ..plotting import plot_spectrum
-    from ..ssa.spectrum import lone_cell_spectrum
+    from ..workflows.spectrum import lone_cell_spectrum
 
     p = preset(args.preset, **parse_assignments(args.set))
     res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,

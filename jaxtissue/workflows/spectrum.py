@@ -18,9 +18,10 @@ from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
 from ..params import KineticParams, check_positive
-from .driver import simulate
-from .engine import init_state
-from .network import autorepressor, autorepressor_counts
+from ..kinetics import lna_params
+from ..ssa.driver import simulate
+from ..ssa.engine import init_state
+from ..ssa.network import autorepressor, autorepressor_counts
 
 
 class SpectrumResult(NamedTuple):
@@ -53,16 +54,6 @@ class SpectrumResult(NamedTuple):
     lna_peak: float
     events: int
     lane_power: np.ndarray
-
-
-def lna_params(params: KineticParams) -> KineticParams:
-    """Parameters whose reduced model is the deterministic limit of the SSA's propensities.
-
-    The reduced model (and so the LNA) is written for ``kpd X (X-1)``; the combinatorial
-    propensity ``kpd X (X-1) / 2`` halves the effective dimerisation rate (MODEL.md 2)."""
-    if params.propensity == "combinatorial":
-        return params.replace(kpd=params.kpd / 2, propensity="mass_action")
-    return params
 
 
 def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:

@@ -1,0 +1,216 @@
+"""The host driver of a coupled run: chunks between frames, growth, frames, checkpoints.
+
+Each chunk is the jitted scan of :func:`~jaxtissue.coupled.run_chunk` over the steps between
+two frames; :func:`jaxtissue.driver.run_chunks` runs them, grows what a chunk found full
+(event queues, cell and vertex slots, ring length) and repeats that chunk, and checks every
+frame: a broken mesh, a negative count or a non-finite value stops the run with an error that
+names the time.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import dde, ssa
+from ..driver import Checkpoint, Overflow, run_chunks
+from ..errors import CapacityError, ParameterError
+from ..io import fingerprint
+from ..params import KineticParams, TissueParams
+from ..tissue.geometry import cell_areas, cell_centroids
+from ..tissue.run import grow_state
+from ..tissue.topology import check_topology
+from .step import Coupling, CoupledState, init_state, network_of, run_chunk
+
+# Per-cell fields of a frame, beside the mesh.
+CELL_FIELDS = ("alive", "mother", "centroid", "area", "sides")
+
+
+class CoupledRun(NamedTuple):
+    """Result of :func:`run_coupled`.
+
+    Attributes:
+        state: the final :class:`~jaxtissue.coupled.CoupledState`.
+        frames: one dict per frame (t = 0 and every ``frame_every``) of host arrays: ``t``;
+            per cell slot ``alive, mother, centroid (C, 2), area, sides`` and the kinetics,
+            ``x, theta`` (deterministic) or ``counts`` (C, S) and ``x`` = X / omega
+            (stochastic); the mesh, ``vertices`` (V, 2), ``vertex_alive``, ``rings`` (C, K);
+            and the counters ``T_total``, ``T_drift``, ``t1_events``, ``divisions``.
+        species: names of the ``counts`` columns (stochastic), else ().
+        events: SSA events per frame interval, summed over cells (stochastic; zeros else).
+    """
+
+    state: CoupledState
+    frames: list[dict[str, Any]]
+    species: tuple[str, ...]
+    events: np.ndarray
+
+
+def _frame(state: CoupledState, kinetic: KineticParams, coupling: Coupling, dt: float) -> dict:
+    """What a frame keeps of the state (host arrays)."""
+    mesh = state.tissue.mesh
+    alive = np.asarray(mesh.cell_alive)
+    out = dict(t=np.asarray(int(state.tissue.step) * dt), alive=alive,
+               mother=np.asarray(state.mother), centroid=np.asarray(cell_centroids(mesh)),
+               area=np.asarray(cell_areas(mesh)), sides=np.asarray(mesh.cell_sides),
+               vertices=np.asarray(mesh.vertices), vertex_alive=np.asarray(mesh.vertex_alive),
+               rings=np.asarray(mesh.cell_vertices),
+               t1_events=np.asarray(state.tissue.t1_events),
+               divisions=np.asarray(state.tissue.divisions),
+               T_drift=np.asarray(state.drift))
+    if coupling.kinetics == "deterministic":
+        x, theta = (np.asarray(a) for a in state.kinetics.y)
+        out.update(x=x, theta=theta, T_total=np.asarray(float(
+            kinetic.omega) * theta[alive].sum()))
+    else:
+        counts = np.asarray(state.kinetics.counts)
+        out.update(counts=counts, x=counts[:, 0] / float(kinetic.omega),
+                   T_total=np.asarray(counts[:, 4].sum()))
+    return out
+
+
+def _overflow(new: CoupledState, rec, coupling: Coupling) -> Overflow | None:
+    """The first buffer a chunk found full, or None."""
+    t1_over = np.asarray(rec.t1_overflow)
+    div = rec.divisions
+    if np.any(t1_over >= 0) or np.any(np.asarray(div.overflow_sides)):
+        where = (f"cell {int(t1_over[t1_over >= 0][0])}" if np.any(t1_over >= 0)
+                 else "a dividing cell or its neighbour")
+        return Overflow("k_max", new.tissue.mesh.k_max + 1, where)
+    if np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)):
+        return Overflow("cells", new.tissue.mesh.cell_sides.shape[0] + 1, "a dividing cell")
+    if coupling.kinetics == "stochastic":
+        ovf = np.asarray(new.kinetics.overflow)
+        if ovf.any():
+            k, lane = np.unravel_index(int(np.argmax(ovf)), ovf.shape)
+            return Overflow("queue", int(ovf.max()), f"cell {lane}")
+    return None
+
+
+def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
+          k_limit: int) -> CoupledState:
+    """The state with room for ``full`` (host), or a CapacityError."""
+    mesh = state.tissue.mesh
+    if not grow:
+        raise CapacityError(f"{full.buffer} is full at {full.where}: needs at least "
+                            f"{full.needed}; use grow=True")
+    if full.buffer == "queue":
+        cap = state.kinetics.capacity
+        return eqx.tree_at(lambda s: s.kinetics, state,
+                           ssa.grow_capacity(state.kinetics, max(2 * cap, full.needed)))
+    if full.buffer == "k_max":
+        if mesh.k_max + 2 > k_limit:
+            raise CapacityError(f"{full.where} needs more than k_max={mesh.k_max} sides (limit "
+                                f"{k_limit})")
+        return eqx.tree_at(lambda s: s.tissue, state, grow_state(state.tissue,
+                                                                 k_max=mesh.k_max + 2))
+    # Doubling keeps the number of growths (each one a new compilation) logarithmic.
+    n_cells, n_verts = mesh.cell_sides.shape[0], mesh.vertices.shape[0]
+    extra = max(coupling.max_divisions, n_cells)
+    tissue = grow_state(state.tissue, cells=n_cells + extra, vertices=n_verts + 2 * extra)
+    if coupling.kinetics == "deterministic":
+        kinetics = dde.grow(state.kinetics, n_cells + extra)
+    else:
+        kinetics = ssa.grow_lanes(state.kinetics, n_cells + extra)
+    mother = jnp.pad(state.mother, (0, extra), constant_values=-1)
+    return CoupledState(tissue, kinetics, mother, state.drift, state.negative)
+
+
+def check_frame(frame: dict, state: CoupledState) -> None:
+    """Stop a run that went wrong, naming the time: a broken mesh, a negative count, a
+    non-finite concentration."""
+    t = float(frame["t"])
+    if bool(state.negative):
+        raise ParameterError(f"a T count went negative in the transport before t = {t:g}: the "
+                             "step dt * alpha * L is too large; lower alpha or dt")
+    alive = frame["alive"]
+    bad = np.flatnonzero(alive & ~np.isfinite(frame["x"]))
+    if bad.size:
+        raise ParameterError(f"x became non-finite in cell {int(bad[0])} before t = {t:g}: the "
+                             "kinetic step is unstable; lower the kinetic dt or use method=rk4")
+    try:
+        check_topology(state.tissue.mesh)
+    except ParameterError as err:
+        raise ParameterError(f"the tissue broke before t = {t:g}: {err}") from err
+
+
+def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+                key, t1: float, *, frame_every: float = 1.0, grow: bool = True,
+                k_limit: int = 32, cycle=None, progress: bool | None = None,
+                checkpoint: Any = None, checkpoint_every: float = 60.0,
+                check: bool = True) -> CoupledRun:
+    """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
+    ``frame_every`` time units (a multiple of the mechanics step ``tissue.dt``).
+
+    ``key`` determines the run: the start, the lanes' random streams, the random force and the
+    divisions. Same key, same run; growth of a buffer and resuming from ``checkpoint`` (an
+    ``.npz`` file written every ``checkpoint_every`` s and at the end) do not change it.
+    ``check``: after every frame, stop with an error on a broken mesh, a negative count or a
+    non-finite value.
+    """
+    dt = float(tissue.dt)
+    per_frame = int(round(frame_every / dt))
+    if per_frame < 1 or abs(per_frame * dt - frame_every) > 1e-9 * frame_every:
+        raise ParameterError(f"frame_every must be a positive multiple of the mechanics step "
+                             f"{dt:g}, got {frame_every!r}")
+    n_frames = int(round(t1 / frame_every))
+    if n_frames < 1 or abs(n_frames * frame_every - t1) > 1e-9 * t1:
+        raise ParameterError(f"t1 must be a positive multiple of frame_every={frame_every:g}, "
+                             f"got {t1!r}")
+    k_start, k_run = jax.random.split(key)
+    state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle)
+    network = network_of(kinetic, coupling)
+    frames = [_frame(state, kinetic, coupling, dt)]
+    events = [0]
+    last = {"events": _lane_events(state, coupling)}
+
+    def advance(s, c):
+        return run_chunk(s, kinetic, tissue, coupling, network, k_run, per_frame)
+
+    def record(s, rec, c):
+        frames.append(_frame(s, kinetic, coupling, dt))
+        if check:
+            check_frame(frames[-1], s)
+        now = _lane_events(s, coupling)
+        before = np.pad(last["events"], (0, now.size - last["events"].size))
+        # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
+        events.append(int(((now - before) % 2 ** 32).sum()))
+        last["events"] = now
+
+    ckpt = None
+    if checkpoint is not None:
+        ckpt = Checkpoint(checkpoint, "jaxtissue.coupled.run_coupled", fingerprint(
+            mesh, kinetic, tissue, coupling, key, t1, frame_every, grow, k_limit,
+            None if cycle is None else tuple(cycle)), checkpoint_every)
+
+    def snapshot(s):
+        return (s, frames, np.array(events, np.int64))
+
+    def restore(tree):
+        s, saved, ev = tree
+        frames[:] = [dict(f) for f in saved]
+        events[:] = [int(e) for e in ev]
+        last["events"] = _lane_events(s, coupling)
+        return s
+
+    def like(done):
+        return (state, [frames[0]] * (done + 1), np.zeros(done + 1, np.int64))
+
+    state = run_chunks(state, n_frames, advance,
+                       overflow=lambda s, rec: _overflow(s, rec, coupling),
+                       grow=lambda s, full: _grow(s, full, coupling, grow, k_limit),
+                       record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
+                       like=like, desc="run", progress=progress, steps=n_frames * per_frame)
+    species = tuple(network.species) if network is not None else ()
+    return CoupledRun(state, frames, species, np.array(events, np.int64))
+
+
+def _lane_events(state: CoupledState, coupling: Coupling) -> np.ndarray:
+    """Each lane's event counter (stochastic), or an empty array."""
+    if coupling.kinetics != "stochastic":
+        return np.zeros(0, np.int64)
+    return np.asarray(state.kinetics.events).astype(np.int64)

@@ -1,0 +1,229 @@
+"""The coupled tissue: gene kinetics, transport of T and the moving mesh in one step.
+
+One step of the mechanics time dt (``TissueParams.dt``, 0.05), in the paper's order:
+
+1. kinetics over dt with the geometry frozen: deterministic, dt / ``Coupling.dt`` steps of Eqs.
+   10-11 with the current edge lengths L_ij; stochastic, every cell's lane of the exact delayed
+   SSA (reactions 1-10) advanced to t + dt;
+2. stochastic only: transport of T between neighbours (Eq. 12, :mod:`.transport`);
+3. mechanics (Eq. 2 with the random force) and one T1 pass, which give the next step's
+   neighbours and edge lengths;
+4. when ``TissueParams.division`` is on: growth of the reference areas and division, each
+   daughter's kinetic state shared out from the mother's.
+
+Cell slots are shared by the three parts: slot c of the mesh is lane c of the SSA and cell c of
+the delay solver, and one alive mask (the mesh's) says which slots hold a cell. A dead slot is
+inert: no gene and no molecule in the SSA (so no event), zero derivative in the delay solver,
+and no edge in the mesh.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Int, PRNGKeyArray
+
+from .. import dde
+from .. import ssa
+from ..errors import ParameterError
+from ..kinetics import tissue_rhs
+from ..params import KineticParams, TissueParams, check_option
+from ..tissue.geometry import neighbour_table
+from ..tissue.run import StepRecord, TissueState, _no_divisions
+from ..tissue.run import step as tissue_step
+from .transport import TRANSPORT, transport
+
+KINETICS = ("deterministic", "stochastic")
+METHODS = dde.METHODS
+VOLUMES = ("area", "fixed")
+
+
+class Coupling(eqx.Module):
+    """How the parts of a coupled run are put together (every field static).
+
+    Attributes:
+        kinetics: ``"deterministic"`` (Eqs. 10-11, default) or ``"stochastic"`` (reactions
+            1-10 by the exact delayed SSA, and Eq. 12).
+        method: the delay solver's step, ``"euler"`` (the paper's, default) or ``"rk4"``.
+        dt: the delay solver's step (time units); must divide the mechanics step and tau.
+            Default 0.005.
+        transport: ``"conservative"`` (default) or ``"paper"``: how Eq. 12 rounds (stochastic).
+        volume: ``"area"`` (default: a cell's system size follows its reference area, so
+            daughters copy the mother's concentrations) or ``"fixed"`` (every cell has system
+            size omega; daughters share the mother's molecules). Matters only with division.
+        mechanics: move the tissue (default True); False keeps the initial mesh, a static
+            lattice.
+        max_divisions: at most this many divisions per step (default 8); more wait.
+    """
+
+    kinetics: str = eqx.field(default="deterministic", static=True)
+    method: str = eqx.field(default="euler", static=True)
+    dt: float = eqx.field(default=0.005, static=True)
+    transport: str = eqx.field(default="conservative", static=True)
+    volume: str = eqx.field(default="area", static=True)
+    mechanics: bool = eqx.field(default=True, static=True)
+    max_divisions: int = eqx.field(default=8, static=True)
+
+    def __check_init__(self):
+        check_option("kinetics", self.kinetics, KINETICS)
+        check_option("method", self.method, METHODS)
+        check_option("transport", self.transport, TRANSPORT)
+        check_option("volume", self.volume, VOLUMES)
+        if not (isinstance(self.dt, (int, float)) and self.dt > 0):
+            raise ParameterError(f"dt must be a positive number, got {self.dt!r}")
+        if not isinstance(self.max_divisions, int) or self.max_divisions < 1:
+            raise ParameterError(f"max_divisions must be a positive integer, got "
+                                 f"{self.max_divisions!r}")
+
+    def substeps(self, tissue: TissueParams) -> int:
+        """Delay-solver steps per mechanics step, checked to be a positive integer."""
+        ratio = float(tissue.dt) / self.dt
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-9 * ratio:
+            raise ParameterError(f"the kinetic step dt={self.dt!r} must divide the mechanics "
+                                 f"step {float(tissue.dt)!r}")
+        return n
+
+    def check(self, kinetic: KineticParams, tissue: TissueParams) -> None:
+        """Refuse combinations that are not defined (clear errors, before any work)."""
+        self.substeps(tissue)
+        if self.kinetics == "deterministic":
+            dde.steps_per_delay(kinetic.tau, self.dt)
+        if tissue.division and self.kinetics == "deterministic" and self.volume == "fixed":
+            raise ParameterError("volume='fixed' with division needs the history of the "
+                                 "delayed production per cell, which the deterministic "
+                                 "tissue does not keep; use volume='area'")
+        if tissue.division and self.kinetics == "stochastic" and self.volume == "area":
+            raise ParameterError("volume='area' with division needs a system size per cell, "
+                                 "which the stochastic engine does not have yet; use "
+                                 "volume='fixed'")
+
+
+class CoupledState(eqx.Module):
+    """State of a coupled run: the tissue, the kinetics of every cell slot, the lineage.
+
+    Attributes:
+        tissue: the mesh, reference areas and counters (``tissue.step`` counts the steps).
+        kinetics: a :class:`~jaxtissue.dde.DDEState` with ``y = (x, theta)`` of shape (C,)
+            each (deterministic) or an :class:`~jaxtissue.ssa.SSAState` with C lanes.
+        mother: (C,) int32, the slot of each cell's mother at its birth; -1 for the cells of
+            the start (and for dead slots).
+        drift: () int32, change of the total T made by the transport so far (0 in the
+            conservative mode).
+        negative: () bool, a T count went negative in a transfer (the run is not valid).
+    """
+
+    tissue: TissueState
+    kinetics: Any
+    mother: Int[Array, " C"]
+    drift: Int[Array, ""]
+    negative: Bool[Array, ""]
+
+
+def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
+              coupling: Coupling, network, n_sub: int):
+    """Step 1 (and 2): the kinetics over one mechanics step on the frozen geometry."""
+    mesh = state.tissue.mesh
+    if coupling.kinetics == "deterministic":
+        args = (mesh.cell_alive, (kinetic, neighbour_table(mesh)))
+        return dde.advance(dde.masked(tissue_rhs), state.kinetics, n_sub, args), 0, False
+    t_end = (state.tissue.step + 1).astype(state.kinetics.t.dtype) * tissue.dt
+    lanes = ssa.advance(network, state.kinetics, t_end)
+    iT = network.index("T")
+    moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport)
+    lanes = eqx.tree_at(lambda s: s.counts, lanes, lanes.counts.at[:, iT].set(moved.T))
+    return lanes, moved.drift, moved.negative
+
+
+def _divide(kinetics, coupling: Coupling, network, mother, daughter, key):
+    """Step 4's kinetic part: each daughter slot gets its share of the mother's state."""
+    if coupling.kinetics == "deterministic":
+        return dde.divide(kinetics, mother, daughter)
+    return ssa.divide(network, kinetics, mother, daughter, key)
+
+
+def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+         network, key: PRNGKeyArray, n_sub: int) -> tuple[CoupledState, StepRecord]:
+    """One mechanics step dt of the coupled tissue (jittable; see the module docstring).
+
+    ``network`` is the SSA network of the stochastic kinetics (None for deterministic);
+    ``n_sub`` (static) the delay-solver steps per mechanics step (``coupling.substeps``). The
+    random force of step n comes from ``fold_in(key_mech, n)`` and the division draws from
+    ``fold_in(key_div, n)``, with ``key_mech, key_div = split(key)``, so a run does not depend
+    on how it is cut into chunks.
+    """
+    kinetics, drift, negative = _kinetics(state, kinetic, tissue, coupling, network, n_sub)
+    k_mech, k_div = jax.random.split(key)
+    if coupling.mechanics:
+        new_tissue, rec = tissue_step(state.tissue, tissue, k_mech, coupling.max_divisions)
+    else:
+        new_tissue = eqx.tree_at(lambda s: s.step, state.tissue, state.tissue.step + 1)
+        rec = StepRecord(jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32),
+                         _no_divisions(coupling.max_divisions))
+    mother = state.mother
+    if tissue.division:
+        div = rec.divisions
+        kinetics = _divide(kinetics, coupling, network, div.mother, div.daughter,
+                           jax.random.fold_in(k_div, state.tissue.step))
+        slots = jnp.where(div.daughter >= 0, div.daughter, mother.shape[0])
+        mother = mother.at[slots].set(div.mother, mode="drop")
+    new = CoupledState(new_tissue, kinetics, mother, state.drift + drift,
+                       state.negative | negative)
+    return new, rec
+
+
+def run_chunk(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
+              coupling: Coupling, network, key: PRNGKeyArray, n_steps: int
+              ) -> tuple[CoupledState, StepRecord]:
+    """``n_steps`` (static) coupled steps in one jitted ``lax.scan``; the records stacked
+    (n_steps, ...).
+
+    Float parameters go in as arrays, so a new value does not compile the chunk again.
+    """
+    n_sub = coupling.substeps(tissue)
+    kinetic, tissue = jax.tree.map(jnp.asarray, (kinetic, tissue))
+    return _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub)
+
+
+@eqx.filter_jit
+def _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub):
+    return jax.lax.scan(lambda s, _: step(s, kinetic, tissue, coupling, network, key, n_sub),
+                        state, None, length=n_steps)
+
+
+def network_of(kinetic: KineticParams, coupling: Coupling):
+    """The SSA network of one cell (stochastic kinetics), or None (deterministic)."""
+    return ssa.autorepressor(kinetic, with_T=True) if coupling.kinetics == "stochastic" else None
+
+
+def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+               key: PRNGKeyArray, *, cycle=None, queue_capacity: int = 64) -> CoupledState:
+    """The random-phase start on ``mesh`` (host function; see :mod:`.start`).
+
+    ``key`` draws the phases (or the noise of a start below the Hopf curve) and, for the
+    stochastic kinetics, the counts, the queued productions and the lanes' random streams.
+    ``cycle``: a precomputed :func:`~jaxtissue.coupled.start.lone_cycle` (computed if None).
+    """
+    import numpy as np
+
+    from ..tissue.run import init_state as tissue_init
+    from . import start
+
+    coupling.check(kinetic, tissue)
+    alive = np.asarray(mesh.cell_alive)
+    k_hist, k_counts, k_lanes = jax.random.split(key, 3)
+    grid_dt = coupling.dt if coupling.kinetics == "deterministic" else float(kinetic.tau) / 600
+    x, theta0 = start.history_table(kinetic, alive, k_hist, grid_dt, cycle)
+    if coupling.kinetics == "deterministic":
+        kinetics = start.deterministic_state(x, theta0, kinetic.tau, coupling.dt,
+                                             coupling.method)
+    else:
+        counts, pending = start.stochastic_counts(kinetic, x, theta0, alive, k_counts)
+        kinetics = ssa.init_state(network_of(kinetic, coupling), counts, k_lanes,
+                                  capacity=queue_capacity, pending={"production": pending})
+    n = alive.shape[0]
+    return CoupledState(tissue_init(mesh, tissue), kinetics, jnp.full((n,), -1, jnp.int32),
+                        jnp.zeros((), jnp.int32), jnp.zeros((), bool))
