@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from . import commands
+from . import __version__, commands
 from .errors import CapacityError, ParameterError
 
 
@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="jaxtissue",
         description="Delay- and noise-driven protein patterns in a mobile epithelium "
         "(Bratsun & Zakharov, arXiv:1506.03687), in JAX.")
+    parser.add_argument("--version", action="version", version=f"jaxtissue {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in _command_modules():
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)

@@ -7,6 +7,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import subprocess
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -143,6 +144,42 @@ def callable_name(fn: Any) -> str:
     if fn is None:
         return ""
     return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
+
+
+def provenance() -> dict[str, Any]:
+    """What produced a result, for its ``run.json``.
+
+    Returns a dict: ``jaxtissue`` (the package version), ``git_commit`` (the commit of the git
+    checkout the package is imported from, or None when it is not in one or git is missing),
+    ``jax`` (jax's version), ``device`` (the default device, ``jax.devices()[0]`` as text) and
+    ``precision`` (``"float64"`` when jax's 64-bit mode is on, else ``"float32"``).
+    """
+    from . import __version__
+
+    x64 = jax.dtypes.canonicalize_dtype(np.float64) == np.float64
+    return {"jaxtissue": __version__, "git_commit": _git_commit(), "jax": jax.__version__,
+            "device": str(jax.devices()[0]), "precision": "float64" if x64 else "float32"}
+
+
+def _git_commit() -> str | None:
+    """The HEAD commit of the checkout this package's files are tracked in, else None."""
+    here = Path(__file__).resolve().parent
+    # GIT_DIR and friends from the caller's shell would point git at another repository.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(here), *args], capture_output=True,
+                                 text=True, timeout=10, env=env, check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    # An installed copy can sit inside some other repository (a virtual environment in a
+    # project's tree): only a checkout that tracks this very file is the package's own.
+    if git("ls-files", "--error-unmatch", Path(__file__).name) is None:
+        return None
+    return git("rev-parse", "--verify", "HEAD") or None
 
 
 def _jsonable(obj: Any) -> Any:

@@ -1,6 +1,6 @@
 """Parameter pytrees of the model, their validation, and the paper's presets.
 
-Conventions are those of ``shared/MODEL.md``: rate names follow its section 2
+Conventions are those of ``docs/model.md``: rate names follow its section 2
 (``kpd = k_{+d}``, ``kmd = k_{-d}``, ...), the reduced model is that of its section 3.
 
 Parameters are immutable equinox Modules. Numeric fields are pytree leaves, so a
@@ -72,11 +72,50 @@ def check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
         raise ParameterError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
 
 
+def format_fields(module: eqx.Module, width: int = 88) -> str:
+    """``Name(field=value, ...)`` with every field of a parameter Module, wrapped at ``width``.
+
+    Equinox's own repr leaves out each field whose value *is* its default object, and the
+    presets' numbers are those very objects (CPython stores equal float literals of one module
+    as one constant), so ``preset("fig3")`` printed as ``KineticParams()``. A parameter set that is
+    printed, logged or saved must show every value, defaults included.
+    """
+    head = f"{type(module).__name__}("
+    indent = " " * len(head)
+    items = [f"{f.name}={_format_value(getattr(module, f.name))}"
+             for f in dataclasses.fields(module)]
+    lines, line = [], head
+    for i, item in enumerate(items):
+        piece = item + ("," if i < len(items) - 1 else "")
+        if line in (head, indent):
+            line += piece
+        elif len(line) + 1 + len(piece) < width:
+            line += " " + piece
+        else:
+            lines.append(line)
+            line = indent + piece
+    lines.append(line + ")")
+    return "\n".join(lines)
+
+
+def _format_value(value: Any) -> str:
+    """A scalar as its Python repr (``500.0``, ``'derived'``); arrays and traced values as
+    equinox shows them (``f32[3]``), since a batch of parameters has no single value."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, (str, bool, int, float)):
+        return repr(value)
+    if isinstance(value, (np.ndarray, jax.Array)) and not isinstance(value, jax.core.Tracer) \
+            and np.ndim(value) == 0:
+        return repr(np.asarray(value).item())
+    return eqx.tree_pformat(value)
+
+
 class KineticParams(eqx.Module):
-    """Kinetic parameters of one cell's gene network and of T transport (MODEL.md 1-3).
+    """Kinetic parameters of one cell's gene network and of T transport (docs/model.md 1-3).
 
     All rates are per unit dimensionless time; molecule numbers are counts at ``omega = 1``.
-    Defaults are those of the paper's Fig. 3 caption with ``B_T = 1`` (MODEL.md section 8).
+    Defaults are those of the paper's Fig. 3 caption with ``B_T = 1`` (docs/model.md, section 8).
 
     Attributes:
         A: production rate of X from a free promoter D0 (reaction 4), completed after ``tau``.
@@ -93,7 +132,7 @@ class KineticParams(eqx.Module):
         B_T: conversion rate of T into X (reaction 10); not given by the paper. Default 1.
         N: number of T-gene operator copies (a non-negative integer; 0 means no T). Default 1.
         alpha: transfer coefficient of T across a shared edge, per unit edge length. Default 0.05.
-        omega: system size: concentrations are counts / omega (MODEL.md section 1). Default 1.
+        omega: system size: concentrations are counts / omega (docs/model.md 1). Default 1.
         prefactor: ``"derived"`` (c = delta, the limit of the reactions; default) or ``"paper"``
             (c = eps, as printed in Eq. 10), the coefficient in ``(1 + 4 c x) dx/dt``.
         propensity: ``"mass_action"`` (``kpd X (X-1)``, default) or ``"combinatorial"``
@@ -155,6 +194,9 @@ class KineticParams(eqx.Module):
         """Coefficient c of the prefactor (1 + 4 c x): delta ("derived") or eps ("paper")."""
         return self.delta if self.prefactor == "derived" else self.eps
 
+    def __repr__(self) -> str:
+        return format_fields(self)
+
     def replace(self, **changes: Any) -> "KineticParams":
         """A copy with fields changed; see :func:`replace_params` for the accepted names."""
         return replace_params(self, **changes)
@@ -165,7 +207,7 @@ S0_HEXAGON = 3.0 * 3.0 ** 0.5 / 2.0  # area of the regular hexagon of side 1
 
 
 class TissueParams(eqx.Module):
-    """Parameters of the vertex-model mechanics, T1 and proliferation (MODEL.md section 5).
+    """Parameters of the vertex-model mechanics, T1 and proliferation (docs/model.md, section 5).
 
     Lengths are in units of the initial hexagon side, time in the paper's units. The energy is
     Eq. 1, ``E = 1/2 sum_cells (kappa L^2 + eta (S - S0)^2)``; the motion is Eq. 2,
@@ -217,6 +259,9 @@ class TissueParams(eqx.Module):
         if not isinstance(self.division, (bool, np.bool_)):
             raise ParameterError(f"division must be true or false, got {self.division!r}")
 
+    def __repr__(self) -> str:
+        return format_fields(self)
+
     def replace(self, **changes: Any) -> "TissueParams":
         """A copy with fields changed, validated again (see :func:`replace_params`)."""
         return replace_params(self, **changes)
@@ -255,7 +300,7 @@ PRESETS: Mapping[str, Mapping[str, Any]] = {
     "fig2a": dict(A=500.0, B=5.0, tau=6.0, N=0),
     # Fig. 2b: lone cell below Hopf, no T.
     "fig2b": dict(A=20.0, B=5.0, tau=6.0, kp1=100.0, kpd=200.0, km1=1000.0, kmd=1000.0, N=0),
-    # Fig. 3: above the lone-cell Hopf curve, tissue with T (B_T not given; MODEL.md section 8).
+    # Fig. 3: above the lone-cell Hopf curve, tissue with T (B_T not given; docs/model.md section 8).
     "fig3": dict(A=500.0, A_T=500.0, B=5.0, tau=6.0, N=1, alpha=0.05, kpd=200.0, kmd=1000.0,
                  km1=1000.0, km2=1000.0, kp1=100.0, kp2=100.0),
     # Fig. 4: as Fig. 3 but far below Hopf, A = 20, N = 8.
