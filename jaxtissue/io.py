@@ -275,17 +275,24 @@ def read_fields(path: str | Path):
         return ds.load()
 
 
-def frame_mesh(ds, i: int):
-    """The :class:`~jaxtissue.tissue.Mesh` of frame ``i`` of a fields Dataset (for drawing:
-    neighbours and pinning are not stored)."""
+def mesh_from_frame(frame: Mapping[str, Any], box, periodic):
+    """The :class:`~jaxtissue.tissue.Mesh` of a recorded frame (a dict of host arrays with
+    ``vertices, rings, sides, alive, vertex_alive``), for drawing: neighbours and pinning are
+    not recorded."""
     from .tissue.mesh import Mesh
 
-    rings = np.asarray(ds["rings"][i])
-    alive = np.asarray(ds["alive"][i]).astype(bool)
-    vertices = np.nan_to_num(np.asarray(ds["vertices"][i]))
+    rings = np.asarray(frame["rings"])
+    vertices = np.nan_to_num(np.asarray(frame["vertices"], float))
     return Mesh(vertices=vertices, cell_vertices=np.maximum(rings, 0),
-                cell_sides=np.asarray(ds["sides"][i]), cell_neighbours=np.full(rings.shape, -1),
-                cell_alive=alive, vertex_alive=np.asarray(ds["vertex_alive"][i]).astype(bool),
-                pinned=np.zeros(vertices.shape[0], bool),
-                box=np.asarray(json.loads(ds.attrs["box"]), float),
-                periodic=tuple(json.loads(ds.attrs["periodic"])))
+                cell_sides=np.asarray(frame["sides"]), cell_neighbours=np.full(rings.shape, -1),
+                cell_alive=np.asarray(frame["alive"]).astype(bool),
+                vertex_alive=np.asarray(frame["vertex_alive"]).astype(bool),
+                pinned=np.zeros(vertices.shape[0], bool), box=np.asarray(box, float),
+                periodic=tuple(bool(p) for p in periodic))
+
+
+def frame_mesh(ds, i: int):
+    """The :class:`~jaxtissue.tissue.Mesh` of frame ``i`` of a fields Dataset."""
+    frame = {name: np.asarray(ds[name][i]) for name in
+             ("vertices", "rings", "sides", "alive", "vertex_alive")}
+    return mesh_from_frame(frame, json.loads(ds.attrs["box"]), json.loads(ds.attrs["periodic"]))

@@ -123,6 +123,21 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
     return save_figure(fig, path)
 
 
+def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: str | Path,
+                          title: str = "") -> Path:
+    """The Kuramoto order parameters of the cell phases against time: R1 (synchrony) and R2
+    (high with R1 low: two anti-phase clusters)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    ax.plot(t, R1, lw=1.5, label=r"$R_1 = |\langle e^{i\varphi}\rangle|$")
+    ax.plot(t, R2, lw=1.5, label=r"$R_2 = |\langle e^{2i\varphi}\rangle|$")
+    ax.set_ylim(0.0, 1.02)
+    ax.set_xlabel("t (time units)")
+    ax.set_ylabel("order parameter")
+    return _finish(fig, ax, path, title)
+
+
 # --- spectra ---
 
 

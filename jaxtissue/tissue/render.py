@@ -122,6 +122,23 @@ def save_tissue_png(path: str | Path, frames: Sequence[Frame], *, label: str = "
     return save_figure(fig, path, dpi=dpi)
 
 
+def save_frames_png(path: str | Path, frames: Sequence[Frame], *, label: str = "",
+                    title: str = "", cmap: str = "viridis", dpi: int = 120) -> Path:
+    """Write every one of ``frames`` as a panel titled with its time (one colour scale)."""
+    if not frames:
+        raise ParameterError("frames must hold at least one frame, got 0")
+    vrange = value_range(frames)
+    fig, axes = _figure(frames, len(frames))
+    for ax, frame in zip(axes[:, 0], frames):
+        draw_tissue(ax, frame, cmap=cmap, vrange=vrange, label=label)
+        ax.set_title(f"t = {frame.t:g}", fontsize=9)
+        ax.set_xlabel("x (cell sides)")
+        ax.set_ylabel("y (cell sides)")
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path, dpi=dpi)
+
+
 def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
                    label: str = "", cmap: str = "viridis", dpi: int = 80) -> Path:
     """Write an animation of ``frames`` with one colour scale: an MP4 when ``path`` ends in

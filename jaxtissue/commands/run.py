@@ -1,0 +1,71 @@
+"""``jaxtissue run``: a coupled-tissue scenario (kinetics + transport of T + moving mesh)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..cli import add_checkpoint_option, add_out_option, add_progress_option, add_set_option
+
+NAME = "run"
+HELP = ("run a coupled-tissue scenario (fig3a, fig3b, fig4, fig5, demo; --list); write "
+        "fields.nc, summary.csv, run.json, frames.png, tissue.gif, order.png")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", help="the scenario to run (see --list)")
+    parser.add_argument("--list", action="store_true",
+                        help="list the scenarios with their parameters and exit")
+    parser.add_argument("--t1", type=float, default=None, metavar="T",
+                        help="end time (default: the scenario's)")
+    parser.add_argument("--rows", type=int, default=None,
+                        help="rows of cells across the stripe (default: the scenario's)")
+    parser.add_argument("--cols", type=int, default=None,
+                        help="cells along the periodic axis (default: the scenario's)")
+    add_set_option(parser, "parameter (KineticParams, TissueParams, or the coupling's method, "
+                   "dt, transport, volume, mechanics, max_divisions)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the whole run (default 0)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="recorded frames after t = 0 (default one per time unit)")
+    parser.add_argument("--kinetics", choices=("deterministic", "stochastic"), default=None,
+                        help="override the scenario's kinetics")
+    add_checkpoint_option(parser)
+    add_out_option(parser)
+    add_progress_option(parser)
+
+
+def list_scenarios() -> str:
+    """One paragraph per scenario: its line, kinetics, stripe, end time and parameters."""
+    from ..workflows.scenarios import SCENARIOS, setup
+
+    lines = []
+    for name, sc in SCENARIOS.items():
+        s = setup(name)
+        k = s.kinetic
+        lines.append(f"{name}: {sc.description}\n    {s.coupling.kinetics}, {s.rows} x {s.cols} "
+                     f"cells, t1 = {s.t1:g}; A={k.A:g} B={k.B:g} tau={k.tau:g} N={int(k.N)} "
+                     f"A_T={k.A_T:g} B_T={k.B_T:g} alpha={k.alpha:g} kpd={k.kpd:g} "
+                     f"kmd={k.kmd:g} kp1={k.kp1:g} km1={k.km1:g} kp2={k.kp2:g} km2={k.km2:g} "
+                     f"omega={k.omega:g}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import ParameterError
+    from ..params import parse_assignments
+    from ..workflows.scenarios import run_scenario
+
+    if args.list:
+        print(list_scenarios())
+        return 0
+    if args.scenario is None:
+        raise ParameterError("name a scenario (jaxtissue run --list shows them)")
+    record = run_scenario(args.scenario, args.out, seed=args.seed,
+                          overrides=parse_assignments(args.set), t1=args.t1, rows=args.rows,
+                          cols=args.cols, frames=args.frames, kinetics=args.kinetics,
+                          checkpoint=args.checkpoint, progress=args.progress)
+    final = record["final"]
+    print(f"{NAME} {args.scenario}: t = {final['t']:g}, {int(final['cells'])} cells, "
+          f"x_mean = {final['x_mean']:.4g}, R1 = {final['R1']:.3f}, R2 = {final['R2']:.3f}, "
+          f"{record['stability']['verdict']}; {record['wall_time_s']:.1f} s; wrote "
+          f"{args.out}/fields.nc, summary.csv, run.json, frames.png, tissue.gif, order.png")
+    return 0

@@ -1,0 +1,347 @@
+"""Scenarios of the coupled tissue: the paper's Figs. 3-5 with the numbers as printed, and a
+small demonstration, each run by one call that writes every file a reader needs.
+
+Each scenario fixes the kinetics, the parameter set, the stripe and the end time; a caller may
+override any of them. The files (``run_scenario``): ``fields.nc`` (every frame, redrawable),
+``summary.csv`` (per frame: t, cells, x_mean, x_std, R1, R2, T_total, T_drift, t1_events,
+divisions), ``run.json`` (parameters, conventions, seed, versions, wall time, events, the
+stability verdict of the uniform state), ``frames.png`` (the paper's frames), ``tissue.gif``
+(x on the moving tissue), ``order.png`` (R1, R2 against t) and, where the scenario asks for
+it, ``phase_distribution.png`` (the density of phases against time, Fig. 5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import jax
+import numpy as np
+
+from ..errors import ParameterError
+from ..params import KineticParams, TissueParams, preset
+
+# A stochastic run above this many expected events is refused before it starts: at the
+# exact engine's ~4e7 events/s on this kind of machine it would take about seven hours.
+MAX_EVENTS = 1e12
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A named coupled run.
+
+    Attributes:
+        description: one line for ``jaxtissue run --list``.
+        kinetics: "deterministic" or "stochastic".
+        preset: the paper's parameter set it starts from; ``kinetic`` overrides it.
+        kinetic, tissue: parameter overrides (KineticParams, TissueParams names).
+        rows, cols: the stripe.
+        t1: end time.
+        snapshots: (t1, tau) -> the times drawn in frames.png.
+        phase_window: whether to draw the phase distribution over the last two periods.
+    """
+
+    description: str
+    kinetics: str
+    preset: str
+    kinetic: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    tissue: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    rows: int = 24
+    cols: int = 65
+    t1: float = 340.0
+    snapshots: Callable[[float, float], tuple[float, ...]] = lambda t1, tau: (t1,)
+    phase_window: bool = False
+
+
+def _fig3_frames(t1, tau):
+    # The paper's frames t = 260 and 340, or the same fractions of a shorter run.
+    return (260.0, 340.0) if t1 >= 340 else (round(t1 * 260 / 340), t1)
+
+
+def _one_period(t1, tau):
+    # Four frames within one period 2 tau at the end of the run.
+    return tuple(t1 - 2 * tau * k / 4 for k in (3, 2, 1, 0))
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "fig3a": Scenario("Fig. 3a: deterministic tissue, the printed numbers (A = 500, N = 1, "
+                      "B_T = 1): the uniform state is stable", "deterministic", "fig3",
+                      snapshots=_fig3_frames),
+    "fig3b": Scenario("Fig. 3b: stochastic tissue, the same printed numbers (exact SSA: "
+                      "~1e5 events per cell and time unit)", "stochastic", "fig3",
+                      snapshots=_fig3_frames),
+    "fig4": Scenario("Fig. 4: stochastic tissue far below Hopf, printed numbers (A = 20, "
+                     "N = 8; x ~ 790 per cell through the T loop)", "stochastic", "fig4",
+                     snapshots=_one_period),
+    "fig5": Scenario("Fig. 5: the fig4 run, with the phase distribution over its last two "
+                     "periods", "stochastic", "fig4", snapshots=_one_period,
+                     phase_window=True),
+    "demo": Scenario("a small stochastic stripe below Hopf (A = 20, B = 5, tau = 6) coupled "
+                     "through T (N = 2, A_T = 5, alpha = 0.5): finishes in about a minute",
+                     "stochastic", "fig4",
+                     kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
+                     rows=12, cols=20, t1=120.0, snapshots=_one_period, phase_window=True),
+}
+
+_COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "max_divisions")
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """A scenario resolved into the arguments of :func:`jaxtissue.coupled.run_coupled`."""
+
+    name: str
+    scenario: Scenario
+    kinetic: KineticParams
+    tissue: TissueParams
+    coupling: Any
+    rows: int
+    cols: int
+    t1: float
+
+
+def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | None = None,
+          rows: int | None = None, cols: int | None = None,
+          kinetics: str | None = None) -> Setup:
+    """Resolve a scenario with overrides; every name of ``overrides`` is a KineticParams,
+    TissueParams or Coupling field (ParameterError naming an unknown one)."""
+    from ..coupled import Coupling
+
+    if name not in SCENARIOS:
+        raise ParameterError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})")
+    sc = SCENARIOS[name]
+    kin_names = {f.name for f in dataclasses.fields(KineticParams)} | {"delta", "eps", "sigma"}
+    tis_names = {f.name for f in dataclasses.fields(TissueParams)}
+    groups: dict[str, dict[str, Any]] = {"kinetic": dict(sc.kinetic), "tissue": dict(sc.tissue),
+                                         "coupling": {}}
+    for key, value in (overrides or {}).items():
+        if key in _COUPLING_FIELDS:
+            groups["coupling"][key] = value
+        elif key in tis_names:
+            groups["tissue"][key] = value
+        elif key in kin_names:
+            groups["kinetic"][key] = value
+        else:
+            known = sorted(kin_names | tis_names | set(_COUPLING_FIELDS))
+            raise ParameterError(f"unknown parameter {key!r} (known: {', '.join(known)})")
+    kinetic = preset(sc.preset).replace(**groups["kinetic"])
+    tissue = TissueParams().replace(**groups["tissue"])
+    coupling = Coupling(kinetics=kinetics or sc.kinetics, **groups["coupling"])
+    coupling.check(kinetic, tissue)
+    t1 = sc.t1 if t1 is None else float(t1)
+    rows = sc.rows if rows is None else rows
+    cols = sc.cols if cols is None else cols
+    for what, value in (("rows", rows), ("cols", cols)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ParameterError(f"--{what} must be a positive integer, got {value!r}")
+    if not np.isfinite(t1) or t1 <= 0:
+        raise ParameterError(f"--t1 must be a positive number, got {t1!r}")
+    return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
+
+
+def event_rate(params: KineticParams) -> float:
+    """Expected SSA events per cell and unit time at the uniform steady state (every reaction
+    channel's propensity, the delayed production counted twice: initiation and completion),
+    from the fast equilibria given x*; the estimate a run is refused or announced by."""
+    from ..kinetics import lna_params, steady_state
+
+    p = lna_params(params)
+    x, theta = (float(v) for v in steady_state(p, coupled=int(np.asarray(p.N)) > 0))
+    w = float(p.omega)
+    X, XD = w * x, w * float(p.delta) * x**2
+    d1 = float(p.K) * x**2 / (1 + float(p.K) * x**2)
+    bound = int(np.asarray(p.N)) * float(p.sigma) * x / (1 + float(p.sigma) * x)
+    fast = 2 * float(p.kmd) * XD + 2 * float(p.km1) * d1 + 2 * float(p.km2) * bound
+    slow = float(p.B) * X + 2 * float(p.A) * w * (1 - d1) + float(p.A_T) * w * bound \
+        + float(p.B_T) * w * theta
+    return fast + slow
+
+
+def check_out_dir(out: Path) -> Path:
+    """The output folder, created and checked writable before any work (one-line error)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".jaxtissue-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ParameterError(f"--out {out} is not writable: {err.strerror}") from err
+    return out
+
+
+def stability_verdict(params: KineticParams, rows: int, cols: int) -> dict[str, Any]:
+    """The linear stability of the uniform state on the static stripe (every spatial mode),
+    for run.json and the figure titles."""
+    from ..bifurcation import tissue_stability
+    from ..lattice import hex_neighbours
+
+    table = tissue_stability(params, [float(params.B_T)], hex_neighbours(rows, cols))
+    max_real = float(table.max_real[0])
+    return {"max_real": max_real, "x_star": float(table.x_star[0]),
+            "lone_root": [float(np.real(table.lone_root[0])), float(np.imag(table.lone_root[0]))],
+            "verdict": "uniform state stable" if max_real < 0 else "uniform state unstable"}
+
+
+def frame_series(frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t (T,), values (T, C), alive (T, C)) of a per-cell field over the frames of a run,
+    padded to the last frame's slots (dead slots: 0 and not alive)."""
+    n = frames[-1]["alive"].shape[0]
+    t = np.array([float(f["t"]) for f in frames])
+    values, alive = np.zeros((len(frames), n)), np.zeros((len(frames), n), bool)
+    for i, f in enumerate(frames):
+        a = np.asarray(f["alive"], bool)
+        values[i, :a.size] = np.where(a, f[name], 0.0)
+        alive[i, :a.size] = a
+    return t, values, alive
+
+
+def pattern_summary(frames) -> dict[str, np.ndarray]:
+    """Per frame: t, cells, x_mean, x_std, R1, R2 (phases of x, band-passed around the run's
+    dominant frequency), T_total, T_drift, t1_events, divisions."""
+    from ..analysis import phases
+    from ..patterns import order_parameter_series
+
+    t, x, alive = frame_series(frames)
+    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+    masked = np.where(alive, x, np.nan)
+    cells = alive.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        mean, std = np.nanmean(masked, axis=1), np.nanstd(masked, axis=1)
+    if t.size >= 4:
+        # A cell slot before its birth carries its first value, so the filter sees no step.
+        filled = np.where(alive, x, np.nan)
+        first = np.nanargmax(alive, axis=0) if alive.any() else np.zeros(x.shape[1], int)
+        start = x[first, np.arange(x.shape[1])]
+        filled = np.where(np.isnan(filled), start[None, :], filled)
+        phi = np.asarray(phases(filled.T, dt)).T
+        R1, R2 = (np.asarray(r) for r in order_parameter_series(phi, alive))
+    else:
+        R1 = R2 = np.full(t.size, np.nan)
+    col = {name: np.array([np.asarray(f[name]).item() for f in frames])
+           for name in ("T_total", "T_drift", "t1_events", "divisions")}
+    return {"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": R1, "R2": R2, **col}
+
+
+def run_scenario(name: str, out: str | Path, *, seed: int = 0,
+                 overrides: Mapping[str, Any] | None = None, t1: float | None = None,
+                 rows: int | None = None, cols: int | None = None, frames: int | None = None,
+                 kinetics: str | None = None, checkpoint: str | Path | None = None,
+                 progress: bool | None = None, gif_frames: int = 80) -> dict[str, Any]:
+    """Run a scenario and write its files into ``out`` (see the module docstring); returns
+    the run.json record. ``frames``: frames after t = 0 (default one per time unit; the
+    frame interval is rounded to a multiple of the mechanics step)."""
+    from .. import coupled
+    from ..io import provenance, write_csv, write_fields, write_json
+    from ..tissue import stripe
+
+    s = setup(name, overrides=overrides, t1=t1, rows=rows, cols=cols, kinetics=kinetics)
+    out = check_out_dir(out)
+    dt = float(s.tissue.dt)
+    n_frames = int(round(s.t1)) if frames is None else int(frames)
+    if n_frames < 1:
+        raise ParameterError(f"--frames must be a positive integer, got {frames!r}")
+    per_frame = max(1, int(round(s.t1 / n_frames / dt)))
+    frame_every = per_frame * dt
+    n_frames = int(round(s.t1 / frame_every))
+    t_end = n_frames * frame_every
+    record: dict[str, Any] = {"scenario": name, "description": s.scenario.description,
+                              "seed": seed, "rows": s.rows, "cols": s.cols, "t1": t_end,
+                              "frame_every": frame_every}
+    if s.coupling.kinetics == "stochastic":
+        rate = event_rate(s.kinetic)
+        expected = rate * s.rows * s.cols * t_end
+        record["expected_events"] = expected
+        if expected > MAX_EVENTS:
+            raise ParameterError(
+                f"scenario {name!r} would need about {expected:.1e} exact SSA events "
+                f"({rate:.2g} per cell and time unit at the uniform steady state, {s.rows} x "
+                f"{s.cols} cells, t1 = {t_end:g}); refused above {MAX_EVENTS:.0e}: use a "
+                "smaller --rows/--cols/--t1 or other parameters")
+    record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
+    cells = s.rows * s.cols
+    spare = cells if s.tissue.division else 0
+    mesh = stripe(s.rows, s.cols, s.tissue.boundary, cell_capacity=cells + spare,
+                  vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
+    clock = time.monotonic()
+    run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t_end,
+                              frame_every=frame_every, progress=progress, checkpoint=checkpoint)
+    record["wall_time_s"] = time.monotonic() - clock
+    record["events"] = int(run.events.sum())
+    summary = pattern_summary(run.frames)
+    record.update(parameters=_fields(s.kinetic), tissue=_fields(s.tissue),
+                  coupling=_fields(s.coupling), provenance=provenance())
+    attrs = {"scenario": name, "seed": seed, "kinetics": s.coupling.kinetics,
+             **{f"kinetic.{k}": v for k, v in record["parameters"].items()},
+             **{f"tissue.{k}": v for k, v in record["tissue"].items()},
+             **{f"coupling.{k}": v for k, v in record["coupling"].items()},
+             "box": np.asarray(mesh.box).tolist(), "periodic": list(mesh.periodic),
+             "stability": record["stability"]["verdict"], **record["provenance"]}
+    write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
+                 attrs=attrs)
+    write_csv(out / "summary.csv", summary)
+    _figures(out, s, run.frames, mesh, summary, record, gif_frames)
+    record["final"] = {k: float(v[-1]) for k, v in summary.items()}
+    write_json(out / "run.json", record)
+    return record
+
+
+def _fields(module) -> dict[str, Any]:
+    """A parameter module's fields as plain numbers and strings (for JSON and netCDF)."""
+    out = {}
+    for f in dataclasses.fields(module):
+        v = getattr(module, f.name)
+        out[f.name] = v if isinstance(v, (str, bool)) else np.asarray(v).tolist()
+    return out
+
+
+def _figures(out: Path, s: Setup, frames, mesh, summary, record, gif_frames: int) -> None:
+    """frames.png, tissue.gif, order.png and, where asked, phase_distribution.png."""
+    from ..io import mesh_from_frame
+    from ..plotting import plot_order_parameters
+    from ..tissue.render import Frame, save_animation, save_frames_png
+
+    verdict = record["stability"]["verdict"]
+    label = "x = X / omega" if s.coupling.kinetics == "stochastic" else "x"
+    title = f"{s.name} ({s.coupling.kinetics}): {verdict}"
+    times = np.array([float(f["t"]) for f in frames])
+
+    def at(t):
+        return frames[int(np.argmin(np.abs(times - t)))]
+
+    def render(f):
+        return Frame(float(f["t"]), mesh_from_frame(f, mesh.box, mesh.periodic),
+                     np.asarray(f["x"]))
+
+    wanted = [t for t in s.scenario.snapshots(float(times[-1]), float(s.kinetic.tau))
+              if times[0] <= t <= times[-1]] or [float(times[-1])]
+    save_frames_png(out / "frames.png", [render(at(t)) for t in wanted], label=label,
+                    title=title)
+    step = max(1, -(-len(frames) // gif_frames))
+    save_animation(out / "tissue.gif", [render(f) for f in frames[::step]], label=label)
+    plot_order_parameters(summary["t"], summary["R1"], summary["R2"], out / "order.png",
+                          title=title)
+    if s.scenario.phase_window:
+        _phase_figure(out, s, frames, title)
+
+
+def _phase_figure(out: Path, s: Setup, frames, title: str) -> None:
+    """The distribution of phases over the last two periods (Fig. 5)."""
+    from ..analysis import phases
+    from ..patterns import phase_distribution
+    from ..plotting import plot_phase_distribution
+
+    t, x, alive = frame_series(frames)
+    dt = float(t[1] - t[0])
+    spec = np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2
+    k = int(np.argmax(spec[1:].mean(axis=1))) + 1
+    period = t.size * dt / k
+    phi = np.asarray(phases(x.T, dt)).T
+    keep = t >= t[-1] - 2 * period
+    edges, density = phase_distribution(phi[keep], alive=alive[keep])
+    plot_phase_distribution(out / "phase_distribution.png", t[keep], np.asarray(edges),
+                            np.asarray(density), title=f"{title}; period {period:.1f}")
