@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .errors import ParameterError
 from .params import KineticParams, check_nonnegative, check_positive
@@ -204,7 +204,8 @@ def phases(x: Float[Array, "... T"], dt: float,
     return jnp.angle(analytic)
 
 
-def order_parameters(phi: Float[Array, "C ..."], axis: int = 0
+def order_parameters(phi: Float[Array, "C ..."], axis: int = 0,
+                     alive: Bool[Array, "..."] | None = None
                      ) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
     """Kuramoto order parameters over cells: ``R1 = |<e^{i phi}>|``, ``R2 = |<e^{2 i phi}>|``.
 
@@ -213,9 +214,14 @@ def order_parameters(phi: Float[Array, "C ..."], axis: int = 0
     Args:
         phi: phases (radians), cells along ``axis`` (e.g. (C, T) from :func:`phases`).
         axis: the cell axis averaged over.
+        alive: optional bool mask broadcastable to ``phi``: the mean runs over alive cells only,
+            and the phases of the others (dead slots, possibly NaN) are never read. Where no
+            cell is alive both order parameters are NaN.
     """
     phi = jnp.asarray(phi)
-    z1 = jnp.mean(jnp.exp(1j * phi), axis=axis)
-    z2 = jnp.mean(jnp.exp(2j * phi), axis=axis)
+    mask = jnp.ones(phi.shape, bool) if alive is None else jnp.broadcast_to(alive, phi.shape)
+    n = jnp.sum(mask, axis=axis)
+    # where() on the exponentials, not on the sum, so that a NaN phase of a dead slot stays out.
+    z1 = jnp.sum(jnp.where(mask, jnp.exp(1j * phi), 0.0), axis=axis) / n
+    z2 = jnp.sum(jnp.where(mask, jnp.exp(2j * phi), 0.0), axis=axis) / n
     return jnp.abs(z1), jnp.abs(z2)
-

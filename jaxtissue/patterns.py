@@ -1,0 +1,389 @@
+"""Spatial patterns of per-cell fields on the tissue: synchrony, phase densities, correlation
+lengths, wavelengths and spiral cores (the measures behind the paper's Figs. 4-5).
+
+Conventions: fields are frames first, ``(T, C)`` for T frames of C cell slots (a single frame
+``(C,)`` is one frame); cell centres are ``(C, 2)`` (fixed) or ``(T, C, 2)`` (moving cells), in
+the tissue's length unit (the side of the initial hexagon). An optional ``alive`` mask, (C,)
+or (T, C), restricts every statistic to the alive cells: the values of dead slots (garbage,
+NaN) are never read. A periodic ``box`` is ``(Lx, Ly)`` with ``None``, 0 or inf for an axis
+that is not periodic; separations along a periodic axis are minimum images. Boxes, bin counts
+and grid sizes are static (host values); everything else may be traced, so every function is
+pure JAX and works under ``jit`` (pass the static arguments as static).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .analysis import order_parameters
+from .errors import ParameterError
+from .params import check_positive
+from .tissue.mesh import Mesh
+
+Box = tuple[float | None, float | None]
+
+
+# --- input checks (host, static shapes) ---
+
+
+def _frames(name: str, x, trailing: tuple[int, ...] = ()) -> Array:
+    """``x`` as (T, C, *trailing), a missing frame axis added; ParameterError if it cannot be."""
+    x = jnp.asarray(x)
+    core = x.ndim - len(trailing)
+    if core not in (1, 2) or x.shape[core:] != trailing:
+        want = ", ".join(["T", "C"] + [str(t) for t in trailing])
+        raise ParameterError(f"{name} must have shape ({want}) or ({want[3:]}), got {x.shape}")
+    return x if core == 2 else x[None]
+
+
+def _alive(alive, shape: tuple[int, int]) -> Array:
+    """The mask as (T, C) bool for fields of ``shape``; all alive when None."""
+    if alive is None:
+        return jnp.ones(shape, bool)
+    a = jnp.asarray(alive)
+    if a.shape not in (shape, shape[1:]):
+        raise ParameterError(f"alive must have shape {shape} or {shape[1:]}, got {a.shape}")
+    return jnp.broadcast_to(a.astype(bool), shape)
+
+
+def _centres(centres, shape: tuple[int, int]) -> Array:
+    """Centres as (T, C, 2) or (1, C, 2) (fixed cells) matching fields of ``shape``."""
+    c = _frames("centres", centres, (2,))
+    if c.shape[1] != shape[1] or c.shape[0] not in (1, shape[0]):
+        raise ParameterError(f"centres must have shape ({shape[1]}, 2) or {shape + (2,)}, "
+                             f"got {jnp.shape(centres)}")
+    return c
+
+
+def _box(box) -> Box:
+    """A periodic box as a static pair of periods, None for a non-periodic axis."""
+    if box is None:
+        return (None, None)
+    if isinstance(box, jax.core.Tracer):
+        raise ParameterError("box must be a concrete (Lx, Ly) pair (it is static), got a tracer")
+    if len(box) != 2:
+        raise ParameterError(f"box must be (Lx, Ly), got {box!r}")
+    out = []
+    for axis, length in zip("xy", box):
+        if length is None:
+            out.append(None)
+            continue
+        value = float(length)
+        if math.isnan(value) or value < 0:
+            raise ParameterError(f"box period along {axis} must be > 0, or None/0/inf for a "
+                                 f"non-periodic axis, got {length!r}")
+        out.append(value if 0 < value < math.inf else None)
+    return tuple(out)
+
+
+def periodic_box(mesh: Mesh) -> Box:
+    """The ``box`` argument of this module for a concrete mesh: its periods, None if open."""
+    lengths = np.asarray(mesh.box, dtype=float)
+    return tuple(float(lengths[a]) if mesh.periodic[a] else None for a in range(2))
+
+
+def _minimum_image(d: Float[Array, "*N 2"], box: Box) -> Float[Array, "*N 2"]:
+    """Separations reduced to their minimum image along the periodic axes of ``box``."""
+    axes = [d[..., a] if L is None else d[..., a] - L * jnp.round(d[..., a] / L)
+            for a, L in enumerate(box)]
+    return jnp.stack(axes, axis=-1)
+
+
+def _removed_mean(x: Float[Array, "T C"], alive: Bool[Array, "T C"]) -> Float[Array, "T C"]:
+    """Each frame minus its mean over alive cells; 0 in dead slots."""
+    n = jnp.maximum(jnp.sum(alive, axis=-1, keepdims=True), 1)
+    mean = jnp.sum(jnp.where(alive, x, 0.0), axis=-1, keepdims=True) / n
+    return jnp.where(alive, x - mean, 0.0)
+
+
+# --- phases: synchrony and densities ---
+
+
+def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] | None = None
+                           ) -> tuple[Float[Array, " T"], Float[Array, " T"]]:
+    """Kuramoto order parameters of every frame over its alive cells.
+
+    Args:
+        phi: (T, C) phases (radians), frames first.
+        alive: optional (T, C) or (C,) bool mask of the cells counted.
+
+    Returns:
+        (R1, R2), each (T,): ``|<e^{i phi}>|`` and ``|<e^{2 i phi}>|`` (NaN in a frame with
+        no alive cell). R1 ~ 1: synchronised; R1 ~ 0 with R2 ~ 1: two anti-phase clusters;
+        independent random phases give R1 of order 1/sqrt(C).
+    """
+    phi = jnp.asarray(phi)
+    if phi.ndim != 2:
+        raise ParameterError(f"phi must have shape (T, C), got {phi.shape}")
+    return order_parameters(phi, axis=-1, alive=_alive(alive, phi.shape))
+
+
+def _check_bins(name: str, bins) -> int:
+    if isinstance(bins, bool) or not isinstance(bins, (int, np.integer)) or bins < 1:
+        raise ParameterError(f"{name} must be a positive integer, got {bins!r}")
+    return int(bins)
+
+
+def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
+                       alive: Bool[Array, "*T C"] | None = None
+                       ) -> tuple[Float[Array, " B+1"], Float[Array, "T B"]]:
+    """Density of the cell phases in every frame (the paper's Fig. 5, one column per frame).
+
+    Phases are wrapped into (-pi, pi] and counted in ``bins`` equal bins ``(e_k, e_{k+1}]``.
+
+    Args:
+        phi: (T, C) or (C,) phases (radians).
+        bins: number of bins (static).
+        alive: optional (T, C) or (C,) mask of the cells counted.
+
+    Returns:
+        (edges, density): edges (bins + 1,) from -pi to pi; density (T, bins), per radian,
+        so that ``density.sum(-1) * (2 pi / bins) = 1`` (0 in a frame with no alive cell).
+    """
+    bins = _check_bins("bins", bins)
+    phi = _frames("phi", phi)
+    mask = _alive(alive, phi.shape)
+    width = 2.0 * np.pi / bins
+    wrapped = np.pi - jnp.remainder(np.pi - phi, 2.0 * np.pi)  # in (-pi, pi]
+    index = jnp.clip(jnp.ceil((wrapped + np.pi) / width).astype(jnp.int32) - 1, 0, bins - 1)
+    index = jnp.where(mask, index, 0)
+    frame = jnp.broadcast_to(jnp.arange(phi.shape[0])[:, None], phi.shape)
+    counts = jnp.zeros((phi.shape[0], bins), phi.dtype).at[frame, index].add(
+        mask.astype(phi.dtype))
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1)
+    edges = jnp.linspace(-np.pi, np.pi, bins + 1, dtype=phi.dtype)
+    return edges, counts / (n * width)
+
+
+# --- spatial structure ---
+
+
+def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"],
+                        box: Sequence[float | None] | None = None, bins: int = 32,
+                        r_max: float | None = None, alive: Bool[Array, "*T C"] | None = None
+                        ) -> tuple[Float[Array, " B"], Float[Array, " B"]]:
+    """Pair correlation of a field against separation, normalised so that C(0) = 1.
+
+    Each frame's field has its mean over alive cells removed and is divided by its standard
+    deviation (frames with no variance are left out); then
+    ``C(r) = sum_t sum_{i != j, |r_ij| in bin} z_i z_j / (number of those pairs)``, pooling the
+    pairs of all frames (for fixed cells, the mean of the frames' correlations). Separations
+    are minimum images along the periodic axes of ``box``.
+
+    Args:
+        x: (T, C) or (C,) field.
+        centres: (C, 2) or (T, C, 2) cell centres (length units).
+        box: periodic box (Lx, Ly), None/0/inf for an open axis (static).
+        bins: number of radial bins of width ``r_max / bins`` (static).
+        r_max: largest separation (length units); default half the shortest side of the
+            tissue: the period of a periodic axis, the extent of the alive centres of an open
+            one (in the first frame).
+        alive: optional (T, C) or (C,) mask of the cells counted.
+
+    Returns:
+        (r, c): bin centres (bins,) and C(r) (bins,); NaN in a bin holding no pair.
+    """
+    bins = _check_bins("bins", bins)
+    box = _box(box)
+    x = _frames("x", x)
+    mask = _alive(alive, x.shape)
+    pos = _centres(centres, x.shape)
+    if r_max is None:
+        first = jnp.where(mask[0][:, None], pos[0], jnp.nan)
+        extent = jnp.nanmax(first, axis=0) - jnp.nanmin(first, axis=0)
+        r_max = 0.5 * jnp.min(jnp.stack([extent[a] if L is None else jnp.asarray(L, x.dtype)
+                                         for a, L in enumerate(box)]))
+    else:
+        check_positive("r_max", r_max)
+    width = r_max / bins
+    z = _removed_mean(x, mask)
+    var = jnp.sum(z * z, axis=-1) / jnp.maximum(jnp.sum(mask, axis=-1), 1)
+    usable = var > 0
+    z = z / jnp.sqrt(jnp.where(usable, var, 1.0))[:, None]
+    not_self = ~jnp.eye(x.shape[1], dtype=bool)
+
+    def frame(carry, t):
+        p = jnp.where(mask[t][:, None], pos[t % pos.shape[0]], 0.0)
+        d = _minimum_image(p[:, None, :] - p[None, :, :], box)
+        r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+        index = jnp.floor(r / width).astype(jnp.int32)
+        pair = mask[t][:, None] & mask[t][None, :] & not_self & (index < bins) & usable[t]
+        index = jnp.where(pair, index, bins)
+        num = jax.ops.segment_sum((z[t][:, None] * z[t][None, :]).ravel(), index.ravel(), bins + 1)
+        cnt = jax.ops.segment_sum(pair.ravel().astype(x.dtype), index.ravel(), bins + 1)
+        return (carry[0] + num[:bins], carry[1] + cnt[:bins]), None
+
+    zeros = jnp.zeros(bins, x.dtype)
+    (num, cnt), _ = jax.lax.scan(frame, (zeros, zeros), jnp.arange(x.shape[0]))
+    r = (jnp.arange(bins, dtype=x.dtype) + 0.5) * width
+    return r, jnp.where(cnt > 0, num / jnp.where(cnt > 0, cnt, 1.0), jnp.nan)
+
+
+def correlation_length(r: Float[Array, " B"], c: Float[Array, " B"]) -> Float[Array, ""]:
+    """Separation where a correlation curve first drops below 1/e (length units).
+
+    Linear interpolation between the last sample above 1/e and the first below it; before the
+    first sample the curve is taken as C(0) = 1 (the normalisation of
+    :func:`spatial_correlation`). NaN samples (empty bins) are skipped. Returns inf when the
+    curve never drops below 1/e within the samples (the length exceeds ``r[-1]``).
+    """
+    r, c = jnp.asarray(r), jnp.asarray(c)
+    if r.ndim != 1 or r.shape != c.shape:
+        raise ParameterError(f"r and c must be 1-D of the same length, got shapes {r.shape} "
+                             f"and {c.shape}")
+    level = np.exp(-1.0)
+    finite = jnp.isfinite(c)
+    below = finite & (c < level)
+    k = jnp.argmax(below)
+    slots = jnp.arange(r.shape[0])
+    prev = jnp.max(jnp.where(finite & (slots < k), slots, -1))
+    r0 = jnp.where(prev >= 0, r[jnp.maximum(prev, 0)], 0.0)
+    c0 = jnp.where(prev >= 0, c[jnp.maximum(prev, 0)], 1.0)
+    crossing = r0 + (c0 - level) / (c0 - c[k]) * (r[k] - r0)
+    return jnp.where(jnp.any(below), crossing, jnp.inf)
+
+
+def _wavenumbers(length: float | None, lambda_min: float, n_k: int) -> np.ndarray:
+    """The k grid of one axis: the allowed 2 pi n / L of a periodic one, else 2 n_k + 1 points."""
+    k_max = 2.0 * np.pi / lambda_min
+    if length is not None:
+        n = int(length // lambda_min)
+        return 2.0 * np.pi * np.arange(-n, n + 1) / length
+    return np.linspace(-k_max, k_max, 2 * n_k + 1)
+
+
+def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"],
+                        box: Sequence[float | None] | None = None,
+                        alive: Bool[Array, "*T C"] | None = None, lambda_min: float = 3.0,
+                        n_k: int = 128) -> Float[Array, ""]:
+    """Wavelength of the strongest spatial Fourier mode of a field (length units).
+
+    The structure factor ``S(k) = <|sum_i (x_i - <x>) e^{-i k.r_i}|^2>``, averaged over frames
+    (sum over alive cells, mean over them removed per frame), is maximised over wavevectors
+    with ``0 < |k| <= 2 pi / lambda_min``: along a periodic axis of length L only the allowed
+    ``k = 2 pi n / L``; along an open axis a grid of ``2 n_k + 1`` points on which the peak is
+    refined by a parabola through log S at it and its two neighbours. Returns ``2 pi / |k|``.
+
+    Args:
+        x: (T, C) or (C,) field.
+        centres: (C, 2) or (T, C, 2) cell centres.
+        box: periodic box (Lx, Ly), None/0/inf for an open axis (static).
+        alive: optional (T, C) or (C,) mask of the cells counted.
+        lambda_min: shortest wavelength considered (static); the default 3 is the Nyquist
+            limit of unit hexagons (rows 1.5 apart); scale it with the cell size.
+        n_k: grid points per half open axis (static): the resolution in k is
+            ``2 pi / (lambda_min n_k)``, which should be well below 2 pi / (tissue extent).
+    """
+    check_positive("lambda_min", lambda_min)
+    n_k = _check_bins("n_k", n_k)
+    box = _box(box)
+    x = _frames("x", x)
+    mask = _alive(alive, x.shape)
+    pos = _centres(centres, x.shape)
+    kx, ky = (jnp.asarray(_wavenumbers(L, lambda_min, n_k), x.dtype) for L in box)
+    z = _removed_mean(x, mask)
+
+    def frame(total, t):
+        p = jnp.where(mask[t][:, None], pos[t % pos.shape[0]], 0.0)
+        # e^{-i k.r} = e^{-i kx x} e^{-i ky y}: the 2-D sum is one (Kx, C) x (C, Ky) product.
+        ex = jnp.exp(-1j * kx[:, None] * p[None, :, 0])
+        ey = jnp.exp(-1j * ky[:, None] * p[None, :, 1])
+        amplitude = ex @ (z[t][:, None] * ey.T)
+        return total + jnp.abs(amplitude) ** 2, None
+
+    s0 = jnp.zeros((kx.shape[0], ky.shape[0]), x.dtype)
+    s, _ = jax.lax.scan(frame, s0, jnp.arange(x.shape[0]))
+    k2 = kx[:, None] ** 2 + ky[None, :] ** 2
+    in_band = (k2 > 0) & (k2 <= (2.0 * np.pi / lambda_min) ** 2 * (1 + 1e-6))
+    s = jnp.where(in_band, s / x.shape[0], 0.0)
+    ix, iy = jnp.unravel_index(jnp.argmax(s), s.shape)
+    log_s = jnp.log(s + jnp.finfo(s.dtype).tiny)
+
+    def refine(k, i, along):
+        """The peak's k along one open axis, from a parabola through log S at i - 1, i, i + 1."""
+        n = k.shape[0]
+        lo, hi = jnp.maximum(i - 1, 0), jnp.minimum(i + 1, n - 1)
+        pick = (lambda j: log_s[j, iy]) if along == 0 else (lambda j: log_s[ix, j])
+        a, b, c = pick(lo), pick(i), pick(hi)
+        curve = a - 2.0 * b + c
+        inner = (i > 0) & (i < n - 1) & (curve < 0)
+        shift = jnp.clip(0.5 * (a - c) / jnp.where(inner, curve, -1.0), -1.0, 1.0)
+        return k[i] + jnp.where(inner, shift, 0.0) * (k[1] - k[0])
+
+    peak_x = kx[ix] if box[0] is not None else refine(kx, ix, 0)
+    peak_y = ky[iy] if box[1] is not None else refine(ky, iy, 1)
+    return 2.0 * np.pi / jnp.sqrt(peak_x ** 2 + peak_y ** 2)
+
+
+# --- spiral cores ---
+
+
+def _wrapped(d):
+    """Phase differences wrapped into [-pi, pi)."""
+    return jnp.remainder(d + np.pi, 2.0 * np.pi) - np.pi
+
+
+def _winding_one(phi: Float[Array, " C"], mesh: Mesh) -> Int[Array, " V"]:
+    n_v = mesh.vertices.shape[0]
+    ring, sides = mesh.cell_vertices, mesh.cell_sides
+    slots = jnp.arange(mesh.k_max)
+    used = mesh.edge_mask & mesh.cell_alive[:, None]
+    # Cell c's interior lies left of its CCW edges, so turning CCW about the vertex in slot k
+    # one leaves c across the edge that ends there (slot k - 1): the next cell of the vertex's
+    # ring. Every cell at a vertex contributes its one step, so summing the steps of all
+    # incidences closes the loop, for any number of cells at the vertex, without sorting.
+    incoming = jnp.where(slots == 0, sides[:, None] - 1, slots - 1)
+    nxt = jnp.take_along_axis(mesh.cell_neighbours, jnp.maximum(incoming, 0), axis=1)
+    cells = jnp.clip(nxt, 0, phi.shape[0] - 1)
+    open_step = (nxt < 0) | ~mesh.cell_alive[cells]
+    safe_phi = jnp.where(mesh.cell_alive, phi, 0.0)
+    step = jnp.where(used & ~open_step, _wrapped(safe_phi[cells] - safe_phi[:, None]), 0.0)
+    vertex = jnp.where(used, ring, n_v)
+    total = jax.ops.segment_sum(step.ravel(), vertex.ravel(), n_v + 1)[:n_v]
+    is_open = jax.ops.segment_max((used & open_step).ravel().astype(jnp.int32), vertex.ravel(),
+                                  n_v + 1)[:n_v] > 0
+    closed = mesh.vertex_alive & ~is_open
+    return jnp.where(closed, jnp.round(total / (2.0 * np.pi)), 0).astype(jnp.int32)
+
+
+def winding_numbers(phi: Float[Array, "*T C"], mesh: Mesh) -> Int[Array, "*T V"]:
+    """Topological charge of the cell phases around every vertex (spiral cores).
+
+    For each vertex, the wrapped phase differences (into [-pi, pi)) between consecutive cells
+    sharing it, counter-clockwise, are summed and divided by 2 pi: +1 for a core about which
+    the phase increases counter-clockwise, -1 for the reverse. The order comes from the
+    mesh's rings (no geometry), so it holds across periodic seams and for vertices shared by
+    any number of cells (3, or 4 and more after T1 transitions). Dead vertices and vertices
+    whose ring of alive cells is not closed (open or pinned boundaries) get 0.
+
+    Args:
+        phi: (C,) or (T, C) phases (radians) of the mesh's cell slots; dead slots are ignored.
+        mesh: the tissue (one mesh for every frame; for a moving tissue ``vmap`` over frames
+            and stacked meshes).
+
+    Returns:
+        (V,) or (T, V) int32 winding numbers.
+    """
+    phi = jnp.asarray(phi)
+    n_c = mesh.cell_sides.shape[0]
+    if phi.ndim not in (1, 2) or phi.shape[-1] != n_c:
+        raise ParameterError(f"phi must have shape ({n_c},) or (T, {n_c}) for a mesh of "
+                             f"{n_c} cell slots, got {phi.shape}")
+    if phi.ndim == 1:
+        return _winding_one(phi, mesh)
+    return jax.vmap(_winding_one, in_axes=(0, None))(phi, mesh)
+
+
+def count_cores(winding: Int[Array, "*T V"]) -> tuple[Int[Array, "*T"], Int[Array, "*T"]]:
+    """(n_plus, n_minus): the number of vertices of positive and of negative winding (per
+    frame for (T, V) input)."""
+    w = jnp.asarray(winding)
+    if w.ndim not in (1, 2):
+        raise ParameterError(f"winding must have shape (V,) or (T, V), got {w.shape}")
+    return jnp.sum(w > 0, axis=-1), jnp.sum(w < 0, axis=-1)
