@@ -1,11 +1,12 @@
 """The coupled tissue: gene kinetics (deterministic or stochastic), transport of T and the
 moving epithelium in one jitted step, driven in chunks from the host."""
 
+from .run import CoupledRun, check_frame, run_coupled
 from .start import Cycle, lone_cycle
 from .step import (KINETICS, VOLUMES, Coupling, CoupledState, init_state, network_of, run_chunk,
                    step)
 from .transport import TRANSPORT, Transfer, edge_fluxes, transport
 
-__all__ = ["KINETICS", "TRANSPORT", "VOLUMES", "Coupling", "CoupledState", "Cycle", "Transfer",
-           "edge_fluxes", "init_state", "lone_cycle", "network_of", "run_chunk", "step",
-           "transport"]
+__all__ = ["KINETICS", "TRANSPORT", "VOLUMES", "CoupledRun", "Coupling", "CoupledState", "Cycle",
+           "Transfer", "check_frame", "edge_fluxes", "init_state", "lone_cycle", "network_of",
+           "run_chunk", "run_coupled", "step", "transport"]

@@ -1,0 +1,180 @@
+"""The coupled tissue: transport of T, the deterministic and stochastic steps on the moving
+mesh, against independent results (the static-lattice delay solver, exact integer bookkeeping,
+the deterministic limit of large omega)."""
+
+import importlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxtissue as jt
+from jaxtissue import coupled as cp
+from jaxtissue import dde
+from jaxtissue.coupled.run import run_coupled
+from jaxtissue.tissue import neighbour_table, run_tissue, stripe
+from jaxtissue.tissue.geometry import edge_lengths
+
+# The module, not the function of the same name that the package exports.
+coupled_step = importlib.import_module("jaxtissue.coupled.step")
+coupled_run = importlib.import_module("jaxtissue.coupled.run")
+
+
+def _moving_mesh(seed=0):
+    """A small stripe after a noisy mechanics run, so its cells are irregular polygons."""
+    p = jt.TissueParams(noise=0.3)
+    return run_tissue(stripe(6, 8), p, jax.random.key(seed), 200, chunk=200).state.mesh
+
+
+def _reference_fluxes(mesh, T, alpha, dt):
+    """Per-cell summed flux of Eq. 12 in float64 from both sides of every edge, numpy."""
+    nb = np.asarray(mesh.cell_neighbours)
+    L = np.asarray(edge_lengths(mesh), float)
+    sides = np.asarray(mesh.cell_sides)
+    T = np.asarray(T, float)
+    total = np.zeros(T.size)
+    for c in range(T.size):
+        for k in range(sides[c]):
+            j = nb[c, k]
+            if j >= 0:
+                total[c] += dt * alpha * L[c, k] * (T[j] - T[c])
+    return total
+
+
+def test_conservative_transport_conserves_exactly_and_matches_eq12():
+    mesh = _moving_mesh()
+    T = jax.random.randint(jax.random.key(1), (mesh.cell_alive.shape[0],), 0, 5000)
+    out = cp.transport(mesh, T, 0.5, 0.05, "conservative")
+    assert int(out.T.sum()) == int(T.sum()) and int(out.drift) == 0
+    assert not bool(out.negative)
+    # Per-edge rounding toward zero: each cell's change is within (its number of edges) of the
+    # unrounded Eq. 12 flux, and on the same side of zero as each of its edge fluxes' sum.
+    exact = _reference_fluxes(mesh, T, 0.5, 0.05)
+    change = np.asarray(out.T - T, float)
+    sides = np.asarray(mesh.cell_sides)
+    assert np.all(np.abs(change - exact) < sides + 1e-3)
+    assert np.corrcoef(change, exact)[0, 1] > 0.99
+
+
+def test_paper_transport_is_eq12_as_printed_and_reports_its_drift():
+    mesh = _moving_mesh()
+    T = jax.random.randint(jax.random.key(2), (mesh.cell_alive.shape[0],), 0, 5000)
+    out = cp.transport(mesh, T, 0.5, 0.05, "paper")
+    exact = _reference_fluxes(mesh, T, 0.5, 0.05)
+    # Away from integers (float32 rounding of the flux), the change is trunc(flux) exactly.
+    clear = np.abs(exact - np.round(exact)) > 1e-2
+    np.testing.assert_array_equal(np.asarray(out.T - T)[clear], np.trunc(exact)[clear])
+    # The reported drift is the change of the total, the sum of the per-cell roundings.
+    assert int(out.drift) == int(out.T.sum() - T.sum())
+    assert abs(int(out.drift) - (np.trunc(exact) - exact).sum()) < 1e-2 * T.size
+    assert int(out.drift) != 0
+
+
+def test_each_edge_is_owned_once_with_one_length():
+    mesh = _moving_mesh()
+    j, flux = cp.edge_fluxes(mesh, jnp.ones(mesh.cell_alive.shape[0], jnp.int32), 1.0, 1.0)
+    c = np.arange(j.shape[0])[:, None]
+    owned = np.asarray(j) != c
+    nb = np.asarray(mesh.cell_neighbours)
+    inner = (nb >= 0) & np.asarray(mesh.edge_mask)
+    assert owned.sum() * 2 == inner.sum()          # every shared edge exactly once
+
+
+def _frozen():
+    return jt.TissueParams(noise=0.0, F0=1e6)
+
+
+def test_deterministic_coupled_run_on_a_frozen_tissue_equals_the_static_lattice_dde():
+    kp, tp = jt.preset("fig3"), _frozen()
+    c = cp.Coupling(method="euler", dt=0.005)
+    mesh = stripe(4, 6)
+    state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
+    new, rec = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), 120)
+    ref = dde.advance(jt.tissue_rhs, state.kinetics, 1200, (kp, jt.hex_neighbours(4, 6)))
+    assert int(rec.t1.sum()) == 0
+    np.testing.assert_allclose(np.asarray(new.tissue.mesh.vertices),
+                               np.asarray(mesh.vertices))
+    x, x_ref = np.asarray(new.kinetics.y[0]), np.asarray(ref.y[0])
+    # Rounding only: the mesh's edge lengths are 1 to float32 rounding, and the neighbour
+    # sums run in another order; 1200 steps of an oscillating field.
+    np.testing.assert_allclose(x, x_ref, rtol=2e-4)
+    assert np.ptp(x) > 1.0                          # the random phases are still there
+
+
+def test_dead_cells_are_inert_and_reach_no_living_cell():
+    kp, tp = jt.preset("fig3"), _frozen()
+    c = cp.Coupling()
+    mesh = stripe(4, 6, cell_capacity=30)           # six dead slots
+    state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
+    garbage = state.kinetics.y[0].at[24:].set(1e6)
+    state = eqx_set(state, garbage)
+    new, _ = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), 40)
+    np.testing.assert_array_equal(np.asarray(new.kinetics.y[0][24:]), 1e6)
+    clean, _ = cp.run_chunk(cp.init_state(stripe(4, 6), kp, tp, c, jax.random.key(0)), kp, tp,
+                            c, None, jax.random.key(1), 40)
+    np.testing.assert_allclose(np.asarray(new.kinetics.y[0][:24]),
+                               np.asarray(clean.kinetics.y[0]), rtol=1e-6)
+
+
+def eqx_set(state, x):
+    import equinox as eqx
+
+    return eqx.tree_at(lambda s: s.kinetics.y, state, (x, state.kinetics.y[1]))
+
+
+def test_same_key_same_run_and_chunking_does_not_change_it():
+    kp, tp = jt.preset("fig3"), jt.TissueParams(noise=0.2)
+    c = cp.Coupling()
+    a = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), 4.0, frame_every=1.0)
+    b = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), 4.0, frame_every=0.5)
+    for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    other = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(6), 4.0, frame_every=1.0)
+    assert not np.array_equal(np.asarray(other.state.kinetics.y[0]),
+                              np.asarray(a.state.kinetics.y[0]))
+
+
+def test_a_new_parameter_value_does_not_compile_the_chunk_again(monkeypatch):
+    traces = []
+    real = coupled_step.step
+
+    def counting(*args, **kwargs):
+        traces.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(coupled_step, "step", counting)
+    c = cp.Coupling()
+    state = cp.init_state(stripe(3, 4), jt.preset("fig3"), jt.TissueParams(), c,
+                          jax.random.key(0))
+    for A, noise in ((500.0, 0.01), (400.0, 0.02), (300.0, 0.05)):
+        cp.run_chunk(state, jt.preset("fig3", A=A), jt.TissueParams(noise=noise), c, None,
+                     jax.random.key(1), 3)
+    assert len(traces) == 1
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    kp, tp = jt.preset("fig3"), jt.TissueParams(noise=0.2)
+    c = cp.Coupling()
+    path = tmp_path / "run.npz"
+    ref = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0)
+    real, seen = coupled_run.run_chunk, []
+
+    def chunk(*args, **kwargs):
+        seen.append(1)
+        if len(seen) == 4:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(coupled_run, "run_chunk", chunk)
+    with pytest.raises(KeyboardInterrupt):
+        run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path,
+                    checkpoint_every=0)
+    monkeypatch.setattr(coupled_run, "run_chunk", real)
+    assert path.exists()
+    again = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path)
+    assert len(again.frames) == len(ref.frames) == 6
+    for x, y in zip(jax.tree.leaves(again.state), jax.tree.leaves(ref.state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for fa, fb in zip(again.frames, ref.frames):
+        np.testing.assert_array_equal(fa["x"], fb["x"])
