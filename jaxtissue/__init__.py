@@ -20,6 +20,9 @@ from .dde import solve_reference as solve_dde_reference
 from .errors import CapacityError, ParameterError
 from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
+from .patterns import (correlation_length, count_cores, dominant_wavelength,
+                       order_parameter_series, periodic_box, phase_distribution,
+                       spatial_correlation, winding_numbers)
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 from .ssa import (Network, Reaction, Record, SSAState, advance, advance_grid, autorepressor,
@@ -77,6 +80,14 @@ __all__ = [
     "solve_dde_reference",
     "tissue_rhs",
     "welch",
+    "correlation_length",
+    "count_cores",
+    "dominant_wavelength",
+    "order_parameter_series",
+    "periodic_box",
+    "phase_distribution",
+    "spatial_correlation",
+    "winding_numbers",
     "KineticParams",
     "Mesh",
     "Neighbours",

@@ -14,6 +14,7 @@ pure JAX and works under ``jit`` (pass the static arguments as static).
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Sequence
 
 import jax
@@ -201,7 +202,12 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
                                          for a, L in enumerate(box)]))
     else:
         check_positive("r_max", r_max)
-    width = r_max / bins
+    return _correlation(x, mask, pos, r_max / bins, box, bins)
+
+
+@partial(jax.jit, static_argnames=("box", "bins"))
+def _correlation(x, mask, pos, width, box: Box, bins: int):
+    """The pooled pair correlation of :func:`spatial_correlation` (checked inputs)."""
     z = _removed_mean(x, mask)
     var = jnp.sum(z * z, axis=-1) / jnp.maximum(jnp.sum(mask, axis=-1), 1)
     usable = var > 0
@@ -214,9 +220,9 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
         r = jnp.sqrt(jnp.sum(d * d, axis=-1))
         index = jnp.floor(r / width).astype(jnp.int32)
         pair = mask[t][:, None] & mask[t][None, :] & not_self & (index < bins) & usable[t]
-        index = jnp.where(pair, index, bins)
-        num = jax.ops.segment_sum((z[t][:, None] * z[t][None, :]).ravel(), index.ravel(), bins + 1)
-        cnt = jax.ops.segment_sum(pair.ravel().astype(x.dtype), index.ravel(), bins + 1)
+        index = jnp.where(pair, index, bins).ravel()
+        num = jax.ops.segment_sum((z[t][:, None] * z[t][None, :]).ravel(), index, bins + 1)
+        cnt = jax.ops.segment_sum(pair.ravel().astype(x.dtype), index, bins + 1)
         return (carry[0] + num[:bins], carry[1] + cnt[:bins]), None
 
     zeros = jnp.zeros(bins, x.dtype)
@@ -286,7 +292,15 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     x = _frames("x", x)
     mask = _alive(alive, x.shape)
     pos = _centres(centres, x.shape)
-    kx, ky = (jnp.asarray(_wavenumbers(L, lambda_min, n_k), x.dtype) for L in box)
+    kx, ky = (_wavenumbers(L, lambda_min, n_k) for L in box)
+    return _strongest_mode(x, mask, pos, kx, ky, 2.0 * np.pi / lambda_min,
+                           tuple(L is not None for L in box))
+
+
+@partial(jax.jit, static_argnames=("k_max", "periodic"))
+def _strongest_mode(x, mask, pos, kx, ky, k_max: float, periodic: tuple[bool, bool]):
+    """The wavelength of :func:`dominant_wavelength` on the grid kx x ky (checked inputs)."""
+    kx, ky = jnp.asarray(kx, x.dtype), jnp.asarray(ky, x.dtype)
     z = _removed_mean(x, mask)
 
     def frame(total, t):
@@ -300,7 +314,7 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     s0 = jnp.zeros((kx.shape[0], ky.shape[0]), x.dtype)
     s, _ = jax.lax.scan(frame, s0, jnp.arange(x.shape[0]))
     k2 = kx[:, None] ** 2 + ky[None, :] ** 2
-    in_band = (k2 > 0) & (k2 <= (2.0 * np.pi / lambda_min) ** 2 * (1 + 1e-6))
+    in_band = (k2 > 0) & (k2 <= k_max ** 2 * (1 + 1e-6))
     s = jnp.where(in_band, s / x.shape[0], 0.0)
     ix, iy = jnp.unravel_index(jnp.argmax(s), s.shape)
     log_s = jnp.log(s + jnp.finfo(s.dtype).tiny)
@@ -316,8 +330,8 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
         shift = jnp.clip(0.5 * (a - c) / jnp.where(inner, curve, -1.0), -1.0, 1.0)
         return k[i] + jnp.where(inner, shift, 0.0) * (k[1] - k[0])
 
-    peak_x = kx[ix] if box[0] is not None else refine(kx, ix, 0)
-    peak_y = ky[iy] if box[1] is not None else refine(ky, iy, 1)
+    peak_x = kx[ix] if periodic[0] else refine(kx, ix, 0)
+    peak_y = ky[iy] if periodic[1] else refine(ky, iy, 1)
     return 2.0 * np.pi / jnp.sqrt(peak_x ** 2 + peak_y ** 2)
 
 
@@ -329,6 +343,7 @@ def _wrapped(d):
     return jnp.remainder(d + np.pi, 2.0 * np.pi) - np.pi
 
 
+@jax.jit
 def _winding_one(phi: Float[Array, " C"], mesh: Mesh) -> Int[Array, " V"]:
     n_v = mesh.vertices.shape[0]
     ring, sides = mesh.cell_vertices, mesh.cell_sides

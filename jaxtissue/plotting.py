@@ -155,3 +155,39 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
     ax.set_xlabel(r"angular frequency $\omega$")
     ax.set_ylabel(r"power of $x = X/\Omega$")
     return _finish(fig, ax, path, title)
+
+
+# --- patterns ---
+
+
+def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarray,
+                            density: np.ndarray, title: str = "") -> Path:
+    """Density of the cell phases against time as an image (paper Fig. 5).
+
+    Args:
+        path: the image file to write.
+        times: (T,) frame times.
+        edges: (B + 1,) phase bin edges (radians), as from
+            :func:`jaxtissue.patterns.phase_distribution`.
+        density: (T, B) phase density of every frame (per radian).
+        title: optional title.
+    """
+    import matplotlib.pyplot as plt
+
+    from .errors import ParameterError
+
+    times, edges, density = (np.asarray(a, dtype=float) for a in (times, edges, density))
+    if times.ndim != 1 or edges.ndim != 1 or density.shape != (times.size, edges.size - 1):
+        raise ParameterError(f"density must have shape (len(times), len(edges) - 1) = "
+                             f"({times.size}, {edges.size - 1}), got {density.shape}")
+    fig, ax = plt.subplots(figsize=(7.0, 3.5))
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    image = ax.pcolormesh(times, centres, density.T, shading="nearest", cmap="viridis")
+    fig.colorbar(image, ax=ax, label="density")
+    ax.set_xlabel("t (dimensionless)")
+    ax.set_ylabel(r"phase $\varphi$ (rad)")
+    ax.set_yticks([-np.pi, -np.pi / 2, 0.0, np.pi / 2, np.pi],
+                  [r"$-\pi$", r"$-\pi/2$", "0", r"$\pi/2$", r"$\pi$"])
+    if title:
+        ax.set_title(title)
+    return save_figure(fig, path)
