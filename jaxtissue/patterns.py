@@ -1,5 +1,5 @@
-"""Spatial patterns of per-cell fields on the tissue: synchrony, phase densities, correlation
-lengths, wavelengths and spiral cores (the measures behind the paper's Figs. 4-5).
+"""Spatial patterns of per-cell fields on the tissue: synchrony, phase densities (the paper's
+Fig. 5), correlation lengths, wavelengths and spiral cores.
 
 Conventions: fields are frames first, ``(T, C)`` for T frames of C cell slots (a single frame
 ``(C,)`` is one frame); cell centres are ``(C, 2)`` (fixed) or ``(T, C, 2)`` (moving cells), in
@@ -34,8 +34,10 @@ Box = tuple[float | None, float | None]
 
 
 def _frames(name: str, x, trailing: tuple[int, ...] = ()) -> Array:
-    """``x`` as (T, C, *trailing), a missing frame axis added; ParameterError if it cannot be."""
+    """``x`` as floats (T, C, *trailing), a missing frame axis added; ParameterError if not."""
     x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(float)
     core = x.ndim - len(trailing)
     if core not in (1, 2) or x.shape[core:] != trailing:
         want = ", ".join(["T", "C"] + [str(t) for t in trailing])
@@ -111,7 +113,8 @@ def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] 
     """Kuramoto order parameters of every frame over its alive cells.
 
     Args:
-        phi: (T, C) phases (radians), frames first.
+        phi: (T, C) phases (radians), frames first (the transpose of
+            :func:`jaxtissue.analysis.phases` of (C, T) signals).
         alive: optional (T, C) or (C,) bool mask of the cells counted.
 
     Returns:

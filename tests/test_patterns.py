@@ -162,6 +162,10 @@ def test_spatial_correlation_equals_the_pair_sum_with_minimum_images():
         np.testing.assert_allclose(r, 0.5 * (edges[1:] + edges[:-1]), atol=1e-6)
         np.testing.assert_allclose(c, brute_correlation(x, centres, b or (None, None), edges),
                                    atol=2e-5)
+    # Cells moved together, by whole and part periods, keep their minimum-image separations.
+    moving = centres[None] + np.array([[0.0, 0.0], [box[0], -box[1]], [3.3, 1.1]])[:, None]
+    _, c_moving = pt.spatial_correlation(x, moving, box=box, bins=12, r_max=5.9)
+    np.testing.assert_allclose(c_moving, brute_correlation(x, centres, box, edges), atol=2e-5)
     # The comparison can tell the boxes apart: ignoring the periods changes the curve.
     _, c_open = pt.spatial_correlation(x, centres, bins=12, r_max=5.9)
     _, c_torus = pt.spatial_correlation(x, centres, box=box, bins=12, r_max=5.9)
