@@ -156,7 +156,6 @@ def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
     width = 2.0 * np.pi / bins
     wrapped = np.pi - jnp.remainder(np.pi - phi, 2.0 * np.pi)  # in (-pi, pi]
     index = jnp.clip(jnp.ceil((wrapped + np.pi) / width).astype(jnp.int32) - 1, 0, bins - 1)
-    index = jnp.where(mask, index, 0)
     frame = jnp.broadcast_to(jnp.arange(phi.shape[0])[:, None], phi.shape)
     counts = jnp.zeros((phi.shape[0], bins), phi.dtype).at[frame, index].add(
         mask.astype(phi.dtype))
@@ -177,7 +176,7 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     Each frame's field has its mean over alive cells removed and is divided by its standard
     deviation (frames with no variance are left out); then
     ``C(r) = sum_t sum_{i != j, |r_ij| in bin} z_i z_j / (number of those pairs)``, pooling the
-    pairs of all frames (for fixed cells, the mean of the frames' correlations). Separations
+    pairs of all frames (for fixed cells and mask, the mean of the frames' curves). Separations
     are minimum images along the periodic axes of ``box``.
 
     Args:
