@@ -1,5 +1,5 @@
-"""Spatial patterns of per-cell fields on the tissue: synchrony, phase densities, correlation
-lengths, wavelengths and spiral cores (the measures behind the paper's Figs. 4-5).
+"""Spatial patterns of per-cell fields on the tissue: synchrony, phase densities (the paper's
+Fig. 5), correlation lengths, wavelengths and spiral cores.
 
 Conventions: fields are frames first, ``(T, C)`` for T frames of C cell slots (a single frame
 ``(C,)`` is one frame); cell centres are ``(C, 2)`` (fixed) or ``(T, C, 2)`` (moving cells), in
@@ -14,6 +14,7 @@ pure JAX and works under ``jit`` (pass the static arguments as static).
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Sequence
 
 import jax
@@ -33,8 +34,10 @@ Box = tuple[float | None, float | None]
 
 
 def _frames(name: str, x, trailing: tuple[int, ...] = ()) -> Array:
-    """``x`` as (T, C, *trailing), a missing frame axis added; ParameterError if it cannot be."""
+    """``x`` as floats (T, C, *trailing), a missing frame axis added; ParameterError if not."""
     x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(float)
     core = x.ndim - len(trailing)
     if core not in (1, 2) or x.shape[core:] != trailing:
         want = ", ".join(["T", "C"] + [str(t) for t in trailing])
@@ -110,7 +113,8 @@ def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] 
     """Kuramoto order parameters of every frame over its alive cells.
 
     Args:
-        phi: (T, C) phases (radians), frames first.
+        phi: (T, C) phases (radians), frames first (the transpose of
+            :func:`jaxtissue.analysis.phases` of (C, T) signals).
         alive: optional (T, C) or (C,) bool mask of the cells counted.
 
     Returns:
@@ -152,7 +156,6 @@ def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
     width = 2.0 * np.pi / bins
     wrapped = np.pi - jnp.remainder(np.pi - phi, 2.0 * np.pi)  # in (-pi, pi]
     index = jnp.clip(jnp.ceil((wrapped + np.pi) / width).astype(jnp.int32) - 1, 0, bins - 1)
-    index = jnp.where(mask, index, 0)
     frame = jnp.broadcast_to(jnp.arange(phi.shape[0])[:, None], phi.shape)
     counts = jnp.zeros((phi.shape[0], bins), phi.dtype).at[frame, index].add(
         mask.astype(phi.dtype))
@@ -173,7 +176,7 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     Each frame's field has its mean over alive cells removed and is divided by its standard
     deviation (frames with no variance are left out); then
     ``C(r) = sum_t sum_{i != j, |r_ij| in bin} z_i z_j / (number of those pairs)``, pooling the
-    pairs of all frames (for fixed cells, the mean of the frames' correlations). Separations
+    pairs of all frames (for fixed cells and mask, the mean of the frames' curves). Separations
     are minimum images along the periodic axes of ``box``.
 
     Args:
@@ -201,7 +204,12 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
                                          for a, L in enumerate(box)]))
     else:
         check_positive("r_max", r_max)
-    width = r_max / bins
+    return _correlation(x, mask, pos, r_max / bins, box, bins)
+
+
+@partial(jax.jit, static_argnames=("box", "bins"))
+def _correlation(x, mask, pos, width, box: Box, bins: int):
+    """The pooled pair correlation of :func:`spatial_correlation` (checked inputs)."""
     z = _removed_mean(x, mask)
     var = jnp.sum(z * z, axis=-1) / jnp.maximum(jnp.sum(mask, axis=-1), 1)
     usable = var > 0
@@ -214,9 +222,9 @@ def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
         r = jnp.sqrt(jnp.sum(d * d, axis=-1))
         index = jnp.floor(r / width).astype(jnp.int32)
         pair = mask[t][:, None] & mask[t][None, :] & not_self & (index < bins) & usable[t]
-        index = jnp.where(pair, index, bins)
-        num = jax.ops.segment_sum((z[t][:, None] * z[t][None, :]).ravel(), index.ravel(), bins + 1)
-        cnt = jax.ops.segment_sum(pair.ravel().astype(x.dtype), index.ravel(), bins + 1)
+        index = jnp.where(pair, index, bins).ravel()
+        num = jax.ops.segment_sum((z[t][:, None] * z[t][None, :]).ravel(), index, bins + 1)
+        cnt = jax.ops.segment_sum(pair.ravel().astype(x.dtype), index, bins + 1)
         return (carry[0] + num[:bins], carry[1] + cnt[:bins]), None
 
     zeros = jnp.zeros(bins, x.dtype)
@@ -286,7 +294,15 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     x = _frames("x", x)
     mask = _alive(alive, x.shape)
     pos = _centres(centres, x.shape)
-    kx, ky = (jnp.asarray(_wavenumbers(L, lambda_min, n_k), x.dtype) for L in box)
+    kx, ky = (_wavenumbers(L, lambda_min, n_k) for L in box)
+    return _strongest_mode(x, mask, pos, kx, ky, 2.0 * np.pi / lambda_min,
+                           tuple(L is not None for L in box))
+
+
+@partial(jax.jit, static_argnames=("k_max", "periodic"))
+def _strongest_mode(x, mask, pos, kx, ky, k_max: float, periodic: tuple[bool, bool]):
+    """The wavelength of :func:`dominant_wavelength` on the grid kx x ky (checked inputs)."""
+    kx, ky = jnp.asarray(kx, x.dtype), jnp.asarray(ky, x.dtype)
     z = _removed_mean(x, mask)
 
     def frame(total, t):
@@ -300,7 +316,7 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
     s0 = jnp.zeros((kx.shape[0], ky.shape[0]), x.dtype)
     s, _ = jax.lax.scan(frame, s0, jnp.arange(x.shape[0]))
     k2 = kx[:, None] ** 2 + ky[None, :] ** 2
-    in_band = (k2 > 0) & (k2 <= (2.0 * np.pi / lambda_min) ** 2 * (1 + 1e-6))
+    in_band = (k2 > 0) & (k2 <= k_max ** 2 * (1 + 1e-6))
     s = jnp.where(in_band, s / x.shape[0], 0.0)
     ix, iy = jnp.unravel_index(jnp.argmax(s), s.shape)
     log_s = jnp.log(s + jnp.finfo(s.dtype).tiny)
@@ -316,8 +332,8 @@ def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"]
         shift = jnp.clip(0.5 * (a - c) / jnp.where(inner, curve, -1.0), -1.0, 1.0)
         return k[i] + jnp.where(inner, shift, 0.0) * (k[1] - k[0])
 
-    peak_x = kx[ix] if box[0] is not None else refine(kx, ix, 0)
-    peak_y = ky[iy] if box[1] is not None else refine(ky, iy, 1)
+    peak_x = kx[ix] if periodic[0] else refine(kx, ix, 0)
+    peak_y = ky[iy] if periodic[1] else refine(ky, iy, 1)
     return 2.0 * np.pi / jnp.sqrt(peak_x ** 2 + peak_y ** 2)
 
 
@@ -329,6 +345,7 @@ def _wrapped(d):
     return jnp.remainder(d + np.pi, 2.0 * np.pi) - np.pi
 
 
+@jax.jit
 def _winding_one(phi: Float[Array, " C"], mesh: Mesh) -> Int[Array, " V"]:
     n_v = mesh.vertices.shape[0]
     ring, sides = mesh.cell_vertices, mesh.cell_sides
