@@ -22,14 +22,16 @@ from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
-from .ssa import (Network, Reaction, Record, SSAState, advance, advance_grid, autorepressor,
-                  autorepressor_counts, divide, init_state, simulate)
+from . import ssa
+from .ssa import (Gene, Network, Reaction, Record, SSAState, advance, advance_grid,
+                  autorepressor, autorepressor_counts, init_state, simulate)
 from .ssa.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Gene",
     "Network",
     "Reaction",
     "Record",
@@ -39,10 +41,10 @@ __all__ = [
     "advance_grid",
     "autorepressor",
     "autorepressor_counts",
-    "divide",
     "init_state",
     "lone_cell_spectrum",
     "simulate",
+    "ssa",
     "CapacityError",
     "Curve",
     "HopfCurve",

@@ -288,7 +288,7 @@ def test_divide_splits_molecules_and_queued_events_binomially():
     st = jax.jit(lambda s: advance(net, s, 0.99))(st)
     before = pending_times(st.queue[0], st.head[0], st.tail[0])
     parent, child = jnp.arange(n), jnp.arange(n, 2 * n)
-    out = jax.jit(divide)(st, parent, child, jax.random.key(72))
+    out = jax.jit(divide)(net, st, parent, child, jax.random.key(72))
     counts, t = np.asarray(out.counts), np.asarray(out.t)
     np.testing.assert_array_equal(counts[:n] + counts[n:], np.asarray(st.counts[:n]))
     np.testing.assert_array_equal(t[n:], t[:n])

@@ -86,6 +86,30 @@ def grow_capacity(state: SSAState, capacity: int) -> SSAState:
     return eqx.tree_at(lambda s: s.queue, state, buf)
 
 
+def grow_lanes(state: SSAState, lanes: int) -> SSAState:
+    """The same state with ``lanes`` lanes in all (host call): the new lanes, appended after
+    the existing ones, are dead (zero counts, so no gene copy; empty queues, event counter 0,
+    a zero random stream) at the clock of the latest lane. They are free slots for daughters
+    (:func:`~jaxtissue.ssa.engine.divide` writes a live cell into one); the existing lanes'
+    trajectories do not change, since a lane's trajectory does not depend on the others."""
+    L = state.n_lanes
+    if not isinstance(lanes, (int, np.integer)) or lanes < L:
+        raise ParameterError(f"lanes must be an integer >= the state's {L} lanes, got {lanes!r}")
+    extra = lanes - L
+
+    def append(a, axis, fill):
+        shape = list(a.shape)
+        shape[axis] = extra
+        return jnp.concatenate([a, jnp.full(shape, fill, a.dtype)], axis=axis)
+
+    return SSAState(
+        t=append(state.t, 0, jnp.max(state.t)), counts=append(state.counts, 0, 0),
+        rng=append(state.rng, 0, 0), queue=append(state.queue, 1, jnp.inf),
+        head=append(state.head, 1, 0), tail=append(state.tail, 1, 0),
+        events=append(state.events, 0, 0), overflow=append(state.overflow, 1, 0),
+        negative=append(state.negative, 0, False))
+
+
 def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
              chunk: int | None = None, progress: bool | None = None, block: int | None = None,
              inner: int | None = None, tail: int | None = None,

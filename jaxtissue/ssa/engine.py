@@ -202,6 +202,31 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
 _DONE, _STALLED, _NEGATIVE, _OVERFLOW = 1, 2, 4, 8
 
 
+def _dead(network: Network, counts: Int[Array, "*L S"]) -> Bool[Array, "*L"] | bool:
+    """Lanes with no copy of any gene: no cell there (a free slot of the tissue). They draw
+    nothing and their counts never change, whatever the network's zeroth-order reactions;
+    since reactions keep each gene's copies, a lane never becomes dead or alive by itself.
+    Without declared genes no lane is dead."""
+    if not network.genes:
+        return False
+    return jnp.all(counts[..., list(network.gene_species)] == 0, axis=-1)
+
+
+def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: str):
+    """``t_end``, checked not to be before ``clock`` (entry by entry): lanes only move
+    forward, and advancing a lane to its current time leaves it as it is. On concrete values
+    the error names the entry and the values; under jit it is raised by ``eqx.error_if``."""
+    early = t_end < clock
+    if not isinstance(early, jax.core.Tracer):
+        if np.any(np.asarray(early)):
+            i = int(np.argmax(np.asarray(early)))
+            raise ParameterError(f"{name} = {float(t_end[i]):.9g} (entry {i}) is before the "
+                                 f"clock {float(clock[i]):.9g} there: lanes only move forward")
+        return t_end
+    return eqx.error_if(t_end, jnp.any(early), f"{name} is before the clock of a lane "
+                        "(state.t): lanes only move forward")
+
+
 class _Events:
     """The event word (int32) that the decision kernel hands to the update kernels.
 
@@ -384,7 +409,8 @@ class _Rules:
         return t0[None] + (s_new[None] + self.delays.reshape((self.C,) + (1,) * jnp.ndim(s_new)))
 
 
-def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
+def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"],
+              name: str = "times"):
     """A single lane advanced to each of ``times`` in turn: ``(state, counts (T, 1, S))``,
     the same as a ``lax.scan`` of :func:`advance` (its trajectory and its state after each
     time), in one ``while_loop`` of one step per event or grid time.
@@ -407,6 +433,7 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
                                   rules.inf)
     T = times.shape[0]
     times = times.astype(dtype)
+    times = _check_forward(jnp.concatenate([state.t, times[:-1]]), times, name)
     head0, tail0 = state.head[:, 0], state.tail[:, 0]
     POPS, PUSHES, EVENTS = ev.POPS, ev.PUSHES, ev.EVENTS
     persistent = ~(_DONE | _STALLED)                        # negative, overflow
@@ -424,10 +451,12 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
         words, u2 = next_uniform_words(words, jnp.float32)
         return words, (-jnp.log(u1)).astype(dtype), u2.astype(dtype)
 
+    dead = _dead(network, state.counts[0])
+
     def segment(k, origin, flags):
         """Window to grid time k from the origin, and the flags at its start."""
         s_end = jnp.maximum(times[jnp.minimum(k, T - 1)] - origin, 0)
-        return s_end, (flags & persistent) | jnp.where(s_end <= 0, _DONE, 0)
+        return s_end, (flags & persistent) | jnp.where((s_end <= 0) | dead, _DONE, 0)
 
     # The lane's carry holds as few quantities as it can: each is a buffer of its own in the
     # compiled loop, and their number sets its cost. The counters of the batched loop (x:
@@ -533,7 +562,10 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             block: int | None = None, inner: int | None = None,
             tail: int | None = None, compact: bool = True) -> SSAState:
-    """Advance every lane to ``t_end`` (scalar or (L,)); lanes already past it are unchanged.
+    """Advance every lane to ``t_end`` (scalar or (L,)), which must not be before any lane's
+    clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
+    time leaves the state as it is. Lanes with no gene copy (see :func:`~jaxtissue.ssa.driver.grow_lanes`) only move
+    their clock.
 
     Pure and jittable. Loop tuning of batches, speed only (None: :func:`default_tuning`):
     ``block`` (queue window per channel), ``tail`` (delayed initiations per channel held
@@ -554,10 +586,10 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             raise ParameterError(f"{name} must be a positive integer, got {value!r}")
     dtype = state.t.dtype
     if L == 1:
-        return _one_lane(network, state, jnp.reshape(jnp.asarray(t_end, dtype), (1,)))[0]
+        return _one_lane(network, state, jnp.reshape(jnp.asarray(t_end, dtype), (1,)), "t_end")[0]
     Q = state.capacity
     t0 = state.t
-    t_end = jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,))
+    t_end = _check_forward(t0, jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,)), "t_end")
     s_end = jnp.maximum(t_end - t0, 0)
     inf = jnp.asarray(jnp.inf, dtype)
     delays = network.delays.astype(dtype)
@@ -732,7 +764,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
 
     done0 = s_end <= 0
-    flags0 = jnp.where(done0, _DONE, 0) | jnp.where(state.negative, _NEGATIVE, 0)
+    flags0 = jnp.where(done0 | _dead(network, state.counts), _DONE, 0) | jnp.where(
+        state.negative, _NEGATIVE, 0)
     for k in range(C):
         flags0 = flags0 | jnp.where(state.overflow[k] > 0, _OVERFLOW << k, 0)
     zeros = jnp.zeros((C, L), jnp.int32)
@@ -760,44 +793,62 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         negative=(flags & _NEGATIVE) != 0)
 
 
-def divide(state: SSAState, parent: Int[Array, " k"], child: Int[Array, " k"],
-           key: PRNGKeyArray) -> SSAState:
-    """Split lanes at cell division (MODEL.md 5): each molecule of lane ``parent[i]`` and each
-    of its queued delayed events goes to lane ``child[i]`` with probability 1/2, independently.
+def divide(network: Network, state: SSAState, mother: Int[Array, " k"],
+           daughter: Int[Array, " k"], key: PRNGKeyArray) -> SSAState:
+    """Cell division (MODEL.md 5): lane ``mother[i]`` divides into itself and lane
+    ``daughter[i]``; pairs with a -1 entry are padding and touch no lane.
 
-    Both daughters keep the parent's clock; their queues keep FIFO order (rewritten from slot 0);
-    the child gets a fresh random stream from ``key`` and an event counter of 0. ``child`` lanes
-    are overwritten, and all indices must be distinct. Pure and jittable (k is static).
+    Free molecules (species in no gene of ``network.genes``) go to the daughter each with
+    probability 1/2, and so does each queued delayed event (FIFO order kept in both). Genes
+    are copied: each bound copy of the mother goes to the daughter with probability 1/2, and
+    each daughter's other copies are free, so both have the mother's number of copies and the
+    molecule held by a bound copy goes with it. Nothing is created or lost.
+
+    Both keep the mother's clock; the daughter gets a fresh random stream from ``key`` and an
+    event counter of 0. ``daughter`` lanes are overwritten, and the valid indices must be
+    distinct. Pure and jittable (k is static).
     """
-    Q = state.capacity
-    C = state.queue.shape[0]
+    Q, C, L = state.capacity, state.queue.shape[0], state.n_lanes
+    mother, daughter = jnp.asarray(mother, jnp.int32), jnp.asarray(daughter, jnp.int32)
+    k = mother.shape[0]
+    valid = (mother >= 0) & (daughter >= 0)
+    # -1 would index the last lane: padding reads lane 0 and writes past the end (dropped).
+    src = jnp.where(valid, mother, 0)
+    to_m, to_d = jnp.where(valid, mother, L), jnp.where(valid, daughter, L)
+    put = lambda a, idx, v: a.at[idx].set(v, mode="drop")
     k_counts, k_queue, k_rng = jax.random.split(key, 3)
-    n = state.counts[parent]
-    to_child = jax.random.binomial(k_counts, n.astype(state.t.dtype), 0.5).astype(n.dtype)
-    to_child = jnp.clip(to_child, 0, n)
-    counts = state.counts.at[parent].set(n - to_child).at[child].set(to_child)
+    n = state.counts[src]
+    got = jnp.clip(jax.random.binomial(k_counts, n.astype(state.t.dtype), 0.5).astype(n.dtype),
+                   0, n)
+    kept = n - got
+    for gene in network.genes:
+        f, b = network.index(gene.free), network.index(gene.bound)
+        copies = n[:, f] + n[:, b]
+        got, kept = got.at[:, f].set(copies - got[:, b]), kept.at[:, f].set(copies - kept[:, b])
+    counts = put(put(state.counts, to_m, kept), to_d, got)
     slots = jnp.arange(Q)
     queue, head, tail = state.queue, state.head, state.tail
-    coins = jax.random.bernoulli(k_queue, 0.5, (C, parent.shape[0], Q))
+    coins = jax.random.bernoulli(k_queue, 0.5, (C, k, Q))
     for c in range(C):
-        h, t = state.head[c, parent], state.tail[c, parent]
+        h, t = state.head[c, src], state.tail[c, src]
         entries = h[:, None] + slots[None, :]                    # oldest first
         pending = entries < t[:, None]
-        times = jnp.take_along_axis(state.queue[c, parent], entries % Q, axis=1)
+        times = jnp.take_along_axis(state.queue[c, src], entries % Q, axis=1)
         rows = []
         for keep in (pending & ~coins[c], pending & coins[c]):
             # Stable compaction: the j-th kept event goes to slot j; the rest to the scratch slot.
             dest = jnp.where(keep, jnp.cumsum(keep, axis=1) - 1, Q)
-            row = jnp.full((parent.shape[0], Q + 1), jnp.inf, times.dtype)
-            rows.append((row.at[jnp.arange(parent.shape[0])[:, None], dest].set(times)
-                         .at[:, Q].set(jnp.inf), keep.sum(axis=1).astype(head.dtype)))
-        (q_parent, n_parent), (q_child, n_child) = rows
-        queue = queue.at[c, parent].set(q_parent).at[c, child].set(q_child)
-        head = head.at[c, parent].set(0).at[c, child].set(0)
-        tail = tail.at[c, parent].set(n_parent).at[c, child].set(n_child)
+            row = jnp.full((k, Q + 1), jnp.inf, times.dtype)
+            rows.append((row.at[jnp.arange(k)[:, None], dest].set(times).at[:, Q].set(jnp.inf),
+                         keep.sum(axis=1).astype(head.dtype)))
+        (q_mother, n_mother), (q_daughter, n_daughter) = rows
+        zero = jnp.zeros((k,), head.dtype)
+        queue = queue.at[c].set(put(put(queue[c], to_m, q_mother), to_d, q_daughter))
+        head = head.at[c].set(put(put(head[c], to_m, zero), to_d, zero))
+        tail = tail.at[c].set(put(put(tail[c], to_m, n_mother), to_d, n_daughter))
     return SSAState(
-        t=state.t.at[child].set(state.t[parent]), counts=counts,
-        rng=state.rng.at[child].set(seed_lanes(k_rng, parent.shape[0])), queue=queue,
-        head=head, tail=tail, events=state.events.at[child].set(0),
-        overflow=state.overflow.at[:, child].set(0),
-        negative=state.negative.at[child].set(False))
+        t=put(state.t, to_d, state.t[src]), counts=counts,
+        rng=put(state.rng, to_d, seed_lanes(k_rng, k)), queue=queue, head=head, tail=tail,
+        events=put(state.events, to_d, jnp.zeros((k,), state.events.dtype)),
+        overflow=state.overflow.at[:, to_d].set(0, mode="drop"),
+        negative=put(state.negative, to_d, False))

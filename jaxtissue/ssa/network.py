@@ -16,12 +16,16 @@ initiated (a FIFO queue per channel, see :mod:`jaxtissue.ssa.queue`).
 Mass action follows ``convention``: ``"mass_action"`` uses falling factorials,
 ``rate * prod_s X_s (X_s - 1) ... (X_s - nu_s + 1)`` (MODEL.md's default ``kpd X (X-1)``), and
 ``"combinatorial"`` divides by ``prod_s nu_s!`` (Gillespie's per-combination constant).
+
+Genes (:class:`Gene`) are declared with the network: a gene's copies are each free or bound,
+and reactions only move copies between the two states. At division (:func:`divide` in
+:mod:`jaxtissue.ssa.engine`) genes are copied, while free molecules are shared out.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -90,6 +94,20 @@ def _stoich(reaction: str, what: str, mapping: Mapping[str, int]) -> tuple[tuple
     return tuple(out)
 
 
+class Gene(NamedTuple):
+    """Copies of one gene in a cell, each free or bound (e.g. a promoter D0/D1, or the N
+    operator sites D0T/D1T). The number of copies, free + bound, is fixed by the cell.
+
+    Attributes:
+        free: name of the species counting free copies.
+        bound: name of the species counting bound copies (a bound copy holds the molecule
+            bound to it, which goes wherever the copy goes).
+    """
+
+    free: str
+    bound: str
+
+
 class Network(eqx.Module):
     """A reaction network compiled into the tables the engine uses.
 
@@ -104,6 +122,8 @@ class Network(eqx.Module):
         change_now: (R, S) ints, change applied when reaction r fires (initiation).
         change_late: (C, S) ints, change applied when a queued event of channel c completes.
         channel: (R,) ints, delayed channel of reaction r, or -1 for an instantaneous one.
+        genes: the declared :class:`Gene` records (default none); no species is in two genes
+            and no reaction changes a gene's number of copies.
     """
 
     species: tuple[str, ...] = eqx.field(static=True)
@@ -117,8 +137,9 @@ class Network(eqx.Module):
     change_now: tuple[tuple[int, ...], ...] = eqx.field(static=True)
     change_late: tuple[tuple[int, ...], ...] = eqx.field(static=True)
     channel: tuple[int, ...] = eqx.field(static=True)
+    genes: tuple[Gene, ...] = eqx.field(static=True)
 
-    def __init__(self, species, reactions, convention: str = "mass_action"):
+    def __init__(self, species, reactions, convention: str = "mass_action", genes=()):
         species = tuple(str(s) for s in species)
         if not species:
             raise ParameterError("species must name at least one species, got ()")
@@ -128,6 +149,12 @@ class Network(eqx.Module):
         if not reactions:
             raise ParameterError("reactions must contain at least one reaction, got ()")
         check_option("convention", convention, CONVENTIONS)
+        names = [rx.name if isinstance(rx, Reaction) else None for rx in reactions]
+        twice = sorted({n for n in names if n is not None and names.count(n) > 1})
+        if twice:
+            raise ParameterError(f"reaction names must be unique (messages, pending and "
+                                 f"checkpoints refer to reactions by name), got {twice[0]!r} "
+                                 f"{names.count(twice[0])} times")
         index = {s: i for i, s in enumerate(species)}
         S, R = len(species), len(reactions)
         now = np.zeros((R, S), np.int32)
@@ -171,6 +198,12 @@ class Network(eqx.Module):
         self.change_now = tuple(map(tuple, now.tolist()))
         self.change_late = tuple(tuple(v.tolist()) for v in late)
         self.channel = tuple(channel.tolist())
+        self.genes = _genes(genes, species, self.names, now, late, channel)
+
+    @property
+    def gene_species(self) -> tuple[int, ...]:
+        """Positions on the count axis of every gene's free and bound species."""
+        return tuple(self.species.index(s) for g in self.genes for s in g)
 
     @property
     def n_reactions(self) -> int:
@@ -219,6 +252,38 @@ class Network(eqx.Module):
         return jnp.stack(self.propensity_rows([x[i] for i in range(self.n_species)]))
 
 
+def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
+    """Validated gene records: known species, none in two genes, copies kept by every reaction."""
+    if isinstance(genes, Gene) or not isinstance(genes, (tuple, list)):
+        raise ParameterError(f"genes must be a sequence of Gene(free, bound) records, got {genes!r}")
+    out, seen = [], {}
+    for i, g in enumerate(genes):
+        if not isinstance(g, (tuple, list)) or len(g) != 2:
+            raise ParameterError(f"genes[{i}] must be a Gene(free, bound) record or a (free, "
+                                 f"bound) pair of species names, got {g!r}")
+        g = Gene(*(str(s) for s in g))
+        for s in g:
+            if s not in species:
+                raise ParameterError(f"genes[{i}] = {tuple(g)!r} names species {s!r}, which is "
+                                     f"not in species {species!r}")
+            if s in seen:
+                raise ParameterError(f"genes[{i}] = {tuple(g)!r}: species {s!r} is already in "
+                                     f"genes[{seen[s]}]; a species counts copies of one gene")
+            seen[s] = i
+        f, b = species.index(g.free), species.index(g.bound)
+        # Division copies genes: that is only sound if no reaction makes or removes a copy.
+        delayed = [r for r in range(len(names)) if channel[r] >= 0]
+        rows = [(repr(names[r]), now[r]) for r in range(len(names))] + [
+            (f"{names[r]!r} at completion", late[channel[r]]) for r in delayed]
+        for what, change in rows:
+            if change[f] + change[b] != 0:
+                raise ParameterError(f"genes[{i}] = {tuple(g)!r}: reaction {what} changes the "
+                                     f"number of copies by {int(change[f] + change[b])}; a "
+                                     "reaction may only bind or free a copy")
+        out.append(g)
+    return tuple(out)
+
+
 # --- the model's network (MODEL.md section 2) ---
 
 AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
@@ -252,7 +317,8 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
             Reaction("T operator unbinding", {"D1T": 1}, {"D0T": 1, "X": 1}, p.km2),
             Reaction("T conversion", {"T": 1}, {"X": 1}, p.B_T),
         ]
-    return Network(AUTOREPRESSOR_SPECIES, rx, convention=p.propensity)
+    return Network(AUTOREPRESSOR_SPECIES, rx, convention=p.propensity,
+                   genes=(Gene("D0", "D1"), Gene("D0T", "D1T")))
 
 
 def autorepressor_counts(params: KineticParams, X: Any = 0, XD: Any = 0, T: Any = 0) -> np.ndarray:
