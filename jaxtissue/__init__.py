@@ -25,14 +25,16 @@ from .patterns import (correlation_length, count_cores, dominant_wavelength,
                        spatial_correlation, winding_numbers)
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
-from .ssa import (Network, Reaction, Record, SSAState, advance, advance_grid, autorepressor,
-                  autorepressor_counts, divide, init_state, simulate)
+from . import coupled, dde, ssa, tissue
+from .ssa import (Gene, Network, Reaction, Record, SSAState, advance, advance_grid,
+                  autorepressor, autorepressor_counts, init_state, simulate)
 from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Gene",
     "Network",
     "Reaction",
     "Record",
@@ -42,10 +44,10 @@ __all__ = [
     "advance_grid",
     "autorepressor",
     "autorepressor_counts",
-    "divide",
     "init_state",
     "lone_cell_spectrum",
     "simulate",
+    "ssa",
     "CapacityError",
     "Curve",
     "HopfCurve",
