@@ -112,7 +112,7 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
       recorded so far); a saved run is resumed with ``restore(tree) -> state``, its structure
       given by ``like(chunks_done)``.
     - Progress: a bar on a terminal; elsewhere one start line and, after the first chunk, the
-      expected wall time, on stderr (``progress=False``: silent).
+      expected wall time after the second, on stderr (``progress=False``: silent).
     """
     done = 0
     if checkpoint is not None:
@@ -134,11 +134,12 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
         state = new
         if record is not None:
             record(state, out, c)
-        if quiet_bar and c == done and n_chunks - done > 2:
+        if quiet_bar and c == done + 1 and n_chunks - done > 2:
+            # The first chunk compiles; the second one says how fast the run goes.
             took = time.monotonic() - clock
-            print(f"{desc}: first chunk took {took:.1f} s (compilation included); about "
-                  f"{took * (n_chunks - done - 1):.0f} s to go at most", file=sys.stderr,
-                  flush=True)
+            print(f"{desc}: {took:.2f} s per chunk after compilation; about "
+                  f"{took * (n_chunks - c - 1):.0f} s to go", file=sys.stderr, flush=True)
+        clock = time.monotonic()
         if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
             checkpoint.save(snapshot(state), c + 1, n_chunks)
     return state

@@ -178,3 +178,31 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for fa, fb in zip(again.frames, ref.frames):
         np.testing.assert_array_equal(fa["x"], fb["x"])
+
+
+def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega():
+    # Below Hopf with the T loop on: the cell- and time-averaged X/omega against the
+    # deterministic tissue from the same random-phase history. Tolerance: 3 standard errors
+    # of the stochastic mean (batch means over 4 blocks of time) plus the finite-size bias,
+    # of relative size ~1 / (omega x*): the curvature of the feedback and of dimerisation
+    # acting on fluctuations of relative variance 1 / (omega x*) (measured: -1.3% at omega = 5
+    # and +0.3% at omega = 20 on this stripe). The combinatorial convention misread as mass
+    # action (delta halved) would move the mean by ~9% and fail.
+    omega = 10.0
+    kp = jt.preset("fig4", N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=omega)
+    tp = jt.TissueParams()
+    key = jax.random.key(0)
+    sto = run_coupled(stripe(3, 4), kp, tp, cp.Coupling(kinetics="stochastic"), key, 30.0,
+                      frame_every=0.5, progress=False)
+    det = run_coupled(stripe(3, 4), kp, tp, cp.Coupling(), key, 30.0, frame_every=0.5,
+                      progress=False)
+    np.testing.assert_array_equal(sto.frames[0]["alive"], det.frames[0]["alive"])
+    xs = np.array([f["x"].mean() for f in sto.frames])[20:]
+    xd = np.array([f["x"].mean() for f in det.frames])[20:]
+    blocks = xs[: xs.size // 4 * 4].reshape(4, -1).mean(axis=1)
+    stderr = blocks.std(ddof=1) / 2.0
+    x_star = float(jt.steady_state(kp)[0])
+    tol = 3 * stderr + x_star / (omega * x_star)
+    assert abs(xs.mean() - xd.mean()) < tol, (xs.mean(), xd.mean(), tol)
+    assert sto.events.sum() > 1e6                   # the SSA did run
+    assert abs(xd[-1] - x_star) < 0.05 * x_star     # the deterministic tissue has settled

@@ -1,0 +1,77 @@
+"""``jaxtissue run`` and ``jaxtissue draw``: the files of a coupled run, redrawn from fields.nc
+alone, and one-line errors for bad input before any work."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxtissue.cli import main
+from jaxtissue.io import read_csv, read_fields
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    code = main(["run", "demo", "--rows", "4", "--cols", "6", "--t1", "12", "--seed", "3",
+                 "--out", str(out)])
+    assert code == 0
+    return out
+
+
+def test_run_writes_every_file_and_they_agree(demo):
+    for name in ("fields.nc", "summary.csv", "run.json", "frames.png", "tissue.gif", "order.png",
+                 "phase_distribution.png"):
+        assert (demo / name).stat().st_size > 0, name
+    ds = read_fields(demo / "fields.nc")
+    summary = read_csv(demo / "summary.csv")
+    record = json.loads((demo / "run.json").read_text())
+    assert list(summary) == ["t", "cells", "x_mean", "x_std", "R1", "R2", "T_total", "T_drift",
+                             "t1_events", "divisions"]
+    np.testing.assert_allclose(summary["t"], np.arange(13.0))
+    np.testing.assert_allclose(ds["time"], summary["t"])
+    # The summary is the file's fields reduced: x = X / omega, T_total the sum of T.
+    x = np.asarray(ds["X"]) / record["parameters"]["omega"]
+    np.testing.assert_allclose(np.nanmean(x, axis=1), summary["x_mean"], rtol=1e-6)
+    np.testing.assert_allclose(np.nansum(ds["T"], axis=1), summary["T_total"])
+    assert int(ds["alive"][0].sum()) == 24 == summary["cells"][0]
+    assert record["seed"] == 3 and record["events"] == int(ds["events"].sum()) > 0
+    assert record["stability"]["verdict"] in ("uniform state stable", "uniform state unstable")
+    assert record["provenance"]["jaxtissue"] and ds.attrs["kinetic.propensity"] == "mass_action"
+    assert ds.attrs["coupling.transport"] == "conservative"
+
+
+def test_draw_redraws_a_frame_from_the_file_alone(demo, tmp_path):
+    png = tmp_path / "again.png"
+    assert main(["draw", str(demo / "fields.nc"), "--t", "0", "12", "--out", str(png)]) == 0
+    assert png.stat().st_size > 0
+    assert main(["draw", str(demo / "fields.nc"), "--t", "99", "--out", str(png)]) == 2
+
+
+def test_list_names_every_scenario_with_its_parameters(capsys):
+    assert main(["run", "--list"]) == 0
+    text = capsys.readouterr().out
+    for name in ("fig3a", "fig3b", "fig4", "fig5", "demo"):
+        assert f"{name}:" in text
+    assert "A=500 " in text and "N=8 " in text
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["run", "nosuch"], "unknown scenario 'nosuch'"),
+    (["run", "demo", "--set", "A=-1"], "A"),
+    (["run", "demo", "--set", "wobble=1"], "unknown parameter 'wobble'"),
+    (["run", "demo", "--frames", "0"], "--frames"),
+    (["run", "demo", "--t1", "-5"], "--t1"),
+    (["run", "fig4"], "would need about"),
+])
+def test_bad_input_is_one_line_error_before_any_work(argv, words, capsys, tmp_path):
+    code = main(argv + ["--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and err.count("\n") == 1, err
+
+
+def test_a_file_where_the_output_folder_should_be_is_refused(tmp_path, capsys):
+    target = tmp_path / "file"
+    target.write_text("")
+    assert main(["run", "demo", "--t1", "1", "--out", str(target)]) == 2
+    assert "is a file" in capsys.readouterr().err
