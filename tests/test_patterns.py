@@ -62,7 +62,9 @@ def test_order_parameter_of_random_phases_scales_as_one_over_sqrt_c():
     # For C independent uniform phases C R1^2 = |sum e^{i phi}|^2 / C has mean exactly 1 and is
     # close to exponential (sd 1). Over T = 400 frames its mean has sd 0.05: |mean - 1| < 0.3
     # is 6 sd (false-alarm rate < 1e-6, Gamma tail); a single frame exceeds a = 16 with
-    # probability e^-16, so max < 16 over 400 frames fails with probability < 5e-5.
+    # probability e^-16, so max < 16 over 400 frames fails with probability < 5e-5. The mean
+    # of R1 (Rayleigh: sqrt(pi / 4C), relative sd 0.52 per frame, 0.026 over 400 frames)
+    # within 30% is > 10 sd.
     n_cells, n_frames = 500, 400
     phi = jax.random.uniform(jax.random.PRNGKey(11), (n_frames, n_cells), minval=-np.pi,
                              maxval=np.pi)
@@ -304,6 +306,26 @@ def test_random_phases_on_a_torus_are_neutral_and_match_the_geometric_order():
     # On a closed surface every cell-cell step is taken once each way: the charges cancel.
     np.testing.assert_array_equal(n_plus, n_minus)
     assert np.all(n_plus > 5)
+
+
+def test_after_t1_transitions_the_padded_rings_still_match_the_geometric_order():
+    import dataclasses
+
+    from jaxtissue.tissue import t1_pass
+
+    mesh = jt.stripe(8, 10, boundary="periodic")
+    ring, pos = np.asarray(mesh.cell_vertices), np.asarray(mesh.vertices).copy()
+    for c, k in ((9, 0), (44, 2)):  # one edge at the periodic seam (column 9), one inside
+        a, b = ring[c, k], ring[c, k + 1]
+        step = mesh.minimum_image(jnp.asarray(pos[b] - pos[a]))
+        pos[b] = pos[a] + 0.05 * np.asarray(step)
+    out = t1_pass(dataclasses.replace(mesh, vertices=jnp.asarray(pos, jnp.float32)), 0.1, 0.3)
+    assert int(out.count) == 2
+    assert set(np.asarray(out.mesh.cell_sides).tolist()) == {5, 6, 7}
+    phi = np.random.default_rng(9).uniform(-np.pi, np.pi, 80)
+    w = np.asarray(pt.winding_numbers(phi, out.mesh))
+    np.testing.assert_array_equal(w, geometric_winding(phi, out.mesh))
+    assert int(np.sum(w)) == 0
 
 
 def test_boundary_and_dead_slots_give_no_charge():
