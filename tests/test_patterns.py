@@ -308,23 +308,29 @@ def test_random_phases_on_a_torus_are_neutral_and_match_the_geometric_order():
     assert np.all(n_plus > 5)
 
 
-def test_after_t1_transitions_the_padded_rings_still_match_the_geometric_order():
+def t1_stripe():
+    """stripe(8, 10, "periodic") after two T1 transitions, one across the periodic seam."""
     import dataclasses
 
     from jaxtissue.tissue import t1_pass
 
     mesh = jt.stripe(8, 10, boundary="periodic")
     ring, pos = np.asarray(mesh.cell_vertices), np.asarray(mesh.vertices).copy()
-    for c, k in ((9, 0), (44, 2)):  # one edge at the periodic seam (column 9), one inside
+    for c, k in ((9, 0), (44, 2)):  # cell 9 is in the last column
         a, b = ring[c, k], ring[c, k + 1]
         step = mesh.minimum_image(jnp.asarray(pos[b] - pos[a]))
         pos[b] = pos[a] + 0.05 * np.asarray(step)
     out = t1_pass(dataclasses.replace(mesh, vertices=jnp.asarray(pos, jnp.float32)), 0.1, 0.3)
     assert int(out.count) == 2
-    assert set(np.asarray(out.mesh.cell_sides).tolist()) == {5, 6, 7}
+    return out.mesh
+
+
+def test_after_t1_transitions_the_padded_rings_still_match_the_geometric_order():
+    mesh = t1_stripe()
+    assert set(np.asarray(mesh.cell_sides).tolist()) == {5, 6, 7}
     phi = np.random.default_rng(9).uniform(-np.pi, np.pi, 80)
-    w = np.asarray(pt.winding_numbers(phi, out.mesh))
-    np.testing.assert_array_equal(w, geometric_winding(phi, out.mesh))
+    w = np.asarray(pt.winding_numbers(phi, mesh))
+    np.testing.assert_array_equal(w, geometric_winding(phi, mesh))
     assert int(np.sum(w)) == 0
 
 
@@ -364,6 +370,28 @@ def test_under_jit_equal_to_eager():
     for jitted, eager, args in pairs:
         for a, b in zip(jax.tree.leaves(jitted(*args)), jax.tree.leaves(eager(*args))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_under_vmap_equal_to_a_loop():
+    rng = np.random.default_rng(10)
+    centres = jt.hex_centres(6, 8)
+    phi = rng.uniform(-np.pi, np.pi, (3, 4, 48))  # (seed, frame, cell)
+    for fn in (pt.order_parameter_series, lambda p: pt.phase_distribution(p, 8),
+               lambda p: pt.spatial_correlation(p, centres, None, 6, 4.0),
+               lambda p: pt.dominant_wavelength(jnp.cos(p), centres, n_k=16)):
+        batched = jax.vmap(fn)(phi)
+        for i in range(3):
+            for a, b in zip(jax.tree.leaves(batched), jax.tree.leaves(fn(phi[i]))):
+                np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=1e-5,
+                                           atol=1e-6)
+    # Stacked meshes, one per frame of a tissue that went through T1s, each with its phases.
+    meshes = [jt.stripe(8, 10, "periodic"), t1_stripe()]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *meshes)
+    phases = rng.uniform(-np.pi, np.pi, (2, 80))
+    w = jax.vmap(pt.winding_numbers)(phases, stacked)
+    for t in range(2):
+        np.testing.assert_array_equal(w[t], pt.winding_numbers(phases[t], meshes[t]))
+    assert np.any(np.asarray(stacked.cell_sides[0]) != np.asarray(stacked.cell_sides[1]))
 
 
 def test_bad_input_names_the_argument():
