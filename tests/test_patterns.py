@@ -113,8 +113,8 @@ def test_dead_cells_carry_garbage_and_change_nothing():
         (pt.phase_distribution(dirty_phi, 12, alive), pt.phase_distribution(phi[:, keep], 12)),
         (pt.spatial_correlation(dirty_field, dirty_centres, bins=10, r_max=8.0, alive=alive),
          pt.spatial_correlation(field[:, keep], centres[keep], bins=10, r_max=8.0)),
-        ((pt.dominant_wavelength(dirty_field, dirty_centres, alive=alive),),
-         (pt.dominant_wavelength(field[:, keep], centres[keep]),)),
+        ((pt.dominant_wavelength(dirty_field, dirty_centres, alive=alive, n_k=32),),
+         (pt.dominant_wavelength(field[:, keep], centres[keep], n_k=32),)),
     ]:
         for a, b in zip(got, ref):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
