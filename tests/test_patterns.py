@@ -62,7 +62,9 @@ def test_order_parameter_of_random_phases_scales_as_one_over_sqrt_c():
     # For C independent uniform phases C R1^2 = |sum e^{i phi}|^2 / C has mean exactly 1 and is
     # close to exponential (sd 1). Over T = 400 frames its mean has sd 0.05: |mean - 1| < 0.3
     # is 6 sd (false-alarm rate < 1e-6, Gamma tail); a single frame exceeds a = 16 with
-    # probability e^-16, so max < 16 over 400 frames fails with probability < 5e-5.
+    # probability e^-16, so max < 16 over 400 frames fails with probability < 5e-5. The mean
+    # of R1 (Rayleigh: sqrt(pi / 4C), relative sd 0.52 per frame, 0.026 over 400 frames)
+    # within 30% is > 10 sd.
     n_cells, n_frames = 500, 400
     phi = jax.random.uniform(jax.random.PRNGKey(11), (n_frames, n_cells), minval=-np.pi,
                              maxval=np.pi)
@@ -111,8 +113,8 @@ def test_dead_cells_carry_garbage_and_change_nothing():
         (pt.phase_distribution(dirty_phi, 12, alive), pt.phase_distribution(phi[:, keep], 12)),
         (pt.spatial_correlation(dirty_field, dirty_centres, bins=10, r_max=8.0, alive=alive),
          pt.spatial_correlation(field[:, keep], centres[keep], bins=10, r_max=8.0)),
-        ((pt.dominant_wavelength(dirty_field, dirty_centres, alive=alive),),
-         (pt.dominant_wavelength(field[:, keep], centres[keep]),)),
+        ((pt.dominant_wavelength(dirty_field, dirty_centres, alive=alive, n_k=32),),
+         (pt.dominant_wavelength(field[:, keep], centres[keep], n_k=32),)),
     ]:
         for a, b in zip(got, ref):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
@@ -306,6 +308,32 @@ def test_random_phases_on_a_torus_are_neutral_and_match_the_geometric_order():
     assert np.all(n_plus > 5)
 
 
+def t1_stripe():
+    """stripe(8, 10, "periodic") after two T1 transitions, one across the periodic seam."""
+    import dataclasses
+
+    from jaxtissue.tissue import t1_pass
+
+    mesh = jt.stripe(8, 10, boundary="periodic")
+    ring, pos = np.asarray(mesh.cell_vertices), np.asarray(mesh.vertices).copy()
+    for c, k in ((9, 0), (44, 2)):  # cell 9 is in the last column
+        a, b = ring[c, k], ring[c, k + 1]
+        step = mesh.minimum_image(jnp.asarray(pos[b] - pos[a]))
+        pos[b] = pos[a] + 0.05 * np.asarray(step)
+    out = t1_pass(dataclasses.replace(mesh, vertices=jnp.asarray(pos, jnp.float32)), 0.1, 0.3)
+    assert int(out.count) == 2
+    return out.mesh
+
+
+def test_after_t1_transitions_the_padded_rings_still_match_the_geometric_order():
+    mesh = t1_stripe()
+    assert set(np.asarray(mesh.cell_sides).tolist()) == {5, 6, 7}
+    phi = np.random.default_rng(9).uniform(-np.pi, np.pi, 80)
+    w = np.asarray(pt.winding_numbers(phi, mesh))
+    np.testing.assert_array_equal(w, geometric_winding(phi, mesh))
+    assert int(np.sum(w)) == 0
+
+
 def test_boundary_and_dead_slots_give_no_charge():
     mesh = jt.stripe(6, 10, cell_capacity=70)
     phi = np.random.default_rng(6).uniform(-np.pi, np.pi, 70)
@@ -342,6 +370,28 @@ def test_under_jit_equal_to_eager():
     for jitted, eager, args in pairs:
         for a, b in zip(jax.tree.leaves(jitted(*args)), jax.tree.leaves(eager(*args))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_under_vmap_equal_to_a_loop():
+    rng = np.random.default_rng(10)
+    centres = jt.hex_centres(6, 8)
+    phi = rng.uniform(-np.pi, np.pi, (3, 4, 48))  # (seed, frame, cell)
+    for fn in (pt.order_parameter_series, lambda p: pt.phase_distribution(p, 8),
+               lambda p: pt.spatial_correlation(p, centres, None, 6, 4.0),
+               lambda p: pt.dominant_wavelength(jnp.cos(p), centres, n_k=16)):
+        batched = jax.vmap(fn)(phi)
+        for i in range(3):
+            for a, b in zip(jax.tree.leaves(batched), jax.tree.leaves(fn(phi[i]))):
+                np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=1e-5,
+                                           atol=1e-6)
+    # Stacked meshes, one per frame of a tissue that went through T1s, each with its phases.
+    meshes = [jt.stripe(8, 10, "periodic"), t1_stripe()]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *meshes)
+    phases = rng.uniform(-np.pi, np.pi, (2, 80))
+    w = jax.vmap(pt.winding_numbers)(phases, stacked)
+    for t in range(2):
+        np.testing.assert_array_equal(w[t], pt.winding_numbers(phases[t], meshes[t]))
+    assert np.any(np.asarray(stacked.cell_sides[0]) != np.asarray(stacked.cell_sides[1]))
 
 
 def test_bad_input_names_the_argument():
