@@ -121,3 +121,28 @@ def test_gif_has_one_image_per_frame(tmp_path):
     assert all(np.abs(a - b).mean() > 1.0 for a, b in zip(images, images[1:]))
     with pytest.raises(ParameterError, match="frames"):
         save_animation(tmp_path / "empty.gif", [])
+
+
+def test_mp4_has_one_image_per_frame_of_the_figure_size(tmp_path):
+    import imageio_ffmpeg
+    import matplotlib.pyplot as plt
+
+    frames = [frame(t=k, values=np.full(NX * NY, float(k)), shift=0.5 + 0.1 * k)
+              for k in range(5)]
+    dpi = 80
+    path = save_animation(tmp_path / "tissue.mp4", frames, fps=5, dpi=dpi)
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    images = [np.frombuffer(b, np.uint8).reshape(meta["size"][1], meta["size"][0], 3)
+              for b in reader]
+    assert len(images) == 5
+    # The frame size is the figure's (as save_animation lays it out), in pixels at dpi,
+    # rounded down to even numbers for H.264's 4:2:0 chroma.
+    from jaxtissue.tissue.render import _figure
+
+    fig, _ = _figure(frames, 1)
+    w, h = (fig.get_size_inches() * dpi).astype(int)
+    plt.close(fig)
+    assert abs(meta["size"][0] - w) <= 1 and abs(meta["size"][1] - h) <= 1
+    # the cells change colour from frame to frame (values 0..4 on one colour scale)
+    assert all(np.abs(a.astype(float) - b).mean() > 1.0 for a, b in zip(images, images[1:]))

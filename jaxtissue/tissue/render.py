@@ -8,7 +8,6 @@ is drawn whole, sticking out of the box, instead of smeared across the whole box
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -124,19 +123,23 @@ def save_tissue_png(path: str | Path, frames: Sequence[Frame], *, label: str = "
 
 def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
                    label: str = "", cmap: str = "viridis", dpi: int = 80) -> Path:
-    """Write an animation of ``frames`` with one colour scale: an MP4 when ``path`` ends in
-    .mp4 (needs ffmpeg on PATH), otherwise a GIF (Pillow, which matplotlib brings)."""
+    """Write an animation of ``frames`` with one colour scale: an H.264 MP4 when ``path``
+    ends in .mp4 (through the ffmpeg binary of the imageio-ffmpeg package), otherwise a GIF
+    (Pillow, which matplotlib brings). Returns the path."""
+    import matplotlib
     import matplotlib.pyplot as plt
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 
     if not frames:
         raise ParameterError("frames must hold at least one frame, got 0")
     path = Path(path)
+    ffmpeg = {}
     if path.suffix == ".mp4":
-        if shutil.which("ffmpeg") is None:
-            raise ParameterError(f"writing {path.name} needs ffmpeg, which is not on PATH; "
-                                 "write a .gif instead")
-        writer = FFMpegWriter(fps=fps)
+        import imageio_ffmpeg
+
+        # The packaged binary, so that MP4 does not depend on what the system has installed.
+        ffmpeg = {"animation.ffmpeg_path": imageio_ffmpeg.get_ffmpeg_exe()}
+        writer = FFMpegWriter(fps=fps, codec="h264")
     else:
         writer = PillowWriter(fps=fps)
     vrange = value_range(frames)
@@ -160,6 +163,7 @@ def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
 
     anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
     path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(path, writer=writer, dpi=dpi)
+    with matplotlib.rc_context(ffmpeg):
+        anim.save(path, writer=writer, dpi=dpi)
     plt.close(fig)
     return path
