@@ -17,7 +17,7 @@ from .dde import init as init_dde
 from .dde import solve as solve_dde
 from .dde import solve_chunked as solve_dde_chunked
 from .dde import solve_reference as solve_dde_reference
-from .errors import CapacityError, ParameterError
+from .errors import CapacityError, ParameterError, TissueError
 from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
@@ -82,6 +82,7 @@ __all__ = [
     "Neighbours",
     "PRESETS",
     "ParameterError",
+    "TissueError",
     "TissueParams",
     "check_topology",
     "hex_centres",

@@ -8,8 +8,8 @@ adding a command touches no shared file. A command module defines
     add_arguments(parser) -> None   its options (use the helpers below for shared ones)
     run(args) -> int | None         does the work; returns the exit code (None means 0)
 
-Errors a user can cause (ParameterError, CapacityError, ValueError) are printed as one line,
-``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
+Errors a user can cause (ParameterError, CapacityError, TissueError, ValueError) are printed as
+one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Sequence
 
 from . import commands
-from .errors import CapacityError, ParameterError
+from .errors import CapacityError, ParameterError, TissueError
 
 
 def add_set_option(parser: argparse.ArgumentParser, what: str = "model parameter") -> None:
@@ -87,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     matplotlib.use("Agg")
     try:
         code = args._run(args)
-    except (ParameterError, CapacityError, ValueError) as err:
+    except (ParameterError, CapacityError, TissueError, ValueError) as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2
     return 0 if code is None else int(code)

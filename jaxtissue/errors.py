@@ -14,3 +14,21 @@ class CapacityError(RuntimeError):
     Raised by host drivers after a chunk reports an overflow flag and growth is disabled or
     impossible. The message says which buffer, which lane or cell, and the capacity needed.
     """
+
+
+class TissueError(RuntimeError):
+    """The tissue mesh became invalid during a run (an inverted or non-simple cell, or
+    inconsistent edges).
+
+    Raised by :func:`jaxtissue.tissue.run_tissue` when its check after a chunk fails; the
+    message names the first step after which the mesh is invalid and the offending cell.
+
+    Attributes:
+        step: index of that step (the mesh is invalid after it; it was valid before it).
+        t: the time at the end of that step.
+    """
+
+    def __init__(self, message: str, step: int, t: float):
+        super().__init__(message)
+        self.step = step
+        self.t = t

@@ -161,6 +161,7 @@ class KineticParams(eqx.Module):
 
 
 BOUNDARIES = ("pinned", "periodic", "free")
+DIVISION_TRIGGERS = ("area", "reference")
 S0_HEXAGON = 3.0 * 3.0 ** 0.5 / 2.0  # area of the regular hexagon of side 1
 
 
@@ -186,7 +187,20 @@ class TissueParams(eqx.Module):
         division: whether cells grow and divide (static). Default False.
         growth_rate: growth of each cell's reference area per unit time when division is on;
             >= 0. Default 0.02 * S0 (of the default S0).
-        division_area: a cell divides when its area exceeds this; > 0. Default 2 * S0.
+        division_area: a cell divides when its area exceeds this (or its reference area
+            reaches it, see ``division_trigger``); > 0. Default 2 * S0.
+        step_guard: whether the mechanics step guards the cells (a bool leaf, not static:
+            off and on are the same compiled step; default True):
+            a vertex moves at most ``step_limit`` times its shortest incident edge per step,
+            and a step that would invert a cell or make it non-simple is shortened there
+            (:func:`jaxtissue.tissue.guard_displacements`). At the default noise it never
+            acts, so it changes nothing there.
+        step_limit: that fraction; in (0, 0.5]. Default 0.25.
+        division_trigger: what reaches ``division_area`` to make a cell divide (static):
+            ``"area"`` (default: the cell's actual area) or ``"reference"`` (its reference
+            area, a growth clock: each cell divides once per
+            ``(division_area - S0) / growth_rate`` time units whatever its neighbours let its
+            area be, so a confined tissue becomes denser).
     """
 
     kappa: Any = 1.0
@@ -201,6 +215,9 @@ class TissueParams(eqx.Module):
     division: bool = eqx.field(default=False, static=True)
     growth_rate: Any = 0.02 * S0_HEXAGON
     division_area: Any = 2.0 * S0_HEXAGON
+    division_trigger: str = eqx.field(default="area", static=True)
+    step_guard: Any = True
+    step_limit: Any = 0.25
 
     def __check_init__(self):
         for name in ("kappa", "eta", "S0", "dt", "t1_threshold", "division_area"):
@@ -214,8 +231,22 @@ class TissueParams(eqx.Module):
             raise ParameterError(f"t1_new_length must be > t1_threshold={self.t1_threshold!r}, "
                                  f"got {self.t1_new_length!r}")
         check_option("boundary", self.boundary, BOUNDARIES)
-        if not isinstance(self.division, (bool, np.bool_)):
-            raise ParameterError(f"division must be true or false, got {self.division!r}")
+        check_option("division_trigger", self.division_trigger, DIVISION_TRIGGERS)
+        check_positive("step_limit", self.step_limit)
+        limit = _concrete(self.step_limit)
+        # Two ends of an edge moving towards each other by more than half of it could cross.
+        if limit is not None and np.any(limit > 0.5):
+            raise ParameterError(f"step_limit must be in (0, 0.5], got {self.step_limit!r}")
+        s0, area = _concrete(self.S0), _concrete(self.division_area)
+        # The daughters restart at S0: a clock that starts at or past its end never stops.
+        if (self.division_trigger == "reference" and s0 is not None and area is not None
+                and np.any(area <= s0)):
+            raise ParameterError(f"division_area must be > S0={self.S0!r} with "
+                                 f"division_trigger='reference', got {self.division_area!r}")
+        for name in ("division", "step_guard"):
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_, jax.core.Tracer, jax.Array)):
+                raise ParameterError(f"{name} must be true or false, got {value!r}")
 
     def replace(self, **changes: Any) -> "TissueParams":
         """A copy with fields changed, validated again (see :func:`replace_params`)."""

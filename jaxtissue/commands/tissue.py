@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "unless --set dt=...)")
     add_set_option(parser, "tissue parameter (TissueParams: kappa, eta, S0, F0, noise, dt, "
                    "t1_threshold, t1_new_length, boundary, division, growth_rate, "
-                   "division_area)")
+                   "division_area, division_trigger, step_guard, step_limit)")
     parser.add_argument("--rows", type=int, default=24,
                         help="rows of hexagons across the stripe (default 24)")
     parser.add_argument("--cols", type=int, default=65,

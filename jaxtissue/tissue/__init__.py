@@ -3,7 +3,8 @@
 from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroids,
                        cell_perimeters, cell_polygons, cell_shape, edge_lengths, edge_vectors,
                        neighbour_table, self_intersecting)
-from .mechanics import StepInfo, energy, forces, mechanics_step, run_steps, tissue_step
+from .mechanics import (StepInfo, energy, forces, guard_displacements, invalid_cells,
+                        mechanics_step, run_steps, shortest_incident_edges, tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
 from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
                        shared_edge_slots, t1_pass, validate_mesh)
@@ -33,11 +34,14 @@ __all__ = [
     "expected_euler",
     "forces",
     "grow_mesh",
+    "guard_displacements",
+    "invalid_cells",
     "mechanics_step",
     "neighbour_table",
     "run_steps",
     "self_intersecting",
     "shared_edge_slots",
+    "shortest_incident_edges",
     "stripe",
     "t1_pass",
     "tissue_step",

@@ -14,10 +14,10 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int, PRNGKeyArray, Scalar
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, Scalar
 
 from ..params import TissueParams
-from .geometry import areas_and_perimeters
+from .geometry import areas_and_perimeters, cell_areas, edge_lengths, self_intersecting
 from .mesh import Mesh
 from .topology import t1_pass
 
@@ -48,13 +48,86 @@ def mechanics_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
     """One explicit Euler step of Eq. 2, ``R += dt F H(|F| - F0)``, ``F = -dE/dR + F_st``.
 
     F_st is Gaussian with standard deviation ``params.noise`` per component, drawn from
-    ``key`` for every vertex. Pinned and dead vertices do not move.
+    ``key`` for every vertex. Pinned and dead vertices do not move. With
+    ``params.step_guard`` on, displacements are limited as :func:`guard_displacements` says.
     """
+    return _guarded_step(mesh, params, key, target_area)[0]
+
+
+def _guarded_step(mesh, params, key, target_area):
+    """:func:`mechanics_step` and the number of vertices whose displacement the guard reduced."""
     f = forces(mesh, params, target_area)
     f = f + params.noise * jax.random.normal(key, f.shape, f.dtype)
     moving = ((jnp.sum(f * f, axis=-1) > params.F0 ** 2) & mesh.vertex_alive & ~mesh.pinned)
-    return dataclasses.replace(mesh, vertices=mesh.vertices + jnp.where(
-        moving[:, None], params.dt * f, 0.0))
+    d = jnp.where(moving[:, None], params.dt * f, 0.0)
+    return guard_displacements(mesh, d, params.step_limit, params.step_guard)
+
+
+def shortest_incident_edges(mesh: Mesh) -> Float[Array, " V"]:
+    """(V,) length of the shortest edge at each vertex (inf for a dead vertex)."""
+    length = edge_lengths(mesh)
+    ring, mask = mesh.cell_vertices, mesh.edge_mask
+    n_v = mesh.vertices.shape[0]
+    k = jnp.arange(mesh.k_max)
+    nxt = jnp.take_along_axis(ring, jnp.where(k + 1 < mesh.cell_sides[:, None], k + 1, 0),
+                              axis=1)
+    out = jnp.full(n_v, jnp.inf, length.dtype)
+    for ends in (ring, nxt):
+        out = out.at[jnp.where(mask, ends, n_v).ravel()].min(length.ravel(), mode="drop")
+    return out
+
+
+def invalid_cells(mesh: Mesh) -> Bool[Array, " C"]:
+    """(C,) alive cells that are inverted (signed area <= 0) or not simple polygons."""
+    return mesh.cell_alive & ((cell_areas(mesh) <= 0) | self_intersecting(mesh))
+
+
+# Halvings of a bad cell's displacements before its vertices are held still for the step;
+# holding a cell still can break a neighbour, which is then held still too, a few rings out.
+_HALVINGS = 4
+_HOLDS = 4
+
+
+def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
+                        ) -> tuple[Mesh, Int[Array, ""]]:
+    """Move the vertices of a valid ``mesh`` by ``d`` (V, 2) without breaking a cell.
+
+    An explicit step is only valid while a vertex moves little against the cells around it;
+    a large force (strong noise, the unbalanced tension on a new vertex) can fold a cell in
+    one step. So: a displacement longer than ``limit`` times the vertex's shortest incident
+    edge is shortened to that length; then, while a cell would be inverted or not simple,
+    the displacements of its vertices are halved (at most 4 times, then set to 0, which
+    restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where the guard does nothing the result is ``vertices + d`` exactly.
+
+    ``enabled`` (a bool, traced or not) False: ``vertices + d`` as it is. It is a value, not
+    a branch, so that a run with the guard off is the same program as one with it on: where
+    the guard does nothing both give the same bits.
+
+    Returns the moved mesh and the number of vertices whose displacement was reduced.
+    """
+    size = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    cap = jnp.where(enabled, limit * shortest_incident_edges(mesh), jnp.inf)
+    scale = jnp.where(size > cap, cap / jnp.where(size > cap, size, 1.0), 1.0)
+    n_v = mesh.vertices.shape[0]
+
+    def moved(scale):
+        step = jnp.where((scale < 1)[:, None], scale[:, None] * d, d)
+        return dataclasses.replace(mesh, vertices=mesh.vertices + step)
+
+    def cond(carry):
+        _, bad, it = carry
+        return jnp.any(bad) & (it < _HALVINGS + _HOLDS)
+
+    def body(carry):
+        scale, bad, it = carry
+        ring = jnp.where(mesh.edge_mask & bad[:, None], mesh.cell_vertices, n_v)
+        hit = jnp.zeros(n_v, bool).at[ring.ravel()].set(True, mode="drop")
+        scale = jnp.where(hit, jnp.where(it < _HALVINGS, 0.5 * scale, 0.0), scale)
+        return scale, enabled & invalid_cells(moved(scale)), it + 1
+
+    scale, _, _ = jax.lax.while_loop(
+        cond, body, (scale, enabled & invalid_cells(moved(scale)), jnp.zeros((), jnp.int32)))
+    return moved(scale), jnp.sum((scale < 1) & (size > 0), dtype=jnp.int32)
 
 
 class StepInfo(NamedTuple):
@@ -63,18 +136,21 @@ class StepInfo(NamedTuple):
     Attributes:
         t1: () int32, T1 transitions performed in the step.
         overflow: () int32, a cell that needed more than K_max sides, or -1.
+        guarded: () int32, vertices whose displacement the step guard reduced
+            (:func:`guard_displacements`; 0 with ``params.step_guard`` off).
     """
 
     t1: Int[Array, ""]
     overflow: Int[Array, ""]
+    guarded: Int[Array, ""] = 0
 
 
 def tissue_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
                 target_area: Float[Array, " C"] | None = None) -> tuple[Mesh, StepInfo]:
     """One mechanics step followed by one T1 pass."""
-    mesh = mechanics_step(mesh, params, key, target_area)
+    mesh, guarded = _guarded_step(mesh, params, key, target_area)
     out = t1_pass(mesh, params.t1_threshold, params.t1_new_length)
-    return out.mesh, StepInfo(out.count, out.overflow)
+    return out.mesh, StepInfo(out.count, out.overflow, guarded)
 
 
 def run_steps(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, start: Int[Array, ""],

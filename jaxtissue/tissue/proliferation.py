@@ -1,8 +1,8 @@
 """Proliferation (MODEL.md section 5): growth of the reference areas and cell division.
 
 Each alive cell's reference area S0_c grows at ``growth_rate`` per unit time; a cell whose area
-exceeds ``division_area`` divides along the line through its centroid perpendicular to its long
-axis. The cut crosses two edges of the cell; a new vertex is put on each, the mother keeps its
+exceeds ``division_area`` (or, with ``division_trigger="reference"``, whose reference area
+reaches it) divides along the line through its centroid perpendicular to its long axis. The cut crosses two edges of the cell; a new vertex is put on each, the mother keeps its
 slot for the daughter on the positive side of the long axis and the other daughter takes the
 first free cell slot; the two new vertices take the first two free vertex slots. Both
 daughters start with the reference area ``S0``. The neighbours across the two cut edges get the
@@ -197,7 +197,9 @@ def _repoint_neighbours(mesh: Mesh, d, c, n2):
 
 def divide_cells(mesh: Mesh, s0: Float[Array, " C"], params: TissueParams,
                  max_divisions: int = 8) -> tuple[Mesh, Float[Array, " C"], Divisions]:
-    """Divide every alive cell whose area exceeds ``params.division_area`` (jittable).
+    """Divide every alive cell whose area exceeds ``params.division_area`` (jittable); with
+    ``params.division_trigger == "reference"``, every cell whose reference area in ``s0``
+    reaches it.
 
     Candidates are taken in slot order, at most ``max_divisions`` (static) per call; further
     candidates keep their area and divide in a later call. A cell whose cut line crosses its
@@ -209,7 +211,8 @@ def divide_cells(mesh: Mesh, s0: Float[Array, " C"], params: TissueParams,
     Args:
         mesh: the tissue.
         s0: (C,) reference area of each cell slot (area units).
-        params: ``division_area`` and ``S0`` (the daughters' reference area) are used.
+        params: ``division_area``, ``division_trigger`` and ``S0`` (the daughters'
+            reference area) are used.
         max_divisions: the most divisions done in one call (static).
 
     Returns:
@@ -218,7 +221,10 @@ def divide_cells(mesh: Mesh, s0: Float[Array, " C"], params: TissueParams,
     areas = cell_areas(mesh)
     centroids = cell_centroids(mesh)
     axis = cell_shape(mesh).long_axis
-    candidate = mesh.cell_alive & (areas > params.division_area)
+    if params.division_trigger == "reference":
+        candidate = mesh.cell_alive & (s0 >= params.division_area)
+    else:
+        candidate = mesh.cell_alive & (areas > params.division_area)
     s0_new = jnp.asarray(params.S0, s0.dtype)
     none = jnp.full((max_divisions,), -1, jnp.int32)
     false = jnp.zeros((), bool)

@@ -20,7 +20,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..driver import Checkpoint
 from ..driver import progress as progress_bar
-from ..errors import CapacityError, ParameterError
+from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import TissueParams, check_positive
 from .mechanics import tissue_step
@@ -30,7 +30,7 @@ from .render import Frame
 
 SIDE_COLUMNS = ("sides_3", "sides_4", "sides_5", "sides_6", "sides_7", "sides_8", "sides_more")
 # Columns of the topology table (TissueRun.topology).
-_ROW_COLUMNS = ("t", "cells", *SIDE_COLUMNS, "t1_events", "divisions")
+_ROW_COLUMNS = ("t", "cells", *SIDE_COLUMNS, "t1_events", "divisions", "guarded")
 
 
 class TissueState(eqx.Module):
@@ -43,6 +43,8 @@ class TissueState(eqx.Module):
         step: () int32, global index of the next step (its noise key is fold_in(key, step)).
         t1_events: () int32, T1 transitions so far.
         divisions: () int32, divisions so far.
+        guarded: () int32, vertex displacements the step guard reduced so far
+            (:func:`jaxtissue.tissue.guard_displacements`).
     """
 
     mesh: Mesh
@@ -50,6 +52,7 @@ class TissueState(eqx.Module):
     step: Int[Array, ""]
     t1_events: Int[Array, ""]
     divisions: Int[Array, ""]
+    guarded: Int[Array, ""] = 0
 
 
 class StepRecord(eqx.Module):
@@ -60,11 +63,13 @@ class StepRecord(eqx.Module):
         t1_overflow: () int32, a cell that needed more than K_max sides for a T1, or -1.
         divisions: the step's :class:`~jaxtissue.tissue.Divisions` (mother, daughter pairs
             and the capacity flags); all -1 / False when division is off.
+        guarded: () int32, vertices whose displacement the step guard reduced.
     """
 
     t1: Int[Array, ""]
     t1_overflow: Int[Array, ""]
     divisions: Divisions
+    guarded: Int[Array, ""] = 0
 
 
 def init_state(mesh: Mesh, params: TissueParams,
@@ -74,7 +79,7 @@ def init_state(mesh: Mesh, params: TissueParams,
     s0 = jnp.asarray(params.S0 if target_area is None else target_area, mesh.vertices.dtype)
     s0 = jnp.where(mesh.cell_alive, jnp.broadcast_to(s0, mesh.cell_alive.shape), 0.0)
     zero = jnp.zeros((), jnp.int32)
-    return TissueState(mesh, s0, zero, zero, zero)
+    return TissueState(mesh, s0, zero, zero, zero, zero)
 
 
 def grow_state(state: TissueState, *, k_max: int | None = None, cells: int | None = None,
@@ -103,8 +108,8 @@ def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
     else:
         target, div = state.target_area, _no_divisions(max_divisions)
     new = TissueState(mesh, target, state.step + 1, state.t1_events + info.t1,
-                      state.divisions + div.count)
-    return new, StepRecord(info.t1, info.overflow, div)
+                      state.divisions + div.count, state.guarded + info.guarded)
+    return new, StepRecord(info.t1, info.overflow, div, info.guarded)
 
 
 @eqx.filter_jit
@@ -134,8 +139,9 @@ class TissueRun(NamedTuple):
         state: the final :class:`TissueState`.
         frames: the recorded :class:`~jaxtissue.tissue.render.Frame` s (t = 0 and every chunk),
             coloured by cell area.
-        topology: columns ``t, cells, sides_3 .. sides_8, sides_more, t1_events, divisions``
-            (the last two cumulative), one row per frame.
+        topology: columns ``t, cells, sides_3 .. sides_8, sides_more, t1_events, divisions,
+            guarded`` (the last three cumulative; ``guarded``: vertex displacements reduced
+            by the step guard), one row per frame.
         divisions: (n, 3) int array of every division: step index, mother slot, daughter slot.
         t1_per_step: (n_steps,) int array of T1 transitions per step.
     """
@@ -157,7 +163,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
                target_area: Float[Array, " C"] | None = None,
                on_chunk: Callable[[TissueState], None] | None = None,
                progress: bool | None = None, checkpoint: Any = None,
-               checkpoint_every: float = 60.0) -> TissueRun:
+               checkpoint_every: float = 60.0, check: bool = True) -> TissueRun:
     """Run ``n_steps`` steps of duration ``params.dt`` in jitted chunks of ``chunk`` steps.
 
     Between chunks the host checks the overflow flags. A T1 or a division that needs a
@@ -170,6 +176,11 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     after every chunk; ``on_chunk(state)`` is called after every chunk (``state.mesh`` is the
     mesh). ``target_area`` (C,): the initial reference area of each cell slot (default S0).
     Same key, same result, whatever ``chunk`` is.
+
+    ``check`` (default True): after every chunk the mesh is validated
+    (:func:`jaxtissue.tissue.check_topology`: no inverted or non-simple cell, consistent
+    edges and neighbours, V - E + F); when that fails, the chunk is re-run one step at a time
+    to find the first step that broke the mesh, and a TissueError names it and the cell.
 
     ``checkpoint``: optional ``.npz`` file of the run so far (state, frames, table, divisions,
     T1 counts), written every ``checkpoint_every`` seconds of wall clock and after the last
@@ -196,7 +207,8 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
         t = int(state.step) * dt
         frames.append(Frame(t, m, np.asarray(cell_areas(state.mesh))))
         rows.append(dict(t=t, cells=int(m.cell_alive.sum()), **side_counts(m),
-                         t1_events=int(state.t1_events), divisions=int(state.divisions)))
+                         t1_events=int(state.t1_events), divisions=int(state.divisions),
+                         guarded=int(state.guarded)))
 
     starts = range(0, n_steps, chunk)
     done = 0
@@ -219,6 +231,8 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
             if grown is None:
                 break
             state = grown
+        if check:
+            _check_chunk(state, new, params, key, max_divisions)
         state = new
         div = rec.divisions
         for k, (mothers, daughters) in enumerate(zip(np.asarray(div.mother),
@@ -263,6 +277,31 @@ def _records_from(tree):
             for i in range(n)]
     return (state, [Frame(float(t), m, v) for t, m, v in frames], rows,
             [tuple(int(x) for x in d) for d in divisions], [t1] if t1.size else [])
+
+
+def _check_chunk(before: TissueState, after: TissueState, params: TissueParams, key,
+                 max_divisions: int) -> None:
+    """Raise TissueError naming the first step between ``before`` (valid) and ``after`` after
+    which the mesh is invalid; nothing when ``after`` is valid."""
+    from .topology import check_topology
+
+    try:
+        check_topology(after.mesh)
+        return
+    except ParameterError as err:
+        error = err
+    # Steps are reproducible (fold_in(key, step)), so stepping again finds the same break.
+    state = before
+    while int(state.step) < int(after.step):
+        state, _ = run_chunk(state, params, key, 1, max_divisions)
+        try:
+            check_topology(state.mesh)
+        except ParameterError as err:
+            error = err
+            break
+    step = int(state.step) - 1
+    t = (step + 1) * float(params.dt)
+    raise TissueError(f"the tissue broke in step {step} (t = {t:g}): {error}", step, t) from error
 
 
 def _grown(state: TissueState, rec: StepRecord, grow: bool, k_limit: int,
