@@ -206,3 +206,44 @@ def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega():
     assert abs(xs.mean() - xd.mean()) < tol, (xs.mean(), xd.mean(), tol)
     assert sto.events.sum() > 1e6                   # the SSA did run
     assert abs(xd[-1] - x_star) < 0.05 * x_star     # the deterministic tissue has settled
+
+
+def _pending(state):
+    return int(np.asarray(state.kinetics.tail - state.kinetics.head).sum())
+
+
+def test_transport_divisions_and_t1_lose_no_molecule_over_ten_thousand_steps():
+    # The reactions switched off (every rate 0; the queued productions of the start still
+    # complete): T moves only by transport, cells divide (reference-area clock on the pinned
+    # stripe) and rearrange (noise), and every molecule is accounted for, exactly.
+    import equinox as eqx
+
+    kp = jt.preset("fig4", N=2, A_T=5.0, alpha=0.5, B_T=1.0, A=20.0)
+    # A longer T1 threshold so that rearrangements happen in a small confined stripe.
+    tp = jt.TissueParams(noise=0.2, division=True, division_trigger="reference",
+                         growth_rate=jt.TissueParams().S0 / 200, t1_threshold=0.3,
+                         t1_new_length=0.4)
+    c = cp.Coupling(kinetics="stochastic", volume="fixed")
+    net = cp.network_of(kp, c)
+    net = eqx.tree_at(lambda n: n.rates, net, jnp.zeros_like(net.rates))
+    # Room for the divisions from the start: growing would compile the chunk again.
+    mesh = stripe(4, 6, cell_capacity=128, vertex_capacity=400)
+    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), 500.0, frame_every=50.0,
+                      network=net, progress=False)
+    first, last = run.frames[0], run.frames[-1]
+    assert int(last["divisions"]) >= 24 and int(last["t1_events"]) > 0
+    assert int(last["alive"].sum()) == 24 + int(last["divisions"])
+    T = [int(f["T_total"]) for f in run.frames]
+    assert T[0] > 30 and T == [T[0]] * len(T)
+    # X units Y = X + 2 XD + 2 D1 + D1T plus the productions still queued: constant (each
+    # completion moves one from the queue to X); genes: each cell one promoter, N sites.
+    def units(f):
+        n = f["counts"][f["alive"]]
+        return int((n[:, 0] + 2 * n[:, 1] + 2 * n[:, 3] + n[:, 6]).sum())
+
+    start = cp.init_state(mesh, kp, tp, c, jax.random.split(jax.random.key(4))[0])
+    assert units(last) + _pending(run.state) == units(first) + _pending(start)
+    n = last["counts"][last["alive"]]
+    assert np.all(n[:, 2] + n[:, 3] == 1) and np.all(n[:, 5] + n[:, 6] == 2)
+    assert np.all(last["counts"][~last["alive"]] == 0) and np.all(n >= 0)
+    assert int(last["T_drift"]) == 0

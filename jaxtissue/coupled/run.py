@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import dde, ssa
 from ..driver import Checkpoint, Overflow, run_chunks
-from ..errors import CapacityError, ParameterError
+from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import KineticParams, TissueParams
 from ..tissue.geometry import cell_areas, cell_centroids
@@ -135,12 +135,12 @@ def check_frame(frame: dict, state: CoupledState) -> None:
     try:
         check_topology(state.tissue.mesh)
     except ParameterError as err:
-        raise ParameterError(f"the tissue broke before t = {t:g}: {err}") from err
+        raise TissueError(f"the tissue broke before t = {t:g}: {err}") from err
 
 
 def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
                 key, t1: float, *, frame_every: float = 1.0, grow: bool = True,
-                k_limit: int = 32, cycle=None, progress: bool | None = None,
+                k_limit: int = 32, cycle=None, network=None, progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
                 check: bool = True) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
@@ -150,7 +150,9 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     divisions. Same key, same run; growth of a buffer and resuming from ``checkpoint`` (an
     ``.npz`` file written every ``checkpoint_every`` s and at the end) do not change it.
     ``check``: after every frame, stop with an error on a broken mesh, a negative count or a
-    non-finite value.
+    non-finite value. ``network``: the stochastic kinetics' network of one cell (default the
+    auto-repressor of ``kinetic``; another one must keep its species and their order, e.g. the
+    same reactions with other rates).
     """
     dt = float(tissue.dt)
     per_frame = int(round(frame_every / dt))
@@ -163,7 +165,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                              f"got {t1!r}")
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle)
-    network = network_of(kinetic, coupling)
+    network = network_of(kinetic, coupling) if network is None else network
     frames = [_frame(state, kinetic, coupling, dt)]
     events = [0]
     last = {"events": _lane_events(state, coupling)}
@@ -185,7 +187,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.coupled.run_coupled", fingerprint(
             mesh, kinetic, tissue, coupling, key, t1, frame_every, grow, k_limit,
-            None if cycle is None else tuple(cycle)), checkpoint_every)
+            None if cycle is None else tuple(cycle), network), checkpoint_every)
 
     def snapshot(s):
         return (s, frames, np.array(events, np.int64))
