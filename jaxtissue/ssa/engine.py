@@ -409,8 +409,7 @@ class _Rules:
         return t0[None] + (s_new[None] + self.delays.reshape((self.C,) + (1,) * jnp.ndim(s_new)))
 
 
-def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"],
-              name: str = "times"):
+def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     """A single lane advanced to each of ``times`` in turn: ``(state, counts (T, 1, S))``,
     the same as a ``lax.scan`` of :func:`advance` (its trajectory and its state after each
     time), in one ``while_loop`` of one step per event or grid time.
@@ -433,7 +432,6 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"],
                                   rules.inf)
     T = times.shape[0]
     times = times.astype(dtype)
-    times = _check_forward(jnp.concatenate([state.t, times[:-1]]), times, name)
     head0, tail0 = state.head[:, 0], state.tail[:, 0]
     POPS, PUSHES, EVENTS = ev.POPS, ev.PUSHES, ev.EVENTS
     persistent = ~(_DONE | _STALLED)                        # negative, overflow
@@ -549,14 +547,18 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
     ``(state, counts (T, L, S))``, the same as a ``lax.scan`` of :func:`advance`. A single
     lane runs the whole grid in one loop (:func:`_one_lane`); ``tuning`` is passed on to
     :func:`advance` for batches."""
+    times = jnp.asarray(times, state.t.dtype)
+    # Checked once for the grid: its first time against the latest clock, then each time
+    # against the one before.
+    times = _check_forward(jnp.concatenate([jnp.max(state.t)[None], times[:-1]]), times, "times")
     if state.t.shape[0] == 1:
-        return _one_lane(network, state, jnp.asarray(times))
+        return _one_lane(network, state, times)
 
     def one(st, t):
         st = advance(network, st, t, **tuning)
         return st, st.counts
 
-    return jax.lax.scan(one, state, jnp.asarray(times, state.t.dtype))
+    return jax.lax.scan(one, state, times)
 
 
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
@@ -585,11 +587,11 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ParameterError(f"{name} must be a positive integer, got {value!r}")
     dtype = state.t.dtype
-    if L == 1:
-        return _one_lane(network, state, jnp.reshape(jnp.asarray(t_end, dtype), (1,)), "t_end")[0]
-    Q = state.capacity
     t0 = state.t
     t_end = _check_forward(t0, jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,)), "t_end")
+    if L == 1:
+        return _one_lane(network, state, t_end)[0]
+    Q = state.capacity
     s_end = jnp.maximum(t_end - t0, 0)
     inf = jnp.asarray(jnp.inf, dtype)
     delays = network.delays.astype(dtype)
