@@ -212,6 +212,21 @@ def _dead(network: Network, counts: Int[Array, "*L S"]) -> Bool[Array, "*L"] | b
     return jnp.all(counts[..., list(network.gene_species)] == 0, axis=-1)
 
 
+def _lane_rates(network: Network, lanes: int) -> Float[Array, "L R"] | None:
+    """The network's per-lane rates, checked to have one row per lane, or None where all
+    lanes share them."""
+    if network.rates.ndim == 1:
+        return None
+    if network.rates.shape[0] != lanes:
+        raise ParameterError(f"network.rates has shape {tuple(network.rates.shape)}: per-lane "
+                             f"rates need one row per lane, and the state has {lanes} lanes")
+    return network.rates
+
+
+def _with_rates(network: Network, rates: Float[Array, "*L R"]) -> Network:
+    return eqx.tree_at(lambda n: n.rates, network, rates)
+
+
 def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: str):
     """``t_end``, checked not to be before ``clock`` (entry by entry): lanes only move
     forward, and advancing a lane to its current time leaves it as it is. On concrete values
@@ -427,6 +442,8 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     the decision that met the grid time are spent, and a lane already past a grid time, or
     stopped (negative count, full queue), stays as it is.
     """
+    if _lane_rates(network, 1) is not None:
+        network = _with_rates(network, network.rates[0])      # scalars, like every quantity here
     rules = _Rules(network, state.t.dtype, state.capacity)
     ev, C, S, R, Q, dtype, inf = (rules.ev, rules.C, rules.S, rules.R, rules.Q, rules.dtype,
                                   rules.inf)
@@ -621,14 +638,17 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
 
     rules = _Rules(network, dtype, Q)
-    any_of, first_completion, reaction_time, event_word, event_clock, event_flags, \
-        completion_times = (rules.any_of, rules.first_completion, rules.reaction_time,
-                            rules.event_word, rules.event_clock, rules.event_flags,
-                            rules.completion_times)
+    any_of, first_completion, event_word, event_clock, event_flags, completion_times = (
+        rules.any_of, rules.first_completion, rules.event_word, rules.event_clock,
+        rules.event_flags, rules.completion_times)
 
-    def lanes_loop(L, t0, s_end, head0, tail0):
-        """The event loop of L lanes with start times t0, windows s_end, and ring counters
-        head0, tail0 at the call's start: returns ``run`` and ``merge``."""
+    def lanes_loop(L, t0, s_end, head0, tail0, rates):
+        """The event loop of L lanes with start times t0, windows s_end, ring counters head0,
+        tail0 at the call's start and per-lane rates (None: shared): returns ``run`` and
+        ``merge``."""
+        reaction_time = (rules if rates is None else
+                         _Rules(_with_rates(network, rates), dtype, Q)).reaction_time
+
         def times(s, x, rng, qf, qi):
             """Shared part of the decision: next completion (from the windows), propensities,
             reaction time."""
@@ -746,12 +766,12 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
 
         return run, merge
 
-    def run_compacting(carry, buf, L, t0, s_end, head0, tail0):
+    def run_compacting(carry, buf, L, t0, s_end, head0, tail0, rates):
         """Run L lanes to the end; once half of them have finished, go on with the others
         gathered into a batch half as wide (and so on): every step costs time in all lanes
         of the batch, and the last lanes of a window often need many more steps than the
         typical one. The gathered lanes make the same steps (trajectories are unchanged)."""
-        run, _ = lanes_loop(L, t0, s_end, head0, tail0)
+        run, _ = lanes_loop(L, t0, s_end, head0, tail0, rates)
         half = L // 2
         if not compact or half < _COMPACT_MIN_LANES:
             return run(carry, buf, 0)
@@ -761,7 +781,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         idx = jnp.nonzero(going, size=half, fill_value=jnp.argmin(going))[0]
         sub = tuple(a[..., idx] for a in carry)
         sub, sub_buf = run_compacting(sub, tuple(b[idx] for b in buf), half, t0[idx],
-                                      s_end[idx], head0[:, idx], tail0[:, idx])
+                                      s_end[idx], head0[:, idx], tail0[:, idx],
+                                      None if rates is None else rates[idx])
         carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
         return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
 
@@ -776,9 +797,10 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
              draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
+    rates = _lane_rates(network, L)
     carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
-                                state.head, state.tail)
-    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail)
+                                state.head, state.tail, rates)
+    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail, rates)
     buf = merge(carry, buf)         # the pushes of the last inner loop
     s, flags, x, rng, _, _ = carry
     done = (flags & _DONE) != 0

@@ -50,7 +50,7 @@ class Reaction(eqx.Module):
         name: label used in messages.
         reactants: species name -> stoichiometric coefficient (positive integers).
         products: species name -> stoichiometric coefficient (positive integers).
-        rate: rate constant (per unit time, >= 0).
+        rate: rate constant (per unit time, >= 0): a scalar, or (L,) one per lane.
         delay: None for an instantaneous reaction, else the constant delay (> 0, time units).
         consuming: for a delayed reaction, whether reactants are removed at initiation.
         propensity: None for mass action, else a :data:`PropensityFn`.
@@ -72,8 +72,14 @@ class Reaction(eqx.Module):
         self.products = _stoich(name, "products", products)
         check_nonnegative(f"rate of reaction {name!r}", rate)
         self.rate = rate
+        if np.ndim(rate) > 1:
+            raise ParameterError(f"rate of reaction {name!r} must be a scalar or one value per "
+                                 f"lane (L,), got shape {np.shape(rate)}")
         if delay is not None:
             check_positive(f"delay of reaction {name!r}", delay)
+            if np.ndim(delay) != 0:
+                raise ParameterError(f"delay of reaction {name!r} must be a scalar (a delayed "
+                                     f"channel has one delay), got shape {np.shape(delay)}")
         self.delay = delay
         self.consuming = bool(consuming)
         if propensity is not None and not callable(propensity):
@@ -117,7 +123,8 @@ class Network(eqx.Module):
         reactants: per reaction, its (species index, coefficient) pairs (for mass action).
         functions: per reaction, its user propensity function or None (mass action).
         convention: ``"mass_action"`` or ``"combinatorial"`` (see the module docstring).
-        rates: (R,) rate constants (a pytree leaf: vmappable).
+        rates: (R,) rate constants shared by all lanes, or (L, R) per lane (cells of different
+            volumes): a pytree leaf, vmappable, and replaceable with ``eqx.tree_at``.
         delays: (C,) delays of the delayed channels, in reaction order (a pytree leaf).
         change_now: (R, S) ints, change applied when reaction r fires (initiation).
         change_late: (C, S) ints, change applied when a queued event of channel c completes.
@@ -192,7 +199,7 @@ class Network(eqx.Module):
         self.reactants = tuple(tuple((index[s], nu) for s, nu in rx.reactants) for rx in reactions)
         self.functions = tuple(rx.propensity for rx in reactions)
         self.convention = convention
-        self.rates = jnp.asarray([rx.rate for rx in reactions], dtype=float)
+        self.rates = _rate_table(reactions)
         self.delays = jnp.asarray([rx.delay for rx in reactions if rx.delay is not None],
                                   dtype=float).reshape(-1)
         self.change_now = tuple(map(tuple, now.tolist()))
@@ -235,9 +242,9 @@ class Network(eqx.Module):
         out = []
         for r, (fn, reactants) in enumerate(zip(self.functions, self.reactants)):
             if fn is not None:
-                a = fn(named, rates[r])
+                a = fn(named, rates[..., r])
             else:
-                a = jnp.broadcast_to(rates[r], shape)
+                a = jnp.broadcast_to(rates[..., r], shape)
                 for s, nu in reactants:
                     for k in range(nu):
                         # Falling factorial: X (X-1) ... is 0 once fewer than nu molecules remain.
@@ -250,6 +257,19 @@ class Network(eqx.Module):
     def propensities(self, x: Float[Array, "S *lanes"]) -> Float[Array, "R *lanes"]:
         """Propensities (per unit time) of every reaction at counts ``x`` (species first)."""
         return jnp.stack(self.propensity_rows([x[i] for i in range(self.n_species)]))
+
+
+def _rate_table(reactions) -> Float[Array, "*L R"]:
+    """(R,) rates when every reaction's rate is a scalar, else (L, R), scalars repeated."""
+    lanes = {np.shape(rx.rate) for rx in reactions} - {()}
+    if not lanes:
+        return jnp.asarray([rx.rate for rx in reactions], dtype=float)
+    if len(lanes) > 1:
+        shapes = ", ".join(f"{rx.name!r}: {np.shape(rx.rate)}" for rx in reactions)
+        raise ParameterError(f"per-lane rates must all have one length L, got shapes {shapes}")
+    shape = lanes.pop()
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(rx.rate, float), shape)
+                      for rx in reactions], axis=-1)
 
 
 def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
