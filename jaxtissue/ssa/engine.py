@@ -583,8 +583,9 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             tail: int | None = None, compact: bool = True) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)), which must not be before any lane's
     clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
-    time leaves the state as it is. Lanes with no gene copy (see :func:`~jaxtissue.ssa.driver.grow_lanes`) only move
-    their clock.
+    time leaves the state as it is. Lanes with no gene copy (free slots, see
+    :func:`~jaxtissue.ssa.driver.grow_lanes`) only move their clock. The network's rates are
+    shared by all lanes, or (L, R) one row per lane.
 
     Pure and jittable. Loop tuning of batches, speed only (None: :func:`default_tuning`):
     ``block`` (queue window per channel), ``tail`` (delayed initiations per channel held

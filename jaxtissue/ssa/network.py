@@ -275,7 +275,8 @@ def _rate_table(reactions) -> Float[Array, "*L R"]:
 def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
     """Validated gene records: known species, none in two genes, copies kept by every reaction."""
     if isinstance(genes, Gene) or not isinstance(genes, (tuple, list)):
-        raise ParameterError(f"genes must be a sequence of Gene(free, bound) records, got {genes!r}")
+        raise ParameterError(f"genes must be a sequence of Gene(free, bound) records, got "
+                             f"{genes!r}")
     out, seen = [], {}
     for i, g in enumerate(genes):
         if not isinstance(g, (tuple, list)) or len(g) != 2:
