@@ -91,7 +91,8 @@ def grow_lanes(state: SSAState, lanes: int) -> SSAState:
     the existing ones, are dead (zero counts, so no gene copy; empty queues, event counter 0,
     a zero random stream) at the clock of the latest lane. They are free slots for daughters
     (:func:`~jaxtissue.ssa.engine.divide` writes a live cell into one); the existing lanes'
-    trajectories do not change, since a lane's trajectory does not depend on the others."""
+    trajectories do not change, since a lane's trajectory does not depend on the others. A
+    network with per-lane rates needs rows for the new lanes too."""
     L = state.n_lanes
     if not isinstance(lanes, (int, np.integer)) or lanes < L:
         raise ParameterError(f"lanes must be an integer >= the state's {L} lanes, got {lanes!r}")

@@ -831,7 +831,8 @@ def divide(network: Network, state: SSAState, mother: Int[Array, " k"],
 
     Both keep the mother's clock; the daughter gets a fresh random stream from ``key`` and an
     event counter of 0. ``daughter`` lanes are overwritten, and the valid indices must be
-    distinct. Pure and jittable (k is static).
+    distinct. Per-lane rates belong to the network: the caller sets the daughters' rows there.
+    Pure and jittable (k is static).
     """
     Q, C, L = state.capacity, state.queue.shape[0], state.n_lanes
     mother, daughter = jnp.asarray(mother, jnp.int32), jnp.asarray(daughter, jnp.int32)
