@@ -35,6 +35,9 @@ def test_per_lane_rates_equal_to_the_shared_ones_give_the_same_trajectory(lanes)
     want, got = simulate(shared, st, TIMES, chunk=3), simulate(tiled, st, TIMES, chunk=3)
     same_record(got, want)
     jax.tree_util.tree_map(np.testing.assert_array_equal, got.state, want.state)
+    # Numpy rates closed over by jit (constants, not traced) take the same path.
+    closed = jax.jit(lambda s: jt.advance(tiled, s, 1.0))(st)
+    np.testing.assert_array_equal(closed.counts, jt.advance(shared, st, 1.0).counts)
 
 
 def test_lanes_with_different_rates_match_separate_runs():

@@ -220,7 +220,7 @@ def _lane_rates(network: Network, lanes: int) -> Float[Array, "L R"] | None:
     if network.rates.shape[0] != lanes:
         raise ParameterError(f"network.rates has shape {tuple(network.rates.shape)}: per-lane "
                              f"rates need one row per lane, and the state has {lanes} lanes")
-    return network.rates
+    return jnp.asarray(network.rates)                 # gathered with traced lane indices
 
 
 def _with_rates(network: Network, rates: Float[Array, "*L R"]) -> Network:
