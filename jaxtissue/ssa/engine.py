@@ -212,6 +212,21 @@ def _dead(network: Network, counts: Int[Array, "*L S"]) -> Bool[Array, "*L"] | b
     return jnp.all(counts[..., list(network.gene_species)] == 0, axis=-1)
 
 
+def _lane_rates(network: Network, lanes: int) -> Float[Array, "L R"] | None:
+    """The network's per-lane rates, checked to have one row per lane, or None where all
+    lanes share them."""
+    if network.rates.ndim == 1:
+        return None
+    if network.rates.shape[0] != lanes:
+        raise ParameterError(f"network.rates has shape {tuple(network.rates.shape)}: per-lane "
+                             f"rates need one row per lane, and the state has {lanes} lanes")
+    return jnp.asarray(network.rates)                 # gathered with traced lane indices
+
+
+def _with_rates(network: Network, rates: Float[Array, "*L R"]) -> Network:
+    return eqx.tree_at(lambda n: n.rates, network, rates)
+
+
 def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: str):
     """``t_end``, checked not to be before ``clock`` (entry by entry): lanes only move
     forward, and advancing a lane to its current time leaves it as it is. On concrete values
@@ -409,8 +424,7 @@ class _Rules:
         return t0[None] + (s_new[None] + self.delays.reshape((self.C,) + (1,) * jnp.ndim(s_new)))
 
 
-def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"],
-              name: str = "times"):
+def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     """A single lane advanced to each of ``times`` in turn: ``(state, counts (T, 1, S))``,
     the same as a ``lax.scan`` of :func:`advance` (its trajectory and its state after each
     time), in one ``while_loop`` of one step per event or grid time.
@@ -428,12 +442,13 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"],
     the decision that met the grid time are spent, and a lane already past a grid time, or
     stopped (negative count, full queue), stays as it is.
     """
+    if _lane_rates(network, 1) is not None:
+        network = _with_rates(network, network.rates[0])      # scalars, like every quantity here
     rules = _Rules(network, state.t.dtype, state.capacity)
     ev, C, S, R, Q, dtype, inf = (rules.ev, rules.C, rules.S, rules.R, rules.Q, rules.dtype,
                                   rules.inf)
     T = times.shape[0]
     times = times.astype(dtype)
-    times = _check_forward(jnp.concatenate([state.t, times[:-1]]), times, name)
     head0, tail0 = state.head[:, 0], state.tail[:, 0]
     POPS, PUSHES, EVENTS = ev.POPS, ev.PUSHES, ev.EVENTS
     persistent = ~(_DONE | _STALLED)                        # negative, overflow
@@ -549,14 +564,18 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
     ``(state, counts (T, L, S))``, the same as a ``lax.scan`` of :func:`advance`. A single
     lane runs the whole grid in one loop (:func:`_one_lane`); ``tuning`` is passed on to
     :func:`advance` for batches."""
+    times = jnp.asarray(times, state.t.dtype)
+    # Checked once for the grid: its first time against the latest clock, then each time
+    # against the one before.
+    times = _check_forward(jnp.concatenate([jnp.max(state.t)[None], times[:-1]]), times, "times")
     if state.t.shape[0] == 1:
-        return _one_lane(network, state, jnp.asarray(times))
+        return _one_lane(network, state, times)
 
     def one(st, t):
         st = advance(network, st, t, **tuning)
         return st, st.counts
 
-    return jax.lax.scan(one, state, jnp.asarray(times, state.t.dtype))
+    return jax.lax.scan(one, state, times)
 
 
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
@@ -564,8 +583,9 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             tail: int | None = None, compact: bool = True) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)), which must not be before any lane's
     clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
-    time leaves the state as it is. Lanes with no gene copy (see :func:`~jaxtissue.ssa.driver.grow_lanes`) only move
-    their clock.
+    time leaves the state as it is. Lanes with no gene copy (free slots, see
+    :func:`~jaxtissue.ssa.driver.grow_lanes`) only move their clock. The network's rates are
+    shared by all lanes, or (L, R) one row per lane.
 
     Pure and jittable. Loop tuning of batches, speed only (None: :func:`default_tuning`):
     ``block`` (queue window per channel), ``tail`` (delayed initiations per channel held
@@ -585,11 +605,11 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ParameterError(f"{name} must be a positive integer, got {value!r}")
     dtype = state.t.dtype
-    if L == 1:
-        return _one_lane(network, state, jnp.reshape(jnp.asarray(t_end, dtype), (1,)), "t_end")[0]
-    Q = state.capacity
     t0 = state.t
     t_end = _check_forward(t0, jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,)), "t_end")
+    if L == 1:
+        return _one_lane(network, state, t_end)[0]
+    Q = state.capacity
     s_end = jnp.maximum(t_end - t0, 0)
     inf = jnp.asarray(jnp.inf, dtype)
     delays = network.delays.astype(dtype)
@@ -619,14 +639,17 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
 
     rules = _Rules(network, dtype, Q)
-    any_of, first_completion, reaction_time, event_word, event_clock, event_flags, \
-        completion_times = (rules.any_of, rules.first_completion, rules.reaction_time,
-                            rules.event_word, rules.event_clock, rules.event_flags,
-                            rules.completion_times)
+    any_of, first_completion, event_word, event_clock, event_flags, completion_times = (
+        rules.any_of, rules.first_completion, rules.event_word, rules.event_clock,
+        rules.event_flags, rules.completion_times)
 
-    def lanes_loop(L, t0, s_end, head0, tail0):
-        """The event loop of L lanes with start times t0, windows s_end, and ring counters
-        head0, tail0 at the call's start: returns ``run`` and ``merge``."""
+    def lanes_loop(L, t0, s_end, head0, tail0, rates):
+        """The event loop of L lanes with start times t0, windows s_end, ring counters head0,
+        tail0 at the call's start and per-lane rates (None: shared): returns ``run`` and
+        ``merge``."""
+        reaction_time = (rules if rates is None else
+                         _Rules(_with_rates(network, rates), dtype, Q)).reaction_time
+
         def times(s, x, rng, qf, qi):
             """Shared part of the decision: next completion (from the windows), propensities,
             reaction time."""
@@ -744,12 +767,12 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
 
         return run, merge
 
-    def run_compacting(carry, buf, L, t0, s_end, head0, tail0):
+    def run_compacting(carry, buf, L, t0, s_end, head0, tail0, rates):
         """Run L lanes to the end; once half of them have finished, go on with the others
         gathered into a batch half as wide (and so on): every step costs time in all lanes
         of the batch, and the last lanes of a window often need many more steps than the
         typical one. The gathered lanes make the same steps (trajectories are unchanged)."""
-        run, _ = lanes_loop(L, t0, s_end, head0, tail0)
+        run, _ = lanes_loop(L, t0, s_end, head0, tail0, rates)
         half = L // 2
         if not compact or half < _COMPACT_MIN_LANES:
             return run(carry, buf, 0)
@@ -759,7 +782,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         idx = jnp.nonzero(going, size=half, fill_value=jnp.argmin(going))[0]
         sub = tuple(a[..., idx] for a in carry)
         sub, sub_buf = run_compacting(sub, tuple(b[idx] for b in buf), half, t0[idx],
-                                      s_end[idx], head0[:, idx], tail0[:, idx])
+                                      s_end[idx], head0[:, idx], tail0[:, idx],
+                                      None if rates is None else rates[idx])
         carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
         return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
 
@@ -774,9 +798,10 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
              draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
+    rates = _lane_rates(network, L)
     carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
-                                state.head, state.tail)
-    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail)
+                                state.head, state.tail, rates)
+    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail, rates)
     buf = merge(carry, buf)         # the pushes of the last inner loop
     s, flags, x, rng, _, _ = carry
     done = (flags & _DONE) != 0
@@ -806,7 +831,8 @@ def divide(network: Network, state: SSAState, mother: Int[Array, " k"],
 
     Both keep the mother's clock; the daughter gets a fresh random stream from ``key`` and an
     event counter of 0. ``daughter`` lanes are overwritten, and the valid indices must be
-    distinct. Pure and jittable (k is static).
+    distinct. Per-lane rates belong to the network: the caller sets the daughters' rows there.
+    Pure and jittable (k is static).
     """
     Q, C, L = state.capacity, state.queue.shape[0], state.n_lanes
     mother, daughter = jnp.asarray(mother, jnp.int32), jnp.asarray(daughter, jnp.int32)
