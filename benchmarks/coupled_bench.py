@@ -48,7 +48,10 @@ def best(fn, repeats=3):
 
 
 def scan(body, carry, n):
-    return jax.jit(lambda c: jax.lax.scan(lambda c, _: (body(c), None), c, None, length=n)[0])
+    """A timed call of a jitted scan of ``body`` over ``n`` steps from ``carry`` (compiled
+    once: the function is built here, outside the timed lambda)."""
+    fn = jax.jit(lambda c: jax.lax.scan(lambda c, _: (body(c), None), c, None, length=n)[0])
+    return lambda: fn(carry)
 
 
 def parts(rows, cols, steps):
@@ -61,7 +64,7 @@ def parts(rows, cols, steps):
     st = cp.init_state(mesh, kp3, tp, det, jax.random.key(0))
     args = (mesh.cell_alive, (kp3, neighbour_table(mesh)))
     f = dde.masked(tissue_rhs)
-    sec = best(lambda: scan(lambda k: dde.advance(f, k, 10, args), st.kinetics, steps)(st.kinetics))
+    sec = best(scan(lambda k: dde.advance(f, k, 10, args), st.kinetics, steps))
     out.append(("kinetics, deterministic (10 Euler steps)", sec / steps))
     demo = setup("demo")
     sto = cp.Coupling(kinetics="stochastic")
@@ -73,25 +76,24 @@ def parts(rows, cols, steps):
     sec = best(lambda: run_ssa(ss.kinetics), repeats=1)
     out.append(("kinetics, stochastic (demo numbers, exact SSA)", sec / steps))
     T = ss.kinetics.counts[:, 4]
-    sec = best(lambda: scan(lambda T: cp.transport(mesh, T, 0.05, 0.05).T, T, steps)(T))
+    sec = best(scan(lambda T: cp.transport(mesh, T, 0.05, 0.05).T, T, steps))
     out.append(("transport of T (Eq. 12, conservative)", sec / steps))
     key = jax.random.key(1)
-    sec = best(lambda: scan(lambda m: mechanics_step(m, tp, key), mesh, steps)(mesh))
+    sec = best(scan(lambda m: mechanics_step(m, tp, key), mesh, steps))
     out.append(("mechanics (Eq. 2 with noise)", sec / steps))
-    sec = best(lambda: scan(lambda m: t1_pass(m, tp.t1_threshold, tp.t1_new_length).mesh,
-                            mesh, steps)(mesh))
+    sec = best(scan(lambda m: t1_pass(m, tp.t1_threshold, tp.t1_new_length).mesh, mesh,
+                    steps))
     out.append(("T1 pass", sec / steps))
     tpd = tp.replace(division=True, division_trigger="reference")
     big = stripe(rows, cols, cell_capacity=2 * rows * cols,
                  vertex_capacity=2 * cols * (rows + 1) + 2 * rows * cols)
     s0 = jnp.where(big.cell_alive, tp.S0, 0.0)
-    sec = best(lambda: scan(lambda c: proliferate(c[0], c[1], tpd, 8)[:2], (big, s0), steps)(
-        (big, s0)))
+    sec = best(scan(lambda c: proliferate(c[0], c[1], tpd, 8)[:2], (big, s0), steps))
     out.append(("growth and division (none due)", sec / steps))
     per_frame = []
     for _ in range(3):
         t = time.perf_counter()
-        check_frame(_frame(st, kp3, det, 0.05), st)
+        check_frame(_frame(st, kp3, tp, det, 0.05), st)
         per_frame.append(time.perf_counter() - t)
     out.append(("recording + check of one frame (host, per frame)", min(per_frame[1:])))
     sec = best(lambda: cp.run_chunk(st, kp3, tp, det, None, key, steps)[0])

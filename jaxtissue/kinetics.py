@@ -53,16 +53,19 @@ def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]
 
 def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Array, "*C"]],
                   y_delayed: tuple[Float[Array, "*C"], Float[Array, "*C"]],
-                  exchange: Float[Array, "*C"]) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
+                  exchange: Float[Array, "*C"], production_scale: Any = 1.0
+                  ) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
     """(dx/dt, dtheta/dt) of cells given the T they exchange with their neighbours, Eqs. 10-11.
 
     ``y = (x, theta)``, ``y_delayed`` its value at t - tau (only its x is used) and ``exchange``
-    the transport term ``alpha sum_j L_ij (theta_j - theta_i)``. The one place where the
-    reduced model's kinetics is written: the tissue right-hand side and the linearisation of
-    :mod:`jaxtissue.bifurcation` both call it.
+    the transport term ``alpha sum_j L_ij (theta_j - theta_i)``; ``production_scale``
+    multiplies the delayed production (the share of a mother's production still in flight
+    that a daughter of fixed volume receives, see :mod:`jaxtissue.coupled`). The one place
+    where the reduced model's kinetics is written: the tissue right-hand side and the
+    linearisation of :mod:`jaxtissue.bifurcation` both call it.
     """
     x, theta = y
-    production = params.A / (1.0 + params.K * y_delayed[0] ** 2)
+    production = production_scale * params.A / (1.0 + params.K * y_delayed[0] ** 2)
     dx = (production + params.B_T * theta - params.B * x) / (1.0 + 4.0 * params.c * x)
     activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
     return dx, activation - params.B_T * theta + exchange

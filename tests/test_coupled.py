@@ -247,3 +247,31 @@ def test_transport_divisions_and_t1_lose_no_molecule_over_ten_thousand_steps():
     assert np.all(n[:, 2] + n[:, 3] == 1) and np.all(n[:, 5] + n[:, 6] == 2)
     assert np.all(last["counts"][~last["alive"]] == 0) and np.all(n >= 0)
     assert int(last["T_drift"]) == 0
+
+
+def test_fixed_volume_daughters_share_the_production_in_flight():
+    # With no dimers (kpd = 0: c = 0, K = 0) and no T, Eq. 10 is linear and the tissue's total
+    # amount S = sum_i x_i obeys dS/dt = A n(t - tau) - B S, n(s) the cells alive at s: a
+    # division must keep S and keep the production in flight (each daughter half of it).
+    # Copying x into both daughters (volume "area") doubles S, and halving only x without
+    # sharing the production in flight overshoots the rate by the daughters' count.
+    kp = jt.preset("fig3", kpd=0.0, N=0)
+    tp = jt.TissueParams(noise=0.0, F0=1e6, division=True, division_trigger="reference",
+                         growth_rate=jt.TissueParams().S0 / 3)
+    c = cp.Coupling(volume="fixed", dt=0.005)
+    mesh = stripe(3, 4, cell_capacity=64, vertex_capacity=160)
+    state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
+    steps, sub = 200, 10                                  # t = 10 > tau = 6
+    new, rec = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), steps)
+    born = np.asarray(rec.divisions.count)
+    assert born.sum() >= 12
+    alive_now = np.asarray(new.tissue.mesh.cell_alive)
+    n_mech = 12 + np.concatenate([[0], np.cumsum(born)])  # cells alive during mech step k
+    M, dt = int(round(float(kp.tau) / c.dt)), c.dt
+    S = float(np.asarray(state.kinetics.y[0]).sum())
+    for m in range(steps * sub):
+        j = m - M
+        cells = 12 if j < 0 else n_mech[j // sub]
+        S = S + dt * (float(kp.A) * cells - float(kp.B) * S)
+    total = float(np.asarray(new.kinetics.y[0])[alive_now].sum())
+    np.testing.assert_allclose(total, S, rtol=2e-5)

@@ -21,7 +21,7 @@ from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import KineticParams, TissueParams
-from ..tissue.geometry import cell_areas, cell_centroids
+from ..tissue.geometry import cell_areas, cell_centroids, self_intersecting
 from ..tissue.run import grow_state
 from ..tissue.topology import check_topology
 from .step import Coupling, CoupledState, init_state, network_of, run_chunk
@@ -50,26 +50,42 @@ class CoupledRun(NamedTuple):
     events: np.ndarray
 
 
-def _frame(state: CoupledState, kinetic: KineticParams, coupling: Coupling, dt: float) -> dict:
-    """What a frame keeps of the state (host arrays)."""
+@eqx.filter_jit
+def _frame_arrays(state: CoupledState, deterministic: bool) -> dict:
+    """A frame's arrays on the device, in one call (eager geometry would dispatch many small
+    kernels per frame)."""
     mesh = state.tissue.mesh
-    alive = np.asarray(mesh.cell_alive)
-    out = dict(t=np.asarray(int(state.tissue.step) * dt), alive=alive,
-               mother=np.asarray(state.mother), centroid=np.asarray(cell_centroids(mesh)),
-               area=np.asarray(cell_areas(mesh)), sides=np.asarray(mesh.cell_sides),
-               vertices=np.asarray(mesh.vertices), vertex_alive=np.asarray(mesh.vertex_alive),
-               rings=np.asarray(mesh.cell_vertices),
-               t1_events=np.asarray(state.tissue.t1_events),
-               divisions=np.asarray(state.tissue.divisions),
-               T_drift=np.asarray(state.drift))
-    if coupling.kinetics == "deterministic":
-        x, theta = (np.asarray(a) for a in state.kinetics.y)
-        out.update(x=x, theta=theta, T_total=np.asarray(float(
-            kinetic.omega) * theta[alive].sum()))
+    out = dict(alive=mesh.cell_alive, mother=state.mother, centroid=cell_centroids(mesh),
+               area=cell_areas(mesh), sides=mesh.cell_sides, vertices=mesh.vertices,
+               vertex_alive=mesh.vertex_alive, rings=mesh.cell_vertices,
+               t1_events=state.tissue.t1_events, divisions=state.tissue.divisions,
+               T_drift=state.drift, step=state.tissue.step,
+               reference_area=state.tissue.target_area)
+    # The cheap part of the mesh check, on every frame: no alive cell inverted or crossed.
+    broken = mesh.cell_alive & ((out["area"] <= 0) | self_intersecting(mesh))
+    out["broken"] = jnp.where(broken.any(), jnp.argmax(broken), -1)
+    if deterministic:
+        out.update(x=state.kinetics.y[0], theta=state.kinetics.y[1])
     else:
-        counts = np.asarray(state.kinetics.counts)
-        out.update(counts=counts, x=counts[:, 0] / float(kinetic.omega),
-                   T_total=np.asarray(counts[:, 4].sum()))
+        out.update(counts=state.kinetics.counts)
+    return out
+
+
+def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
+           coupling: Coupling, dt: float) -> dict:
+    """What a frame keeps of the state (host arrays); x is X / omega_i for stochastic runs,
+    with omega_i = omega S_i / S0 under ``volume="area"`` with division."""
+    out = jax.device_get(_frame_arrays(state, coupling.kinetics == "deterministic"))
+    out["t"] = np.asarray(int(out.pop("step")) * dt)
+    alive = out["alive"]
+    if coupling.kinetics == "deterministic":
+        out["T_total"] = np.asarray(float(kinetic.omega) * out["theta"][alive].sum())
+    else:
+        counts = out["counts"]
+        omega = float(kinetic.omega)
+        if coupling.volume == "area" and tissue.division:
+            omega = omega * np.where(alive, out["reference_area"], 1.0) / float(tissue.S0)
+        out.update(x=counts[:, 0] / omega, T_total=np.asarray(counts[:, 4].sum()))
     return out
 
 
@@ -120,9 +136,10 @@ def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
     return CoupledState(tissue, kinetics, mother, state.drift, state.negative)
 
 
-def check_frame(frame: dict, state: CoupledState) -> None:
-    """Stop a run that went wrong, naming the time: a broken mesh, a negative count, a
-    non-finite concentration."""
+def check_frame(frame: dict, state: CoupledState, full: bool = True) -> None:
+    """Stop a run that went wrong, naming the time: a negative count, a non-finite
+    concentration, an inverted or self-intersecting cell and, with ``full``, any fault that
+    :func:`~jaxtissue.tissue.check_topology` finds (a host check, ~20 ms at 1560 cells)."""
     t = float(frame["t"])
     if bool(state.negative):
         raise ParameterError(f"a T count went negative in the transport before t = {t:g}: the "
@@ -132,25 +149,30 @@ def check_frame(frame: dict, state: CoupledState) -> None:
     if bad.size:
         raise ParameterError(f"x became non-finite in cell {int(bad[0])} before t = {t:g}: the "
                              "kinetic step is unstable; lower the kinetic dt or use method=rk4")
-    try:
-        check_topology(state.tissue.mesh)
-    except ParameterError as err:
-        raise TissueError(f"the tissue broke before t = {t:g}: {err}") from err
+    if int(frame["broken"]) >= 0:
+        raise TissueError(f"the tissue broke before t = {t:g}: cell {int(frame['broken'])} is "
+                          "inverted or self-intersecting")
+    if full:
+        try:
+            check_topology(state.tissue.mesh)
+        except ParameterError as err:
+            raise TissueError(f"the tissue broke before t = {t:g}: {err}") from err
 
 
 def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
                 key, t1: float, *, frame_every: float = 1.0, grow: bool = True,
                 k_limit: int = 32, cycle=None, network=None, progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
-                check: bool = True) -> CoupledRun:
+                check: bool = True, full_check_every: int = 10) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
     ``frame_every`` time units (a multiple of the mechanics step ``tissue.dt``).
 
     ``key`` determines the run: the start, the lanes' random streams, the random force and the
     divisions. Same key, same run; growth of a buffer and resuming from ``checkpoint`` (an
     ``.npz`` file written every ``checkpoint_every`` s and at the end) do not change it.
-    ``check``: after every frame, stop with an error on a broken mesh, a negative count or a
-    non-finite value. ``network``: the stochastic kinetics' network of one cell (default the
+    ``check``: after every frame, stop with an error on an inverted or self-intersecting cell,
+    a negative count or a non-finite value, and every ``full_check_every`` frames and at the
+    end on anything :func:`~jaxtissue.tissue.check_topology` finds. ``network``: the stochastic kinetics' network of one cell (default the
     auto-repressor of ``kinetic``; another one must keep its species and their order, e.g. the
     same reactions with other rates).
     """
@@ -166,7 +188,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle)
     network = network_of(kinetic, coupling) if network is None else network
-    frames = [_frame(state, kinetic, coupling, dt)]
+    frames = [_frame(state, kinetic, tissue, coupling, dt)]
     events = [0]
     last = {"events": _lane_events(state, coupling)}
 
@@ -174,9 +196,10 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         return run_chunk(s, kinetic, tissue, coupling, network, k_run, per_frame)
 
     def record(s, rec, c):
-        frames.append(_frame(s, kinetic, coupling, dt))
+        frames.append(_frame(s, kinetic, tissue, coupling, dt))
         if check:
-            check_frame(frames[-1], s)
+            full = (c + 1) % full_check_every == 0 or c + 1 == n_frames
+            check_frame(frames[-1], s, full)
         now = _lane_events(s, coupling)
         before = np.pad(last["events"], (0, now.size - last["events"].size))
         # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.

@@ -81,9 +81,11 @@ def history_table(params: KineticParams, alive: np.ndarray, key, dt: float,
 
 
 def deterministic_state(x: np.ndarray, theta0: np.ndarray, tau: float, dt: float,
-                        method: str) -> dde.DDEState:
+                        method: str, share: bool = False) -> dde.DDEState:
     """The delay solver's start from a history table (rows at s_k = -tau + k dt; the last row
-    is t = 0): linear interpolation between rows (RK4's midpoints), exact on the grid."""
+    is t = 0): linear interpolation between rows (RK4's midpoints), exact on the grid.
+    ``share``: the state is ``(x, theta, v)`` with every cell's share of its production in
+    flight v = 1 (fixed volume with division), else ``(x, theta)``."""
     grid = jnp.asarray((np.arange(x.shape[0]) - (x.shape[0] - 1)) * dt)
     table = jnp.asarray(x)
     theta = jnp.asarray(theta0, table.dtype)
@@ -92,7 +94,8 @@ def deterministic_state(x: np.ndarray, theta0: np.ndarray, tau: float, dt: float
         u = jnp.clip((t - grid[0]) / dt, 0, x.shape[0] - 1)
         i = jnp.minimum(jnp.floor(u).astype(jnp.int32), x.shape[0] - 2)
         w = u - i
-        return ((1 - w) * table[i] + w * table[i + 1], theta)
+        value = (1 - w) * table[i] + w * table[i + 1]
+        return (value, theta, jnp.ones_like(theta)) if share else (value, theta)
 
     return dde.init(history, tau, dt, method)
 

@@ -29,8 +29,9 @@ from jaxtyping import Array, Bool, Int, PRNGKeyArray
 from .. import dde
 from .. import ssa
 from ..errors import ParameterError
-from ..kinetics import tissue_rhs
+from ..kinetics import cell_kinetics, neighbour_sum, tissue_rhs
 from ..params import KineticParams, TissueParams, check_option
+from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
 from ..tissue.geometry import neighbour_table
 from ..tissue.run import StepRecord, TissueState, _no_divisions
 from ..tissue.run import step as tissue_step
@@ -87,19 +88,16 @@ class Coupling(eqx.Module):
                                  f"step {float(tissue.dt)!r}")
         return n
 
+    def carries_share(self, tissue: TissueParams) -> bool:
+        """Whether the deterministic state carries each cell's share of the production in
+        flight, ``y = (x, theta, v)`` (fixed volume with division), instead of ``(x, theta)``."""
+        return self.kinetics == "deterministic" and self.volume == "fixed" and tissue.division
+
     def check(self, kinetic: KineticParams, tissue: TissueParams) -> None:
         """Refuse combinations that are not defined (clear errors, before any work)."""
         self.substeps(tissue)
         if self.kinetics == "deterministic":
             dde.steps_per_delay(kinetic.tau, self.dt)
-        if tissue.division and self.kinetics == "deterministic" and self.volume == "fixed":
-            raise ParameterError("volume='fixed' with division needs the history of the "
-                                 "delayed production per cell, which the deterministic "
-                                 "tissue does not keep; use volume='area'")
-        if tissue.division and self.kinetics == "stochastic" and self.volume == "area":
-            raise ParameterError("volume='area' with division needs a system size per cell, "
-                                 "which the stochastic engine does not have yet; use "
-                                 "volume='fixed'")
 
 
 class CoupledState(eqx.Module):
@@ -129,8 +127,15 @@ def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
     mesh = state.tissue.mesh
     if coupling.kinetics == "deterministic":
         args = (mesh.cell_alive, (kinetic, neighbour_table(mesh)))
-        return dde.advance(dde.masked(tissue_rhs), state.kinetics, n_sub, args), 0, False
+        field = shared_rhs if coupling.carries_share(tissue) else tissue_rhs
+        return dde.advance(dde.masked(field), state.kinetics, n_sub, args), 0, False
     t_end = (state.tissue.step + 1).astype(state.kinetics.t.dtype) * tissue.dt
+    if coupling.volume == "area" and tissue.division:
+        # Each cell's system size follows its reference area: omega_i = omega S_i / S0.
+        scale = jnp.where(mesh.cell_alive, state.tissue.target_area / tissue.S0, 1.0)
+        powers = jnp.asarray(AUTOREPRESSOR_OMEGA_POWERS, network.rates.dtype)
+        network = eqx.tree_at(lambda n: n.rates, network,
+                              network.rates[None, :] * scale[:, None] ** powers[None, :])
     lanes = ssa.advance(network, state.kinetics, t_end)
     iT = network.index("T")
     moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport)
@@ -138,11 +143,40 @@ def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
     return lanes, moved.drift, moved.negative
 
 
-def _divide(kinetics, coupling: Coupling, network, mother, daughter, key):
+def shared_rhs(t, y, y_delayed, args):
+    """Eqs. 10-11 for ``y = (x, theta, v)``: the delayed production of a cell is scaled by its
+    share v(t - tau) of the production initiated then (1, or 1/2 per division since; v itself
+    is constant, so a share enters the history at a division and leaves it tau later)."""
+    params, nbrs = args
+    x, theta, v = y
+    dx, dtheta = cell_kinetics(params, (x, theta), y_delayed[:2],
+                               params.alpha * neighbour_sum(theta, nbrs), y_delayed[2])
+    return dx, dtheta, jnp.zeros_like(v)
+
+
+def _divide(kinetics, coupling: Coupling, tissue: TissueParams, network, mother, daughter,
+            key):
     """Step 4's kinetic part: each daughter slot gets its share of the mother's state."""
-    if coupling.kinetics == "deterministic":
-        return dde.divide(kinetics, mother, daughter)
-    return ssa.divide(network, kinetics, mother, daughter, key)
+    if coupling.kinetics == "stochastic":
+        return ssa.divide(network, kinetics, mother, daughter, key)
+    kinetics = dde.divide(kinetics, mother, daughter)
+    if not coupling.carries_share(tissue):
+        return kinetics         # volume "area": concentrations are intensive, both copy
+    # Fixed volume: each daughter holds half the mother's molecules now and receives half of
+    # her production still in flight; her history of x (the repression) stays the mother's.
+    n = kinetics.y[0].shape[0]
+    both = jnp.concatenate([jnp.where(daughter >= 0, mother, n),
+                            jnp.where(daughter >= 0, daughter, n)])
+    x, theta, v = kinetics.y
+    y = (x.at[both].multiply(0.5, mode="drop"), theta.at[both].multiply(0.5, mode="drop"), v)
+
+    def halve_share(past):
+        return (*past[:2], past[2].at[:, both].multiply(0.5, mode="drop"))
+
+    return eqx.tree_at(lambda k: (k.y, k.past), kinetics, (y, halve_share(kinetics.past))) \
+        if kinetics.past_mid is None else eqx.tree_at(
+            lambda k: (k.y, k.past, k.past_mid), kinetics,
+            (y, halve_share(kinetics.past), halve_share(kinetics.past_mid)))
 
 
 def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
@@ -166,7 +200,7 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     mother = state.mother
     if tissue.division:
         div = rec.divisions
-        kinetics = _divide(kinetics, coupling, network, div.mother, div.daughter,
+        kinetics = _divide(kinetics, coupling, tissue, network, div.mother, div.daughter,
                            jax.random.fold_in(k_div, state.tissue.step))
         slots = jnp.where(div.daughter >= 0, div.daughter, mother.shape[0])
         mother = mother.at[slots].set(div.mother, mode="drop")
@@ -219,7 +253,7 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
     x, theta0 = start.history_table(kinetic, alive, k_hist, grid_dt, cycle)
     if coupling.kinetics == "deterministic":
         kinetics = start.deterministic_state(x, theta0, kinetic.tau, coupling.dt,
-                                             coupling.method)
+                                             coupling.method, coupling.carries_share(tissue))
     else:
         counts, pending = start.stochastic_counts(kinetic, x, theta0, alive, k_counts)
         kinetics = ssa.init_state(network_of(kinetic, coupling), counts, k_lanes,

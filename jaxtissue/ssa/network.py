@@ -308,6 +308,9 @@ def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
 # --- the model's network (MODEL.md section 2) ---
 
 AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
+# The power of the system size omega in each rate of reactions 1-10, in order: productions
+# (zeroth order in the molecules they make) scale with omega, second-order rates with 1/omega.
+AUTOREPRESSOR_OMEGA_POWERS = (-1, 0, 0, 1, -1, 0, 1, -1, 0, 0)
 
 
 def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
@@ -322,21 +325,28 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
     p = params
     if with_T is None:
         with_T = bool(np.asarray(p.N) > 0)
-    w = p.omega
+    names = ("dimerisation", "dissociation", "degradation", "production", "repression",
+             "derepression", "T production", "T operator binding", "T operator unbinding",
+             "T conversion")
+    rate = {n: k * p.omega ** e for n, k, e in zip(
+        names, (p.kpd, p.kmd, p.B, p.A, p.kp1, p.km1, p.A_T, p.kp2, p.km2, p.B_T),
+        AUTOREPRESSOR_OMEGA_POWERS)}
     rx = [
-        Reaction("dimerisation", {"X": 2}, {"XD": 1}, p.kpd / w),
-        Reaction("dissociation", {"XD": 1}, {"X": 2}, p.kmd),
-        Reaction("degradation", {"X": 1}, {}, p.B),
-        Reaction("production", {"D0": 1}, {"D0": 1, "X": 1}, p.A * w, delay=p.tau),
-        Reaction("repression", {"D0": 1, "XD": 1}, {"D1": 1}, p.kp1 / w),
-        Reaction("derepression", {"D1": 1}, {"D0": 1, "XD": 1}, p.km1),
+        Reaction("dimerisation", {"X": 2}, {"XD": 1}, rate["dimerisation"]),
+        Reaction("dissociation", {"XD": 1}, {"X": 2}, rate["dissociation"]),
+        Reaction("degradation", {"X": 1}, {}, rate["degradation"]),
+        Reaction("production", {"D0": 1}, {"D0": 1, "X": 1}, rate["production"], delay=p.tau),
+        Reaction("repression", {"D0": 1, "XD": 1}, {"D1": 1}, rate["repression"]),
+        Reaction("derepression", {"D1": 1}, {"D0": 1, "XD": 1}, rate["derepression"]),
     ]
     if with_T:
         rx += [
-            Reaction("T production", {"D1T": 1}, {"D1T": 1, "T": 1}, p.A_T * w),
-            Reaction("T operator binding", {"D0T": 1, "X": 1}, {"D1T": 1}, p.kp2 / w),
-            Reaction("T operator unbinding", {"D1T": 1}, {"D0T": 1, "X": 1}, p.km2),
-            Reaction("T conversion", {"T": 1}, {"X": 1}, p.B_T),
+            Reaction("T production", {"D1T": 1}, {"D1T": 1, "T": 1}, rate["T production"]),
+            Reaction("T operator binding", {"D0T": 1, "X": 1}, {"D1T": 1},
+                     rate["T operator binding"]),
+            Reaction("T operator unbinding", {"D1T": 1}, {"D0T": 1, "X": 1},
+                     rate["T operator unbinding"]),
+            Reaction("T conversion", {"T": 1}, {"X": 1}, rate["T conversion"]),
         ]
     return Network(AUTOREPRESSOR_SPECIES, rx, convention=p.propensity,
                    genes=(Gene("D0", "D1"), Gene("D0T", "D1T")))
