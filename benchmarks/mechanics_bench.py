@@ -1,4 +1,4 @@
-"""jaxtissue's vertex-model mechanics against tyssue's, side by side (issue 4, item 8).
+"""jaxtissue's vertex-model mechanics against tyssue's, side by side.
 
 Both tools get the same sheet of 1560 unit hexagons (24 rows x 65) with the energy of Eq. 1,
 E = 1/2 sum_cells (kappa L^2 + eta (S - S0)^2): in tyssue the effectors FaceContractility

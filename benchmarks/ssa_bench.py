@@ -1,4 +1,4 @@
-"""SSA throughput of jaxtissue beside other tools, run side by side (issue 3, item 7).
+"""SSA throughput of jaxtissue beside other tools, run side by side.
 
     bash benchmarks/setup_ssa.sh                                  # other tools, own venv
     benchmarks/.bench-env-ssa/bin/python benchmarks/ssa_bench.py  # or any python with jaxtissue

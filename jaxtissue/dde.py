@@ -4,7 +4,7 @@ Solves ``y'(t) = f(t, y(t), y(t - tau), args)`` for t > t0, with ``y(t) = histor
 t <= t0, where ``y`` is any pytree of arrays. Methods: explicit Euler (the paper's) and
 classical RK4.
 
-Design (issue 2, pitfall a): the step ``dt`` must divide ``tau``: ``m = tau/dt`` is an integer, so
+Design: the step ``dt`` must divide ``tau``: ``m = tau/dt`` is an integer, so
 every delayed grid value is a stored value and the breakpoints t0 + k tau (where derivatives of
 y jump) are grid points. The past is a ring buffer of m slots (slot ``k mod m`` holds y at step
 k). The solver is a fixed-step method of steps: an outer scan over segments of at most m steps

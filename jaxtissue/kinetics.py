@@ -41,7 +41,7 @@ def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]
     """``sum_k w[i, k] (f[idx[i, k]] - f[i])`` over the padded neighbour table (shape (C,)).
 
     One 1-D gather per neighbour column: on CPU this is ~2.5x faster than one (C, K) gather
-    (issue 2, pitfall b); padding slots point to the cell itself with weight 0. Inside an
+    (measured); padding slots point to the cell itself with weight 0. Inside an
     unrolled multi-stage step XLA fuses the stage arithmetic into these gathers and gets slow;
     :mod:`jaxtissue.dde` therefore rolls its RK4 stages into a loop.
     """

@@ -355,7 +355,7 @@ def test_counts_never_negative_and_user_propensity_error():
     assert np.all(rec.counts[:, :, 5] + rec.counts[:, :, 6] == p.N)   # T operators conserved
 
 
-# --- bad input (issue item 8) ---
+# --- bad input ---
 
 @pytest.mark.parametrize("build, fragment", [
     (lambda: Reaction("r", {"X": 1}, {}, -1.0), "rate of reaction 'r' must be >= 0"),
