@@ -1,0 +1,435 @@
+"""Slow-scale delayed SSA of the auto-repressor (Cao, Gillespie & Petzold, J. Chem. Phys. 122,
+014116 (2005)): the fast reversible reactions are replaced by their stationary law.
+
+Reactions 1, 2, 5, 6, 8, 9 (dimerisation, repression, T-operator binding; docs/model.md
+section 2) are fast and conserve the slow variable ``Y = X + 2 XD + 2 D1 + D1T``. Their network
+is reversible with deficiency zero, so on each class (fixed Y, one promoter, N operator sites)
+the stationary law is product-form (Anderson, Craciun & Kurtz, Bull. Math. Biol. 72 (2010)
+1947)::
+
+    pi(XD, b, k | Y)  ~  delta^XD / (X! XD!) * (eps delta)^b * sigma^k / (k! (N - k)!),
+    X = Y - 2 XD - 2 b - k >= 0,  b = D1 in {0, 1},  k = D1T in 0..N,
+
+with delta = kpd/kmd (halved for the combinatorial propensity), eps = kp1/km1, sigma = kp2/km2,
+each divided by the system size omega. The slow process over (Y, T) fires degradation
+``B <X|Y>``, the delayed production ``A omega <D0|Y>`` (Y += 1 after tau, non-consuming),
+T production ``A_T omega <D1T|Y>`` and T conversion ``B_T T`` (T -= 1, Y += 1). Its propensities
+change only at its own events, so the exact engine (:mod:`.engine`) simulates the reduced
+process exactly: :func:`slow_scale_network` is an ordinary :class:`~.network.Network` whose
+user propensities look the conditional means up in tables over Y = 0..y_max.
+
+The tables come from the dimer partition function ``Z(n) = sum_d delta^d / ((n-2d)! d!)``,
+the coefficient of t^n in exp(t + delta t^2), which obeys ``(n+1) Z(n+1) = Z(n) + 2 delta
+Z(n-1)``: its ratio r(n) = Z(n)/Z(n-1) is one scan in log space (positive terms only, no
+cancellation), and ``<X | n> = 1/r(n)``, ``<X(X-1) | n> = 1/(r(n) r(n-1))``. Differences of
+log Z over the few (b, k) classes are sums of a few log r, never differences of large
+cumulative sums, so float32 tables hold to Y ~ 1e5.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from typing import Any, Mapping, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import gammaln, logsumexp, xlogy
+from jaxtyping import Array, Float, Int, PRNGKeyArray
+
+from ..errors import CapacityError, ParameterError
+from ..params import KineticParams, check_count
+from .driver import Record, simulate
+from .engine import SSAState, init_state
+from .network import AUTOREPRESSOR_SPECIES, Network, Reaction
+
+SLOW_SPECIES = ("Y", "T", "overflow")
+"""Species of the slow-scale network: the slow variable Y, the transport protein T, and a
+flag that a lane's Y left the tables (0, or 1 once it did)."""
+
+# Rate of the overflow reaction: so far above every other propensity that it fires at the
+# instant Y leaves the table (waiting time ~1e-30, chosen with probability 1 - 1e-25), before
+# any lookup past the table could matter. The lane's run is discarded and redone.
+_OVERFLOW_RATE = 1e30
+# Above this many Y the dense table of the dimer law per class would not fit comfortably in
+# memory ((n/2)^2/2 entries); larger classes are sampled from a rounded normal law.
+EXACT_BELOW = 2048
+
+
+def fast_constants(params: KineticParams):
+    """(delta, eps, sigma) of the fast law in counts: per docs/model.md sections 1-2,
+    delta = kpd/kmd (halved for ``propensity="combinatorial"``), eps = kp1/km1,
+    sigma = kp2/km2, each divided by ``omega``."""
+    p = params
+    delta = p.kpd / p.kmd / p.omega
+    if p.propensity == "combinatorial":
+        delta = delta / 2
+    return delta, p.kp1 / p.km1 / p.omega, p.kp2 / p.km2 / p.omega
+
+
+def n_sites(params: KineticParams) -> int:
+    """The number N of T-operator sites as a Python int (it sets the tables' shape)."""
+    if isinstance(params.N, jax.core.Tracer):
+        raise ParameterError("N must be concrete (it sets the shape of the slow-scale tables), "
+                             "got a traced value")
+    check_count("N", params.N)
+    return int(np.asarray(params.N))
+
+
+class FastLaw(eqx.Module):
+    """The fast subsystem's stationary law, tabulated over the slow variable Y = 0..y_max.
+
+    Attributes:
+        y_max: the largest Y in the tables (static).
+        N: T-operator sites (static).
+        dense: classes n = 0..dense have an exact inverse-CDF table of the dimer law (static).
+        log_ratio: (y_max+1,) log r(n) = log Z(n) - log Z(n-1) of the dimer partition function
+            (entry 0 is unused: 0).
+        class_cdf: (y_max+1, 2(N+1)) CDF of (b, k) given Y, index b (N+1) + k.
+        mean_X, mean_D0, mean_D1T: (y_max+1,) conditional means given Y.
+        var_X: (y_max+1,) conditional variance of X given Y.
+        dimer_cdf: (dense+1, dense//2+1) CDF of the dimer count d given n = X + 2 d.
+    """
+
+    y_max: int = eqx.field(static=True)
+    N: int = eqx.field(static=True)
+    dense: int = eqx.field(static=True)
+    log_ratio: Float[Array, " Y"]
+    class_cdf: Float[Array, "Y BK"]
+    mean_X: Float[Array, " Y"]
+    mean_D0: Float[Array, " Y"]
+    mean_D1T: Float[Array, " Y"]
+    var_X: Float[Array, " Y"]
+    dimer_cdf: Float[Array, "n d"]
+
+
+def _dimer_log_ratio(delta, y_max: int, dtype):
+    """log r(n), n = 0..y_max, from (n+1) r(n+1) = 1 + 2 delta / r(n), r(1) = 1."""
+    log2d = jnp.log(2 * jnp.asarray(delta, dtype))
+
+    def step(lr, n):
+        nxt = jnp.logaddexp(0.0, log2d - lr) - jnp.log(n + 1.0)
+        return nxt, nxt
+
+    n = jnp.arange(1, max(y_max, 1), dtype=dtype)
+    _, rest = jax.lax.scan(step, jnp.zeros((), dtype), n)
+    return jnp.concatenate([jnp.zeros((2,), dtype), rest])[:y_max + 1]
+
+
+def fast_law(params: KineticParams, y_max: int, exact_below: int = EXACT_BELOW) -> FastLaw:
+    """Tables of the fast law over Y = 0..y_max for ``params`` (pure in the rate parameters:
+    jittable and differentiable in them; N must be concrete, since it sets the shapes).
+
+    Args:
+        params: kinetic parameters (kpd, kmd, kp1, km1, kp2, km2, N, omega, propensity).
+        y_max: largest slow variable Y tabulated (>= 1).
+        exact_below: classes up to min(y_max, exact_below) get an exact inverse-CDF table of
+            the dimer law for :func:`sample_fast_state`; larger ones use a rounded normal law.
+    """
+    for name, value in (("y_max", y_max), ("exact_below", exact_below)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
+    N = n_sites(params)
+    y_max, dense = int(y_max), int(min(y_max, exact_below))
+    delta, eps, sigma = fast_constants(params)
+    dtype = jnp.result_type(float)
+    delta, eps, sigma = (jnp.asarray(v, dtype) for v in (delta, eps, sigma))
+    lr = _dimer_log_ratio(delta, y_max, dtype)
+    Y = jnp.arange(y_max + 1)
+    # lr at Y - i for i = 0..N+1 (0 below the table's start; those entries are masked).
+    J = N + 2
+    shifted = jnp.stack([jnp.where(Y - i >= 1, lr[jnp.maximum(Y - i, 0)], 0.0)
+                         for i in range(J)], axis=1)                         # (Y, J)
+    # log Z(Y - j) - log Z(Y) = -(sum of lr over Y - j + 1 .. Y).
+    drop = jnp.concatenate([jnp.zeros((y_max + 1, 1), dtype), jnp.cumsum(shifted, axis=1)],
+                           axis=1)                                           # (Y, J + 1)
+    b = jnp.repeat(jnp.arange(2), N + 1)
+    k = jnp.tile(jnp.arange(N + 1), 2)
+    j = 2 * b + k
+    logw = (-drop[:, j] + xlogy(b, eps * delta) + xlogy(k, sigma)
+            - gammaln(k + 1.0) - gammaln(N - k + 1.0))
+    n = Y[:, None] - j[None, :]
+    logw = jnp.where(n >= 0, logw, -jnp.inf)
+    prob = jnp.exp(logw - logsumexp(logw, axis=1, keepdims=True))           # (Y, 2(N+1))
+    nn = jnp.maximum(n, 0)
+    # <X | n> = 1/r(n) and <X(X-1) | n> = 1/(r(n) r(n-1)), 0 where n < 1 (resp. n < 2).
+    ex = jnp.where(n >= 1, jnp.exp(-lr[nn]), 0.0)
+    exx = jnp.where(n >= 2, jnp.exp(-lr[nn] - lr[jnp.maximum(nn - 1, 0)]), 0.0)
+    mean_X = jnp.sum(prob * ex, axis=1)
+    var_X = jnp.sum(prob * (exx + ex), axis=1) - mean_X ** 2
+    d = jnp.arange(dense // 2 + 1)
+    m = jnp.arange(dense + 1)[:, None]
+    x = m - 2 * d[None]
+    logd = jnp.where(x >= 0, xlogy(d, delta) - gammaln(jnp.maximum(x, 0) + 1.0) - gammaln(d + 1.0),
+                     -jnp.inf)
+    dimer = jnp.cumsum(jnp.exp(logd - logsumexp(logd, axis=1, keepdims=True)), axis=1)
+    return FastLaw(y_max=y_max, N=N, dense=dense, log_ratio=lr,
+                   class_cdf=jnp.cumsum(prob, axis=1), mean_X=mean_X,
+                   mean_D0=jnp.sum(prob[:, :N + 1], axis=1),
+                   mean_D1T=jnp.sum(prob * k, axis=1), var_X=jnp.maximum(var_X, 0.0),
+                   dimer_cdf=dimer)
+
+
+def _first_at_least(cdf_at, u, size: int):
+    """Smallest index i in [0, size) with cdf_at(i) >= u (size - 1 if none: the last CDF entry
+    may round below 1), by bisection: log2(size) single-element gathers per lane instead of a
+    row each."""
+    lo = jnp.zeros(jnp.shape(u), jnp.int32)
+    hi = jnp.full(jnp.shape(u), size - 1, jnp.int32)
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = (lo + hi) // 2
+        below = cdf_at(mid) < u
+        return jnp.where(below, mid + 1, lo), jnp.where(below, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, max(1, int(size).bit_length()), body, (lo, hi))
+    return lo
+
+
+class FastState(NamedTuple):
+    """Counts of the fast species drawn from the fast law (int32, the shape of Y)."""
+
+    X: Int[Array, "..."]
+    XD: Int[Array, "..."]
+    D1: Int[Array, "..."]
+    D1T: Int[Array, "..."]
+
+
+def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> FastState:
+    """Draw (X, XD, D1, D1T) from pi(. | Y), independently for each entry of ``Y``.
+
+    (b, k) = (D1, D1T) come from the class CDF, then the dimer count d from the law of d given
+    n = Y - 2 b - k. For n <= ``law.dense`` this is exact (inverse CDF). Above, d is a rounded
+    normal with the exact mean and variance of d given n (a stated approximation: at n = 1e5,
+    fig2b rates, its total-variation distance to the exact law is measured in the tests).
+    Pure and jittable; an entry of Y outside 0..y_max is an error (``eqx.error_if``).
+    """
+    Y = jnp.asarray(Y, jnp.int32)
+    Y = eqx.error_if(Y, (Y < 0) | (Y > law.y_max),
+                     f"Y must be in 0..y_max = {law.y_max} of the fast-law tables")
+    k_class, k_dimer = jax.random.split(key)
+    flat = law.class_cdf.reshape(-1)
+    width = law.class_cdf.shape[1]
+    # u scaled by the row's total, which may round below 1: the search then always ends on a
+    # class of positive weight (a draw u > 0 stops where the CDF rises past it).
+    u = jax.random.uniform(k_class, Y.shape, flat.dtype) * flat[Y * width + width - 1]
+    c = _first_at_least(lambda i: flat[Y * width + i], u, width)
+    b, k = c // (law.N + 1), c % (law.N + 1)
+    n = Y - 2 * b - k
+    cols = law.dimer_cdf.shape[1]
+    row = jnp.minimum(n, law.dense)
+    dimer = law.dimer_cdf.reshape(-1)
+    v = jax.random.uniform(k_dimer, Y.shape, dimer.dtype)
+    d_exact = _first_at_least(lambda i: dimer[row * cols + i], v * dimer[row * cols + cols - 1],
+                              cols)
+    # Rounded normal with the moments of d given n: <X|n> = 1/r(n), <X(X-1)|n> = 1/(r(n)r(n-1)).
+    lr, nn = law.log_ratio, jnp.clip(n, 2, law.y_max)
+    ex = jnp.exp(-lr[nn])
+    var_x = jnp.exp(-lr[nn] - lr[nn - 1]) + ex - ex ** 2
+    z = jax.scipy.special.ndtri(jnp.clip(v, 1e-12, 1 - 1e-7))
+    d_normal = jnp.clip(jnp.round((n - ex) / 2 + jnp.sqrt(jnp.maximum(var_x, 0.0)) / 2 * z),
+                        0, n // 2).astype(jnp.int32)
+    d = jnp.where(n <= law.dense, d_exact, d_normal)
+    return FastState(X=n - 2 * d, XD=d, D1=b, D1T=k)
+
+
+def slow_variable(counts) -> np.ndarray:
+    """Y = X + 2 XD + 2 D1 + D1T of auto-repressor counts (..., 7) (species in
+    ``AUTOREPRESSOR_SPECIES`` order)."""
+    c = np.asarray(counts)
+    i = {s: AUTOREPRESSOR_SPECIES.index(s) for s in ("X", "XD", "D1", "D1T")}
+    return c[..., i["X"]] + 2 * c[..., i["XD"]] + 2 * c[..., i["D1"]] + c[..., i["D1T"]]
+
+
+def _lookup(table: np.ndarray, name: str, y_max: int):
+    """The user propensity ``rate * table[Y]``. Its name carries a digest of the table, so
+    that a checkpoint (which counts a user function by its name) tells parameter sets apart."""
+    values = jnp.asarray(table)
+
+    def propensity(x, rate):
+        return rate * values[jnp.clip(x["Y"].astype(jnp.int32), 0, y_max)]
+
+    digest = hashlib.sha256(np.asarray(table).tobytes()).hexdigest()[:12]
+    propensity.__qualname__ = f"slow_scale.{name}[{y_max}:{digest}]"
+    return propensity
+
+
+def _overflow(y_max: int):
+    def propensity(x, rate):
+        return jnp.where((x["Y"] > y_max) & (x["overflow"] == 0), rate, 0.0)
+
+    propensity.__qualname__ = f"slow_scale.overflow[{y_max}]"
+    return propensity
+
+
+def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = None,
+                       law: FastLaw | None = None) -> Network:
+    """The slow-scale process of one cell as a :class:`Network` over ``SLOW_SPECIES``.
+
+    Reactions (rates as in :func:`~.network.autorepressor`, system size omega):
+    ``degradation`` (Y -= 1, B <X|Y>), ``production`` (delayed by tau, non-consuming, Y += 1,
+    A omega <D0|Y>), with T (default: N > 0) ``T production`` (T += 1, A_T omega <D1T|Y>) and
+    ``T conversion`` (T -> Y, B_T T), and ``table overflow``: when a lane's Y exceeds y_max it
+    sets that lane's ``overflow`` count to 1 at once. Such a lane's later events used clipped
+    tables; :func:`simulate_slow_scale` then grows the tables and runs again.
+
+    Args:
+        params: kinetic parameters (concrete: the tables are closed over by the propensities).
+        y_max: largest Y in the tables.
+        with_T: include the T reactions (default: ``params.N > 0``).
+        law: the tables, if already computed (:func:`fast_law` with the same params, y_max).
+    """
+    p = params
+    law = fast_law(p, y_max) if law is None else law
+    if law.y_max != y_max:
+        raise ParameterError(f"law has y_max = {law.y_max}, but y_max = {y_max}")
+    if with_T is None:
+        with_T = law.N > 0
+    w = p.omega
+    tables = {name: np.asarray(getattr(law, name)) for name in ("mean_X", "mean_D0", "mean_D1T")}
+    rx = [
+        Reaction("degradation", {"Y": 1}, {}, p.B, propensity=_lookup(tables["mean_X"],
+                                                                      "mean_X", y_max)),
+        Reaction("production", {}, {"Y": 1}, p.A * w, delay=p.tau,
+                 propensity=_lookup(tables["mean_D0"], "mean_D0", y_max)),
+    ]
+    if with_T:
+        rx += [
+            Reaction("T production", {}, {"T": 1}, p.A_T * w,
+                     propensity=_lookup(tables["mean_D1T"], "mean_D1T", y_max)),
+            Reaction("T conversion", {"T": 1}, {"Y": 1}, p.B_T),
+        ]
+    # Last: with its huge propensity it is picked whenever it is on, whatever the draw.
+    rx.append(Reaction("table overflow", {}, {"overflow": 1}, _OVERFLOW_RATE,
+                       propensity=_overflow(y_max)))
+    return Network(SLOW_SPECIES, rx, convention=p.propensity)
+
+
+def default_y_max(params: KineticParams, Y0=0) -> int:
+    """A table size that a run rarely leaves: twice the total protein Y at which X would sit
+    with no repression, X = omega (A + N A_T)/B, or twice the start, rounded up to 64."""
+    p = params
+    x = float(p.omega) * (float(p.A) + n_sites(p) * float(p.A_T)) / float(p.B)
+    delta = float(fast_constants(p)[0])
+    y = max(x + 2 * delta * x * x + 2 + n_sites(p), float(np.max(Y0, initial=0)))
+    return int(64 * math.ceil(2 * y / 64))
+
+
+class SlowScaleRecord(NamedTuple):
+    """Output of :func:`simulate_slow_scale`.
+
+    Attributes:
+        times: (T,) the output grid.
+        counts: (L, T, 7) int32, counts of ``species`` at each grid time: Y and T from the slow
+            process, X, XD, D0, D1, D0T, D1T drawn from the fast law given Y.
+        Y: (L, T) int32, the slow variable X + 2 XD + 2 D1 + D1T.
+        state: the final :class:`SSAState` of the slow network (continue from it).
+        events: (L,) int64, slow events per lane (reactions fired plus delayed completions).
+        y_max: the table size the run ended with.
+        law: the tables (:class:`FastLaw`) of that size.
+        species: ``AUTOREPRESSOR_SPECIES``, the order of the count axis.
+    """
+
+    times: np.ndarray
+    counts: np.ndarray
+    Y: np.ndarray
+    state: SSAState
+    events: np.ndarray
+    y_max: int
+    law: FastLaw
+    species: tuple[str, ...] = AUTOREPRESSOR_SPECIES
+
+
+def _start(start, lanes):
+    """Slow-network start counts (L, 3) or (3,) from full counts (..., 7) or {"Y", "T"}."""
+    if isinstance(start, Mapping):
+        unknown = set(start) - {"Y", "T"}
+        if unknown or "Y" not in start:
+            raise ParameterError(f"start as a mapping must have keys 'Y' and optionally 'T', "
+                                 f"got {sorted(start)}")
+        for name in ("Y", "T"):
+            check_count(f"start[{name!r}]", start.get(name, 0))
+        Y, T = np.broadcast_arrays(np.asarray(start["Y"]), np.asarray(start.get("T", 0)))
+        if Y.ndim > 1:
+            raise ParameterError(f"start['Y'] must be a scalar or (L,), got shape {Y.shape}")
+    else:
+        arr = np.asarray(start)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != len(AUTOREPRESSOR_SPECIES):
+            raise ParameterError(f"start must be auto-repressor counts (7,) or (L, 7) (species "
+                                 f"{AUTOREPRESSOR_SPECIES}) or {{'Y': ..., 'T': ...}}, got shape "
+                                 f"{arr.shape}")
+        check_count("start", arr)
+        Y, T = slow_variable(arr), arr[..., AUTOREPRESSOR_SPECIES.index("T")]
+    out = np.stack([Y, T, np.zeros_like(Y)], axis=-1).astype(np.int64)
+    if out.ndim == 2 and lanes is not None and out.shape[0] != lanes:
+        raise ParameterError(f"start has {out.shape[0]} lanes but lanes={lanes}")
+    return out
+
+
+def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: int | None,
+                        times, *, y_max: int | None = None,
+                        with_T: bool | None = None, capacity: int | None = None,
+                        pending: Mapping[str, Any] | None = None,
+                        exact_below: int = EXACT_BELOW, progress: bool | None = None,
+                        checkpoint=None, **tuning) -> SlowScaleRecord:
+    """Run the slow-scale SSA of ``lanes`` independent cells and record full counts on ``times``.
+
+    Args:
+        params: kinetic parameters (concrete).
+        start: auto-repressor counts (7,) or (L, 7) (reduced to Y and T), or
+            ``{"Y": Y, "T": T}`` (scalars or (L,); T defaults to 0).
+        key: jax PRNG key; the slow process and the draws of the fast state use keys split
+            from it.
+        lanes: number of lanes (None: from ``start``, or 1).
+        times: (T,) strictly increasing output times.
+        y_max: table size (None: :func:`default_y_max`). A lane whose Y exceeds it is flagged
+            (``overflow``), the table doubled and the run repeated, so nothing is clipped.
+        with_T: include the T reactions (default: N > 0).
+        capacity: queue slots per lane (None: 1.5 A omega tau + 16, grown as needed).
+        pending: delayed productions under way, ``{"production": times}`` (see
+            :func:`~.engine.init_state`).
+        exact_below: see :func:`fast_law`.
+        progress, checkpoint, tuning: passed to :func:`~.driver.simulate`.
+    """
+    k_slow, k_fast = jax.random.split(key)
+    counts0 = _start(start, lanes)
+    if lanes is None:
+        lanes = counts0.shape[0] if counts0.ndim == 2 else 1
+    if capacity is None:
+        capacity = int(1.5 * float(params.A) * float(params.omega) * float(params.tau)) + 16
+    y_max = default_y_max(params, counts0[..., 0]) if y_max is None else y_max
+    if not isinstance(y_max, (int, np.integer)) or y_max < 1:
+        raise ParameterError(f"y_max must be a positive integer, got {y_max!r}")
+    y_max = max(int(y_max), int(np.max(counts0[..., 0], initial=0)))
+    while True:
+        law = fast_law(params, y_max, exact_below)
+        net = slow_scale_network(params, y_max, with_T=with_T, law=law)
+        state = init_state(net, counts0, k_slow, lanes=lanes, capacity=capacity, pending=pending)
+        rec: Record = simulate(net, state, times, progress=progress, checkpoint=checkpoint,
+                               **tuning)
+        over = np.asarray(rec.state.counts[:, SLOW_SPECIES.index("overflow")])
+        if not over.any():
+            break
+        if checkpoint is not None:
+            raise CapacityError(f"lane {int(np.argmax(over))} left the slow-scale tables "
+                                f"(y_max = {y_max}) in a checkpointed run; rerun with a larger "
+                                "y_max (and a new checkpoint file)")
+        y_max *= 2
+    Y = rec.counts[:, :, SLOW_SPECIES.index("Y")]
+    fast = jax.jit(sample_fast_state)(law, jnp.asarray(Y), k_fast)
+    counts = full_counts(law.N, Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
+    return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
+                           events=rec.events, y_max=y_max, law=law)
+
+
+def full_counts(N: int, Y, T, fast: FastState) -> np.ndarray:
+    """Auto-repressor counts (..., 7) in ``AUTOREPRESSOR_SPECIES`` order from a fast state, the
+    T count and the N operator sites."""
+    f = {name: np.asarray(v) for name, v in fast._asdict().items()}
+    parts = dict(X=f["X"], XD=f["XD"], D0=1 - f["D1"], D1=f["D1"], T=np.asarray(T),
+                 D0T=N - f["D1T"], D1T=f["D1T"])
+    return np.stack([np.broadcast_to(parts[s], np.shape(Y)) for s in AUTOREPRESSOR_SPECIES],
+                    axis=-1).astype(np.int32)
