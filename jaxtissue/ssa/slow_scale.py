@@ -28,6 +28,7 @@ cumulative sums, so float32 tables hold to Y ~ 1e5.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from typing import Any, Mapping, NamedTuple
@@ -54,7 +55,7 @@ flag that a lane's Y left the tables (0, or 1 once it did)."""
 # any lookup past the table could matter. The lane's run is discarded and redone.
 _OVERFLOW_RATE = 1e30
 # Above this many Y the dense table of the dimer law per class would not fit comfortably in
-# memory ((n/2)^2/2 entries); larger classes are sampled from a rounded normal law.
+# memory ((n/2)^2/2 entries); larger classes are drawn from a skewness-corrected normal law.
 EXACT_BELOW = 2048
 
 
@@ -84,7 +85,8 @@ class FastLaw(eqx.Module):
     Attributes:
         y_max: the largest Y in the tables (static).
         N: T-operator sites (static).
-        dense: classes n = 0..dense have an exact inverse-CDF table of the dimer law (static).
+        dense: classes n = 0..dense have an exact inverse-CDF table of the dimer law (static);
+            larger ones are drawn from an approximation (see :func:`sample_fast_state`).
         log_ratio: (y_max+1,) log r(n) = log Z(n) - log Z(n-1) of the dimer partition function
             (entry 0 is unused: 0).
         class_cdf: (y_max+1, 2(N+1)) CDF of (b, k) given Y, index b (N+1) + k.
@@ -126,16 +128,21 @@ def fast_law(params: KineticParams, y_max: int, exact_below: int = EXACT_BELOW) 
         params: kinetic parameters (kpd, kmd, kp1, km1, kp2, km2, N, omega, propensity).
         y_max: largest slow variable Y tabulated (>= 1).
         exact_below: classes up to min(y_max, exact_below) get an exact inverse-CDF table of
-            the dimer law for :func:`sample_fast_state`; larger ones use a rounded normal law.
+            the dimer law for :func:`sample_fast_state`; larger ones an approximation.
     """
     for name, value in (("y_max", y_max), ("exact_below", exact_below)):
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ParameterError(f"{name} must be a positive integer, got {value!r}")
     N = n_sites(params)
-    y_max, dense = int(y_max), int(min(y_max, exact_below))
     delta, eps, sigma = fast_constants(params)
     dtype = jnp.result_type(float)
-    delta, eps, sigma = (jnp.asarray(v, dtype) for v in (delta, eps, sigma))
+    return _tables(*(jnp.asarray(v, dtype) for v in (delta, eps, sigma)), N=N, y_max=int(y_max),
+                   dense=int(min(y_max, exact_below)))
+
+
+@functools.partial(jax.jit, static_argnames=("N", "y_max", "dense"))
+def _tables(delta, eps, sigma, *, N: int, y_max: int, dense: int) -> FastLaw:
+    dtype = delta.dtype
     lr = _dimer_log_ratio(delta, y_max, dtype)
     Y = jnp.arange(y_max + 1)
     # lr at Y - i for i = 0..N+1 (0 below the table's start; those entries are masked).
@@ -148,7 +155,8 @@ def fast_law(params: KineticParams, y_max: int, exact_below: int = EXACT_BELOW) 
     b = jnp.repeat(jnp.arange(2), N + 1)
     k = jnp.tile(jnp.arange(N + 1), 2)
     j = 2 * b + k
-    logw = (-drop[:, j] + xlogy(b, eps * delta) + xlogy(k, sigma)
+    bf, kf = b.astype(dtype), k.astype(dtype)
+    logw = (-drop[:, j] + xlogy(bf, eps * delta) + xlogy(kf, sigma)
             - gammaln(k + 1.0) - gammaln(N - k + 1.0))
     n = Y[:, None] - j[None, :]
     logw = jnp.where(n >= 0, logw, -jnp.inf)
@@ -162,7 +170,7 @@ def fast_law(params: KineticParams, y_max: int, exact_below: int = EXACT_BELOW) 
     d = jnp.arange(dense // 2 + 1)
     m = jnp.arange(dense + 1)[:, None]
     x = m - 2 * d[None]
-    logd = jnp.where(x >= 0, xlogy(d, delta) - gammaln(jnp.maximum(x, 0) + 1.0) - gammaln(d + 1.0),
+    logd = jnp.where(x >= 0, xlogy(d.astype(dtype), delta) - gammaln(jnp.maximum(x, 0) + 1.0) - gammaln(d + 1.0),
                      -jnp.inf)
     dimer = jnp.cumsum(jnp.exp(logd - logsumexp(logd, axis=1, keepdims=True)), axis=1)
     return FastLaw(y_max=y_max, N=N, dense=dense, log_ratio=lr,
@@ -202,9 +210,11 @@ def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> 
     """Draw (X, XD, D1, D1T) from pi(. | Y), independently for each entry of ``Y``.
 
     (b, k) = (D1, D1T) come from the class CDF, then the dimer count d from the law of d given
-    n = Y - 2 b - k. For n <= ``law.dense`` this is exact (inverse CDF). Above, d is a rounded
-    normal with the exact mean and variance of d given n (a stated approximation: at n = 1e5,
-    fig2b rates, its total-variation distance to the exact law is measured in the tests).
+    n = Y - 2 b - k. For n <= ``law.dense`` this is exact (inverse CDF). Above, X given n is
+    drawn from its Cornish-Fisher quantile (the normal quantile corrected by the exact
+    skewness; mean and variance exact) and rounded: an approximation whose total-variation
+    distance to the exact law is 1.6e-4 at n = 1e5, delta = 0.2 (the plain normal's: 6e-3),
+    measured in the tests against the exact law in float64.
     Pure and jittable; an entry of Y outside 0..y_max is an error (``eqx.error_if``).
     """
     Y = jnp.asarray(Y, jnp.int32)
@@ -225,15 +235,27 @@ def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> 
     v = jax.random.uniform(k_dimer, Y.shape, dimer.dtype)
     d_exact = _first_at_least(lambda i: dimer[row * cols + i], v * dimer[row * cols + cols - 1],
                               cols)
-    # Rounded normal with the moments of d given n: <X|n> = 1/r(n), <X(X-1)|n> = 1/(r(n)r(n-1)).
-    lr, nn = law.log_ratio, jnp.clip(n, 2, law.y_max)
-    ex = jnp.exp(-lr[nn])
-    var_x = jnp.exp(-lr[nn] - lr[nn - 1]) + ex - ex ** 2
+    # Large classes: the Cornish-Fisher quantile (normal plus skewness term) of X given n.
+    # Its mean is 1/r(n); variance and third cumulant come from the curvature of the log law
+    # at the mean, d log p/dd = log delta + 2 psi(X + 1) - psi(d + 1), with the polygammas at
+    # X + 1/2 and d + 1/2 (relative error ~1e-5 against the exact cumulants from n = 2048 on).
+    # The factorial moments 1/(r(n) r(n-1) ...) would give them exactly, but in float32 their
+    # differences cancel to noise at n ~ 1e5.
+    mean = jnp.exp(-law.log_ratio[jnp.clip(n, 1, law.y_max)])
+    half = (n - mean) / 2
+    polygamma = jax.scipy.special.polygamma
+    curv2 = 4 * polygamma(1, mean + 0.5) + polygamma(1, half + 0.5)
+    curv3 = 8 * polygamma(2, mean + 0.5) - polygamma(2, half + 0.5)
+    var = 4 / curv2
+    skew = -8 * curv3 / curv2 ** 3 / var ** 1.5
     z = jax.scipy.special.ndtri(jnp.clip(v, 1e-12, 1 - 1e-7))
-    d_normal = jnp.clip(jnp.round((n - ex) / 2 + jnp.sqrt(jnp.maximum(var_x, 0.0)) / 2 * z),
-                        0, n // 2).astype(jnp.int32)
+    x = mean + jnp.sqrt(var) * (z + skew / 6 * (z ** 2 - 1))
+    d_normal = jnp.clip(jnp.round((n - x) / 2), 0, n // 2).astype(jnp.int32)
     d = jnp.where(n <= law.dense, d_exact, d_normal)
     return FastState(X=n - 2 * d, XD=d, D1=b, D1T=k)
+
+
+_sample = jax.jit(sample_fast_state)
 
 
 def slow_variable(counts) -> np.ndarray:
@@ -244,19 +266,32 @@ def slow_variable(counts) -> np.ndarray:
     return c[..., i["X"]] + 2 * c[..., i["XD"]] + 2 * c[..., i["D1"]] + c[..., i["D1T"]]
 
 
+# Propensity functions by (table name, digest): the same tables give the same function
+# object, so a network rebuilt for the same parameters hits jit's cache (a function is a
+# static part of the network) instead of compiling again (~3 s).
+_LOOKUPS: dict = {}
+
+
 def _lookup(table: np.ndarray, name: str, y_max: int):
     """The user propensity ``rate * table[Y]``. Its name carries a digest of the table, so
     that a checkpoint (which counts a user function by its name) tells parameter sets apart."""
-    values = jnp.asarray(table)
+    table = np.asarray(table)
+    digest = hashlib.sha256(table.tobytes()).hexdigest()[:16]
+    key = (name, y_max, table.dtype.str, digest)
+    if key not in _LOOKUPS:
+        values = jnp.asarray(table)
 
-    def propensity(x, rate):
-        return rate * values[jnp.clip(x["Y"].astype(jnp.int32), 0, y_max)]
+        def propensity(x, rate):
+            return rate * values[jnp.clip(x["Y"].astype(jnp.int32), 0, y_max)]
 
-    digest = hashlib.sha256(np.asarray(table).tobytes()).hexdigest()[:12]
-    propensity.__qualname__ = f"slow_scale.{name}[{y_max}:{digest}]"
-    return propensity
+        propensity.__qualname__ = f"slow_scale.{name}[{y_max}:{digest}]"
+        if len(_LOOKUPS) >= 64:
+            _LOOKUPS.pop(next(iter(_LOOKUPS)))
+        _LOOKUPS[key] = propensity
+    return _LOOKUPS[key]
 
 
+@functools.cache
 def _overflow(y_max: int):
     def propensity(x, rate):
         return jnp.where((x["Y"] > y_max) & (x["overflow"] == 0), rate, 0.0)
@@ -419,7 +454,7 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
                                 "y_max (and a new checkpoint file)")
         y_max *= 2
     Y = rec.counts[:, :, SLOW_SPECIES.index("Y")]
-    fast = jax.jit(sample_fast_state)(law, jnp.asarray(Y), k_fast)
+    fast = _sample(law, jnp.asarray(Y), k_fast)
     counts = full_counts(law.N, Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
     return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
                            events=rec.events, y_max=y_max, law=law)
