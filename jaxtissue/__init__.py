@@ -22,14 +22,21 @@ from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
-from .ssa import (Network, Reaction, Record, SSAState, advance, advance_grid, autorepressor,
-                  autorepressor_counts, divide, init_state, simulate)
+from .ssa import (FastLaw, Network, Reaction, Record, SlowScaleRecord, SSAState, advance,
+                  advance_grid, autorepressor, autorepressor_counts, divide, fast_law, init_state,
+                  sample_fast_state, simulate, simulate_slow_scale, slow_scale_network)
 from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "FastLaw",
+    "SlowScaleRecord",
+    "fast_law",
+    "sample_fast_state",
+    "simulate_slow_scale",
+    "slow_scale_network",
     "Network",
     "Reaction",
     "Record",

@@ -9,8 +9,9 @@ from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add
                    add_set_option)
 
 NAME = "spectrum"
-HELP = ("exact delayed SSA of the lone cell over an ensemble of seeds: Welch power spectrum "
-        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, spectrum.png")
+HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "
+        "spectrum beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, "
+        "spectrum.png")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--groups", type=int, default=4,
                         help="independent groups of seeds for the error of omega_1 (default 4)")
     parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    parser.add_argument("--ssa", choices=("exact", "slow-scale"), default="exact",
+                        help="exact: every reaction (default); slow-scale: the fast "
+                        "dimerisation and repression replaced by their stationary law, ~100x "
+                        "fewer events, accurate while those reactions are much faster than "
+                        "B (see README)")
     add_checkpoint_option(parser)
     add_progress_option(parser)
     add_out_option(parser)
@@ -52,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     p = preset(args.preset, **parse_assignments(args.set))
     res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,
                              t_drop=args.t_drop, dt=args.dt, segment=args.segment,
-                             groups=args.groups, progress=args.progress,
+                             groups=args.groups, ssa=args.ssa, progress=args.progress,
                              checkpoint=args.checkpoint)
     out = args.out
     write_csv(out / "spectrum.csv", {"omega": res.omega, "power": res.power,
@@ -61,13 +67,15 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "peaks.json", {
         "peaks": res.peaks, "omega1": res.omega1, "omega1_err": res.omega1_err,
         "omega1_groups": res.omega1_groups, "pi_over_tau": pi_tau, "lna_peak": res.lna_peak,
-        "events": res.events, "seeds": args.seeds, "t1": args.t1, "t_drop": args.t_drop,
+        "events": res.events, "ssa": args.ssa, "seeds": args.seeds, "t1": args.t1,
+        "t_drop": args.t_drop,
         "dt": args.dt, "segment": args.segment,
         "params": {f: getattr(p, f) for f in type(p).__dataclass_fields__},
     })
     plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png", peaks=res.peaks,
                   marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
-                  title=f"lone cell, {p.propensity}, omega = {float(p.omega):g}, "
+                  title=f"lone cell, {args.ssa} SSA, {p.propensity}, "
+                  f"omega = {float(p.omega):g}, "
                   f"{args.seeds} seeds", power_slow=res.power_slow)
     print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
           f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "

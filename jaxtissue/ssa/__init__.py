@@ -3,7 +3,10 @@
 from .driver import Record, check_grid, grow_capacity, simulate
 from .engine import SSAState, advance, advance_grid, divide, init_state
 from .network import Network, Reaction, autorepressor, autorepressor_counts
+from .slow_scale import (FastLaw, FastState, SlowScaleRecord, fast_law, sample_fast_state,
+                         simulate_slow_scale, slow_scale_network)
 
-__all__ = ["Network", "Reaction", "Record", "SSAState", "advance", "advance_grid", "autorepressor",
-           "autorepressor_counts", "check_grid", "divide", "grow_capacity", "init_state",
-           "simulate"]
+__all__ = ["FastLaw", "FastState", "Network", "Reaction", "Record", "SSAState", "SlowScaleRecord",
+           "advance", "advance_grid", "autorepressor", "autorepressor_counts", "check_grid",
+           "divide", "fast_law", "grow_capacity", "init_state", "sample_fast_state", "simulate",
+           "simulate_slow_scale", "slow_scale_network"]

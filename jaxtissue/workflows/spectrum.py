@@ -1,7 +1,7 @@
 """Power spectrum of the stochastic lone cell (paper Fig. 2b), beside its linear-noise spectrum.
 
 An ensemble of independent lanes (seeds) of the lone-cell auto-repressor (no T) is run with the
-exact delayed SSA, X / omega is recorded every ``dt``, the first ``t_drop`` is discarded, and the
+exact delayed SSA (or the slow-scale SSA, :mod:`jaxtissue.ssa.slow_scale`), X / omega is recorded every ``dt``, the first ``t_drop`` is discarded, and the
 Welch spectra (:func:`jaxtissue.analysis.welch`) are averaged over lanes. The ensemble is split
 into ``groups`` independent sub-ensembles; the fundamental omega_1 (the dominant peak) of each
 group's spectrum gives the statistical uncertainty of omega_1 (standard error of the group mean).
@@ -17,11 +17,14 @@ import numpy as np
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
-from ..params import KineticParams, check_positive
+from ..params import KineticParams, check_option, check_positive
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
 from ..ssa.engine import init_state
-from ..ssa.network import autorepressor, autorepressor_counts
+from ..ssa.network import AUTOREPRESSOR_SPECIES, autorepressor, autorepressor_counts
+from ..ssa.slow_scale import simulate_slow_scale
+
+SSA_METHODS = ("exact", "slow-scale")
 
 
 class SpectrumResult(NamedTuple):
@@ -71,7 +74,7 @@ def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
-                       groups: int = 4, min_prominence: float = 0.1,
+                       groups: int = 4, min_prominence: float = 0.1, ssa: str = "exact",
                        progress: bool | None = None, checkpoint=None) -> SpectrumResult:
     """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
 
@@ -84,6 +87,9 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         dt: sampling step of X; segment: Welch segment length (time units).
         groups: independent sub-ensembles for the uncertainty of omega_1.
         min_prominence: least prominence (decades) of the listed peaks (analysis.find_peaks).
+        ssa: ``"exact"`` (every reaction, the default) or ``"slow-scale"`` (the fast
+            dimerisation and repression replaced by their stationary law; X and XD drawn from
+            it at each sample; see :mod:`jaxtissue.ssa.slow_scale` for where it is accurate).
         progress: progress bar (see :func:`jaxtissue.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
             (see :func:`jaxtissue.simulate`).
@@ -97,17 +103,24 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     if not 0 <= t_drop < t1 - segment:
         raise ParameterError(f"t_drop must be in [0, t1 - segment) = [0, {t1 - segment:g}), "
                              f"got {t_drop!r}")
+    check_option("ssa", ssa, SSA_METHODS)
     p = params
-    net = autorepressor(p, with_T=False)
     # Pending productions never exceed A omega tau in expectation; start a little above.
     capacity = int(1.5 * float(p.A) * float(p.omega) * float(p.tau)) + 16
-    state = init_state(net, autorepressor_counts(p, X=round(min(float(p.A / p.B), 10) * float(p.omega))),
-                       key, lanes=seeds, capacity=capacity)
+    start = autorepressor_counts(p, X=round(min(float(p.A / p.B), 10) * float(p.omega)))
     times = np.arange(t_drop, t1 + dt / 2, dt)
-    rec = simulate(net, state, times, progress=progress, checkpoint=checkpoint)
+    if ssa == "exact":
+        net = autorepressor(p, with_T=False)
+        state = init_state(net, start, key, lanes=seeds, capacity=capacity)
+        rec = simulate(net, state, times, progress=progress, checkpoint=checkpoint)
+    else:
+        # The lone cell's T-operator sites are never bound (reactions 7-10 are off).
+        rec = simulate_slow_scale(p.replace(N=0), start, key, seeds, times, with_T=False,
+                                  capacity=capacity, progress=progress, checkpoint=checkpoint)
     counts = rec.counts.astype(float) / float(p.omega)
-    x = counts[:, :, net.index("X")]
-    total = x + 2 * counts[:, :, net.index("XD")] + 2 * counts[:, :, net.index("D1")]
+    col = AUTOREPRESSOR_SPECIES.index
+    x = counts[:, :, col("X")]
+    total = x + 2 * counts[:, :, col("XD")] + 2 * counts[:, :, col("D1")]
     omega, power = welch(x, dt, segment)
     omega = np.asarray(omega, float)
     power = np.asarray(power, float)                       # (seeds, F)
