@@ -8,6 +8,7 @@ correct implementation fails a given seed with probability < 5%; seeds are fixed
 suite is deterministic.
 """
 
+import json
 import math
 
 import jax
@@ -19,7 +20,7 @@ import scipy.special
 import scipy.stats
 
 import jaxtissue as jt
-from jaxtissue import CapacityError, ParameterError
+from jaxtissue import ParameterError
 from jaxtissue.ssa import autorepressor, init_state, simulate
 from jaxtissue.ssa.network import AUTOREPRESSOR_SPECIES
 from jaxtissue.ssa.slow_scale import (SLOW_SPECIES, fast_law, sample_fast_state,
@@ -325,10 +326,47 @@ def separation_errors(scale, lanes, ts, key):
 
 
 def test_error_grows_as_the_time_scale_separation_shrinks():
-    # kmd = km1 = 10 (fast rates 1% of fig2b's): the fast subsystem is no longer fast against
-    # B = 5, and the slow-scale law is measurably wrong; at 100 the error is below what the
-    # same ensemble resolves.
+    # kmd = km1 = 10 (every fast rate at 1% of fig2b's, the fast law unchanged): the fast
+    # subsystem is no longer fast against B = 5 and its slow relaxation adds variance to Y
+    # that the slow-scale process lacks (benchmarks/slow_scale_bench.py measured +19%, z = 9
+    # there; +4%, z = 2.4, at kmd = 100; no resolved error at 1000).
     ts = np.arange(40.0, 300.0, 0.25)
-    worst = {s: max(abs(z) for *_, z in separation_errors(s, 64, ts, 41).values())
-             for s in (0.01, 0.1)}
-    assert worst[0.01] > 6 and worst[0.1] < 3.5, worst
+    err = {s: separation_errors(s, 64, ts, 41)["var Y"] for s in (0.01, 0.1)}
+    rel = {s: e / sl - 1 for s, (e, sl, _) in err.items()}
+    assert err[0.01][2] > 5 and rel[0.01] > 0.1, err
+    assert rel[0.1] < 0.08 and rel[0.1] < rel[0.01] / 2, err
+
+
+def test_spectrum_command_with_the_slow_scale_ssa(tmp_path):
+    from jaxtissue.cli import main
+    from jaxtissue.io import read_csv
+    code = main(["spectrum", "--ssa", "slow-scale", "--seeds", "16", "--t1", "300", "--t-drop",
+                 "20", "--segment", "64", "--groups", "2", "--no-progress", "--out",
+                 str(tmp_path)])
+    assert code == 0
+    peaks = json.loads((tmp_path / "peaks.json").read_text())
+    assert peaks["ssa"] == "slow-scale" and 0.3 < peaks["omega1"] < 0.7
+    # ~50 slow events per lane and time unit, where the exact engine makes ~6000.
+    assert peaks["events"] < 16 * 300 * 100
+    table = read_csv(tmp_path / "spectrum.csv")
+    w = table["omega"]
+    band = (w > 0.2) & (w < 1.6)
+    slow = np.median(table["power_slow"][band] / table["power_lna"][band])
+    mono = np.median(table["power"][band] / table["power_lna"][band])
+    # X drawn afresh from the fast law at each sample carries the same white floor as the
+    # exact engine's aliased dimerisation noise.
+    assert 0.7 < slow < 1.5 and mono > slow + 0.2, (slow, mono)
+
+
+@pytest.mark.slow
+def test_spectrum_equals_the_exact_engines():
+    p = jt.preset("fig2b")
+    kw = dict(seeds=64, t1=500.0, segment=128.0, groups=4)
+    exact = jt.lone_cell_spectrum(p, jax.random.key(51), **kw)
+    slow = jt.lone_cell_spectrum(p, jax.random.key(52), ssa="slow-scale", **kw)
+    z = (exact.omega1 - slow.omega1) / math.hypot(exact.omega1_err, slow.omega1_err)
+    assert abs(z) <= 3, (exact.omega1, slow.omega1, z)
+    # Level: per-lane band power, two-sample z over lanes.
+    band = (exact.omega > 0.2) & (exact.omega < 3.0)
+    z = two_sample_z(exact.lane_power[:, band].mean(1), slow.lane_power[:, band].mean(1))
+    assert abs(z) <= 3, z

@@ -170,8 +170,8 @@ def _tables(delta, eps, sigma, *, N: int, y_max: int, dense: int) -> FastLaw:
     d = jnp.arange(dense // 2 + 1)
     m = jnp.arange(dense + 1)[:, None]
     x = m - 2 * d[None]
-    logd = jnp.where(x >= 0, xlogy(d.astype(dtype), delta) - gammaln(jnp.maximum(x, 0) + 1.0) - gammaln(d + 1.0),
-                     -jnp.inf)
+    logd = jnp.where(x >= 0, xlogy(d.astype(dtype), delta) - gammaln(jnp.maximum(x, 0) + 1.0)
+                     - gammaln(d + 1.0), -jnp.inf)
     dimer = jnp.cumsum(jnp.exp(logd - logsumexp(logd, axis=1, keepdims=True)), axis=1)
     return FastLaw(y_max=y_max, N=N, dense=dense, log_ratio=lr,
                    class_cdf=jnp.cumsum(prob, axis=1), mean_X=mean_X,

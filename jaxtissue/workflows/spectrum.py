@@ -1,9 +1,10 @@
 """Power spectrum of the stochastic lone cell (paper Fig. 2b), beside its linear-noise spectrum.
 
 An ensemble of independent lanes (seeds) of the lone-cell auto-repressor (no T) is run with the
-exact delayed SSA (or the slow-scale SSA, :mod:`jaxtissue.ssa.slow_scale`), X / omega is recorded every ``dt``, the first ``t_drop`` is discarded, and the
-Welch spectra (:func:`jaxtissue.analysis.welch`) are averaged over lanes. The ensemble is split
-into ``groups`` independent sub-ensembles; the fundamental omega_1 (the dominant peak) of each
+exact delayed SSA (or the slow-scale SSA, :mod:`jaxtissue.ssa.slow_scale`), X / omega is
+recorded every ``dt``, the first ``t_drop`` is discarded, and the Welch spectra
+(:func:`jaxtissue.analysis.welch`) are averaged over lanes. The ensemble is split into
+``groups`` independent sub-ensembles; the fundamental omega_1 (the dominant peak) of each
 group's spectrum gives the statistical uncertainty of omega_1 (standard error of the group mean).
 """
 
