@@ -211,6 +211,25 @@ def test_sampling_draws_the_law_and_the_normal_approximation_is_close():
     assert g_test(counts, exact * draws) >= 1e-3
 
 
+def test_sampling_and_the_slow_network_under_jit_and_vmap():
+    p = jt.preset("fig2b", N=2, A_T=5.0)
+    law = fast_law(p, 40)
+    Y = jnp.array([[0, 1, 7, 40], [3, 12, 20, 33]])
+    keys = jax.random.split(jax.random.key(2), 2)
+    batched = jax.vmap(sample_fast_state, (None, 0, 0))(law, Y, keys)
+    for i in range(2):
+        one = sample_fast_state(law, Y[i], keys[i])
+        for a, b in zip(batched, one):
+            np.testing.assert_array_equal(a[i], b)
+    # The slow network runs in the exact engine's jitted step, as the tissue would call it.
+    net = slow_scale_network(p, 40, law=law)
+    st = init_state(net, [6, 0, 0], jax.random.key(4), lanes=8, capacity=256)
+    st = jax.jit(lambda s: jt.advance(net, s, 5.0))(st)
+    assert np.all(np.asarray(st.t) == 5.0) and np.all(np.asarray(st.counts[:, 2]) == 0)
+    with pytest.raises(Exception, match="y_max"):
+        sample_fast_state(law, jnp.array([41]), jax.random.key(0))
+
+
 def test_overflow_grows_the_table_and_gives_the_large_table_run():
     p = jt.preset("fig2b")
     ts = np.arange(5.0, 40.0, 0.5)
