@@ -28,7 +28,8 @@ from jaxtissue.ssa.slow_scale import slow_variable
 def spectrum_side_by_side(seeds: int, t1: float) -> None:
     p = jt.preset("fig2b")
     rows = {}
-    for ssa, repeats in (("exact", 1), ("slow-scale", 2)):
+    # Slow-scale first: its first call then also pays the process's one-time set-up.
+    for ssa, repeats in (("slow-scale", 2), ("exact", 1)):
         walls = []
         for _ in range(repeats):
             t = time.perf_counter()
@@ -90,11 +91,13 @@ def main() -> None:
     ap.add_argument("--lanes", type=int, default=96)
     ap.add_argument("--t1-separation", type=float, default=400.0)
     ap.add_argument("--skip-spectrum", action="store_true")
+    ap.add_argument("--skip-separation", action="store_true")
     args = ap.parse_args()
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}")
     if not args.skip_spectrum:
         spectrum_side_by_side(args.seeds, args.t1)
-    separation_table(args.lanes, args.t1_separation)
+    if not args.skip_separation:
+        separation_table(args.lanes, args.t1_separation)
 
 
 if __name__ == "__main__":

@@ -235,7 +235,16 @@ def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> 
     v = jax.random.uniform(k_dimer, Y.shape, dimer.dtype)
     d_exact = _first_at_least(lambda i: dimer[row * cols + i], v * dimer[row * cols + cols - 1],
                               cols)
-    # Large classes: the Cornish-Fisher quantile (normal plus skewness term) of X given n.
+    if law.dense >= law.y_max:           # every class has its exact table (static)
+        d = d_exact
+    else:
+        d = jnp.where(n <= law.dense, d_exact, _approximate_dimers(law, n, v))
+    return FastState(X=n - 2 * d, XD=d, D1=b, D1T=k)
+
+
+def _approximate_dimers(law: FastLaw, n, v):
+    """The dimer count of class n for the uniform draw v, approximately (large classes)."""
+    # The Cornish-Fisher quantile (normal plus skewness term) of X given n.
     # Its mean is 1/r(n); variance and third cumulant come from the curvature of the log law
     # at the mean, d log p/dd = log delta + 2 psi(X + 1) - psi(d + 1), with the polygammas at
     # X + 1/2 and d + 1/2 (relative error ~1e-5 against the exact cumulants from n = 2048 on).
@@ -250,9 +259,7 @@ def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> 
     skew = -8 * curv3 / curv2 ** 3 / var ** 1.5
     z = jax.scipy.special.ndtri(jnp.clip(v, 1e-12, 1 - 1e-7))
     x = mean + jnp.sqrt(var) * (z + skew / 6 * (z ** 2 - 1))
-    d_normal = jnp.clip(jnp.round((n - x) / 2), 0, n // 2).astype(jnp.int32)
-    d = jnp.where(n <= law.dense, d_exact, d_normal)
-    return FastState(X=n - 2 * d, XD=d, D1=b, D1T=k)
+    return jnp.clip(jnp.round((n - x) / 2), 0, n // 2).astype(jnp.int32)
 
 
 _sample = jax.jit(sample_fast_state)
