@@ -28,8 +28,11 @@ from jaxtissue.ssa.slow_scale import slow_variable
 def spectrum_side_by_side(seeds: int, t1: float) -> None:
     p = jt.preset("fig2b")
     rows = {}
-    # Slow-scale first: its first call then also pays the process's one-time set-up.
-    for ssa, repeats in (("slow-scale", 2), ("exact", 1)):
+    # The workflow's engine-independent set-up (steady state, linear-noise spectrum: ~15-20 s
+    # of compilation on a loaded 2-core machine) is paid here once, so that each engine's
+    # first call below pays only its own compilation.
+    jt.lone_cell_spectrum(p, jax.random.key(0), seeds=2, t1=360.0, groups=1)
+    for ssa, repeats in (("exact", 1), ("slow-scale", 2)):
         walls = []
         for _ in range(repeats):
             t = time.perf_counter()
@@ -37,8 +40,8 @@ def spectrum_side_by_side(seeds: int, t1: float) -> None:
             walls.append(time.perf_counter() - t)
         rows[ssa] = (res, walls)
     ex, sl = rows["exact"][0], rows["slow-scale"][0]
-    print(f"\nFig. 2b spectrum, {seeds} seeds, t = 0..{t1:g} (wall: first call incl. "
-          "compilation; slow-scale also a second call, compiled)")
+    print(f"\nFig. 2b spectrum, {seeds} seeds, t = 0..{t1:g} (wall: first call, including the "
+          "engine's compilation; slow-scale also a second call, compiled)")
     print("| engine | events | wall first (s) | wall second (s) | omega_1 (4 groups) | peaks |")
     print("| --- | --- | --- | --- | --- | --- |")
     for ssa, (res, walls) in rows.items():

@@ -3,9 +3,9 @@ engine, its tables under jit/vmap/grad, and the reduced process against the exac
 
 Statistical tests: two-sample z scores z = (m1 - m2) / sqrt(se1^2 + se2^2) over independent
 lanes must satisfy |z| <= 3 (two-sided false alarm 0.27% each under the CLT) and chi-square
-(G) tests of histograms must have p >= 1e-3. About 15 such checks in the default suite: a
-correct implementation fails a given seed with probability < 5%; seeds are fixed, so the
-suite is deterministic.
+(G) tests of histograms must have p >= 1e-3. About 20 such checks in the default suite (14
+more with --runslow): a correct implementation fails a given seed with probability < 6%
+(< 10% with the slow ones); seeds are fixed, so the suite is deterministic.
 """
 
 import json
