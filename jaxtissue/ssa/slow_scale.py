@@ -321,15 +321,16 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
     Args:
         params: kinetic parameters (concrete: the tables are closed over by the propensities).
         y_max: largest Y in the tables.
-        with_T: include the T reactions (default: ``params.N > 0``).
-        law: the tables, if already computed (:func:`fast_law` with the same params, y_max).
+        with_T: include the T reactions (default: ``params.N > 0``). Without them, as in
+            ``autorepressor(params, with_T=False)``, the T operators never bind X either, and
+            the tables are those of N = 0.
+        law: the tables, if already computed (:func:`fast_law` of :func:`law_params`).
     """
     p = params
-    law = fast_law(p, y_max) if law is None else law
+    with_T = n_sites(p) > 0 if with_T is None else bool(with_T)
+    law = fast_law(law_params(p, with_T), y_max) if law is None else law
     if law.y_max != y_max:
         raise ParameterError(f"law has y_max = {law.y_max}, but y_max = {y_max}")
-    if with_T is None:
-        with_T = law.N > 0
     w = p.omega
     tables = {name: np.asarray(getattr(law, name)) for name in ("mean_X", "mean_D0", "mean_D1T")}
     rx = [
@@ -348,6 +349,11 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
     rx.append(Reaction("table overflow", {}, {"overflow": 1}, _OVERFLOW_RATE,
                        propensity=_overflow(y_max)))
     return Network(SLOW_SPECIES, rx, convention=p.propensity)
+
+
+def law_params(params: KineticParams, with_T: bool) -> KineticParams:
+    """The parameters of the fast law: without the T reactions no operator binds X (N = 0)."""
+    return params if with_T else params.replace(N=0)
 
 
 def default_y_max(params: KineticParams, Y0=0) -> int:
@@ -446,8 +452,9 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
     if not isinstance(y_max, (int, np.integer)) or y_max < 1:
         raise ParameterError(f"y_max must be a positive integer, got {y_max!r}")
     y_max = max(int(y_max), int(np.max(counts0[..., 0], initial=0)))
+    with_T = n_sites(params) > 0 if with_T is None else bool(with_T)
     while True:
-        law = fast_law(params, y_max, exact_below)
+        law = fast_law(law_params(params, with_T), y_max, exact_below)
         net = slow_scale_network(params, y_max, with_T=with_T, law=law)
         state = init_state(net, counts0, k_slow, lanes=lanes, capacity=capacity, pending=pending)
         rec: Record = simulate(net, state, times, progress=progress, checkpoint=checkpoint,
@@ -462,14 +469,14 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
         y_max *= 2
     Y = rec.counts[:, :, SLOW_SPECIES.index("Y")]
     fast = _sample(law, jnp.asarray(Y), k_fast)
-    counts = full_counts(law.N, Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
+    counts = full_counts(n_sites(params), Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
     return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
                            events=rec.events, y_max=y_max, law=law)
 
 
 def full_counts(N: int, Y, T, fast: FastState) -> np.ndarray:
     """Auto-repressor counts (..., 7) in ``AUTOREPRESSOR_SPECIES`` order from a fast state, the
-    T count and the N operator sites."""
+    T count and the N operator sites (D0T = N - D1T)."""
     f = {name: np.asarray(v) for name, v in fast._asdict().items()}
     parts = dict(X=f["X"], XD=f["XD"], D0=1 - f["D1"], D1=f["D1"], T=np.asarray(T),
                  D0T=N - f["D1T"], D1T=f["D1T"])

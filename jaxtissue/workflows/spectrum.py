@@ -115,8 +115,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         state = init_state(net, start, key, lanes=seeds, capacity=capacity)
         rec = simulate(net, state, times, progress=progress, checkpoint=checkpoint)
     else:
-        # The lone cell's T-operator sites are never bound (reactions 7-10 are off).
-        rec = simulate_slow_scale(p.replace(N=0), start, key, seeds, times, with_T=False,
+        rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
     counts = rec.counts.astype(float) / float(p.omega)
     col = AUTOREPRESSOR_SPECIES.index
