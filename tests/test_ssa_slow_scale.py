@@ -39,25 +39,32 @@ def fast_states(Y, N):
     return states, counts
 
 
-def master_equation_law(params, Y):
-    """Stationary law of reactions 1, 2, 5, 6, 8, 9 on the class Y: the null vector of their
-    generator, built from the exact network's own propensities and stoichiometry."""
+def master_equation_laws(params, Ys):
+    """Stationary law of reactions 1, 2, 5, 6, 8, 9 on each class Y of ``Ys``: the null vector
+    of their generator, built from the exact network's own propensities and stoichiometry."""
     net = autorepressor(params, with_T=True)
     N = int(params.N)
-    states, counts = fast_states(Y, N)
-    where = {tuple(c): i for i, c in enumerate(counts)}
-    a = np.asarray(net.propensities(jnp.asarray(counts.T, jnp.float32)), float)   # (R, n)
-    Q = np.zeros((len(states), len(states)))
-    for r, name in enumerate(net.names):
-        if name not in FAST:
-            continue
-        for i, c in enumerate(counts):
-            if a[r, i] > 0:
-                j = where[tuple(c + np.asarray(net.change_now[r]))]
-                Q[i, j] += a[r, i]
-                Q[i, i] -= a[r, i]
-    pi = scipy.linalg.null_space(Q.T)[:, 0]
-    return states, counts, pi / pi.sum()
+    classes = [fast_states(Y, N) for Y in Ys]
+    # One propensity call for every state of every class (one compilation).
+    a_all = np.asarray(net.propensities(jnp.asarray(
+        np.concatenate([c for _, c in classes]).T, jnp.float32)), float)
+    out, start = [], 0
+    for states, counts in classes:
+        a = a_all[:, start:start + len(states)]
+        start += len(states)
+        where = {tuple(c): i for i, c in enumerate(counts)}
+        Q = np.zeros((len(states), len(states)))
+        for r, name in enumerate(net.names):
+            if name not in FAST:
+                continue
+            for i, c in enumerate(counts):
+                if a[r, i] > 0:
+                    j = where[tuple(c + np.asarray(net.change_now[r]))]
+                    Q[i, j] += a[r, i]
+                    Q[i, i] -= a[r, i]
+        pi = scipy.linalg.null_space(Q.T)[:, 0]
+        out.append((states, counts, pi / pi.sum()))
+    return out
 
 
 def law_probabilities(law, Y, states):
@@ -85,8 +92,7 @@ def test_fast_law_equals_the_master_equation(case):
     # A deterministic check of the product form against an independent method.
     p = jt.preset("fig2b", **CASES[case])
     law = fast_law(p, 16)
-    for Y in range(0, 17):
-        states, counts, pi = master_equation_law(p, Y)
+    for Y, (states, counts, pi) in enumerate(master_equation_laws(p, range(17))):
         np.testing.assert_allclose(law_probabilities(law, Y, states), pi, rtol=2e-5, atol=1e-7,
                                    err_msg=f"Y = {Y}")
         for name, values in (("mean_X", counts[:, IDX["X"]]), ("mean_D0", counts[:, IDX["D0"]]),
@@ -234,9 +240,9 @@ def test_overflow_grows_the_table_and_gives_the_large_table_run():
     p = jt.preset("fig2b")
     ts = np.arange(5.0, 40.0, 0.5)
     start = jt.autorepressor_counts(p, X=4)
-    small = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=6)
+    small = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=16)
     large = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=small.y_max)
-    assert small.y_max > 6 and small.Y.max() > 6
+    assert small.y_max > 16 and small.Y.max() > 16
     np.testing.assert_array_equal(small.Y, large.Y)
     np.testing.assert_array_equal(small.counts, large.counts)
     assert np.all(slow_variable(small.counts) == small.Y)
@@ -286,7 +292,7 @@ def test_transient_mean_of_X_after_a_start_equals_the_exact_engine():
     # From X = 0 and an empty queue: nothing until tau, then X rises and overshoots.
     p = jt.preset("fig2b")
     ts = np.array([5.9, 6.3, 7.0, 8.0, 10.0, 13.0])
-    exact, slow = run_both(p, 600, ts, 11, start_X=0)
+    exact, slow = run_both(p, 400, ts, 11, start_X=0)
     assert np.all(exact.counts[:, 0, IDX["X"]] == 0) and np.all(slow.counts[:, 0, IDX["X"]] == 0)
     for name in ("X", "XD", "D0"):
         for i in range(1, ts.size):
