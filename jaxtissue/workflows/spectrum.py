@@ -27,6 +27,10 @@ from ..ssa.slow_scale import simulate_slow_scale
 
 SSA_METHODS = ("exact", "slow-scale")
 
+# Jitted: evaluated eagerly, its bisection for x* cost ~1.2 s per call, which was half the
+# time of a whole slow-scale spectrum.
+_lna_spectrum = jax.jit(lna_spectrum)
+
 
 class SpectrumResult(NamedTuple):
     """Ensemble spectrum of the lone cell.
@@ -131,8 +135,8 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
     lna_p = lna_params(p)
     with jax.enable_x64(True):
-        lna = np.asarray(lna_spectrum(lna_p, omega), float)
-        lna_fine = np.asarray(lna_spectrum(lna_p, fine), float)
+        lna = np.asarray(_lna_spectrum(lna_p, omega), float)
+        lna_fine = np.asarray(_lna_spectrum(lna_p, fine), float)
     per_group = power.reshape(groups, seeds // groups, -1).mean(1)
     w1 = np.array([dominant_peak(omega, g) for g in per_group])
     ok = w1[np.isfinite(w1)]
