@@ -179,7 +179,7 @@ def test_fast_law_under_jit_vmap_and_grad():
             np.testing.assert_allclose(grad[i], fd, rtol=1e-6)
 
 
-def test_sampling_draws_the_law_and_the_normal_approximation_is_close():
+def test_sampling_draws_the_law_and_the_large_class_approximation_is_close():
     p = jt.preset("fig2b", N=2, kp2=300.0)
     Y = 20
     law = fast_law(p, 32)
