@@ -26,8 +26,9 @@ from .patterns import (correlation_length, count_cores, dominant_wavelength,
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .tissue import Mesh, check_topology, neighbour_table, stripe, validate_mesh
 from . import coupled, dde, ssa, tissue
-from .ssa import (Gene, Network, Reaction, Record, SSAState, advance, advance_grid,
-                  autorepressor, autorepressor_counts, init_state, simulate)
+from .ssa import (FastLaw, Gene, Network, Reaction, Record, SlowScaleRecord, SSAState, advance,
+                  advance_grid, autorepressor, autorepressor_counts, fast_law, init_state,
+                  sample_fast_state, simulate, simulate_slow_scale, slow_scale_network)
 from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
 from .tissue import proliferate, run_tissue, save_animation, save_tissue_png
 
@@ -35,6 +36,12 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Gene",
+    "FastLaw",
+    "SlowScaleRecord",
+    "fast_law",
+    "sample_fast_state",
+    "simulate_slow_scale",
+    "slow_scale_network",
     "Network",
     "Reaction",
     "Record",
