@@ -24,6 +24,8 @@ from ..params import KineticParams, TissueParams
 from ..tissue.geometry import cell_areas, cell_centroids, self_intersecting
 from ..tissue.run import grow_state
 from ..tissue.topology import check_topology
+from ..ssa.network import AUTOREPRESSOR_SPECIES
+from ..ssa.slow_scale import default_y_max
 from .step import Coupling, CoupledState, init_state, network_of, run_chunk
 
 # Per-cell fields of a frame, beside the mesh.
@@ -85,7 +87,8 @@ def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
         omega = float(kinetic.omega)
         if coupling.volume == "area" and tissue.division:
             omega = omega * np.where(alive, out["reference_area"], 1.0) / float(tissue.S0)
-        out.update(x=counts[:, 0] / omega, T_total=np.asarray(counts[:, 4].sum()))
+        iT = 1 if coupling.slow_scale else AUTOREPRESSOR_SPECIES.index("T")
+        out.update(x=counts[:, 0] / omega, T_total=np.asarray(counts[:, iT].sum()))
     return out
 
 
@@ -99,6 +102,11 @@ def _overflow(new: CoupledState, rec, coupling: Coupling) -> Overflow | None:
         return Overflow("k_max", new.tissue.mesh.k_max + 1, where)
     if np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)):
         return Overflow("cells", new.tissue.mesh.cell_sides.shape[0] + 1, "a dividing cell")
+    if coupling.slow_scale:
+        over = np.asarray(new.kinetics.counts[:, 2])
+        if over.any():
+            return Overflow("table", int(np.asarray(new.kinetics.counts[:, 0]).max()) + 1,
+                            f"cell {int(np.argmax(over))}")
     if coupling.kinetics == "stochastic":
         ovf = np.asarray(new.kinetics.overflow)
         if ovf.any():
@@ -114,7 +122,8 @@ def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
     if not grow:
         raise CapacityError(f"{full.buffer} is full at {full.where}: needs at least "
                             f"{full.needed}; use grow=True")
-    if full.buffer == "queue":
+    if full.buffer == "table":
+        return state                # the tables live in the network: see run_coupled
         cap = state.kinetics.capacity
         return eqx.tree_at(lambda s: s.kinetics, state,
                            ssa.grow_capacity(state.kinetics, max(2 * cap, full.needed)))
@@ -187,16 +196,36 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                              f"got {t1!r}")
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle)
-    network = network_of(kinetic, coupling) if network is None else network
-    frames = [_frame(state, kinetic, tissue, coupling, dt)]
+    slow = {}
+    if coupling.slow_scale:
+        slow["y_max"] = default_y_max(kinetic, np.asarray(state.kinetics.counts[:, 0]))
+        slow["key"] = jax.random.fold_in(k_run, 2)
+    if network is None:
+        network = network_of(kinetic, coupling, slow.get("y_max"))
+    net = {"network": network}
+
+    def frame_of(s):
+        f = _frame(s, kinetic, tissue, coupling, dt)
+        return _full_counts(f, s, kinetic, slow) if coupling.slow_scale else f
+
+    frames = [frame_of(state)]
     events = [0]
     last = {"events": _lane_events(state, coupling)}
 
     def advance(s, c):
-        return run_chunk(s, kinetic, tissue, coupling, network, k_run, per_frame)
+        return run_chunk(s, kinetic, tissue, coupling, net["network"], k_run, per_frame)
+
+    def grow_run(s, full):
+        if full.buffer == "table":
+            if not grow:
+                raise CapacityError(f"the slow-scale tables end at Y = {slow['y_max']}, "
+                                    f"{full.where} needs {full.needed}; use grow=True")
+            slow["y_max"] = max(2 * slow["y_max"], full.needed)
+            net["network"] = network_of(kinetic, coupling, slow["y_max"])
+        return _grow(s, full, coupling, grow, k_limit)
 
     def record(s, rec, c):
-        frames.append(_frame(s, kinetic, tissue, coupling, dt))
+        frames.append(frame_of(s))
         if check:
             full = (c + 1) % full_check_every == 0 or c + 1 == n_frames
             check_frame(frames[-1], s, full)
@@ -227,11 +256,29 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
 
     state = run_chunks(state, n_frames, advance,
                        overflow=lambda s, rec: _overflow(s, rec, coupling),
-                       grow=lambda s, full: _grow(s, full, coupling, grow, k_limit),
+                       grow=grow_run,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
                        like=like, desc="run", progress=progress, steps=n_frames * per_frame)
-    species = tuple(network.species) if network is not None else ()
+    species = () if network is None else (
+        AUTOREPRESSOR_SPECIES if coupling.slow_scale else tuple(network.species))
     return CoupledRun(state, frames, species, np.array(events, np.int64))
+
+
+def _full_counts(frame: dict, state: CoupledState, kinetic: KineticParams, slow: dict) -> dict:
+    """A slow-scale frame with every species: X, XD, D1, D1T drawn from the fast law given Y
+    (the key of a frame is fold_in of the run's by its step, so a resume draws the same)."""
+    from ..ssa.slow_scale import fast_law, full_counts, law_params, sample_fast_state
+
+    if slow.get("law_y_max") != slow["y_max"]:
+        slow["law"] = fast_law(law_params(kinetic, True), slow["y_max"])
+        slow["law_y_max"] = slow["y_max"]
+    Y, T = frame["counts"][:, 0], frame["counts"][:, 1]
+    fast = sample_fast_state(slow["law"], jnp.asarray(Y),
+                             jax.random.fold_in(slow["key"], int(state.tissue.step)))
+    counts = full_counts(int(np.asarray(kinetic.N)), Y, T, fast) * frame["alive"][:, None]
+    out = dict(frame, counts=counts, Y=Y)
+    out["x"] = counts[:, 0] / float(kinetic.omega)
+    return out
 
 
 def _lane_events(state: CoupledState, coupling: Coupling) -> np.ndarray:

@@ -24,6 +24,7 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Int, PRNGKeyArray
 
 from .. import dde
@@ -32,12 +33,14 @@ from ..errors import ParameterError
 from ..kinetics import cell_kinetics, neighbour_sum, tissue_rhs
 from ..params import KineticParams, TissueParams, check_option
 from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
+from ..ssa.slow_scale import default_y_max, slow_variable
 from ..tissue.geometry import neighbour_table
 from ..tissue.run import StepRecord, TissueState, _no_divisions
 from ..tissue.run import step as tissue_step
 from .transport import TRANSPORT, transport
 
 KINETICS = ("deterministic", "stochastic")
+SSA_METHODS = ("exact", "slow-scale")
 METHODS = dde.METHODS
 VOLUMES = ("area", "fixed")
 
@@ -57,6 +60,10 @@ class Coupling(eqx.Module):
             size omega; daughters share the mother's molecules). Matters only with division.
         mechanics: move the tissue (default True); False keeps the initial mesh, a static
             lattice.
+        ssa: the stochastic kinetics' method, ``"exact"`` (reactions 1-10, default) or
+            ``"slow-scale"`` (only the slow reactions, with propensities averaged over the fast
+            reactions' stationary law given Y = X + 2 XD + 2 D1 + D1T; see
+            :mod:`jaxtissue.ssa.slow_scale`). Slow-scale runs do not divide yet.
         max_divisions: at most this many divisions per step (default 8); more wait.
     """
 
@@ -66,6 +73,7 @@ class Coupling(eqx.Module):
     transport: str = eqx.field(default="conservative", static=True)
     volume: str = eqx.field(default="area", static=True)
     mechanics: bool = eqx.field(default=True, static=True)
+    ssa: str = eqx.field(default="exact", static=True)
     max_divisions: int = eqx.field(default=8, static=True)
 
     def __check_init__(self):
@@ -73,6 +81,7 @@ class Coupling(eqx.Module):
         check_option("method", self.method, METHODS)
         check_option("transport", self.transport, TRANSPORT)
         check_option("volume", self.volume, VOLUMES)
+        check_option("ssa", self.ssa, SSA_METHODS)
         if not (isinstance(self.dt, (int, float)) and self.dt > 0):
             raise ParameterError(f"dt must be a positive number, got {self.dt!r}")
         if not isinstance(self.max_divisions, int) or self.max_divisions < 1:
@@ -98,6 +107,14 @@ class Coupling(eqx.Module):
         self.substeps(tissue)
         if self.kinetics == "deterministic":
             dde.steps_per_delay(kinetic.tau, self.dt)
+        if self.slow_scale and tissue.division:
+            raise ParameterError("division with ssa='slow-scale' is not supported (the fast "
+                                 "state would have to be drawn and split); use ssa='exact'")
+
+    @property
+    def slow_scale(self) -> bool:
+        """Whether the kinetics is the slow-scale SSA."""
+        return self.kinetics == "stochastic" and self.ssa == "slow-scale"
 
 
 class CoupledState(eqx.Module):
@@ -130,7 +147,11 @@ def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
         field = shared_rhs if coupling.carries_share(tissue) else tissue_rhs
         return dde.advance(dde.masked(field), state.kinetics, n_sub, args), 0, False
     t_end = (state.tissue.step + 1).astype(state.kinetics.t.dtype) * tissue.dt
-    if coupling.volume == "area" and tissue.division:
+    if coupling.slow_scale:
+        # The slow network has no gene to lose: a dead slot is made inert by its rates.
+        alive = mesh.cell_alive.astype(network.rates.dtype)
+        network = eqx.tree_at(lambda n: n.rates, network, network.rates[None, :] * alive[:, None])
+    elif coupling.volume == "area" and tissue.division:
         # Each cell's system size follows its reference area: omega_i = omega S_i / S0.
         scale = jnp.where(mesh.cell_alive, state.tissue.target_area / tissue.S0, 1.0)
         powers = jnp.asarray(AUTOREPRESSOR_OMEGA_POWERS, network.rates.dtype)
@@ -228,9 +249,19 @@ def _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub):
                         state, None, length=n_steps)
 
 
-def network_of(kinetic: KineticParams, coupling: Coupling):
-    """The SSA network of one cell (stochastic kinetics), or None (deterministic)."""
-    return ssa.autorepressor(kinetic, with_T=True) if coupling.kinetics == "stochastic" else None
+def network_of(kinetic: KineticParams, coupling: Coupling, y_max: int | None = None):
+    """The SSA network of one cell (stochastic kinetics), or None (deterministic); the
+    slow-scale network needs its table size ``y_max``."""
+    if coupling.kinetics != "stochastic":
+        return None
+    if coupling.slow_scale:
+        return ssa.slow_scale_network(kinetic, y_max, with_T=True)
+    return ssa.autorepressor(kinetic, with_T=True)
+
+
+def start_y_max(kinetic: KineticParams, counts) -> int:
+    """The slow-scale table size for a start with these full counts (C, 7)."""
+    return default_y_max(kinetic, slow_variable(counts))
 
 
 def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
@@ -241,8 +272,6 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
     stochastic kinetics, the counts, the queued productions and the lanes' random streams.
     ``cycle``: a precomputed :func:`~jaxtissue.coupled.start.lone_cycle` (computed if None).
     """
-    import numpy as np
-
     from ..tissue.run import init_state as tissue_init
     from . import start
 
@@ -256,8 +285,11 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
                                              coupling.method, coupling.carries_share(tissue))
     else:
         counts, pending = start.stochastic_counts(kinetic, x, theta0, alive, k_counts)
-        kinetics = ssa.init_state(network_of(kinetic, coupling), counts, k_lanes,
-                                  capacity=queue_capacity, pending={"production": pending})
+        network = network_of(kinetic, coupling, start_y_max(kinetic, counts))
+        if coupling.slow_scale:
+            counts = np.stack([slow_variable(counts), counts[:, 4], 0 * counts[:, 4]], axis=1)
+        kinetics = ssa.init_state(network, counts, k_lanes, capacity=queue_capacity,
+                                  pending={"production": pending})
     n = alive.shape[0]
     return CoupledState(tissue_init(mesh, tissue), kinetics, jnp.full((n,), -1, jnp.int32),
                         jnp.zeros((), jnp.int32), jnp.zeros((), bool))
