@@ -21,7 +21,8 @@ def clocked_run(period, n_steps, chunk, seed=0):
     exponentially growing population have density (2 ln 2 / T) 2^(-a/T); a cell of age a has
     the reference area S0 + growth_rate a. Started so, the expected count is N0 2^(t/T) from
     t = 0 on (not only asymptotically). Returns the run, the parameters and each cell's
-    first division step on the clock, ceil((division_area - s0) / (growth_rate dt)).
+    first division step on the clock: the first step whose float32 growth
+    ``s0 += growth_rate dt`` (as the step does it) reaches division_area.
     """
     base = TissueParams()
     rate = base.S0 / period  # division_area = 2 S0
@@ -32,7 +33,12 @@ def clocked_run(period, n_steps, chunk, seed=0):
     age = -period * np.log2(1 - u / 2)  # inverse of the CDF 2 (1 - 2^(-a/T))
     s0 = np.full(cap, float(p.S0))
     s0[:N0] += rate * age
-    first = np.ceil((float(p.division_area) - s0[:N0]) / (rate * float(p.dt)))
+    clock = s0[:N0].astype(np.float32)
+    inc, end = np.float32(rate * float(p.dt)), np.float32(p.division_area)
+    first = np.full(N0, np.inf)
+    for n in range(1, n_steps + 2):
+        clock = clock + inc
+        first[np.isinf(first) & (clock >= end)] = n
     run = run_tissue(mesh, p, jax.random.key(seed), n_steps, chunk=chunk, max_divisions=32,
                      target_area=jnp.asarray(s0))
     return run, p, first
@@ -43,8 +49,8 @@ def check_count_follows_the_clock(run, p, first, period, chunk):
     divides (t < T):
 
     1. The run against its own clock: the cells whose reference area has reached
-       division_area have divided, up to one step either way (the reference areas grow in
-       float32 steps, so the crossing can fall one step early or late):
+       division_area (on the float32 clock) have divided, up to one step either way (for
+       XLA's rounding of the sum):
        N0 + #(first <= n - 1) <= cells <= N0 + #(first <= n + 1). Mechanics enter only where
        a division would be deferred (a cut crossing the cell more than twice, max_divisions):
        the test allows none.

@@ -143,7 +143,8 @@ def test_tissue_command_writes_consistent_files(tmp_path):
         argv += ["--set", f"{name}={value}"]
     assert main(argv) == 0
     topo = read_csv(tmp_path / "topology.csv")
-    assert list(topo) == ["t", "cells", *SIDE_COLUMNS, "t1_events", "divisions", "guarded"]
+    assert list(topo) == ["t", "cells", *SIDE_COLUMNS, "t1_events", "divisions", "guarded",
+                          "edge_merges"]
     np.testing.assert_allclose(topo["t"], [0.0, 0.6, 1.2])
     np.testing.assert_array_equal(sum(topo[c] for c in SIDE_COLUMNS), topo["cells"])
     np.testing.assert_array_equal(topo["cells"] - 24, topo["divisions"])

@@ -6,8 +6,8 @@ from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroi
 from .mechanics import (StepInfo, energy, forces, guard_displacements, invalid_cells,
                         mechanics_step, run_steps, shortest_incident_edges, tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
-from .topology import (T1Result, TopologyReport, check_topology, expected_euler,
-                       shared_edge_slots, t1_pass, validate_mesh)
+from .topology import (MergeResult, T1Result, TopologyReport, boundary_merge_pass, check_topology,
+                       expected_euler, shared_edge_slots, t1_pass, validate_mesh)
 
 # Proliferation, the mechanics-only run and its pictures.
 from .proliferation import Divisions, divide_cells, grow_reference_areas, proliferate
@@ -18,10 +18,12 @@ __all__ = [
     "BOUNDARIES",
     "CellShape",
     "Mesh",
+    "MergeResult",
     "StepInfo",
     "T1Result",
     "TopologyReport",
     "areas_and_perimeters",
+    "boundary_merge_pass",
     "cell_areas",
     "cell_centroids",
     "cell_perimeters",

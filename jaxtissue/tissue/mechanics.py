@@ -138,19 +138,22 @@ class StepInfo(NamedTuple):
         overflow: () int32, a cell that needed more than K_max sides, or -1.
         guarded: () int32, vertices whose displacement the step guard reduced
             (:func:`guard_displacements`; 0 with ``params.step_guard`` off).
+        merged: () int32, short boundary edges removed by merging their vertices
+            (:func:`jaxtissue.tissue.boundary_merge_pass`).
     """
 
     t1: Int[Array, ""]
     overflow: Int[Array, ""]
     guarded: Int[Array, ""] = 0
+    merged: Int[Array, ""] = 0
 
 
 def tissue_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
                 target_area: Float[Array, " C"] | None = None) -> tuple[Mesh, StepInfo]:
-    """One mechanics step followed by one T1 pass."""
+    """One mechanics step followed by one T1 pass (with its merges at the open boundary)."""
     mesh, guarded = _guarded_step(mesh, params, key, target_area)
     out = t1_pass(mesh, params.t1_threshold, params.t1_new_length)
-    return out.mesh, StepInfo(out.count, out.overflow, guarded)
+    return out.mesh, StepInfo(out.count, out.overflow, guarded, out.merged)
 
 
 def run_steps(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, start: Int[Array, ""],

@@ -30,7 +30,8 @@ from .render import Frame
 
 SIDE_COLUMNS = ("sides_3", "sides_4", "sides_5", "sides_6", "sides_7", "sides_8", "sides_more")
 # Columns of the topology table (TissueRun.topology).
-_ROW_COLUMNS = ("t", "cells", *SIDE_COLUMNS, "t1_events", "divisions", "guarded")
+_ROW_COLUMNS = ("t", "cells", *SIDE_COLUMNS, "t1_events", "divisions", "guarded",
+                "edge_merges")
 
 
 class TissueState(eqx.Module):
@@ -45,6 +46,8 @@ class TissueState(eqx.Module):
         divisions: () int32, divisions so far.
         guarded: () int32, vertex displacements the step guard reduced so far
             (:func:`jaxtissue.tissue.guard_displacements`).
+        edge_merges: () int32, short boundary edges merged so far
+            (:func:`jaxtissue.tissue.boundary_merge_pass`).
     """
 
     mesh: Mesh
@@ -53,6 +56,7 @@ class TissueState(eqx.Module):
     t1_events: Int[Array, ""]
     divisions: Int[Array, ""]
     guarded: Int[Array, ""] = 0
+    edge_merges: Int[Array, ""] = 0
 
 
 class StepRecord(eqx.Module):
@@ -64,12 +68,14 @@ class StepRecord(eqx.Module):
         divisions: the step's :class:`~jaxtissue.tissue.Divisions` (mother, daughter pairs
             and the capacity flags); all -1 / False when division is off.
         guarded: () int32, vertices whose displacement the step guard reduced.
+        edge_merges: () int32, short boundary edges merged in the step.
     """
 
     t1: Int[Array, ""]
     t1_overflow: Int[Array, ""]
     divisions: Divisions
     guarded: Int[Array, ""] = 0
+    edge_merges: Int[Array, ""] = 0
 
 
 def init_state(mesh: Mesh, params: TissueParams,
@@ -79,7 +85,7 @@ def init_state(mesh: Mesh, params: TissueParams,
     s0 = jnp.asarray(params.S0 if target_area is None else target_area, mesh.vertices.dtype)
     s0 = jnp.where(mesh.cell_alive, jnp.broadcast_to(s0, mesh.cell_alive.shape), 0.0)
     zero = jnp.zeros((), jnp.int32)
-    return TissueState(mesh, s0, zero, zero, zero, zero)
+    return TissueState(mesh, s0, zero, zero, zero, zero, zero)
 
 
 def grow_state(state: TissueState, *, k_max: int | None = None, cells: int | None = None,
@@ -108,8 +114,9 @@ def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
     else:
         target, div = state.target_area, _no_divisions(max_divisions)
     new = TissueState(mesh, target, state.step + 1, state.t1_events + info.t1,
-                      state.divisions + div.count, state.guarded + info.guarded)
-    return new, StepRecord(info.t1, info.overflow, div, info.guarded)
+                      state.divisions + div.count, state.guarded + info.guarded,
+                      state.edge_merges + info.merged)
+    return new, StepRecord(info.t1, info.overflow, div, info.guarded, info.merged)
 
 
 @eqx.filter_jit
@@ -140,8 +147,9 @@ class TissueRun(NamedTuple):
         frames: the recorded :class:`~jaxtissue.tissue.render.Frame` s (t = 0 and every chunk),
             coloured by cell area.
         topology: columns ``t, cells, sides_3 .. sides_8, sides_more, t1_events, divisions,
-            guarded`` (the last three cumulative; ``guarded``: vertex displacements reduced
-            by the step guard), one row per frame.
+            guarded, edge_merges`` (the last four cumulative; ``guarded``: vertex
+            displacements reduced by the step guard; ``edge_merges``: short boundary edges
+            merged), one row per frame.
         divisions: (n, 3) int array of every division: step index, mother slot, daughter slot.
         t1_per_step: (n_steps,) int array of T1 transitions per step.
     """
@@ -208,7 +216,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
         frames.append(Frame(t, m, np.asarray(cell_areas(state.mesh))))
         rows.append(dict(t=t, cells=int(m.cell_alive.sum()), **side_counts(m),
                          t1_events=int(state.t1_events), divisions=int(state.divisions),
-                         guarded=int(state.guarded)))
+                         guarded=int(state.guarded), edge_merges=int(state.edge_merges)))
 
     starts = range(0, n_steps, chunk)
     done = 0

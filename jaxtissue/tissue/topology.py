@@ -130,11 +130,14 @@ class T1Result(NamedTuple):
         count: () int32, number of T1 transitions performed.
         overflow: () int32, a cell that needed more than K_max sides for a pending T1
             (that T1 was not performed), or -1. The host grows K_max and repeats.
+        merged: () int32, short edges at the open boundary removed by merging their
+            vertices (:func:`boundary_merge_pass`).
     """
 
     mesh: Mesh
     count: Int[Array, ""]
     overflow: Int[Array, ""]
+    merged: Int[Array, ""] = 0
 
 
 def _slot_of(ring: Int[Array, "C K"], cell: Int[Array, "C K"], vertex: Int[Array, "C K"]):
@@ -180,15 +183,16 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
     (cell, slot) index of its P half-edge wins, the others wait for the next pass. Skipped:
     edges with a pinned or boundary vertex, edges of triangles (P or Q with 3 sides), T1s
     that would leave one of the four cells non-simple or clockwise, and edges whose R or S
-    already has K_max sides (reported in ``overflow``).
+    already has K_max sides (reported in ``overflow``). Short edges at the open boundary,
+    where a T1 has not the four cells it needs, are then merged (:func:`boundary_merge_pass`).
     """
     vec = edge_vectors(mesh)
     length = edge_lengths(mesh, vec)
     # Most passes have no short edge at all: only then is the full search worth its gathers
     # (under vmap both branches run).
+    zero = jnp.zeros((), jnp.int32)
     return jax.lax.cond(jnp.any(mesh.edge_mask & (length < threshold)), _search_and_flip,
-                        lambda m, *_: T1Result(m, jnp.zeros((), jnp.int32),
-                                               jnp.full((), -1, jnp.int32)),
+                        lambda m, *_: T1Result(m, zero, jnp.full((), -1, jnp.int32), zero),
                         mesh, vec, length, threshold, new_length)
 
 
@@ -206,19 +210,46 @@ def _search_and_flip(mesh: Mesh, vec, length, threshold, new_length) -> T1Result
     r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
     s = jnp.take_along_axis(nbrs, nxt, axis=1)
     qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
-    # Each inner edge once (from its lower-numbered cell); four distinct cells around it.
-    short = (mesh.edge_mask & mesh.cell_alive[:, None] & (q > cell) & (r >= 0) & (s >= 0)
-             & (r != s) & (r != q) & (s != q) & (r != cell) & (s != cell)
-             & ~mesh.pinned[a] & ~mesh.pinned[b] & (length < threshold)
-             & (n > 3) & (sides[qc] > 3))
+    short = _flippable(mesh, a, b, q, r, s, length, threshold)
     room = (sides[rc] < k_max) & (sides[sc] < k_max)
     full = jnp.where(sides[rc] >= k_max, rc, sc)
     overflow = jnp.max(jnp.where(short & ~room, full, -1)).astype(jnp.int32)
-    edges = _Edges(a, b, jnp.stack([cell, qc, rc, sc]), nxt, vec, length, short & room)
+    # At the boundary (no Q) Q's part of the swap is P's own (the same op twice).
+    q_role = jnp.where(q >= 0, qc, cell)
+    edges = _Edges(a, b, jnp.stack([cell, q_role, rc, sc]), nxt, vec, length, short & room)
     new_mesh, count = jax.lax.cond(jnp.any(edges.cand), _flip,
                                    lambda m, *_: (m, jnp.zeros((), jnp.int32)),
                                    mesh, edges, new_length)
-    return T1Result(new_mesh, count, overflow)
+    merged = boundary_merge_pass(new_mesh, threshold)
+    return T1Result(merged.mesh, count, overflow, merged.count)
+
+
+def _cells_at(mesh: Mesh) -> Int[Array, " V"]:
+    """(V,) the number of alive cells whose ring holds each vertex."""
+    n_v = mesh.vertices.shape[0]
+    ring = jnp.where(mesh.edge_mask & mesh.cell_alive[:, None], mesh.cell_vertices, n_v)
+    return jnp.zeros(n_v, jnp.int32).at[ring.ravel()].add(1, mode="drop")
+
+
+def _flippable(mesh: Mesh, a, b, q, r, s, length, threshold) -> Bool[Array, "C K"]:
+    """(C, K) the half-edges a -> b that a T1 can flip this pass (see :func:`t1_pass`).
+
+    Inner edges once (from the lower-numbered cell), between four distinct cells, both ends
+    three-fold vertices inside the tissue; boundary edges (no Q) whose ends are each shared
+    by P and one other cell (R at a, S at b, distinct): their T1 is the same swap without Q,
+    which pushes b out and makes R and S neighbours. Other ends (a vertex where a merge left
+    four edges, or one shared by P alone) have not the cells the swap rewires.
+    """
+    n_cells = mesh.cell_vertices.shape[0]
+    cell = jnp.arange(n_cells, dtype=jnp.int32)[:, None]
+    sides = mesh.cell_sides
+    deg = _cells_at(mesh)
+    inner = ((q > cell) & (r != q) & (s != q) & (deg[a] == 3) & (deg[b] == 3)
+             & (sides[jnp.maximum(q, 0)] > 3))
+    outer = (q < 0) & (deg[a] == 2) & (deg[b] == 2)
+    return (mesh.edge_mask & mesh.cell_alive[:, None] & (inner | outer) & (r >= 0) & (s >= 0)
+            & (r != s) & (r != cell) & (s != cell) & ~mesh.pinned[a] & ~mesh.pinned[b]
+            & (length < threshold) & (sides[:, None] > 3))
 
 
 def _flip(mesh: Mesh, edges: _Edges, new_length) -> tuple[Mesh, Int[Array, ""]]:
@@ -267,8 +298,9 @@ def _swap(mesh: Mesh, edges: _Edges, accepted: Bool[Array, "C K"], new_length) -
 
     # Per cell: op 0 none, 1 remove the vertex at slot, 2 insert a vertex before slot.
     op = scatter([1, 1, 2, 2], 0)
-    slot = scatter([edges.nxt, _slot_of(ring, roles[1], a), _slot_of(ring, roles[2], a),
-                    _slot_of(ring, roles[3], b)], 0)
+    boundary = roles[1] == roles[0]
+    slot = scatter([edges.nxt, jnp.where(boundary, edges.nxt, _slot_of(ring, roles[1], a)),
+                    _slot_of(ring, roles[2], a), _slot_of(ring, roles[3], b)], 0)
     new_ring, new_nbrs = _apply_ring_ops(ring, nbrs, sides, op, slot, scatter([0, 0, b, a], 0),
                                          scatter([0, 0, roles[3], roles[2]], -1))
     # The new edge: perpendicular to the old one about its midpoint, a towards P.
@@ -313,3 +345,130 @@ def _apply_ring_ops(ring, nbrs, sides, op, slot, new_vertex, new_nbr):
                          jnp.where(src_nb < 0, -1,
                                    jnp.take_along_axis(nbrs, jnp.maximum(src_nb, 0), axis=1)))
     return out_ring.astype(ring.dtype), out_nbrs.astype(nbrs.dtype)
+
+
+class MergeResult(NamedTuple):
+    """Outcome of one :func:`boundary_merge_pass`: the mesh and the number of edges merged."""
+
+    mesh: Mesh
+    count: Int[Array, ""]
+
+
+def boundary_merge_pass(mesh: Mesh, threshold) -> MergeResult:
+    """Merge the two vertices of every short edge at the open boundary (jittable).
+
+    A T1 needs four cells around an edge; an edge on the boundary (one cell) or with one end
+    on it (no cell beyond that end) has fewer, and left alone the mechanics turn it inside out
+    once it is short. Such an edge a -> b of cell P shorter than ``threshold`` is removed as
+    vertex-model codes do (tyssue's edge collapse): b is merged into a, at the edge's midpoint.
+    P loses a side, and so does Q across the edge (if any); the cells at b now meet at a.
+    Skipped: edges with a pinned vertex, inner edges with both ends on the boundary (merging
+    would pinch the tissue), edges of triangles. At most one merge per cell and per vertex in
+    a pass (smallest (cell, slot) of P first); a merge that would leave a cell inverted or not
+    simple is undone. Returns the mesh and the number of merges.
+    """
+    length = edge_lengths(mesh)
+    return jax.lax.cond(jnp.any(mesh.edge_mask & (length < threshold)), _merge_short,
+                        lambda m, *_: MergeResult(m, jnp.zeros((), jnp.int32)),
+                        mesh, length, threshold)
+
+
+def _merge_short(mesh: Mesh, length, threshold) -> MergeResult:
+    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    n_cells, k_max = ring.shape
+    n_v = mesh.vertices.shape[0]
+    k = jnp.arange(k_max, dtype=jnp.int32)
+    n = sides[:, None]
+    cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
+    nxt = jnp.where(k + 1 < n, k + 1, 0)
+    prv = jnp.where(k == 0, n - 1, k - 1)
+    a, b = ring, jnp.take_along_axis(ring, nxt, axis=1)
+    q = nbrs
+    r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
+    s = jnp.take_along_axis(nbrs, nxt, axis=1)
+    qc = jnp.maximum(q, 0)
+    open_edge = ((q < 0) | ((r < 0) != (s < 0))) & ~_flippable(mesh, a, b, q, r, s, length,
+                                                                threshold)
+    cand = (mesh.edge_mask & mesh.cell_alive[:, None] & open_edge & ((q < 0) | (q > cell))
+            & ~mesh.pinned[a] & ~mesh.pinned[b] & (length < threshold)
+            & (n > 3) & ((q < 0) | (sides[qc] > 3))
+            & ((r < 0) | (s < 0) | (r != s)))
+    # Claims: the (up to four) cells around the edge and its two vertices; a candidate wins
+    # iff it holds the smallest key on every claim (missing cells claim a spare slot).
+    no_key = n_cells * k_max
+    key = jnp.where(cand, cell * k_max + k, no_key)
+    cells = jnp.stack([cell, jnp.where(q >= 0, q, n_cells), jnp.where(r >= 0, r, n_cells),
+                       jnp.where(s >= 0, s, n_cells)])
+    verts = jnp.stack([a, b])
+    best_c = jnp.full(n_cells + 1, no_key, jnp.int32).at[cells.ravel()].min(
+        jnp.broadcast_to(key, cells.shape).ravel())
+    best_v = jnp.full(n_v, no_key, jnp.int32).at[verts.ravel()].min(
+        jnp.broadcast_to(key, verts.shape).ravel())
+    win = cand & jnp.all(best_c[cells] == key, axis=0) & jnp.all(best_v[verts] == key, axis=0)
+    # A cell with both vertices of two winners in its ring (a vertex shared by more than
+    # three cells) is touched by both: the larger key waits.
+    owner = jnp.full(n_v + 1, no_key, jnp.int32)
+    for v in (a, b):
+        owner = owner.at[jnp.where(win, v, n_v).ravel()].set(key.ravel(), mode="drop")
+    ring_owner = jnp.where(mesh.edge_mask, owner[ring], no_key)
+    lo = jnp.min(ring_owner, axis=1)
+    hi = jnp.max(jnp.where(ring_owner < no_key, ring_owner, -1), axis=1)
+    clash = jnp.full(no_key + 1, False).at[jnp.where((hi > lo) & (lo < no_key), hi,
+                                                     no_key)].set(True)
+    win = win & ~clash[key]
+    return jax.lax.cond(jnp.any(win), _merge, lambda m, *_: MergeResult(
+        m, jnp.zeros((), jnp.int32)), mesh, win, a, b, qc, nxt, key)
+
+
+def _merge(mesh: Mesh, win, a, b, qc, nxt, key) -> MergeResult:
+    """Apply the winning merges (b into a), undo those that break a cell."""
+    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    n_cells, k_max = ring.shape
+    n_v = mesh.vertices.shape[0]
+    cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
+    has_q = win & (mesh.cell_neighbours >= 0)
+    # P drops b (its edge a -> b goes; a -> next keeps the neighbour of b -> next); Q, where
+    # the edge runs b -> a, drops a (b -> next keeps a -> next's neighbour) and b is then
+    # renamed a everywhere.
+    op = jnp.zeros(n_cells, jnp.int32).at[jnp.where(win, cell, n_cells).ravel()].set(
+        1, mode="drop").at[jnp.where(has_q, qc, n_cells).ravel()].set(1, mode="drop")
+    slot = jnp.zeros(n_cells, jnp.int32).at[jnp.where(win, cell, n_cells).ravel()].set(
+        nxt.ravel(), mode="drop").at[jnp.where(has_q, qc, n_cells).ravel()].set(
+        _slot_of(ring, qc, a).ravel(), mode="drop")
+    zeros = jnp.zeros(n_cells, jnp.int32)
+    new_ring, new_nbrs = _apply_ring_ops(ring, nbrs, sides, op, slot, zeros, zeros - 1)
+    rename = jnp.arange(n_v, dtype=ring.dtype).at[jnp.where(win, b, n_v).ravel()].set(
+        a.ravel(), mode="drop")
+    new_sides = (sides - op).astype(sides.dtype)
+    used = jnp.arange(k_max) < new_sides[:, None]
+    new_ring = rename[new_ring]
+    new_ring = jnp.where(used, new_ring, new_ring[:, :1])
+    vec = mesh.minimum_image(mesh.vertices[b] - mesh.vertices[a])
+    mid = mesh.vertices[a] + 0.5 * vec
+    pos = mesh.vertices.at[jnp.where(win, a, n_v).ravel()].set(mid.reshape(-1, 2), mode="drop")
+    alive = mesh.vertex_alive.at[jnp.where(win, b, n_v).ravel()].set(False, mode="drop")
+    trial = dataclasses.replace(mesh, vertices=pos, cell_vertices=new_ring,
+                                cell_sides=new_sides,
+                                cell_neighbours=jnp.where(used, new_nbrs, -1),
+                                vertex_alive=alive)
+    # Undo a merge that breaks one of the cells it touched (those with a or b in their ring:
+    # no other merge touches them).
+    no_key = n_cells * k_max
+    owner = jnp.full(n_v + 1, no_key, jnp.int32)
+    for v in (a, b):
+        owner = owner.at[jnp.where(win, v, n_v).ravel()].set(key.ravel(), mode="drop")
+    cell_owner = jnp.min(jnp.where(mesh.edge_mask, owner[ring], no_key), axis=1)
+    bad = mesh.cell_alive & ((cell_areas(trial) <= 0) | self_intersecting(trial))
+    undo_key = jnp.full(no_key + 1, False).at[jnp.where(bad, cell_owner, no_key)].set(True)
+    undo_key = undo_key.at[no_key].set(False)
+    undo_cell = undo_key[cell_owner]
+    undo = win & undo_key[key]
+    undo_vertex = jnp.zeros(n_v + 1, bool).at[
+        jnp.where(undo, jnp.stack([a, b]), n_v).ravel()].set(True)[:n_v]
+    final = dataclasses.replace(
+        trial, vertices=jnp.where(undo_vertex[:, None], mesh.vertices, trial.vertices),
+        vertex_alive=jnp.where(undo_vertex, mesh.vertex_alive, trial.vertex_alive),
+        cell_vertices=jnp.where(undo_cell[:, None], ring, trial.cell_vertices),
+        cell_sides=jnp.where(undo_cell, sides, trial.cell_sides),
+        cell_neighbours=jnp.where(undo_cell[:, None], nbrs, trial.cell_neighbours))
+    return MergeResult(final, jnp.sum(win & ~undo, dtype=jnp.int32))
