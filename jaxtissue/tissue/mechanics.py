@@ -97,7 +97,8 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
     one step. So: a displacement longer than ``limit`` times the vertex's shortest incident
     edge is shortened to that length; then, while a cell would be inverted or not simple,
     the displacements of its vertices are halved (at most 4 times, then set to 0, which
-    restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where the guard does nothing the result is ``vertices + d`` exactly.
+    restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where
+    the guard does nothing the result is ``vertices + d`` exactly.
 
     ``enabled`` (a bool, traced or not) False: ``vertices + d`` as it is. It is a value, not
     a branch, so that a run with the guard off is the same program as one with it on: where

@@ -2,8 +2,8 @@
 
 Each alive cell's reference area S0_c grows at ``growth_rate`` per unit time; a cell whose area
 exceeds ``division_area`` (or, with ``division_trigger="reference"``, whose reference area
-reaches it) divides along the line through its centroid perpendicular to its long axis. The cut crosses two edges of the cell; a new vertex is put on each, the mother keeps its
-slot for the daughter on the positive side of the long axis and the other daughter takes the
+reaches it) divides along the line through its centroid perpendicular to its long axis.
+The cut crosses two edges of the cell; a new vertex is put on each, the mother keeps its slot for the daughter on the positive side of the long axis and the other daughter takes the
 first free cell slot; the two new vertices take the first two free vertex slots. Both
 daughters start with the reference area ``S0``. The neighbours across the two cut edges get the
 new vertex in their rings (collinear, so their areas do not change).
