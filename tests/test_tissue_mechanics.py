@@ -89,7 +89,9 @@ def test_threshold_vertices_below_F0_do_not_move():
     f = np.asarray(forces(mesh, TissueParams()))
     size = np.linalg.norm(f, axis=1)
     F0 = float(np.median(size))
-    p = TissueParams(noise=0.0, F0=F0)
+    # The bare Euler step of Eq. 2: at the free boundary of this jiggled stripe dt F reaches
+    # half an edge, where the step guard (tests/test_tissue_guard.py) would shorten it.
+    p = TissueParams(noise=0.0, F0=F0, step_guard=False)
     new = np.asarray(mechanics_step(mesh, p, jax.random.key(0)).vertices)
     old = np.asarray(mesh.vertices)
     still = size <= F0
