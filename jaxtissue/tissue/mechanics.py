@@ -97,7 +97,8 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
     one step. So: a displacement longer than ``limit`` times the vertex's shortest incident
     edge is shortened to that length; then, while a cell would be inverted or not simple,
     the displacements of its vertices are halved (at most 4 times, then set to 0, which
-    restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where the guard does nothing the result is ``vertices + d`` exactly.
+    restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where
+    the guard does nothing the result is ``vertices + d`` exactly.
 
     ``enabled`` (a bool, traced or not) False: ``vertices + d`` as it is. It is a value, not
     a branch, so that a run with the guard off is the same program as one with it on: where
@@ -138,19 +139,22 @@ class StepInfo(NamedTuple):
         overflow: () int32, a cell that needed more than K_max sides, or -1.
         guarded: () int32, vertices whose displacement the step guard reduced
             (:func:`guard_displacements`; 0 with ``params.step_guard`` off).
+        merged: () int32, short boundary edges removed by merging their vertices
+            (:func:`jaxtissue.tissue.boundary_merge_pass`).
     """
 
     t1: Int[Array, ""]
     overflow: Int[Array, ""]
     guarded: Int[Array, ""] = 0
+    merged: Int[Array, ""] = 0
 
 
 def tissue_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
                 target_area: Float[Array, " C"] | None = None) -> tuple[Mesh, StepInfo]:
-    """One mechanics step followed by one T1 pass."""
+    """One mechanics step followed by one T1 pass (with its merges at the open boundary)."""
     mesh, guarded = _guarded_step(mesh, params, key, target_area)
     out = t1_pass(mesh, params.t1_threshold, params.t1_new_length)
-    return out.mesh, StepInfo(out.count, out.overflow, guarded)
+    return out.mesh, StepInfo(out.count, out.overflow, guarded, out.merged)
 
 
 def run_steps(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, start: Int[Array, ""],
