@@ -180,32 +180,63 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
         np.testing.assert_array_equal(fa["x"], fb["x"])
 
 
-def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega():
-    # Below Hopf with the T loop on: the cell- and time-averaged X/omega against the
-    # deterministic tissue from the same random-phase history. Tolerance: 3 standard errors
-    # of the stochastic mean (batch means over 4 blocks of time) plus the finite-size bias,
-    # of relative size ~1 / (omega x*): the curvature of the feedback and of dimerisation
-    # acting on fluctuations of relative variance 1 / (omega x*) (measured: -1.3% at omega = 5
-    # and +0.3% at omega = 20 on this stripe). The combinatorial convention misread as mass
-    # action (delta halved) would move the mean by ~9% and fail.
-    omega = 10.0
-    kp = jt.preset("fig4", N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=omega)
-    tp = jt.TissueParams()
-    key = jax.random.key(0)
-    sto = run_coupled(stripe(3, 4), kp, tp, cp.Coupling(kinetics="stochastic"), key, 30.0,
-                      frame_every=0.5, progress=False)
-    det = run_coupled(stripe(3, 4), kp, tp, cp.Coupling(), key, 30.0, frame_every=0.5,
-                      progress=False)
-    np.testing.assert_array_equal(sto.frames[0]["alive"], det.frames[0]["alive"])
-    xs = np.array([f["x"].mean() for f in sto.frames])[20:]
-    xd = np.array([f["x"].mean() for f in det.frames])[20:]
-    blocks = xs[: xs.size // 4 * 4].reshape(4, -1).mean(axis=1)
-    stderr = blocks.std(ddof=1) / 2.0
+OMEGA_KP = dict(N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=10.0)
+
+
+@pytest.fixture(scope="module")
+def exact_tissue():
+    """The exact stochastic tissue below Hopf with the T loop on, omega = 10, 12 cells."""
+    kp = jt.preset("fig4", **OMEGA_KP)
+    return run_coupled(stripe(3, 4), kp, jt.TissueParams(), cp.Coupling(kinetics="stochastic"),
+                       jax.random.key(0), 30.0, frame_every=0.5, progress=False)
+
+
+def _settled(run, what=np.mean):
+    """Per frame after t = 10: ``what`` of x over the cells."""
+    return np.array([what(f["x"][f["alive"]]) for f in run.frames])[20:]
+
+
+def _stderr(series):
+    """Standard error of a time average from 4 batch means (correlated frames)."""
+    blocks = series[: series.size // 4 * 4].reshape(4, -1).mean(axis=1)
+    return blocks.std(ddof=1) / 2.0
+
+
+def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega(exact_tissue):
+    # The cell- and time-averaged X/omega against the deterministic tissue from the same
+    # random-phase history. Tolerance: 3 standard errors of the stochastic mean plus the
+    # finite-size bias, of relative size ~1 / (omega x*): the curvature of the feedback and of
+    # dimerisation acting on fluctuations of relative variance 1 / (omega x*) (measured: -1.3%
+    # at omega = 5 and +0.3% at omega = 20 on this stripe). The combinatorial convention
+    # misread as mass action (delta halved) would move the mean by ~9% and fail.
+    kp = jt.preset("fig4", **OMEGA_KP)
+    det = run_coupled(stripe(3, 4), kp, jt.TissueParams(), cp.Coupling(), jax.random.key(0),
+                      30.0, frame_every=0.5, progress=False)
+    np.testing.assert_array_equal(exact_tissue.frames[0]["alive"], det.frames[0]["alive"])
+    xs, xd = _settled(exact_tissue), _settled(det)
     x_star = float(jt.steady_state(kp)[0])
-    tol = 3 * stderr + x_star / (omega * x_star)
+    tol = 3 * _stderr(xs) + x_star / (float(kp.omega) * x_star)
     assert abs(xs.mean() - xd.mean()) < tol, (xs.mean(), xd.mean(), tol)
-    assert sto.events.sum() > 1e6                   # the SSA did run
+    assert exact_tissue.events.sum() > 1e6                   # the SSA did run
     assert abs(xd[-1] - x_star) < 0.05 * x_star     # the deterministic tissue has settled
+
+
+def test_slow_scale_tissue_agrees_with_the_exact_tissue(exact_tissue):
+    # Same parameters, transport of T on: the cell average of X/omega and its variance over
+    # cells, time-averaged, within 3.5 combined standard errors (two-sided, false alarm ~5e-4
+    # each); and far fewer events.
+    kp = jt.preset("fig4", **OMEGA_KP)
+    slow = run_coupled(stripe(3, 4), kp, jt.TissueParams(),
+                       cp.Coupling(kinetics="stochastic", ssa="slow-scale"), jax.random.key(1),
+                       30.0, frame_every=0.5, progress=False)
+    assert slow.species == exact_tissue.species
+    for what in (np.mean, np.var):
+        a, b = _settled(exact_tissue, what), _settled(slow, what)
+        err = np.hypot(_stderr(a), _stderr(b))
+        assert abs(a.mean() - b.mean()) < 3.5 * err, (what.__name__, a.mean(), b.mean(), err)
+    last = slow.frames[-1]["counts"]
+    assert np.all(last[:, 2] + last[:, 3] == 1) and np.all(last[:, 5] + last[:, 6] == 1)
+    assert slow.events.sum() * 20 < exact_tissue.events.sum()
 
 
 def _pending(state):
