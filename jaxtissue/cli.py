@@ -8,6 +8,9 @@ adding a command touches no shared file. A command module defines
     add_arguments(parser) -> None   its options (use the helpers below for shared ones)
     run(args) -> int | None         does the work; returns the exit code (None means 0)
 
+Every sub-command also gets ``--x64`` (see :func:`add_precision_option`), applied by
+:func:`main` before the command runs.
+
 Errors a user can cause (ParameterError, CapacityError, ValueError) are printed as one line,
 ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import pkgutil
 import sys
 from pathlib import Path
@@ -60,6 +64,65 @@ def add_checkpoint_option(parser: argparse.ArgumentParser) -> None:
                         "rerun with the same options resumes from it (default: no checkpoint)")
 
 
+def add_precision_option(parser: argparse.ArgumentParser) -> None:
+    """``--x64``: compute in float64 (jax's 64-bit mode) instead of float32."""
+    parser.add_argument("--x64", action="store_true",
+                        help="compute in float64 instead of float32 (slower; needed for small "
+                        "steps, long runs and extreme parameters; recorded in run.json)")
+
+
+def options_record(args: argparse.Namespace) -> dict:
+    """The parsed options of a command as JSON-ready values, for its run.json."""
+    return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+            for k, v in vars(args).items() if not k.startswith("_")}
+
+
+def check_range(option: str, pair: Sequence[float], *, positive: bool = True) -> tuple[float, float]:
+    """A (MIN, MAX) option pair, checked finite, ordered (MIN < MAX) and, with ``positive``,
+    above 0; returns it as floats."""
+    lo, hi = (float(v) for v in pair)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi or (positive and lo <= 0):
+        need = "0 < MIN < MAX" if positive else "MIN < MAX"
+        raise ParameterError(f"{option} must be MIN MAX with {need}, got {lo:g} {hi:g}")
+    return lo, hi
+
+
+def check_at_least(option: str, value: int, least: int = 1) -> None:
+    """An integer option must be >= ``least``."""
+    if value < least:
+        raise ParameterError(f"{option} must be an integer >= {least}, got {value}")
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new run (MemAvailable of /proc/meminfo), or None where
+    the system does not say."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _size(nbytes: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB", "PB"):
+        if nbytes < 1000 or unit == "PB":
+            return f"{nbytes:.0f} {unit}" if unit == "bytes" else f"{nbytes:.3g} {unit}"
+        nbytes /= 1000
+    raise AssertionError
+
+
+def check_memory(what: str, nbytes: float) -> None:
+    """Refuse a run whose estimated memory ``nbytes`` exceeds what is available, before it
+    starts (no check where the system does not report its free memory)."""
+    free = available_memory()
+    if free is not None and nbytes > free:
+        raise ParameterError(f"{what} would need about {_size(nbytes)} of memory, "
+                             f"{_size(free)} available; make the run smaller")
+
+
 def _command_modules():
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if not info.name.startswith("_"):
@@ -76,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     for module in _command_modules():
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
+        add_precision_option(p)
         p.set_defaults(_run=module.run)
     return parser
 
@@ -86,11 +150,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
+    import jax
+
+    # In-process callers (tests, notebooks) keep their own precision after the command.
+    before = jax.config.read("jax_enable_x64")
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
     try:
         code = args._run(args)
     except (ParameterError, CapacityError, ValueError) as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2
+    finally:
+        jax.config.update("jax_enable_x64", before)
     return 0 if code is None else int(code)
 
 

@@ -4,7 +4,7 @@ Solves ``y'(t) = f(t, y(t), y(t - tau), args)`` for t > t0, with ``y(t) = histor
 t <= t0, where ``y`` is any pytree of arrays. Methods: explicit Euler (the paper's) and
 classical RK4.
 
-Design (issue 2, pitfall a): the step ``dt`` must divide ``tau``: ``m = tau/dt`` is an integer, so
+Design: the step ``dt`` must divide ``tau``: ``m = tau/dt`` is an integer, so
 every delayed grid value is a stored value and the breakpoints t0 + k tau (where derivatives of
 y jump) are grid points. The past is a ring buffer of m slots (slot ``k mod m`` holds y at step
 k). The solver is a fixed-step method of steps: an outer scan over segments of at most m steps
@@ -401,13 +401,28 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
         n_steps = min(length, n_total - c * length)
         mine = steps[owner == c] - c * length
         table, select = _save_table(mine, n_steps, m, width)
+        t_start = float(state.t)
         state, flat = run(f, state, n_steps, args, jnp.asarray(table))
         outputs.append(tmap(lambda a: np.asarray(a)[select], flat))
+        _check_finite_chunk(state, t_start)
         if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
             outputs = [tmap(lambda *a: np.concatenate(a), *outputs)]
             checkpoint.save((state, outputs[0]), c + 1, n_chunks)
     ys = tmap(lambda *a: jnp.asarray(np.concatenate(a)), *outputs)
     return Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state)
+
+
+def _check_finite_chunk(state: DDEState, t_start: float) -> None:
+    """Stop a run whose state has become NaN or infinite, naming when and where: a blown-up
+    state stays non-finite, so the chunk's end shows it."""
+    for k, leaf in enumerate(jax.tree.leaves(state.y)):
+        bad = ~np.isfinite(np.asarray(leaf))
+        if bad.any():
+            where = f"cell {int(np.argmax(bad.ravel()))}" if bad.ndim else "the cell"
+            comp = f" (component {k})" if len(jax.tree.leaves(state.y)) > 1 else ""
+            raise ParameterError(f"the solution became non-finite (NaN or infinite) between "
+                                 f"t = {t_start:g} and t = {float(state.t):g} in {where}{comp}; "
+                                 "try a smaller dt, RK4, or float64 (--x64)")
 
 
 class _HistoryInterp(eqx.Module):

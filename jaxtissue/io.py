@@ -58,6 +58,26 @@ def write_json(path: str | Path, data: Any) -> Path:
     return path
 
 
+def prepare_out_dir(out: str | Path) -> Path:
+    """The output folder, created and checked writable before any work (one-line error)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".jaxtissue-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ParameterError(f"--out {out} is not writable: {err.strerror}") from err
+    return out
+
+
+def write_run_json(path: str | Path, record: Mapping[str, Any]) -> Path:
+    """Write a command's ``run.json``: ``record`` plus ``provenance`` (:func:`provenance`)."""
+    return write_json(path, {**record, "provenance": provenance()})
+
+
 def save_checkpoint(path: str | Path, tree: Any, meta: Mapping[str, Any]) -> Path:
     """Write the array leaves of a pytree and JSON metadata to an ``.npz`` file; returns the path.
 

@@ -35,11 +35,25 @@ def _concrete(value: Any) -> np.ndarray | None:
         raise ParameterError(f"parameter value {value!r} is not a number") from err
 
 
+def plain(value: Any) -> str:
+    """A number as a user typed it (``0``, ``1e+30``), not an array repr; arrays as lists."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        return repr(value)
+    if arr.dtype.kind not in "biuf":
+        return repr(value)
+    # str of a numpy scalar is its shortest round-trip text in its own precision.
+    if arr.ndim == 0:
+        return str(arr[()])
+    return "[" + ", ".join(str(v) for v in arr.ravel()) + "]"
+
+
 def check_finite(name: str, value: Any) -> None:
     """Raise ParameterError if a concrete value is NaN or infinite."""
     arr = _concrete(value)
     if arr is not None and not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{name} must be finite, got {value!r}")
+        raise ParameterError(f"{name} must be finite, got {plain(value)}")
 
 
 def check_nonnegative(name: str, value: Any) -> None:
@@ -47,7 +61,7 @@ def check_nonnegative(name: str, value: Any) -> None:
     check_finite(name, value)
     arr = _concrete(value)
     if arr is not None and np.any(arr < 0):
-        raise ParameterError(f"{name} must be >= 0, got {value!r}")
+        raise ParameterError(f"{name} must be >= 0, got {plain(value)}")
 
 
 def check_positive(name: str, value: Any) -> None:
@@ -55,7 +69,7 @@ def check_positive(name: str, value: Any) -> None:
     check_finite(name, value)
     arr = _concrete(value)
     if arr is not None and np.any(arr <= 0):
-        raise ParameterError(f"{name} must be > 0, got {value!r}")
+        raise ParameterError(f"{name} must be > 0, got {plain(value)}")
 
 
 def check_count(name: str, value: Any) -> None:
@@ -63,7 +77,7 @@ def check_count(name: str, value: Any) -> None:
     check_nonnegative(name, value)
     arr = _concrete(value)
     if arr is not None and np.any(arr != np.round(arr)):
-        raise ParameterError(f"{name} must be a non-negative integer, got {value!r}")
+        raise ParameterError(f"{name} must be a non-negative integer, got {plain(value)}")
 
 
 def check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -341,3 +355,101 @@ def parse_assignments(items: list[str] | None) -> dict[str, Any]:
             raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
         out[name.strip()] = parse_value(text)
     return out
+
+
+# --- time steps of the fixed-step solvers ---
+
+def working_precision() -> tuple[str, float]:
+    """Name and machine epsilon of jax's default float: float32, or float64 in 64-bit mode."""
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
+    return dtype.name, float(np.finfo(dtype).eps)
+
+
+# Stability polynomials R(z) (lowest power first): a step of y' = lambda y multiplies y by
+# R(dt lambda), so the method is linearly stable where |R(dt lambda)| <= 1.
+STABILITY_POLYNOMIALS = {"euler": (1.0, 1.0), "rk4": (1.0, 1.0, 1 / 2, 1 / 6, 1 / 24)}
+
+
+def stable_step_bound(rates: Any, method: str) -> float:
+    """Largest step for which ``method`` is linearly stable on every decaying mode
+    ``exp(lambda t)``, ``lambda`` in ``rates`` with Re < 0 (inf where there is none).
+
+    Found by bisection on ``|R(dt lambda)| <= 1``; for Euler and a real lambda it is -2/lambda."""
+    lam = np.asarray(rates, complex).ravel()
+    lam = lam[lam.real < 0]
+    if not lam.size:
+        return float("inf")
+    coeffs = np.asarray(STABILITY_POLYNOMIALS[method])[::-1]
+
+    def stable(dt):
+        return bool(np.all(np.abs(np.polyval(coeffs, dt * lam)) <= 1 + 1e-12))
+
+    lo, hi = 0.0, 4.0 / float(np.abs(lam).max())
+    while stable(hi):
+        lo, hi = hi, 2 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+def grid_step(tau: float, most: float) -> float:
+    """The largest step ``tau / k`` (k a positive integer) that is at most ``most``."""
+    return tau / max(1, int(np.ceil(tau / most * (1 - 1e-12))))
+
+
+def check_time_step(dt: float, t1: float, tau: float, *, method: str, y0: Any, increment: Any,
+                    scale: Any, rates: Any, option: str = "--dt") -> None:
+    """Refuse a fixed step that cannot give a meaningful answer in the working precision.
+
+    Args:
+        dt, t1, tau: the step, the end time and the delay (the step must divide it).
+        method: ``"euler"`` or ``"rk4"``.
+        y0: the start state (one array per component, flattened over cells).
+        increment: ``dt |f(y0)|`` per component, the first step's change.
+        scale: per component, the larger of ``|y0|`` and ``|y*|`` (the steady state).
+        rates: eigenvalues of the instantaneous Jacobian at the steady state (every mode).
+
+    Raises ParameterError, naming ``option`` and the fix, where (1) ``t + dt == t`` in the
+    working precision at the end time; (2) the first step is below the rounding of the state,
+    which then never moves; (3) a deviation from the steady state changes per step by less than
+    the rounding of itself (``dt |lambda| < eps`` for its slowest mode), so it cannot relax;
+    (4) ``dt`` exceeds the linear stability bound of the method on the instantaneous part at
+    the steady state (:func:`stable_step_bound`); (5) the first step changes a component by
+    more than its scale, so the explicit step overshoots.
+    """
+    name, eps = working_precision()
+    real = np.dtype(name).type
+    more = "use --x64" if name == "float32" else "use a larger step"
+    if real(t1) + real(dt) == real(t1):
+        raise ParameterError(f"{option} {plain(dt)} is below the rounding of t = {plain(t1)} in "
+                             f"{name} (t + dt == t); {more} or a larger {option}")
+    for k, (y, inc) in enumerate(zip(y0, increment)):
+        y, inc = np.abs(np.asarray(y, float)), np.asarray(inc, float)
+        stuck = (inc > 0) & (inc < 0.5 * eps * y)
+        if np.any(stuck):
+            i = int(np.argmax(stuck))
+            raise ParameterError(f"{option} {plain(dt)}: the first step changes the state by "
+                                 f"{inc.flat[i]:.3g}, below the {name} rounding of its value "
+                                 f"{y.flat[i]:.6g}, so it never moves; {more} or a larger "
+                                 f"{option}")
+    lam = np.abs(np.asarray(rates, complex).ravel())
+    lam = lam[lam > 0]
+    if lam.size and dt * lam.min() < eps:
+        raise ParameterError(f"{option} {plain(dt)}: a deviation from the steady state changes "
+                             f"by dt*|lambda| = {dt * lam.min():.3g} of itself per step, below "
+                             f"the {name} rounding {eps:.3g}, so it cannot relax or grow; {more} "
+                             f"or a larger {option}")
+    bound = stable_step_bound(rates, method)
+    if dt > bound:
+        raise ParameterError(f"{option} {plain(dt)} exceeds the linear stability bound of "
+                             f"{method} at the steady state, dt <= {bound:.4g}; use {option} "
+                             f"{grid_step(tau, bound):g} or smaller")
+    for inc, sc in zip(increment, scale):
+        inc, sc = float(np.max(inc)), float(np.max(sc))
+        if sc > 0 and inc > sc:
+            raise ParameterError(
+                f"{option} {plain(dt)}: the first {method} step changes the state by {inc:.3g}, "
+                f"more than its scale {sc:.3g} (the larger of the start and the steady state), "
+                f"so the step overshoots; use {option} {grid_step(tau, dt * sc / inc):g} or "
+                "smaller")

@@ -76,7 +76,7 @@ def test_random_history_start(tmp_path):
 @pytest.mark.parametrize("argv,message", [
     (["--dt", "0.007"], "tau/dt must be a positive integer"),
     (["--set", "tau=-1"], "tau must be > 0, got -1"),
-    (["--save-dt", "0.013"], "save-dt must be a multiple of dt"),
+    (["--save-dt", "0.013"], "--save-dt must be a multiple of --dt"),
     (["--t1", "0"], "t1 must be > 0"),
     (["--x0", "-1"], "x0 must be a finite number >= 0"),
     (["--set", "bogus=1"], "unknown parameter 'bogus'"),
@@ -94,3 +94,55 @@ def test_help_documents_every_option(capsys):
     for option in ("--set", "--preset", "--cells", "--rows", "--cols", "--t1", "--dt",
                    "--method", "--history", "--x0", "--seed", "--save-dt", "--progress", "--out"):
         assert option in text
+
+
+@pytest.mark.parametrize("argv,message", [
+    # float32: 60 + 1e-7 rounds to 60, and the run would stall (x stuck at 32).
+    (["--dt", "1e-7"], "is below the rounding of t = 60.0 in float32 (t + dt == t); use --x64"),
+    # Euler's first step from x = 1 jumps to 270 (the true peak is ~62).
+    (["--dt", "1"], "the first euler step changes the state by 270, more than its scale 16.1"),
+    # x* ~ 2e10: deviations relax at dt*B/g ~ 1e-12 per step, far below float32's rounding.
+    (["--set", "A=1e30"], "below the float32 rounding 1.19e-07, so it cannot relax"),
+    # -B/g at x* = 16.1 is -0.36: Euler is stable on it for dt <= 2 g / B = 5.56.
+    (["--dt", "6"], "exceeds the linear stability bound of euler at the steady state, dt <= 5.56"),
+])
+def test_steps_that_cannot_be_right_are_refused(tmp_path, capsys, argv, message):
+    assert cli.main(["dde", "--out", str(tmp_path)] + argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "trajectory.csv").exists()
+
+
+def test_euler_stability_bound_against_the_closed_form():
+    p = params.preset("fig3")
+    x = float(kinetics.steady_state(p, coupled=False)[0])
+    g = 1 + 4 * float(p.c) * x
+    # Euler on y' = -(B/g) y: |1 - dt B/g| <= 1 up to dt = 2 g / B.
+    assert params.stable_step_bound([-float(p.B) / g], "euler") == pytest.approx(2 * g / p.B,
+                                                                                 rel=1e-9)
+    # RK4's real stability interval ends at -2.7853 (Hairer-Wanner, Solving ODEs II, IV.2).
+    assert params.stable_step_bound([-1.0], "rk4") == pytest.approx(2.785293563, rel=1e-8)
+
+
+def test_x64_runs_in_float64_and_records_it(tmp_path):
+    out = tmp_path / "x64"
+    assert cli.main(["dde", "--x64", "--method", "rk4", "--t1", "12", "--dt", "0.01",
+                     "--save-dt", "1", "--out", str(out)]) == 0
+    # The precision is restored for the caller.
+    assert not jax.config.read("jax_enable_x64")
+    run = json.loads((out / "run.json").read_text())
+    assert run["provenance"]["precision"] == "float64" and run["x64"] is True
+    table = read_csv(out / "trajectory.csv")
+    p = params.preset("fig3")
+    with jax.enable_x64(True):
+        ref = dde.solve(kinetics.cell_rhs, 1.0, 12.0, 0.01, 6.0, p, saveat=table["t"]).ys
+    # The same steps in float64 agree to rounding; float32 rounding alone gives ~1e-6.
+    np.testing.assert_allclose(table["x"], ref, rtol=1e-12)
+
+
+def test_a_blow_up_stops_with_the_time_and_cell():
+    # y' = y^2 from y = 1 is infinite at t = 1; Euler reaches inf a little later.
+    with pytest.raises(params.ParameterError,
+                       match=r"non-finite \(NaN or infinite\) between t = 0 and t = 4 in cell 1"):
+        dde.solve_chunked(lambda t, y, yd, a: y ** 2 * jnp.array([0.0, 1.0]), jnp.ones(2), 8.0,
+                          0.01, 1.0, method="euler")

@@ -5,15 +5,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import dde, kinetics, lattice
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option)
+                   add_set_option, check_at_least, check_memory, options_record)
 from ..errors import ParameterError
-from ..io import write_csv, write_json
-from ..params import KineticParams, check_positive, parse_assignments, preset
+from ..io import prepare_out_dir, write_csv, write_run_json
+from ..params import (KineticParams, check_positive, check_time_step, parse_assignments, plain,
+                      preset)
 from ..plotting import plot_trajectory
 
 NAME = "dde"
@@ -58,27 +60,54 @@ def _save_times(t1: float, dt: float, save_dt: float | None) -> np.ndarray:
     if save_dt is None:
         stride = max(1, math.ceil(n_total / AUTO_ROWS))
     else:
-        check_positive("save-dt", save_dt)
+        check_positive("--save-dt", save_dt)
         stride = int(round(save_dt / dt))
         if stride < 1 or abs(save_dt / dt - stride) > 1e-9 * max(1.0, save_dt / dt):
-            raise ParameterError(f"save-dt must be a multiple of dt={dt!r}, got {save_dt!r}")
+            raise ParameterError(f"--save-dt must be a multiple of --dt {plain(dt)}, got "
+                                 f"{plain(save_dt)}")
     steps = np.arange(0, n_total + 1, stride)
     return steps * dt
 
 
+def _step_rates(p: KineticParams, lone: bool) -> np.ndarray:
+    """Eigenvalues of the instantaneous Jacobian at the steady state, over the spatial modes
+    (Laplacian eigenvalues -mu, 0 <= mu <= 12 on the hexagonal lattice with L_ij = 1)."""
+    from ..bifurcation import linearise
+
+    J0, _, Jc = (np.asarray(a, float) for a in linearise(p, lone=lone))
+    mus = (0.0,) if lone else (0.0, 12.0)
+    return np.concatenate([np.linalg.eigvals(J0 - float(p.alpha) * mu * Jc) for mu in mus])
+
+
+def memory_need(n_cells: int, components: int, m: int, method: str, rows: int) -> float:
+    """Bytes a run needs: the ring of m past values (two for RK4) with the ~5 copies a segment
+    makes of it (gathers, outputs, scatter), the saved rows (device and host), the neighbour
+    table."""
+    item = np.dtype(jax.dtypes.canonicalize_dtype(np.float64)).itemsize
+    ring = m * (2 if method == "rk4" else 1) * 5
+    return n_cells * (components * item * (ring + 2 * rows) + (0 if n_cells == 1 else 6 * 16))
+
+
 def run(args):
+    out = prepare_out_dir(args.out)
     p: KineticParams = preset(args.preset, **parse_assignments(args.set))
-    check_positive("t1", args.t1)
-    check_positive("dt", args.dt)
+    check_positive("--t1", args.t1)
+    check_positive("--dt", args.dt)
     if not np.isfinite(args.x0) or args.x0 < 0:
-        raise ParameterError(f"x0 must be a finite number >= 0, got {args.x0!r}")
+        raise ParameterError(f"--x0 must be a finite number >= 0, got {plain(args.x0)}")
     tau = float(p.tau)
-    dde.steps_per_delay(tau, args.dt)
+    m = dde.steps_per_delay(tau, args.dt)
     lone = args.cells == "1"
     n_cells = 1
     if not lone:
-        nbrs = lattice.hex_neighbours(args.rows, args.cols)
+        check_at_least("--rows", args.rows)
+        check_at_least("--cols", args.cols, 3)
         n_cells = args.rows * args.cols
+    ts = _save_times(args.t1, args.dt, args.save_dt)
+    check_memory(f"dde with {n_cells} cells, tau/dt = {m} and {len(ts)} saved rows",
+                 memory_need(n_cells, 1 if lone else 2, m, args.method, len(ts)))
+    if not lone:
+        nbrs = lattice.hex_neighbours(args.rows, args.cols)
     phase = jnp.asarray(np.random.default_rng(args.seed).uniform(0, 2 * np.pi, n_cells))
     if args.history == "constant":
         def x_hist(t):
@@ -86,32 +115,31 @@ def run(args):
     else:
         def x_hist(t):
             return args.x0 * (1.0 + 0.5 * jnp.sin(np.pi * t / tau + phase))
-    ts = _save_times(args.t1, args.dt, args.save_dt)
     if lone:
-        sol = dde.solve_chunked(kinetics.cell_rhs, lambda t: x_hist(t)[0], args.t1, args.dt,
-                                tau, p, method=args.method, saveat=ts, progress=args.progress,
-                                checkpoint=args.checkpoint)
+        f, history, fargs = kinetics.cell_rhs, (lambda t: x_hist(t)[0]), p
+    else:
+        f, history, fargs = kinetics.tissue_rhs, (lambda t: (x_hist(t), jnp.zeros(n_cells))), (p, nbrs)
+    y0, y_past = history(jnp.asarray(0.0)), history(jnp.asarray(-tau))
+    star = kinetics.steady_state(p, coupled=not lone)
+    y0s = [np.asarray(a) for a in jax.tree.leaves(y0)]
+    slope = [np.abs(np.asarray(a)) * args.dt for a in jax.tree.leaves(f(0.0, y0, y_past, fargs))]
+    check_time_step(args.dt, args.t1, tau, method=args.method, y0=y0s, increment=slope,
+                    scale=[np.maximum(np.abs(a).max(), abs(float(s))) for a, s in zip(y0s, star)],
+                    rates=_step_rates(p, lone))
+    sol = dde.solve_chunked(f, history, args.t1, args.dt, tau, fargs, method=args.method,
+                            saveat=ts, progress=args.progress, checkpoint=args.checkpoint)
+    if lone:
         columns = {"t": ts, "x": np.asarray(sol.ys)}
     else:
-        sol = dde.solve_chunked(kinetics.tissue_rhs,
-                                lambda t: (x_hist(t), jnp.zeros(n_cells)), args.t1, args.dt,
-                                tau, (p, nbrs), method=args.method, saveat=ts,
-                                progress=args.progress, checkpoint=args.checkpoint)
         x, theta = (np.asarray(a) for a in sol.ys)
         columns = {"t": ts, "x_mean": x.mean(1), "x_std": x.std(1),
                    "x_min": x.min(1), "x_max": x.max(1), "theta_mean": theta.mean(1)}
-    if not all(np.all(np.isfinite(c)) for c in columns.values()):
-        raise ParameterError(f"the solution is not finite (dt={args.dt!r} too large for "
-                             f"{args.method}?)")
-    out = args.out
     write_csv(out / "trajectory.csv", columns)
     plot_trajectory(columns, out / "trajectory.png",
                     title=f"{'lone cell' if lone else f'{n_cells} cells'}, {args.method}, "
                     f"dt={args.dt:g}, A={float(p.A):g}, B={float(p.B):g}, tau={tau:g}")
-    write_json(out / "run.json", {
-        "command": NAME, "cells": args.cells, "rows": args.rows, "cols": args.cols,
-        "t1": args.t1, "dt": args.dt, "method": args.method, "history": args.history,
-        "x0": args.x0, "seed": args.seed, "preset": args.preset,
+    write_run_json(out / "run.json", {
+        "command": NAME, **options_record(args),
         "params": {f.name: (getattr(p, f.name) if isinstance(getattr(p, f.name), str)
                             else float(getattr(p, f.name))) for f in dataclasses.fields(p)}})
     print(f"wrote {out / 'trajectory.csv'} ({len(ts)} rows), {out / 'trajectory.png'}")

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from ..errors import ParameterError
+from ..io import prepare_out_dir as check_out_dir
 from ..params import KineticParams, TissueParams, preset
 
 # A stochastic run above this many expected events is refused before it starts: at the
@@ -157,21 +158,6 @@ def event_rate(params: KineticParams) -> float:
     slow = float(p.B) * X + 2 * float(p.A) * w * (1 - d1) + float(p.A_T) * w * bound \
         + float(p.B_T) * w * theta
     return fast + slow
-
-
-def check_out_dir(out: Path) -> Path:
-    """The output folder, created and checked writable before any work (one-line error)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"--out {out} is a file, not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".jaxtissue-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise ParameterError(f"--out {out} is not writable: {err.strerror}") from err
-    return out
 
 
 def stability_verdict(params: KineticParams, rows: int, cols: int) -> dict[str, Any]:
