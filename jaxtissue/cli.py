@@ -77,12 +77,14 @@ def options_record(args: argparse.Namespace) -> dict:
             for k, v in vars(args).items() if not k.startswith("_")}
 
 
-def check_range(option: str, pair: Sequence[float], *, positive: bool = True) -> tuple[float, float]:
-    """A (MIN, MAX) option pair, checked finite, ordered (MIN < MAX) and, with ``positive``,
-    above 0; returns it as floats."""
+def check_range(option: str, pair: Sequence[float], *, positive: bool = True,
+                equal: bool = False) -> tuple[float, float]:
+    """A (MIN, MAX) option pair, checked finite, ordered (MIN < MAX, or MIN <= MAX with
+    ``equal``) and, with ``positive``, above 0; returns it as floats."""
     lo, hi = (float(v) for v in pair)
-    if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi or (positive and lo <= 0):
-        need = "0 < MIN < MAX" if positive else "MIN < MAX"
+    ordered = lo <= hi if equal else lo < hi
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not ordered or (positive and lo <= 0):
+        need = ("0 < " if positive else "") + ("MIN <= MAX" if equal else "MIN < MAX")
         raise ParameterError(f"{option} must be MIN MAX with {need}, got {lo:g} {hi:g}")
     return lo, hi
 

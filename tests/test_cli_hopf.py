@@ -39,9 +39,21 @@ def test_hopf_command_writes_curve_and_plot(tmp_path):
     (["--set", "eps=-1"], "eps"),
     (["--set", "tau=0"], "tau"),
     (["--set", "bogus=1"], "bogus"),
-    (["--tau-a", "1e4", "10"], "tau_A_range"),
+    (["--tau-a", "1e4", "10"], "--tau-a must be MIN MAX with 0 < MIN < MAX, got 10000 10"),
 ])
 def test_hopf_command_bad_values(tmp_path, capsys, argv, needle):
     assert main(["hopf", *argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("jaxtissue hopf: error:") and needle in err[0]
+
+
+def test_hopf_preset_option_is_recorded(tmp_path):
+    # fig2b has the same eps and delta as fig2a: the same curve (a different A, B is no matter).
+    assert main(["hopf", "--preset", "fig2b", "--prefactor", "paper", "--tau-b", "5", "80",
+                 "--out", str(tmp_path / "b")]) == 0
+    assert main(["hopf", "--prefactor", "paper", "--tau-b", "5", "80",
+                 "--out", str(tmp_path / "a")]) == 0
+    import json
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["preset"] == "fig2b"
+    assert ((tmp_path / "a" / "hopf_curve.csv").read_text()
+            == (tmp_path / "b" / "hopf_curve.csv").read_text())

@@ -47,8 +47,12 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     (["--set", "tau=0"], "tau must be > 0"),
     (["--set", "A=-1"], "A must be >= 0"),
     (["--seeds", "0"], "seeds must be a positive integer"),
-    (["--seeds", "6", "--groups", "4"], "groups must be a positive divisor of seeds=6"),
-    (["--t1", "200", "--t-drop", "100"], "t_drop must be in"),
+    (["--seeds", "6", "--groups", "4"], "--groups must be a positive divisor of --seeds 6"),
+    (["--t1", "200", "--t-drop", "100"], "--segment must be shorter than the recorded span "
+     "--t1 - --t-drop = 100, got 256.0"),
+    (["--segment", "1e9"], "--segment must be shorter than the recorded span"),
+    (["--t-drop", "900"], "--t-drop must be below --t1 800.0, got 900.0"),
+    (["--seeds", "100000000"], "would need about"),
     (["--set", "propensity=pairs"], "propensity must be one of"),
 ])
 def test_spectrum_command_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):

@@ -55,18 +55,17 @@ def add_arguments(parser):
     add_out_option(parser)
 
 
-def _save_times(t1: float, dt: float, save_dt: float | None) -> np.ndarray:
+def _save_stride(t1: float, dt: float, save_dt: float | None) -> tuple[int, int]:
+    """Steps between saved rows and the steps of the whole run."""
     n_total = int(round(t1 / dt))
     if save_dt is None:
-        stride = max(1, math.ceil(n_total / AUTO_ROWS))
-    else:
-        check_positive("--save-dt", save_dt)
-        stride = int(round(save_dt / dt))
-        if stride < 1 or abs(save_dt / dt - stride) > 1e-9 * max(1.0, save_dt / dt):
-            raise ParameterError(f"--save-dt must be a multiple of --dt {plain(dt)}, got "
-                                 f"{plain(save_dt)}")
-    steps = np.arange(0, n_total + 1, stride)
-    return steps * dt
+        return max(1, math.ceil(n_total / AUTO_ROWS)), n_total
+    check_positive("--save-dt", save_dt)
+    stride = int(round(save_dt / dt))
+    if stride < 1 or abs(save_dt / dt - stride) > 1e-9 * max(1.0, save_dt / dt):
+        raise ParameterError(f"--save-dt must be a multiple of --dt {plain(dt)}, got "
+                             f"{plain(save_dt)}")
+    return stride, n_total
 
 
 def _step_rates(p: KineticParams, lone: bool) -> np.ndarray:
@@ -81,11 +80,12 @@ def _step_rates(p: KineticParams, lone: bool) -> np.ndarray:
 
 def memory_need(n_cells: int, components: int, m: int, method: str, rows: int) -> float:
     """Bytes a run needs: the ring of m past values (two for RK4) with the ~5 copies a segment
-    makes of it (gathers, outputs, scatter), the saved rows (device and host), the neighbour
-    table."""
+    makes of it (gathers, outputs, scatter), the saved rows (device and host, and three int64
+    tables of their steps), the neighbour table."""
     item = np.dtype(jax.dtypes.canonicalize_dtype(np.float64)).itemsize
     ring = m * (2 if method == "rk4" else 1) * 5
-    return n_cells * (components * item * (ring + 2 * rows) + (0 if n_cells == 1 else 6 * 16))
+    return (n_cells * (components * item * (ring + 2 * rows) + (0 if n_cells == 1 else 6 * 16))
+            + 24 * rows)
 
 
 def run(args):
@@ -103,9 +103,11 @@ def run(args):
         check_at_least("--rows", args.rows)
         check_at_least("--cols", args.cols, 3)
         n_cells = args.rows * args.cols
-    ts = _save_times(args.t1, args.dt, args.save_dt)
-    check_memory(f"dde with {n_cells} cells, tau/dt = {m} and {len(ts)} saved rows",
-                 memory_need(n_cells, 1 if lone else 2, m, args.method, len(ts)))
+    stride, n_total = _save_stride(args.t1, args.dt, args.save_dt)
+    n_rows = n_total // stride + 1
+    check_memory(f"dde with {n_cells} cells, tau/dt = {m} and {n_rows} saved rows",
+                 memory_need(n_cells, 1 if lone else 2, m, args.method, n_rows))
+    ts = np.arange(0, n_total + 1, stride) * args.dt
     if not lone:
         nbrs = lattice.hex_neighbours(args.rows, args.cols)
     phase = jnp.asarray(np.random.default_rng(args.seed).uniform(0, 2 * np.pi, n_cells))

@@ -6,12 +6,12 @@ import argparse
 
 import numpy as np
 
-from ..cli import add_out_option, add_set_option
+from ..cli import add_out_option, add_preset_option, add_set_option, check_range, options_record
 from ..params import PREFACTORS, parse_assignments, preset
 
 NAME = "hopf"
 HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane (Fig. 2a); "
-        "writes hopf_curve.csv and hopf.png")
+        "writes hopf_curve.csv, hopf.png and run.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      "depend on tau), one row per point, each curve from the tau*B bound on its left arm "
                      "to the box bound on its right arm. hopf.png draws the curves with the "
                      "paper's points (3000, 30) and (120, 30).")
-    add_set_option(parser, "model parameter of the fig2a preset (default eps=0.1, delta=0.2); "
+    add_preset_option(parser, default="fig2a")
+    add_set_option(parser, "model parameter of the preset (fig2a: eps=0.1, delta=0.2); "
                    "only eps, delta (or kp1, km1, kpd, kmd) and tau matter")
     parser.add_argument("--prefactor", choices=PREFACTORS, default=None,
                         help="compute only this prefactor option (derived: c = delta; paper: "
@@ -36,9 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..bifurcation import lone_cell_hopf_curve
-    from ..io import write_csv
+    from ..io import prepare_out_dir, write_csv, write_run_json
     from ..plotting import plot_hopf_curve
 
+    out = prepare_out_dir(args.out)
+    tau_a = check_range("--tau-a", args.tau_a)
+    tau_b = check_range("--tau-b", args.tau_b)
     sets = parse_assignments(args.set)
     if args.prefactor is not None:
         sets.pop("prefactor", None)
@@ -47,12 +51,11 @@ def run(args: argparse.Namespace) -> int:
         prefactors = [sets.pop("prefactor")]
     else:
         prefactors = list(PREFACTORS)
-    base = preset("fig2a", **sets)
+    base = preset(args.preset, **sets)
     rows = {"prefactor": [], "tau_A": [], "tau_B": [], "omega": []}
     curves = {}
     for pre in prefactors:
-        curve = lone_cell_hopf_curve(base.replace(prefactor=pre), tuple(args.tau_a),
-                                     tuple(args.tau_b))
+        curve = lone_cell_hopf_curve(base.replace(prefactor=pre), tau_a, tau_b)
         curves[pre] = (curve.tau_A, curve.tau_B)
         rows["prefactor"] += [pre] * len(curve.tau_A)
         rows["tau_A"] += list(curve.tau_A)
@@ -61,10 +64,11 @@ def run(args: argparse.Namespace) -> int:
         i = int(np.argmin(curve.tau_B))
         print(f"{pre}: {len(curve.tau_A)} points, lowest tau*B = {curve.tau_B[i]:.6g} at "
               f"tau*A = {curve.tau_A[i]:.6g}, ends: {curve.ends[0]}, {curve.ends[1]}")
-    out = args.out
     write_csv(out / "hopf_curve.csv", rows)
     plot_hopf_curve(curves, out / "hopf.png",
                     title=f"lone-cell Hopf curve, eps = {float(base.eps):g}, "
                     f"delta = {float(base.delta):g}")
-    print(f"wrote {out / 'hopf_curve.csv'} and {out / 'hopf.png'}")
+    write_run_json(out / "run.json", {"command": NAME, **options_record(args),
+                                      "points": len(rows["tau_A"])})
+    print(f"wrote {out / 'hopf_curve.csv'}, {out / 'hopf.png'} and {out / 'run.json'}")
     return 0

@@ -6,11 +6,11 @@ import argparse
 import math
 
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option)
+                   add_set_option, check_memory, options_record)
 
 NAME = "spectrum"
 HELP = ("exact delayed SSA of the lone cell over an ensemble of seeds: Welch power spectrum "
-        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, spectrum.png")
+        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, spectrum.png, run.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,17 +44,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import jax
 
-    from ..io import write_csv, write_json
+    from ..io import prepare_out_dir, write_csv, write_json, write_run_json
     from ..params import parse_assignments, preset
     from ..plotting import plot_spectrum
-    from ..workflows.spectrum import lone_cell_spectrum
+    from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 
+    out = prepare_out_dir(args.out)
     p = preset(args.preset, **parse_assignments(args.set))
+    sizes = dict(seeds=args.seeds, t1=args.t1, t_drop=args.t_drop, dt=args.dt,
+                 segment=args.segment)
+    check_spectrum_options(groups=args.groups, **sizes)
+    check_memory(f"spectrum of {args.seeds} seeds", memory_need(p, **sizes))
     res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,
                              t_drop=args.t_drop, dt=args.dt, segment=args.segment,
                              groups=args.groups, progress=args.progress,
                              checkpoint=args.checkpoint)
-    out = args.out
     write_csv(out / "spectrum.csv", {"omega": res.omega, "power": res.power,
                                      "power_lna": res.power_lna, "power_slow": res.power_slow})
     pi_tau = math.pi / float(p.tau)
@@ -67,10 +71,13 @@ def run(args: argparse.Namespace) -> int:
     })
     plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png", peaks=res.peaks,
                   marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
-                  title=f"lone cell, {p.propensity}, omega = {float(p.omega):g}, "
+                  title=f"lone cell, {p.propensity}, system size Omega = {float(p.omega):g}, "
                   f"{args.seeds} seeds", power_slow=res.power_slow)
     print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
           f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "
           + ", ".join(f"{w:.3f}" for w in res.peaks))
-    print(f"wrote {out / 'spectrum.csv'}, {out / 'peaks.json'} and {out / 'spectrum.png'}")
+    write_run_json(out / "run.json", {"command": NAME, **options_record(args),
+                                      "events": res.events})
+    print(f"wrote {out / 'spectrum.csv'}, {out / 'peaks.json'}, {out / 'spectrum.png'} and "
+          f"{out / 'run.json'}")
     return 0

@@ -1,4 +1,4 @@
-"""``jaxtissue stability``: linear stability of the uniform tissue state vs B_T (MODEL.md 8)."""
+"""``jaxtissue stability``: linear stability of the uniform tissue state vs B_T (docs/model.md 8)."""
 
 from __future__ import annotations
 
@@ -6,13 +6,14 @@ import argparse
 
 import numpy as np
 
-from ..cli import add_out_option, add_preset_option, add_set_option
+from ..cli import (add_out_option, add_preset_option, add_set_option, check_at_least,
+                   check_memory, check_range, options_record)
 from ..errors import ParameterError
 from ..params import parse_assignments, preset
 
 NAME = "stability"
 HELP = ("rightmost characteristic roots of the uniform tissue state, per spatial mode, against "
-        "B_T; writes stability.csv, stability_modes.csv and stability.png")
+        "B_T; writes stability.csv, stability_modes.csv, stability.png and run.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,20 +34,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..bifurcation import steady_state_summary, tissue_stability
-    from ..io import write_csv
+    from ..io import prepare_out_dir, write_csv, write_run_json
     from ..lattice import hex_neighbours
     from ..plotting import plot_tissue_stability
 
-    if args.points < 1:
-        raise ParameterError(f"points must be >= 1, got {args.points!r}")
-    lo, hi = args.b_t
-    if not 0 < lo <= hi:
-        raise ParameterError(f"b-t must be (MIN, MAX) with 0 < MIN <= MAX, got {(lo, hi)!r}")
-    params = preset(args.preset, **parse_assignments(args.set))
+    out = prepare_out_dir(args.out)
+    check_at_least("--points", args.points)
+    check_at_least("--rows", args.rows)
+    check_at_least("--cols", args.cols, 3)
+    lo, hi = check_range("--b-t", args.b_t, equal=True)
+    sets = parse_assignments(args.set)
+    if "B_T" in sets:
+        raise ParameterError("B_T is scanned here: give its range with --b-t MIN MAX, not --set "
+                             f"B_T={sets['B_T']}")
+    cells = args.rows * args.cols
+    # The dense Laplacian of the stripe and its eigendecomposition's work arrays.
+    check_memory(f"stability of a {args.rows} x {args.cols} stripe", 4 * 8.0 * cells ** 2)
+    params = preset(args.preset, **sets).replace(B_T=lo)
+    s = steady_state_summary(params)
     b_t = np.geomspace(lo, hi, args.points)
     table = tissue_stability(params, b_t, hex_neighbours(args.rows, args.cols))
     uniform = table.roots[:, 0]
-    out = args.out
     write_csv(out / "stability.csv", {
         "B_T": b_t, "x_star": table.x_star, "theta_star": table.theta_star,
         "max_real": table.max_real, "uniform_real": uniform.real, "uniform_imag": uniform.imag,
@@ -57,9 +65,10 @@ def run(args: argparse.Namespace) -> int:
         "real": table.roots.real.ravel(), "imag": table.roots.imag.ravel()})
     plot_tissue_stability(b_t, table.max_real, uniform, table.lone_root, out / "stability.png",
                           title=f"uniform tissue state, preset {args.preset}, {k} distinct modes")
-    s = steady_state_summary(params)
     print(f"x* = {s['x_star']:.6g}, p/B = {s['p_over_B']:.4g}; max Re over {k} modes from "
           f"{table.max_real.min():.4g} to {table.max_real.max():.4g}; lone cell Re = "
           f"{table.lone_root.real[0]:.4g}")
-    print(f"wrote {out / 'stability.csv'}, {out / 'stability_modes.csv'}, {out / 'stability.png'}")
+    write_run_json(out / "run.json", {"command": NAME, **options_record(args), "modes": k})
+    print(f"wrote {out / 'stability.csv'}, {out / 'stability_modes.csv'}, {out / 'stability.png'}, "
+          f"{out / 'run.json'}")
     return 0

@@ -6,13 +6,14 @@ import argparse
 
 import numpy as np
 
-from ..cli import add_checkpoint_option, add_out_option, add_progress_option, add_set_option
+from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
+                   check_at_least, check_memory, options_record)
 from ..errors import ParameterError
 from ..params import TissueParams, check_positive, parse_assignments
 
 NAME = "tissue"
 HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "
-        "tissue.gif and topology.csv")
+        "tissue.gif, topology.csv and run.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,12 +41,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import jax
 
-    from ..io import write_csv
+    from ..io import prepare_out_dir, write_csv, write_run_json
     from ..tissue import run_tissue, save_animation, save_tissue_png, stripe
     from ..tissue.render import Frame
 
+    out = prepare_out_dir(args.out)
     check_positive("--t1", args.t1)
-    check_positive("--frames", args.frames)
+    check_at_least("--frames", args.frames)
+    check_at_least("--rows", args.rows)
+    check_at_least("--cols", args.cols, 3)
     params = TissueParams().replace(**parse_assignments(args.set))
     n_steps = int(round(args.t1 / float(params.dt)))
     if n_steps < 1:
@@ -54,23 +58,34 @@ def run(args: argparse.Namespace) -> int:
     # With division, room for every cell to divide once (each division takes 2 vertex slots);
     # the run grows the arrays further when that is not enough.
     spare = cells if params.division else 0
+    # Bytes per cell slot of a small stripe's mesh, kept by every recorded frame and ~20 times
+    # over by the jitted step (forces by grad, T1 candidates).
+    small = stripe(4, 4, params.boundary)
+    per_cell = sum(np.asarray(a).nbytes for a in jax.tree.leaves(small)) / 16
+    check_memory(f"tissue of {cells} cells with {args.frames} frames",
+                 per_cell * (cells + spare) * (20 + args.frames + 1))
     mesh = stripe(args.rows, args.cols, params.boundary, cell_capacity=cells + spare,
                   vertex_capacity=2 * args.cols * (args.rows + 1) + 2 * spare)
     chunk = max(1, -(-n_steps // args.frames))
     result = run_tissue(mesh, params, jax.random.key(args.seed), n_steps, chunk=chunk,
                         progress=args.progress, checkpoint=args.checkpoint)
     frames = result.frames
+    for f in frames:
+        if not np.all(np.isfinite(np.asarray(f.mesh.vertices)[np.asarray(f.mesh.vertex_alive)])):
+            raise ParameterError(f"the tissue run blew up: vertex positions are not finite by "
+                                 f"t = {f.t:g} (step {round(f.t / float(params.dt))}); lower "
+                                 f"the noise or the step dt")
     label = "cell area"
     if args.color == "sides":
         frames = [Frame(f.t, f.mesh, np.asarray(f.mesh.cell_sides, float)) for f in frames]
         label = "sides"
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
     save_tissue_png(out / "tissue.png", frames, label=label)
     save_animation(out / "tissue.gif", frames, label=label)
     write_csv(out / "topology.csv", result.topology)
     last = result.topology
+    write_run_json(out / "run.json", {"command": NAME, **options_record(args),
+                                      "params": repr(params)})
     print(f"{NAME}: t = {last['t'][-1]:g}, {last['cells'][-1]} cells, "
           f"{last['t1_events'][-1]} T1 events, {last['divisions'][-1]} divisions; "
-          f"wrote {out}/tissue.png, tissue.gif, topology.csv")
+          f"wrote {out}/tissue.png, tissue.gif, topology.csv, run.json")
     return 0

@@ -17,7 +17,7 @@ import numpy as np
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
-from ..params import KineticParams, check_positive
+from ..params import KineticParams, check_nonnegative, check_positive, plain
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
 from ..ssa.engine import init_state
@@ -69,6 +69,39 @@ def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
     return float(-c1 / (2 * c2)) if c2 < 0 else float(w[i])
 
 
+def check_spectrum_options(*, seeds: int, t1: float, t_drop: float, dt: float, segment: float,
+                           groups: int) -> None:
+    """Validate the ensemble's sizes and times (ParameterError naming the option as the
+    ``spectrum`` command spells it, and a plain number)."""
+    for name, value in (("--t1", t1), ("--dt", dt), ("--segment", segment)):
+        check_positive(name, value)
+    check_nonnegative("--t-drop", t_drop)
+    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ParameterError(f"--seeds must be a positive integer, got {plain(seeds)}")
+    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
+        raise ParameterError(f"--groups must be a positive divisor of --seeds {seeds}, got "
+                             f"{plain(groups)}")
+    if not t_drop < t1:
+        raise ParameterError(f"--t-drop must be below --t1 {plain(t1)}, got {plain(t_drop)}")
+    if not segment < t1 - t_drop:
+        raise ParameterError(f"--segment must be shorter than the recorded span --t1 - --t-drop "
+                             f"= {t1 - t_drop:g}, got {plain(segment)}")
+    if segment < 4 * dt:
+        raise ParameterError(f"--segment must hold at least 4 samples of --dt {plain(dt)}, got "
+                             f"{plain(segment)}")
+
+
+def memory_need(params: KineticParams, *, seeds: int, t1: float, t_drop: float, dt: float,
+                segment: float) -> float:
+    """Bytes the ensemble needs: the recorded counts (int32, then float64 copies of X and of
+    the total protein), each lane's queue and its Welch spectrum."""
+    species = len(autorepressor(params, with_T=False).species)
+    samples = int((t1 - t_drop) / dt) + 1
+    capacity = 1.5 * float(params.A) * float(params.omega) * float(params.tau) + 16
+    freqs = int(segment / dt) // 2 + 1
+    return seeds * (samples * (12 * species + 16) + 8 * capacity + 8 * freqs)
+
+
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
                        groups: int = 4, min_prominence: float = 0.1,
@@ -88,15 +121,8 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         checkpoint: optional file from which an interrupted ensemble run resumes
             (see :func:`jaxtissue.simulate`).
     """
-    for name, value in (("t1", t1), ("dt", dt), ("segment", segment)):
-        check_positive(name, value)
-    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
-        raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
-    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
-        raise ParameterError(f"groups must be a positive divisor of seeds={seeds}, got {groups!r}")
-    if not 0 <= t_drop < t1 - segment:
-        raise ParameterError(f"t_drop must be in [0, t1 - segment) = [0, {t1 - segment:g}), "
-                             f"got {t_drop!r}")
+    check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
+                           groups=groups)
     p = params
     net = autorepressor(p, with_T=False)
     # Pending productions never exceed A omega tau in expectation; start a little above.

@@ -1,0 +1,94 @@
+"""Checks every command makes before its work: the output folder, the memory a run needs, the
+options' values; and what each command's run.json records."""
+
+import json
+
+import pytest
+
+from jaxtissue import cli
+from jaxtissue.cli import main
+
+# Small runs of every command that computes (run and draw have tests of their own).
+SMALL = {
+    "dde": ["dde", "--t1", "12", "--dt", "0.05"],
+    "hopf": ["hopf", "--prefactor", "paper", "--tau-b", "5", "80"],
+    "stability": ["stability", "--rows", "2", "--cols", "3", "--points", "2"],
+    "spectrum": ["spectrum", "--seeds", "2", "--groups", "1", "--t1", "60", "--t-drop", "10",
+                 "--segment", "32"],
+    "tissue": ["tissue", "--t1", "0.5", "--rows", "2", "--cols", "3", "--frames", "2"],
+}
+
+
+def _one_line_error(capsys, command):
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"jaxtissue {command}: error:") and "\n" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("command", sorted(SMALL))
+def test_out_that_is_a_file_or_unwritable_fails_first(tmp_path, capsys, command):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main(SMALL[command] + ["--out", str(afile)]) == 2
+    assert f"--out {afile} is a file, not a folder" in _one_line_error(capsys, command)
+    # A folder below a file cannot be created.
+    assert main(SMALL[command] + ["--out", str(afile / "sub")]) == 2
+    assert "is not writable" in _one_line_error(capsys, command)
+
+
+@pytest.mark.parametrize("command", ["dde", "stability", "spectrum", "tissue"])
+def test_runs_bigger_than_the_memory_are_refused_up_front(tmp_path, capsys, monkeypatch,
+                                                           command):
+    monkeypatch.setattr(cli, "available_memory", lambda: 1000)
+    assert main(SMALL[command] + ["--out", str(tmp_path)]) == 2
+    err = _one_line_error(capsys, command)
+    assert "would need about" in err and "1 kB available" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_memory_check_passes_where_the_system_does_not_say(monkeypatch):
+    def no_meminfo(*args, **kwargs):
+        raise OSError("no /proc")
+
+    monkeypatch.setattr("builtins.open", no_meminfo)
+    assert cli.available_memory() is None
+    cli.check_memory("anything", 1e30)
+
+
+def test_available_memory_reads_meminfo():
+    free = cli.available_memory()
+    assert free is None or free > 0
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["hopf", "--tau-a", "0", "10"], "--tau-a must be MIN MAX with 0 < MIN < MAX, got 0 10"),
+    (["hopf", "--tau-b", "50", "5"], "--tau-b must be MIN MAX with 0 < MIN < MAX, got 50 5"),
+    (["stability", "--set", "B_T=0"], "give its range with --b-t MIN MAX, not --set B_T=0"),
+    (["stability", "--rows", "0"], "--rows must be an integer >= 1, got 0"),
+    (["spectrum", "--segment", "1e9"], "--segment must be shorter than the recorded span "
+     "--t1 - --t-drop = 700, got 1000000000.0"),
+    (["tissue", "--t1", "1", "--frames", "0"], "--frames must be an integer >= 1, got 0"),
+    (["dde", "--cells", "lattice", "--cols", "2"], "--cols must be an integer >= 3, got 2"),
+])
+def test_bad_options_are_named_with_plain_numbers(tmp_path, capsys, argv, message):
+    assert main(argv + ["--out", str(tmp_path)]) == 2
+    err = _one_line_error(capsys, argv[0])
+    assert message in err and "Array(" not in err
+
+
+def test_tissue_blow_up_names_the_time(tmp_path, capsys):
+    # A 2 x 3 pinned stripe has no free vertex; 4 x 5 has, and a kick of 1e6 per step
+    # overflows float32 within the first frame (5 steps).
+    assert main(["tissue", "--t1", "1", "--rows", "4", "--cols", "5", "--frames", "4", "--set",
+                 "noise=1e6", "--out", str(tmp_path)]) == 2
+    assert "the tissue run blew up: vertex positions are not finite by t = 0.25 (step 5)" in \
+        _one_line_error(capsys, "tissue")
+
+
+@pytest.mark.parametrize("command", sorted(SMALL))
+def test_every_command_records_options_and_provenance(tmp_path, command):
+    assert main(SMALL[command] + ["--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["command"] == command and run["x64"] is False and run["out"] == str(tmp_path)
+    assert set(run["provenance"]) == {"jaxtissue", "git_commit", "jax", "device", "precision"}
+    assert run["provenance"]["precision"] == "float32"
