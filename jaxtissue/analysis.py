@@ -83,7 +83,7 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
     """Linear-noise spectrum of the lone cell's monomer concentration x = X / omega_size.
 
     About the steady state x* (theta = 0, no T), the slow variable is the total protein
-    ``x + 2 delta x^2`` (fast dimerisation and promoter binding in equilibrium, MODEL.md 3), so
+    ``x + 2 delta x^2`` (fast dimerisation and promoter binding in equilibrium, docs/model.md 3), so
     the fluctuation obeys ``g dx/dt = -B dx - p dx(t - tau) + xi(t)``, where xi is the shot noise
     of the two slow reactions that change it, delayed production (rate A/(1 + K x*^2) = B x*)
     and degradation (B x*): ``<xi(t) xi(t')> = 2 B x* / Omega delta(t - t')`` with Omega the
@@ -108,33 +108,46 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
 
 
 def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_prominence: float = 0.5,
-               log: bool = True, max_peaks: int | None = None) -> np.ndarray:
+               log: bool = True, max_peaks: int | None = None,
+               error: Float[Array, " F"] | None = None, k: float = 4.0) -> np.ndarray:
     """Frequencies of the peaks of a spectrum, ascending (host code, numpy).
 
     A peak is a strict local maximum whose prominence (its height above the higher of the two
-    lowest points separating it from a higher peak or the ends) is at least ``min_prominence``,
-    measured in decades of power when ``log`` (the default: harmonics are orders of magnitude
-    below the fundamental) or in power units otherwise. Each peak's frequency is refined by a
-    parabola through the three samples around the maximum (of log10 power when ``log``).
+    lowest points separating it from a higher peak or the ends, its local baseline) is at least
+    ``min_prominence``, measured in decades of power when ``log`` (the default: harmonics are
+    orders of magnitude below the fundamental) or in power units otherwise. With ``error``, the
+    standard error of ``power`` per frequency (e.g. from independent seeds), a peak must also
+    be significant: its prominence at least ``k`` standard errors of the difference between
+    the peak and its baseline (errors combined in quadrature; in log units ``error / (power ln
+    10)``). With independent Gaussian errors, ``k = 4`` lets a noise bump through with a
+    probability of ~3e-5 per frequency. Each peak's frequency is refined by a parabola through
+    the three samples around the maximum (of log10 power when ``log``).
 
     Args:
         omega: (F,) equally spaced frequencies.
         power: (F,) spectrum (positive when ``log``).
         min_prominence: least prominence (decades or power units).
         max_peaks: keep only the most prominent ones.
+        error: optional (F,) standard error of ``power``.
+        k: least prominence in standard errors (with ``error``).
 
     Returns:
         (P,) refined peak frequencies.
     """
     check_nonnegative("min_prominence", min_prominence)
+    check_nonnegative("k", k)
     w = np.asarray(omega, dtype=float)
     y = np.asarray(power, dtype=float)
     if w.shape != y.shape or w.ndim != 1:
         raise ParameterError(f"omega and power must be 1-D of the same length, got shapes "
                              f"{w.shape} and {y.shape}")
+    e = np.zeros_like(y) if error is None else np.asarray(error, dtype=float)
+    if e.shape != y.shape or np.any(~np.isfinite(e)) or np.any(e < 0):
+        raise ParameterError(f"error must be finite, >= 0 and of shape {y.shape}")
     if log:
         if np.any(y <= 0):
             raise ParameterError("power must be > 0 for log-scale peak finding")
+        e = e / (y * np.log(10.0))
         y = np.log10(y)
     n = y.size
     found = []
@@ -142,17 +155,18 @@ def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_promine
         if not (y[i] > y[i - 1] and y[i] >= y[i + 1]):
             continue
         left = i
-        left_min = y[i]
+        left_min = i
         while left > 0 and y[left - 1] <= y[i]:
             left -= 1
-            left_min = min(left_min, y[left])
+            left_min = left if y[left] < y[left_min] else left_min
         right = i
-        right_min = y[i]
+        right_min = i
         while right < n - 1 and y[right + 1] <= y[i]:
             right += 1
-            right_min = min(right_min, y[right])
-        prominence = y[i] - max(left_min, right_min)
-        if prominence >= min_prominence:
+            right_min = right if y[right] < y[right_min] else right_min
+        base = left_min if y[left_min] > y[right_min] else right_min
+        prominence = y[i] - y[base]
+        if prominence >= min_prominence and prominence >= k * np.hypot(e[i], e[base]):
             a, b, c = y[i - 1], y[i], y[i + 1]
             denom = a - 2.0 * b + c
             shift = 0.5 * (a - c) / denom if denom != 0 else 0.0
@@ -172,7 +186,7 @@ def _dominant(x: Float[Array, "... T"], dt: float) -> Float[Array, ""]:
 
 def phases(x: Float[Array, "... T"], dt: float,
            band: tuple[float, float] | None = None) -> Float[Array, "... T"]:
-    """Oscillation phase of each signal (MODEL.md section 6), in radians in (-pi, pi].
+    """Oscillation phase of each signal (docs/model.md section 6), in radians in (-pi, pi].
 
     The mean-removed signal is band-pass filtered around the dominant frequency and turned into
     its analytic signal in one FFT step: bins outside the band and at negative frequencies are

@@ -36,8 +36,10 @@ def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.nda
     return _finish(fig, ax, path, title)
 
 
-# The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (MODEL.md section 4).
+# The paper's two marked points of Fig. 2a in the (tau*A, tau*B) plane (docs/model.md section
+# 4), with what each shows: inside the U the lone cell oscillates, outside it is steady.
 PAPER_POINTS = ((3000.0, 30.0), (120.0, 30.0))
+PAPER_POINT_LABELS = ("oscillatory", "stable")
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
@@ -63,7 +65,7 @@ def _finish(fig, ax, path, title: str | None, legend_loc: str = "best") -> Path:
 
 def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
                     points: Sequence[tuple[float, float]] = PAPER_POINTS,
-                    title: str = "") -> Path:
+                    title: str = "", point_labels: Sequence[str] = PAPER_POINT_LABELS) -> Path:
     """The neutral curve(s) of the lone cell in the (tau*A, tau*B) plane (paper Fig. 2a).
 
     Args:
@@ -71,16 +73,18 @@ def plot_hopf_curve(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: s
         path: the image file to write (format from its suffix).
         points: (tau*A, tau*B) points drawn as black squares (default: the paper's two).
         title: optional title.
+        point_labels: what each point shows, written beside it (default: the paper's
+            oscillatory and stable points).
     """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.0, 4.5))
     for label, (tau_a, tau_b) in curves.items():
         ax.plot(tau_a, tau_b, lw=2, label=f"prefactor = {label}")
-    for ta, tb in points:
+    for (ta, tb), what in zip(points, point_labels, strict=True):
         ax.plot([ta], [tb], "ks", ms=7)
-        ax.annotate(f"({ta:g}, {tb:g})", (ta, tb), textcoords="offset points", xytext=(6, -12),
-                    fontsize=8)
+        ax.annotate(f"{what} ({ta:g}, {tb:g})", (ta, tb), textcoords="offset points",
+                    xytext=(6, -12), fontsize=8)
     ax.set_xscale("log")
     ax.set_xlabel(r"$\tau A$")
     ax.set_ylabel(r"$\tau B$")

@@ -222,3 +222,28 @@ def test_lna_spectrum_against_simulated_linear_noise():
     ratio = np.asarray(power)[sel] / want
     assert np.all(np.abs(ratio - 1) < 0.15) and abs(ratio.mean() - 1) < 0.05
     assert want.max() / want.min() > 3  # the compared band spans a range of levels
+
+
+def _noisy_lanes(seed, lanes=20, segments=8):
+    """Lanes of a Welch spectrum with peaks at 0.5, 1.5, 2.5 (heights 100, 10, 3 over a floor
+    of 1): each lane's bin is the true value times a mean of ``segments`` exponentials, the
+    law of an averaged periodogram."""
+    w = np.arange(1, 401) * 0.01
+    true = 1 + sum(h / (1 + ((w - c) / 0.05) ** 2) for c, h in [(0.5, 100), (1.5, 10), (2.5, 3)])
+    rng = np.random.default_rng(seed)
+    noise = rng.gamma(segments, 1 / segments, size=(lanes, w.size))
+    return w, true * noise
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_find_peaks_keeps_only_peaks_significant_against_the_seed_spread(seed):
+    w, lanes = _noisy_lanes(seed)
+    mean = lanes.mean(0)
+    se = lanes.std(0, ddof=1) / np.sqrt(lanes.shape[0])
+    # Prominence alone (0.1 decade, as the spectrum workflow asks) lists noise bumps too.
+    assert an.find_peaks(w, mean, min_prominence=0.1).size > 3
+    # 4 standard errors: ~3e-5 false alarms per bin, ~0.01 over the 400 bins.
+    found = an.find_peaks(w, mean, min_prominence=0.1, error=se)
+    np.testing.assert_allclose(found, [0.5, 1.5, 2.5], atol=0.02)
+    with pytest.raises(jt.ParameterError, match="error must be"):
+        an.find_peaks(w, mean, error=-se)

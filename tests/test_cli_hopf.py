@@ -57,3 +57,19 @@ def test_hopf_preset_option_is_recorded(tmp_path):
     assert json.loads((tmp_path / "b" / "run.json").read_text())["preset"] == "fig2b"
     assert ((tmp_path / "a" / "hopf_curve.csv").read_text()
             == (tmp_path / "b" / "hopf_curve.csv").read_text())
+
+
+def test_hopf_figure_says_which_square_oscillates(tmp_path, monkeypatch):
+    from jaxtissue import plotting
+
+    texts = []
+    real_save = plotting.save_figure
+
+    def keep_texts(fig, path, **kw):
+        texts.extend(t.get_text() for ax in fig.axes for t in ax.texts)
+        return real_save(fig, path, **kw)
+
+    monkeypatch.setattr(plotting, "save_figure", keep_texts)
+    plotting.plot_hopf_curve({"derived": (np.array([10.0, 1e5]), np.array([5.0, 5.0]))},
+                             tmp_path / "h.png")
+    assert "oscillatory (3000, 30)" in texts and "stable (120, 30)" in texts

@@ -121,3 +121,25 @@ def test_gif_has_one_image_per_frame(tmp_path):
     assert all(np.abs(a - b).mean() > 1.0 for a, b in zip(images, images[1:]))
     with pytest.raises(ParameterError, match="frames"):
         save_animation(tmp_path / "empty.gif", [])
+
+
+def test_colour_range_does_not_magnify_tiny_spreads():
+    import jaxtissue.tissue.render as render
+
+    # Areas 2.594 .. 2.602 (a 0.3% spread) get a range of 1% of their mean, centred.
+    v = np.linspace(2.594, 2.602, NX * NY)
+    lo, hi = value_range([frame(values=v)])
+    assert hi - lo == pytest.approx(render.MIN_RELATIVE_RANGE * 2.598)
+    assert 0.5 * (lo + hi) == pytest.approx(2.598)
+    # A spread wider than that is drawn as it is.
+    assert value_range([frame(values=np.linspace(2.0, 3.0, NX * NY))]) == (2.0, 3.0)
+
+
+def test_tissue_axes_are_labelled_with_their_unit():
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    draw_tissue(ax, frame(values=np.arange(NX * NY, dtype=float)), label="cell area")
+    assert ax.get_xlabel() == "x (initial hexagon sides)"
+    assert ax.get_ylabel() == "y (initial hexagon sides)"
+    plt.close(fig)

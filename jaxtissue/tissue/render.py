@@ -53,6 +53,9 @@ def _alive_values(frame: Frame) -> np.ndarray | None:
     return values[alive]
 
 
+MIN_RELATIVE_RANGE = 0.01
+
+
 def value_range(frames: Sequence[Frame]) -> tuple[float, float] | None:
     """(min, max) of the alive cells' values over all frames, so that every frame of an
     animation shares one colour scale; None when the frames carry no values."""
@@ -61,6 +64,12 @@ def value_range(frames: Sequence[Frame]) -> tuple[float, float] | None:
         return None
     lo = min(float(np.nanmin(v)) for v in vals)
     hi = max(float(np.nanmax(v)) for v in vals)
+    # A spread far below the values themselves (rounding, sub-percent jitter) would fill the
+    # whole colour map: the range spans at least MIN_RELATIVE_RANGE of the mean magnitude.
+    least = MIN_RELATIVE_RANGE * abs(0.5 * (lo + hi))
+    if hi - lo < least:
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - 0.5 * least, mid + 0.5 * least
     return (lo, hi if hi > lo else lo + 1.0)
 
 
@@ -93,6 +102,8 @@ def draw_tissue(ax, frame: Frame, *, cmap: str = "viridis",
         ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
         ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
     ax.set_aspect("equal")
+    ax.set_xlabel("x (initial hexagon sides)")
+    ax.set_ylabel("y (initial hexagon sides)")
     ax.set_title(f"t = {frame.t:g}, {len(polys)} cells")
     if values is not None and colorbar:
         ax.figure.colorbar(coll, ax=ax, label=label, shrink=0.8)

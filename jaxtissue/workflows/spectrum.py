@@ -35,7 +35,8 @@ class SpectrumResult(NamedTuple):
             divided by g^2 (g = 1 + 4 c x*): the slow variable the LNA describes. The monomer
             X also carries the fast dimerisation noise (correlation time ~1/(kmd + 4 kpd x*)),
             which sampling at ``dt`` aliases into a flat floor under ``power``.
-        peaks: (P,) peak frequencies of ``power``, ascending.
+        peaks: (P,) peak frequencies of ``power``, ascending: prominent and significant against
+            the spread of the lanes.
         omega1_groups: (G,) fundamental (dominant peak) of each independent group's spectrum.
         omega1: mean of ``omega1_groups``; omega1_err: its standard error.
         lna_peak: frequency of the LNA spectrum's maximum.
@@ -104,7 +105,7 @@ def memory_need(params: KineticParams, *, seeds: int, t1: float, t_drop: float, 
 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
-                       groups: int = 4, min_prominence: float = 0.1,
+                       groups: int = 4, min_prominence: float = 0.1, peak_k: float = 4.0,
                        progress: bool | None = None, checkpoint=None) -> SpectrumResult:
     """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
 
@@ -117,6 +118,8 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         dt: sampling step of X; segment: Welch segment length (time units).
         groups: independent sub-ensembles for the uncertainty of omega_1.
         min_prominence: least prominence (decades) of the listed peaks (analysis.find_peaks).
+        peak_k: a listed peak also stands ``peak_k`` standard errors of the lane mean above its
+            local baseline (analysis.find_peaks with ``error``; not applied to a single lane).
         progress: progress bar (see :func:`jaxtissue.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
             (see :func:`jaxtissue.simulate`).
@@ -150,8 +153,13 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     w1 = np.array([dominant_peak(omega, g) for g in per_group])
     ok = w1[np.isfinite(w1)]
     err = float(ok.std(ddof=1) / np.sqrt(ok.size)) if ok.size > 1 else float("nan")
+    # The lanes are independent: their spread gives the standard error of the mean spectrum,
+    # against which a peak must stand out (a 4-group spread has too few degrees of freedom).
+    error = power.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else None
+    peaks = find_peaks(omega[1:], mean[1:], min_prominence=min_prominence,
+                       error=None if error is None else error[1:], k=peak_k)
     return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
-                          peaks=find_peaks(omega[1:], mean[1:], min_prominence=min_prominence),
+                          peaks=peaks,
                           omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
                           omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
                           events=int(rec.events.sum()), lane_power=power)
