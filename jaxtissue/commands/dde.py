@@ -37,7 +37,9 @@ def add_arguments(parser):
     parser.add_argument("--t1", type=float, default=60.0,
                         help="end time, a multiple of --dt (default 60)")
     parser.add_argument("--dt", type=float, default=0.005,
-                        help="time step; tau/dt must be an integer (default 0.005)")
+                        help="time step; tau/dt must be an integer (default 0.005); refused when "
+                        "too small for the precision (see --x64), beyond the method's linear "
+                        "stability bound at the steady state, or overshooting the first step")
     parser.add_argument("--method", choices=dde.METHODS, default="euler",
                         help="explicit Euler (the paper's, default) or classical RK4")
     parser.add_argument("--history", choices=("constant", "random"), default="constant",
