@@ -108,3 +108,15 @@ def test_spectrum_command_resumes_from_its_checkpoint(tmp_path, monkeypatch, cap
     assert main(argv + ["--seed", "1", "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip()
     assert "belongs to another run" in err and "\n" not in err
+
+
+def test_spectrum_title_names_the_system_size_apart_from_frequency(tmp_path, monkeypatch):
+    from jaxtissue import plotting
+
+    titles = []
+    monkeypatch.setattr(plotting, "plot_spectrum",
+                        lambda *a, title="", **kw: titles.append(title))
+    assert main(["spectrum", "--seeds", "2", "--groups", "1", "--t1", "60", "--t-drop", "10",
+                 "--segment", "32", "--set", "omega=2", "--out", str(tmp_path)]) == 0
+    # omega is the frequency axis; the system size is Omega, said in words.
+    assert "system size Omega = 2" in titles[0] and "omega =" not in titles[0]

@@ -122,7 +122,10 @@ def run(args):
     if lone:
         f, history, fargs = kinetics.cell_rhs, (lambda t: x_hist(t)[0]), p
     else:
-        f, history, fargs = kinetics.tissue_rhs, (lambda t: (x_hist(t), jnp.zeros(n_cells))), (p, nbrs)
+        f, fargs = kinetics.tissue_rhs, (p, nbrs)
+
+        def history(t):
+            return x_hist(t), jnp.zeros(n_cells)
     y0, y_past = history(jnp.asarray(0.0)), history(jnp.asarray(-tau))
     star = kinetics.steady_state(p, coupled=not lone)
     y0s = [np.asarray(a) for a in jax.tree.leaves(y0)]

@@ -10,7 +10,8 @@ from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add
 
 NAME = "spectrum"
 HELP = ("exact delayed SSA of the lone cell over an ensemble of seeds: Welch power spectrum "
-        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, spectrum.png, run.json")
+        "beside the linear-noise spectrum (Fig. 2b); writes spectrum.csv, peaks.json, "
+        "spectrum.png, run.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

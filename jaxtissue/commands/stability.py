@@ -1,4 +1,5 @@
-"""``jaxtissue stability``: linear stability of the uniform tissue state vs B_T (docs/model.md 8)."""
+"""``jaxtissue stability``: linear stability of the uniform tissue state against B_T
+(docs/model.md section 8)."""
 
 from __future__ import annotations
 
