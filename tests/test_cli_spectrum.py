@@ -47,8 +47,12 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     (["--set", "tau=0"], "tau must be > 0"),
     (["--set", "A=-1"], "A must be >= 0"),
     (["--seeds", "0"], "seeds must be a positive integer"),
-    (["--seeds", "6", "--groups", "4"], "groups must be a positive divisor of seeds=6"),
-    (["--t1", "200", "--t-drop", "100"], "t_drop must be in"),
+    (["--seeds", "6", "--groups", "4"], "--groups must be a positive divisor of --seeds 6"),
+    (["--t1", "200", "--t-drop", "100"], "--segment must be shorter than the recorded span "
+     "--t1 - --t-drop = 100, got 256.0"),
+    (["--segment", "1e9"], "--segment must be shorter than the recorded span"),
+    (["--t-drop", "900"], "--t-drop must be below --t1 800.0, got 900.0"),
+    (["--seeds", "100000000"], "would need about"),
     (["--set", "propensity=pairs"], "propensity must be one of"),
 ])
 def test_spectrum_command_bad_values_give_one_line_errors(tmp_path, capsys, argv, needle):
@@ -104,3 +108,15 @@ def test_spectrum_command_resumes_from_its_checkpoint(tmp_path, monkeypatch, cap
     assert main(argv + ["--seed", "1", "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip()
     assert "belongs to another run" in err and "\n" not in err
+
+
+def test_spectrum_title_names_the_system_size_apart_from_frequency(tmp_path, monkeypatch):
+    from jaxtissue import plotting
+
+    titles = []
+    monkeypatch.setattr(plotting, "plot_spectrum",
+                        lambda *a, title="", **kw: titles.append(title))
+    assert main(["spectrum", "--seeds", "2", "--groups", "1", "--t1", "60", "--t-drop", "10",
+                 "--segment", "32", "--set", "omega=2", "--out", str(tmp_path)]) == 0
+    # omega is the frequency axis; the system size is Omega, said in words.
+    assert "system size Omega = 2" in titles[0] and "omega =" not in titles[0]

@@ -18,7 +18,7 @@ import numpy as np
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
-from ..params import KineticParams, check_option, check_positive
+from ..params import KineticParams, check_nonnegative, check_option, check_positive, plain
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
 from ..ssa.engine import init_state
@@ -43,7 +43,8 @@ class SpectrumResult(NamedTuple):
             divided by g^2 (g = 1 + 4 c x*): the slow variable the LNA describes. The monomer
             X also carries the fast dimerisation noise (correlation time ~1/(kmd + 4 kpd x*)),
             which sampling at ``dt`` aliases into a flat floor under ``power``.
-        peaks: (P,) peak frequencies of ``power``, ascending.
+        peaks: (P,) peak frequencies of ``power``, ascending: prominent and significant against
+            the spread of the lanes.
         omega1_groups: (G,) fundamental (dominant peak) of each independent group's spectrum.
         omega1: mean of ``omega1_groups``; omega1_err: its standard error.
         lna_peak: frequency of the LNA spectrum's maximum.
@@ -77,9 +78,43 @@ def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
     return float(-c1 / (2 * c2)) if c2 < 0 else float(w[i])
 
 
+def check_spectrum_options(*, seeds: int, t1: float, t_drop: float, dt: float, segment: float,
+                           groups: int) -> None:
+    """Validate the ensemble's sizes and times (ParameterError naming the option as the
+    ``spectrum`` command spells it, and a plain number)."""
+    for name, value in (("--t1", t1), ("--dt", dt), ("--segment", segment)):
+        check_positive(name, value)
+    check_nonnegative("--t-drop", t_drop)
+    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ParameterError(f"--seeds must be a positive integer, got {plain(seeds)}")
+    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
+        raise ParameterError(f"--groups must be a positive divisor of --seeds {seeds}, got "
+                             f"{plain(groups)}")
+    if not t_drop < t1:
+        raise ParameterError(f"--t-drop must be below --t1 {plain(t1)}, got {plain(t_drop)}")
+    if not segment < t1 - t_drop:
+        raise ParameterError(f"--segment must be shorter than the recorded span --t1 - --t-drop "
+                             f"= {t1 - t_drop:g}, got {plain(segment)}")
+    if segment < 4 * dt:
+        raise ParameterError(f"--segment must hold at least 4 samples of --dt {plain(dt)}, got "
+                             f"{plain(segment)}")
+
+
+def memory_need(params: KineticParams, *, seeds: int, t1: float, t_drop: float, dt: float,
+                segment: float) -> float:
+    """Bytes the ensemble needs: the recorded counts (int32, then float64 copies of X and of
+    the total protein), each lane's queue and its Welch spectrum."""
+    species = len(autorepressor(params, with_T=False).species)
+    samples = int((t1 - t_drop) / dt) + 1
+    capacity = 1.5 * float(params.A) * float(params.omega) * float(params.tau) + 16
+    freqs = int(segment / dt) // 2 + 1
+    return seeds * (samples * (12 * species + 16) + 8 * capacity + 8 * freqs)
+
+
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
-                       groups: int = 4, min_prominence: float = 0.1, ssa: str = "exact",
+                       groups: int = 4, min_prominence: float = 0.1, peak_k: float = 4.0,
+                       ssa: str = "exact",
                        progress: bool | None = None, checkpoint=None) -> SpectrumResult:
     """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
 
@@ -95,19 +130,14 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         ssa: ``"exact"`` (every reaction, the default) or ``"slow-scale"`` (the fast
             dimerisation and repression replaced by their stationary law; X and XD drawn from
             it at each sample; see :mod:`jaxtissue.ssa.slow_scale` for where it is accurate).
+        peak_k: a listed peak also stands ``peak_k`` standard errors of the lane mean above its
+            local baseline (analysis.find_peaks with ``error``; not applied to a single lane).
         progress: progress bar (see :func:`jaxtissue.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
             (see :func:`jaxtissue.simulate`).
     """
-    for name, value in (("t1", t1), ("dt", dt), ("segment", segment)):
-        check_positive(name, value)
-    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
-        raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
-    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
-        raise ParameterError(f"groups must be a positive divisor of seeds={seeds}, got {groups!r}")
-    if not 0 <= t_drop < t1 - segment:
-        raise ParameterError(f"t_drop must be in [0, t1 - segment) = [0, {t1 - segment:g}), "
-                             f"got {t_drop!r}")
+    check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
+                           groups=groups)
     check_option("ssa", ssa, SSA_METHODS)
     p = params
     # Pending productions never exceed A omega tau in expectation; start a little above.
@@ -141,8 +171,13 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     w1 = np.array([dominant_peak(omega, g) for g in per_group])
     ok = w1[np.isfinite(w1)]
     err = float(ok.std(ddof=1) / np.sqrt(ok.size)) if ok.size > 1 else float("nan")
+    # The lanes are independent: their spread gives the standard error of the mean spectrum,
+    # against which a peak must stand out (a 4-group spread has too few degrees of freedom).
+    error = power.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else None
+    peaks = find_peaks(omega[1:], mean[1:], min_prominence=min_prominence,
+                       error=None if error is None else error[1:], k=peak_k)
     return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
-                          peaks=find_peaks(omega[1:], mean[1:], min_prominence=min_prominence),
+                          peaks=peaks,
                           omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
                           omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
                           events=int(rec.events.sum()), lane_power=power)
