@@ -10,7 +10,7 @@ characteristic function, :func:`rightmost_root` any linear system with one const
 Continuation and root finding run in float64 (``jax.enable_x64`` is entered here, never set
 globally): the neutral curve is checked against its closed form to 1e-8 relative.
 
-Conventions (MODEL.md sections 3-4, 8): a linear DDE ``y'(t) = J0 y(t) + J1 y(t - tau)`` has the
+Conventions (docs/model.md sections 3-4, 8): a linear DDE ``y'(t) = J0 y(t) + J1 y(t - tau)`` has the
 characteristic function ``Delta(lambda) = det(lambda I - J0 - J1 exp(-lambda tau))``; for the lone
 cell ``J0 = -B/g``, ``J1 = -p/g``, i.e. the roots of ``g lambda = -B - p exp(-lambda tau)``.
 """
@@ -313,7 +313,7 @@ def linearise(params: KineticParams, lone: bool = False
 def lone_cell_characteristic(lam: Complex[Array, ""], params: KineticParams) -> Complex[Array, ""]:
     """Characteristic function of the lone cell (theta = 0) linearised about x*.
 
-    Equals ``(g lambda + B + p exp(-lambda tau)) / g`` of MODEL.md section 4; computed from the
+    Equals ``(g lambda + B + p exp(-lambda tau)) / g`` of docs/model.md section 4; computed from the
     right-hand side by autodiff.
     """
     J0, J1, _ = linearise(params, lone=True)
@@ -378,7 +378,7 @@ class HopfCurve(NamedTuple):
 def lone_cell_hopf_curve(params: KineticParams, tau_A_range: tuple[float, float] = (10.0, 1e5),
                          tau_B_range: tuple[float, float] = (1.0, 100.0),
                          step: float = 0.05, max_step: float = 0.1) -> HopfCurve:
-    """Continue the lone cell's Hopf curve (MODEL.md section 4) across a box of (tau A, tau B).
+    """Continue the lone cell's Hopf curve (docs/model.md section 4) across a box of (tau A, tau B).
 
     The unknowns are ``(ln tau A, ln tau B, omega)``: tau*A spans decades along the U, and
     arclength in the logarithms spaces the points evenly on the log-scaled plot. Only eps,
@@ -438,7 +438,7 @@ def _hopf_start(p: KineticParams, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# The coupled tissue: stability of the uniform state, mode by mode (MODEL.md section 8)
+# The coupled tissue: stability of the uniform state, mode by mode (docs/model.md section 8)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -523,7 +523,7 @@ def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
 
 
 def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str, float]:
-    """x*, theta*, p/B and g at the uniform steady state (MODEL.md sections 4 and 8).
+    """x*, theta*, p/B and g at the uniform steady state (docs/model.md sections 4 and 8).
 
     ``p = 2 A K x* / (1 + K x*^2)^2`` is the gain of the delayed feedback; since the x
     equation's numerator vanishes at the steady state, ``J0_xx = -B/g`` and ``J1_xx = -p/g``.

@@ -1,4 +1,4 @@
-"""The reduced deterministic model of one cell and of a tissue (Eqs. 10-11, MODEL.md section 3).
+"""The reduced deterministic model of one cell and of a tissue (Eqs. 10-11, docs/model.md section 3).
 
     (1 + 4 c x_i) dx_i/dt = A / (1 + K x_i(t - tau)^2) + B_T theta_i - B x_i
     dtheta_i/dt = N A_T sigma x_i / (1 + sigma x_i) - B_T theta_i
@@ -144,7 +144,7 @@ def lna_params(params: KineticParams) -> KineticParams:
     """Parameters whose reduced model is the deterministic limit of the SSA's propensities.
 
     The reduced model (and so the LNA) is written for ``kpd X (X-1)``; the combinatorial
-    propensity ``kpd X (X-1) / 2`` halves the effective dimerisation rate (MODEL.md 2)."""
+    propensity ``kpd X (X-1) / 2`` halves the effective dimerisation rate (docs/model.md 2)."""
     if params.propensity == "combinatorial":
         return params.replace(kpd=params.kpd / 2, propensity="mass_action")
     return params

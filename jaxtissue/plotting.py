@@ -14,7 +14,7 @@ import numpy as np
 
 def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
                           lone: np.ndarray, path: str | Path, title: str = "") -> Path:
-    """Growth rate of the uniform tissue state against B_T (MODEL.md section 8).
+    """Growth rate of the uniform tissue state against B_T (docs/model.md section 8).
 
     Args:
         B_T: (n,) conversion rates (log axis).

@@ -1,8 +1,8 @@
 """Tests of jaxtissue.bifurcation: continuation, characteristic roots, the Hopf curve, tissue modes.
 
-Independent references: closed forms (circle, b*tau = pi/2, the neutral curve of MODEL.md
+Independent references: closed forms (circle, b*tau = pi/2, the neutral curve of docs/model.md
 section 4 with x* from numpy's cubic roots), Lambert W roots of scalar DDEs, implicit-function
-derivatives, and the numbers of MODEL.md section 8.
+derivatives, and the numbers of docs/model.md section 8.
 """
 
 import jax
@@ -59,7 +59,7 @@ def test_paper_points_classified(prefactor):
     inside, outside = np.asarray(roots)
     assert inside.real > 1e-3 and abs(inside.imag) > 0.1  # oscillatory
     assert outside.real < -1e-3  # stable
-    # The root is a root of g lambda + B + p e^{-lambda tau} with MODEL.md's g and p.
+    # The root is a root of g lambda + B + p e^{-lambda tau} with docs/model.md's g and p.
     for z, ta in zip((inside, outside), (3000.0, 120.0)):
         A, B = ta / p.tau, 30.0 / p.tau
         x = cubic_root(A, B, p.K)

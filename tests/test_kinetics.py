@@ -59,7 +59,7 @@ def test_neighbour_sum_is_the_laplacian_under_jit_and_vmap():
 
 
 def test_cell_rhs_gradient_is_the_linearisation():
-    """d/dx(t - tau) of the lone-cell field is -p / g at the steady state (MODEL.md section 4)."""
+    """d/dx(t - tau) of the lone-cell field is -p / g at the steady state (docs/model.md section 4)."""
     with jax.enable_x64(True):
         p = params.preset("fig2a")
         x, _ = kinetics.steady_state(p, coupled=False)
@@ -96,7 +96,7 @@ def test_uniform_tissue_steady_state_is_a_root_of_the_quartic():
         roots = poly.roots()
         real = roots[(np.abs(roots.imag) < 1e-9) & (roots.real > 0)].real
         assert np.min(np.abs(real - x)) < 1e-10 * x
-        # MODEL.md section 8: x* ~ 90.7 for the Fig. 3 numbers, whatever B_T is.
+        # docs/model.md section 8: x* ~ 90.7 for the Fig. 3 numbers, whatever B_T is.
         assert abs(x - 90.7) < 0.05
         y = (jnp.full(3, x), jnp.full(3, theta))
         nb = lattice.Neighbours(jnp.array([[1], [2], [0]]), jnp.ones((3, 1)))

@@ -1,4 +1,4 @@
-"""Linear stability of the coupled tissue (Eqs. 10-11 with T): MODEL.md section 8.
+"""Linear stability of the coupled tissue (Eqs. 10-11 with T): docs/model.md section 8.
 
 Independent checks: the per-mode reduction against the full tissue Jacobian on a small lattice
 (autodiff of the whole right-hand side, no mode decomposition), the slow-mode asymptote

@@ -181,9 +181,10 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     ``.npz`` file written every ``checkpoint_every`` s and at the end) do not change it.
     ``check``: after every frame, stop with an error on an inverted or self-intersecting cell,
     a negative count or a non-finite value, and every ``full_check_every`` frames and at the
-    end on anything :func:`~jaxtissue.tissue.check_topology` finds. ``network``: the stochastic kinetics' network of one cell (default the
-    auto-repressor of ``kinetic``; another one must keep its species and their order, e.g. the
-    same reactions with other rates).
+    end on anything :func:`~jaxtissue.tissue.check_topology` finds. ``network``: the
+    stochastic kinetics' network of one cell (default the auto-repressor of ``kinetic``, or
+    its slow-scale network; another one must keep the species and their order, e.g. the same
+    reactions with other rates).
     """
     dt = float(tissue.dt)
     per_frame = int(round(frame_every / dt))

@@ -158,7 +158,7 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
         capacity: queue slots per delayed channel and lane (grown by the driver as needed).
         dtype: float dtype of times (default: jax's default float).
         pending: optional ``{reaction name: completion times}`` of delayed events initiated
-            before t0 (a start consistent with a history, MODEL.md section 6). Times are (n,)
+            before t0 (a start consistent with a history, docs/model.md section 6). Times are (n,)
             for every lane or (L, n) per lane, increasing along n, padded at the end with inf,
             each in [t0, t0 + delay]. The capacity grows to hold them if needed.
     """
@@ -820,7 +820,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
 
 def divide(network: Network, state: SSAState, mother: Int[Array, " k"],
            daughter: Int[Array, " k"], key: PRNGKeyArray) -> SSAState:
-    """Cell division (MODEL.md 5): lane ``mother[i]`` divides into itself and lane
+    """Cell division (docs/model.md 5): lane ``mother[i]`` divides into itself and lane
     ``daughter[i]``; pairs with a -1 entry are padding and touch no lane.
 
     Free molecules (species in no gene of ``network.genes``) go to the daughter each with

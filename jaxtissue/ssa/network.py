@@ -14,7 +14,7 @@ Each delayed channel has one constant delay, so its completions leave in the ord
 initiated (a FIFO queue per channel, see :mod:`jaxtissue.ssa.queue`).
 
 Mass action follows ``convention``: ``"mass_action"`` uses falling factorials,
-``rate * prod_s X_s (X_s - 1) ... (X_s - nu_s + 1)`` (MODEL.md's default ``kpd X (X-1)``), and
+``rate * prod_s X_s (X_s - 1) ... (X_s - nu_s + 1)`` (docs/model.md's default ``kpd X (X-1)``), and
 ``"combinatorial"`` divides by ``prod_s nu_s!`` (Gillespie's per-combination constant).
 
 Genes (:class:`Gene`) are declared with the network: a gene's copies are each free or bound,
@@ -305,7 +305,7 @@ def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
     return tuple(out)
 
 
-# --- the model's network (MODEL.md section 2) ---
+# --- the model's network (docs/model.md section 2) ---
 
 AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
 # The power of the system size omega in each rate of reactions 1-10, in order: productions
@@ -314,9 +314,9 @@ AUTOREPRESSOR_OMEGA_POWERS = (-1, 0, 0, 1, -1, 0, 1, -1, 0, 0)
 
 
 def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
-    """The auto-repressor + T network of one cell (MODEL.md section 2, reactions 1-10).
+    """The auto-repressor + T network of one cell (docs/model.md section 2, reactions 1-10).
 
-    System size ``params.omega`` scales the rates (MODEL.md section 1): the production rates
+    System size ``params.omega`` scales the rates (docs/model.md section 1): the production rates
     A and A_T (zeroth order in the molecules they make) by omega, the second-order rates kpd,
     kp1, kp2 by 1/omega. Dimerisation uses ``params.propensity`` (kpd X(X-1), or half that with
     "combinatorial"). ``with_T`` (default: ``params.N > 0``) includes reactions 7-10; without

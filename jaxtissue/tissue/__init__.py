@@ -1,4 +1,4 @@
-"""The vertex-model tissue (MODEL.md section 5): mesh arrays, geometry, mechanics, topology."""
+"""The vertex-model tissue (docs/model.md section 5): mesh arrays, geometry, mechanics, topology."""
 
 from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroids,
                        cell_perimeters, cell_polygons, cell_shape, edge_lengths, edge_vectors,

@@ -198,7 +198,7 @@ def stripe(rows: int = 24, cols: int = 65, boundary: str = "pinned", *,
     Cell ``r * cols + q`` is pointy-top with centre ``(sqrt(3) (q + (r % 2)/2), 1.5 r)``, the
     layout of :mod:`jaxtissue.lattice`, so the mesh's neighbours equal
     ``hex_neighbours(rows, cols, periodic_rows=(boundary == "periodic"))``. Boundary options
-    (MODEL.md section 5): ``"pinned"`` (default; the vertices of the two long edges are
+    (docs/model.md section 5): ``"pinned"`` (default; the vertices of the two long edges are
     fixed), ``"periodic"`` (a torus of period ``(sqrt(3) cols, 1.5 rows)``; rows even, >= 4),
     ``"free"`` (the long edges move freely). The default is the paper's 1560-cell stripe.
     """

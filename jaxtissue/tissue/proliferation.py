@@ -1,4 +1,4 @@
-"""Proliferation (MODEL.md section 5): growth of the reference areas and cell division.
+"""Proliferation (docs/model.md section 5): growth of the reference areas and cell division.
 
 Each alive cell's reference area S0_c grows at ``growth_rate`` per unit time; a cell whose area
 exceeds ``division_area`` (or, with ``division_trigger="reference"``, whose reference area
