@@ -306,3 +306,16 @@ def test_fixed_volume_daughters_share_the_production_in_flight():
         S = S + dt * (float(kp.A) * cells - float(kp.B) * S)
     total = float(np.asarray(new.kinetics.y[0])[alive_now].sum())
     np.testing.assert_allclose(total, S, rtol=2e-5)
+
+
+def test_growing_the_queues_gives_the_run_of_large_queues():
+    kp = jt.preset("fig4", **OMEGA_KP)
+    c = cp.Coupling(kinetics="stochastic", ssa="slow-scale")
+    runs = [run_coupled(stripe(3, 4), kp, jt.TissueParams(), c, jax.random.key(3), 2.0,
+                        queue_capacity=q, progress=False) for q in (8, 4096)]
+    small, large = (r.state.kinetics for r in runs)
+    assert small.capacity < 4096 == large.capacity             # the small queues grew
+    for name in ("t", "counts", "head", "tail", "events", "rng"):
+        np.testing.assert_array_equal(np.asarray(getattr(small, name)),
+                                      np.asarray(getattr(large, name)))
+    np.testing.assert_array_equal(runs[0].frames[-1]["counts"], runs[1].frames[-1]["counts"])

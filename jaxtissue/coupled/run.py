@@ -124,6 +124,7 @@ def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
                             f"{full.needed}; use grow=True")
     if full.buffer == "table":
         return state                # the tables live in the network: see run_coupled
+    if full.buffer == "queue":
         cap = state.kinetics.capacity
         return eqx.tree_at(lambda s: s.kinetics, state,
                            ssa.grow_capacity(state.kinetics, max(2 * cap, full.needed)))
@@ -170,7 +171,8 @@ def check_frame(frame: dict, state: CoupledState, full: bool = True) -> None:
 
 def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
                 key, t1: float, *, frame_every: float = 1.0, grow: bool = True,
-                k_limit: int = 32, cycle=None, network=None, progress: bool | None = None,
+                k_limit: int = 32, cycle=None, network=None, queue_capacity: int = 64,
+                progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
                 check: bool = True, full_check_every: int = 10) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
@@ -184,7 +186,8 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     end on anything :func:`~jaxtissue.tissue.check_topology` finds. ``network``: the
     stochastic kinetics' network of one cell (default the auto-repressor of ``kinetic``, or
     its slow-scale network; another one must keep the species and their order, e.g. the same
-    reactions with other rates).
+    reactions with other rates). ``queue_capacity``: the SSA queues' start size (at least what
+    the start's pending productions need; full queues grow).
     """
     dt = float(tissue.dt)
     per_frame = int(round(frame_every / dt))
@@ -196,7 +199,8 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         raise ParameterError(f"t1 must be a positive multiple of frame_every={frame_every:g}, "
                              f"got {t1!r}")
     k_start, k_run = jax.random.split(key)
-    state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle)
+    state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle,
+                       queue_capacity=queue_capacity)
     slow = {}
     if coupling.slow_scale:
         slow["y_max"] = default_y_max(kinetic, np.asarray(state.kinetics.counts[:, 0]))
