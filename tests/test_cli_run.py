@@ -75,3 +75,26 @@ def test_a_file_where_the_output_folder_should_be_is_refused(tmp_path, capsys):
     target.write_text("")
     assert main(["run", "demo", "--t1", "1", "--out", str(target)]) == 2
     assert "is a file" in capsys.readouterr().err
+
+
+def test_an_oversized_run_is_refused_before_any_work(tmp_path, capsys):
+    code = main(["run", "fig3a", "--rows", "100000", "--cols", "100000", "--out",
+                 str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and "would need about" in err and "of memory" in err, err
+
+
+def test_the_slow_scale_ssa_is_a_scenario_option(tmp_path):
+    from jaxtissue.workflows.scenarios import event_rate, setup
+
+    s = setup("fig3b", overrides={"ssa": "slow-scale"})
+    assert s.coupling.slow_scale
+    # Only the slow reactions count: degradation, production (twice), T production and
+    # conversion, ~2e3 per cell and time unit at x* = 90.7 against ~3e6 for the exact SSA.
+    slow, exact = event_rate(s.kinetic, True), event_rate(s.kinetic)
+    assert 1e3 < slow < 1e4 and exact > 300 * slow
+
+
+def test_draw_refuses_a_folder_as_its_image(demo, tmp_path, capsys):
+    assert main(["draw", str(demo / "fields.nc"), "--t", "0", "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err

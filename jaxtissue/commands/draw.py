@@ -22,9 +22,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..errors import ParameterError
-    from ..io import frame_mesh, read_fields
+    from ..io import frame_mesh, prepare_out_dir, read_fields
     from ..tissue.render import Frame, save_frames_png
 
+    if args.out.is_dir():
+        raise ParameterError(f"--out {args.out} is a folder; name the PNG file to write")
+    if args.out.suffix.lower() != ".png":
+        raise ParameterError(f"--out must name a .png file, got {args.out}")
+    prepare_out_dir(args.out.parent if str(args.out.parent) else ".")
     ds = read_fields(args.file)
     if args.field not in ds or ds[args.field].dims != ("time", "cell"):
         cell_vars = [v for v in ds.data_vars if ds[v].dims == ("time", "cell")]

@@ -86,7 +86,7 @@ SCENARIOS: dict[str, Scenario] = {
                      rows=12, cols=20, t1=120.0, snapshots=_one_period, phase_window=True),
 }
 
-_COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "max_divisions")
+_COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,10 +142,11 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
 
 
-def event_rate(params: KineticParams) -> float:
+def event_rate(params: KineticParams, slow_scale: bool = False) -> float:
     """Expected SSA events per cell and unit time at the uniform steady state (every reaction
     channel's propensity, the delayed production counted twice: initiation and completion),
-    from the fast equilibria given x*; the estimate a run is refused or announced by."""
+    from the fast equilibria given x*; the estimate a run is refused or announced by. With
+    ``slow_scale`` only the slow reactions count (the slow-scale SSA's events)."""
     from ..kinetics import lna_params, steady_state
 
     p = lna_params(params)
@@ -157,7 +158,22 @@ def event_rate(params: KineticParams) -> float:
     fast = 2 * float(p.kmd) * XD + 2 * float(p.km1) * d1 + 2 * float(p.km2) * bound
     slow = float(p.B) * X + 2 * float(p.A) * w * (1 - d1) + float(p.A_T) * w * bound \
         + float(p.B_T) * w * theta
-    return fast + slow
+    return slow if slow_scale else fast + slow
+
+
+def memory_need(s: Setup, n_frames: int) -> float:
+    """Bytes a scenario's run needs, roughly: the recorded frames (per cell slot ~12 numbers,
+    the ring of K_max = 8 vertices and ~2 vertices of 2 coordinates, 8 bytes each on the host,
+    twice for the file), the delay solver's history or the SSA queues (1.5 A omega tau
+    pending productions per cell), with a factor 2 for room to grow (division doubles the
+    slots)."""
+    cells = s.rows * s.cols * (2 if s.tissue.division else 1)
+    frame = cells * (12 + 8 + 4) * 8.0
+    if s.coupling.kinetics == "deterministic":
+        state = cells * 3 * (float(s.kinetic.tau) / s.coupling.dt) * 4.0
+    else:
+        state = cells * 1.5 * float(s.kinetic.A) * float(s.kinetic.omega) * float(s.kinetic.tau) * 4
+    return 2.0 * (2 * frame * (n_frames + 1) + state)
 
 
 def stability_verdict(params: KineticParams, rows: int, cols: int) -> dict[str, Any]:
@@ -238,8 +254,12 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     record: dict[str, Any] = {"scenario": name, "description": s.scenario.description,
                               "seed": seed, "rows": s.rows, "cols": s.cols, "t1": t_end,
                               "frame_every": frame_every}
+    from ..cli import check_memory
+
+    check_memory(f"scenario {name!r} with {s.rows} x {s.cols} cells and {n_frames} frames",
+                 memory_need(s, n_frames))
     if s.coupling.kinetics == "stochastic":
-        rate = event_rate(s.kinetic)
+        rate = event_rate(s.kinetic, s.coupling.slow_scale)
         expected = rate * s.rows * s.cols * t_end
         record["expected_events"] = expected
         if expected > MAX_EVENTS:
