@@ -25,16 +25,37 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str = "",
     """Iterate with a tqdm progress bar on stderr.
 
     ``enabled=None`` shows the bar only when there is more than one item and stderr is a
-    terminal (so logs and CI output stay clean); True or False force it.
+    terminal (so logs and CI output stay clean); elsewhere a long run still shows a sign of
+    life: one start line, and after the second item (the first one compiles) the time per
+    item and the expected time to go. True or False force the bar on or off (False: silent).
     """
+    if enabled is None and not sys.stderr.isatty():
+        yield from _log_progress(iterable, total, desc)
+        return
     if enabled is None:
-        enabled = (total is None or total > 1) and sys.stderr.isatty()
+        enabled = total is None or total > 1
     if not enabled:
         yield from iterable
         return
     from tqdm.auto import tqdm
 
     yield from tqdm(iterable, total=total, desc=desc, leave=False, file=sys.stderr)
+
+
+def _log_progress(iterable: Iterable[T], total: int | None, desc: str) -> Iterator[T]:
+    """The start line and the expected time of :func:`progress` where stderr is no terminal."""
+    if not total or total < 3:
+        yield from iterable
+        return
+    print(f"{desc}: {total} chunks", file=sys.stderr, flush=True)
+    clock = time.monotonic()
+    for i, item in enumerate(iterable):
+        yield item
+        if i == 1:
+            took = time.monotonic() - clock
+            print(f"{desc}: {took:.2f} s per chunk after compilation; about "
+                  f"{took * (total - 2):.0f} s to go", file=sys.stderr, flush=True)
+        clock = time.monotonic()
 
 
 # run_chunks takes a ``progress`` flag, as every driver does.
@@ -98,7 +119,7 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
                snapshot: Callable[[T], Any] | None = None,
                restore: Callable[[Any], T] | None = None,
                like: Callable[[int], Any] | None = None,
-               desc: str = "run", progress: bool | None = None, steps: int | None = None) -> T:
+               desc: str = "run", progress: bool | None = None) -> T:
     """The chunk loop of every driver: returns the state after ``n_chunks`` chunks.
 
     - ``advance(state, c) -> (new, out)`` runs chunk c (a jitted function).
@@ -111,19 +132,14 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
     - ``checkpoint``: saved when due with ``snapshot(state)`` (the carry and everything
       recorded so far); a saved run is resumed with ``restore(tree) -> state``, its structure
       given by ``like(chunks_done)``.
-    - Progress: a bar on a terminal; elsewhere one start line and, after the first chunk, the
-      expected wall time after the second, on stderr (``progress=False``: silent).
+    - Progress: :func:`progress` (a bar on a terminal; elsewhere a start line and the expected
+      time; ``progress=False``: silent).
     """
     done = 0
     if checkpoint is not None:
         saved, done = checkpoint.load(like)
         if saved is not None:
             state = restore(saved)
-    quiet_bar = progress is None and not sys.stderr.isatty()
-    if quiet_bar and n_chunks - done > 1:
-        what = f" ({steps} steps)" if steps else ""
-        print(f"{desc}: {n_chunks - done} chunks{what}", file=sys.stderr, flush=True)
-    clock = time.monotonic()
     for c in _bar(range(done, n_chunks), total=n_chunks - done, desc=desc, enabled=progress):
         while True:
             new, out = advance(state, c)
@@ -134,12 +150,6 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
         state = new
         if record is not None:
             record(state, out, c)
-        if quiet_bar and c == done + 1 and n_chunks - done > 2:
-            # The first chunk compiles; the second one says how fast the run goes.
-            took = time.monotonic() - clock
-            print(f"{desc}: {took:.2f} s per chunk after compilation; about "
-                  f"{took * (n_chunks - c - 1):.0f} s to go", file=sys.stderr, flush=True)
-        clock = time.monotonic()
         if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
             checkpoint.save(snapshot(state), c + 1, n_chunks)
     return state

@@ -263,7 +263,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                        overflow=lambda s, rec: _overflow(s, rec, coupling),
                        grow=grow_run,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
-                       like=like, desc="run", progress=progress, steps=n_frames * per_frame)
+                       like=like, desc="run", progress=progress)
     species = () if network is None else (
         AUTOREPRESSOR_SPECIES if coupling.slow_scale else tuple(network.species))
     return CoupledRun(state, frames, species, np.array(events, np.int64))
