@@ -20,9 +20,11 @@ SMALL = {
 
 
 def _one_line_error(capsys, command):
-    err = capsys.readouterr().err.strip()
-    assert err.startswith(f"jaxtissue {command}: error:") and "\n" not in err, err
-    return err
+    # Progress lines of a run that started ("tissue: 4 chunks") may come before the error.
+    lines = [line for line in capsys.readouterr().err.strip().splitlines()
+             if not line.startswith(f"{command}: ")]
+    assert len(lines) == 1 and lines[0].startswith(f"jaxtissue {command}: error:"), lines
+    return lines[0]
 
 
 @pytest.mark.parametrize("command", sorted(SMALL))
@@ -77,12 +79,17 @@ def test_bad_options_are_named_with_plain_numbers(tmp_path, capsys, argv, messag
 
 
 def test_tissue_blow_up_names_the_time(tmp_path, capsys):
-    # A 2 x 3 pinned stripe has no free vertex; 4 x 5 has, and a kick of 1e6 per step
-    # overflows float32 within the first frame (5 steps).
-    assert main(["tissue", "--t1", "1", "--rows", "4", "--cols", "5", "--frames", "4", "--set",
-                 "noise=1e6", "--out", str(tmp_path)]) == 2
-    assert "the tissue run blew up: vertex positions are not finite by t = 0.25 (step 5)" in \
-        _one_line_error(capsys, "tissue")
+    # A 2 x 3 pinned stripe has no free vertex; 4 x 5 has. A kick of 1e6 per step: the step
+    # guard keeps every cell valid, and without it the first step breaks a cell, which the
+    # check after the chunk names (step and time) before anything is drawn.
+    argv = ["tissue", "--t1", "1", "--rows", "4", "--cols", "5", "--frames", "4", "--set",
+            "noise=1e6"]
+    assert main(argv + ["--out", str(tmp_path / "guarded")]) == 0
+    capsys.readouterr()
+    assert main(argv + ["--set", "step_guard=false", "--out", str(tmp_path)]) == 2
+    err = _one_line_error(capsys, "tissue")
+    assert "the tissue broke in step 0 (t = 0.05): cell" in err
+    assert not (tmp_path / "tissue.png").exists()
 
 
 @pytest.mark.parametrize("command", sorted(SMALL))
