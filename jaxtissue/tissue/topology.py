@@ -196,8 +196,11 @@ def t1_pass(mesh: Mesh, threshold, new_length) -> T1Result:
                         mesh, vec, length, threshold, new_length)
 
 
-def _search_and_flip(mesh: Mesh, vec, length, threshold, new_length) -> T1Result:
-    """Find the candidate edges of :func:`t1_pass` and flip them (when there are any)."""
+def _half_edge_cells(mesh: Mesh):
+    """Every half-edge (c, k) of the rings: its slot ``k`` (K,), ``cell`` c, the slots ``nxt``
+    of its end vertex, its vertices ``a -> b`` and the cells ``q`` across it, ``r`` at ``a``
+    and ``s`` at ``b`` (-1 at the boundary), each (C, K); shared by the T1 search and the
+    boundary merges."""
     ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
     n_cells, k_max = ring.shape
     k = jnp.arange(k_max, dtype=jnp.int32)
@@ -205,10 +208,16 @@ def _search_and_flip(mesh: Mesh, vec, length, threshold, new_length) -> T1Result
     cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
     nxt = jnp.where(k + 1 < n, k + 1, 0)
     prv = jnp.where(k == 0, n - 1, k - 1)
-    a, b = ring, jnp.take_along_axis(ring, nxt, axis=1)
-    q = nbrs
+    b = jnp.take_along_axis(ring, nxt, axis=1)
     r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
     s = jnp.take_along_axis(nbrs, nxt, axis=1)
+    return k, cell, nxt, ring, b, nbrs, r, s
+
+
+def _search_and_flip(mesh: Mesh, vec, length, threshold, new_length) -> T1Result:
+    """Find the candidate edges of :func:`t1_pass` and flip them (when there are any)."""
+    sides, k_max = mesh.cell_sides, mesh.k_max
+    _, cell, nxt, a, b, q, r, s = _half_edge_cells(mesh)
     qc, rc, sc = (jnp.maximum(x, 0) for x in (q, r, s))
     short = _flippable(mesh, a, b, q, r, s, length, threshold)
     room = (sides[rc] < k_max) & (sides[sc] < k_max)
@@ -374,18 +383,11 @@ def boundary_merge_pass(mesh: Mesh, threshold) -> MergeResult:
 
 
 def _merge_short(mesh: Mesh, length, threshold) -> MergeResult:
-    ring, nbrs, sides = mesh.cell_vertices, mesh.cell_neighbours, mesh.cell_sides
+    ring, sides = mesh.cell_vertices, mesh.cell_sides
     n_cells, k_max = ring.shape
     n_v = mesh.vertices.shape[0]
-    k = jnp.arange(k_max, dtype=jnp.int32)
     n = sides[:, None]
-    cell = jnp.broadcast_to(jnp.arange(n_cells, dtype=jnp.int32)[:, None], ring.shape)
-    nxt = jnp.where(k + 1 < n, k + 1, 0)
-    prv = jnp.where(k == 0, n - 1, k - 1)
-    a, b = ring, jnp.take_along_axis(ring, nxt, axis=1)
-    q = nbrs
-    r = jnp.take_along_axis(nbrs, jnp.maximum(prv, 0), axis=1)
-    s = jnp.take_along_axis(nbrs, nxt, axis=1)
+    k, cell, nxt, a, b, q, r, s = _half_edge_cells(mesh)
     qc = jnp.maximum(q, 0)
     open_edge = ((q < 0) | ((r < 0) != (s < 0))) & ~_flippable(mesh, a, b, q, r, s, length,
                                                                 threshold)
