@@ -35,7 +35,7 @@ from ..params import KineticParams, TissueParams, check_option
 from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
 from ..ssa.slow_scale import default_y_max, slow_variable
 from ..tissue.geometry import neighbour_table
-from ..tissue.run import StepRecord, TissueState, _no_divisions
+from ..tissue.run import StepRecord, TissueState, no_divisions
 from ..tissue.run import step as tissue_step
 from .transport import TRANSPORT, transport
 
@@ -217,7 +217,7 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     else:
         new_tissue = eqx.tree_at(lambda s: s.step, state.tissue, state.tissue.step + 1)
         rec = StepRecord(jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32),
-                         _no_divisions(coupling.max_divisions))
+                         no_divisions(coupling.max_divisions))
     mother = state.mother
     if tissue.division:
         div = rec.divisions

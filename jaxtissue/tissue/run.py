@@ -97,7 +97,8 @@ def grow_state(state: TissueState, *, k_max: int | None = None, cells: int | Non
                        (mesh, jnp.pad(state.target_area, (0, extra))))
 
 
-def _no_divisions(max_divisions: int) -> Divisions:
+def no_divisions(max_divisions: int) -> Divisions:
+    """The record of a step without division (all -1, no flag), for steps that skip it."""
     none = jnp.full((max_divisions,), -1, jnp.int32)
     false = jnp.zeros((), bool)
     return Divisions(none, none, jnp.zeros((), jnp.int32), false, false, false)
@@ -112,7 +113,7 @@ def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
     if params.division:
         mesh, target, div = proliferate(mesh, state.target_area, params, max_divisions)
     else:
-        target, div = state.target_area, _no_divisions(max_divisions)
+        target, div = state.target_area, no_divisions(max_divisions)
     new = TissueState(mesh, target, state.step + 1, state.t1_events + info.t1,
                       state.divisions + div.count, state.guarded + info.guarded,
                       state.edge_merges + info.merged)
