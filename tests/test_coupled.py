@@ -154,11 +154,13 @@ def test_a_new_parameter_value_does_not_compile_the_chunk_again(monkeypatch):
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    # The interrupted run has one frame per chunk, the reference all five in one chunk: the
+    # frames per jitted call do not change the run either.
     kp, tp = jt.preset("fig3"), jt.TissueParams(noise=0.2)
     c = cp.Coupling()
     path = tmp_path / "run.npz"
     ref = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0)
-    real, seen = coupled_run.run_chunk, []
+    real, seen = coupled_run._frames_chunk, []
 
     def chunk(*args, **kwargs):
         seen.append(1)
@@ -166,18 +168,25 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(coupled_run, "run_chunk", chunk)
+    monkeypatch.setattr(coupled_run, "_frames_chunk", chunk)
     with pytest.raises(KeyboardInterrupt):
         run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path,
-                    checkpoint_every=0)
-    monkeypatch.setattr(coupled_run, "run_chunk", real)
+                    checkpoint_every=0, max_frames_per_chunk=1)
+    monkeypatch.setattr(coupled_run, "_frames_chunk", real)
     assert path.exists()
-    again = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path)
+    again = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path,
+                        max_frames_per_chunk=1)
     assert len(again.frames) == len(ref.frames) == 6
     for x, y in zip(jax.tree.leaves(again.state), jax.tree.leaves(ref.state)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for fa, fb in zip(again.frames, ref.frames):
         np.testing.assert_array_equal(fa["x"], fb["x"])
+        np.testing.assert_array_equal(fa["centroid"], fb["centroid"])
+
+
+def test_frames_per_chunk_divides_the_frames():
+    assert [coupled_run.frames_per_chunk(n, 10) for n in (1, 5, 7, 12, 340, 37)] == \
+        [1, 5, 7, 6, 10, 1]
 
 
 OMEGA_KP = dict(N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=10.0)
@@ -319,3 +328,78 @@ def test_growing_the_queues_gives_the_run_of_large_queues():
         np.testing.assert_array_equal(np.asarray(getattr(small, name)),
                                       np.asarray(getattr(large, name)))
     np.testing.assert_array_equal(runs[0].frames[-1]["counts"], runs[1].frames[-1]["counts"])
+
+
+SLOW_DIV_KP = dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0)
+
+
+def test_slow_scale_division_shares_Y_T_and_the_queue_and_loses_nothing():
+    # 256 mothers with Y = 300, T = 41 and 12 queued productions each divide into 256 empty
+    # lanes. Exact: every pair's Y and T sum to the mother's and every queued completion time
+    # is in exactly one of the two queues. Statistical: the daughter's share of Y has mean 1/2
+    # (z within 4 of the pairs' own spread: false alarm ~6e-5).
+    from jaxtissue import ssa
+    from jaxtissue.ssa import slow_scale
+
+    kp = jt.preset("fig4", **SLOW_DIV_KP)
+    tp = jt.TissueParams(division=True)
+    c = cp.Coupling(kinetics="stochastic", ssa="slow-scale", volume="fixed")
+    k, y_max = 256, 1024
+    counts = np.zeros((2 * k, 3), np.int64)
+    counts[:k] = (300, 41, 0)
+    times = np.full((2 * k, 12), np.inf)
+    times[:k] = np.sort(np.random.default_rng(0).uniform(0.1, 6.0, (k, 12)), axis=1)
+    net = cp.network_of(kp, c, y_max)
+    state = ssa.init_state(net, counts, jax.random.key(0), capacity=16,
+                              pending={"production": times})
+    mother, daughter = jnp.arange(k), jnp.arange(k, 2 * k)
+    out = jax.jit(slow_scale.divide)(cp.sharing_of(kp, tp, c, y_max), state, mother, daughter,
+                                     jax.random.key(1))
+    Y, T = np.asarray(out.counts[:, 0]), np.asarray(out.counts[:, 1])
+    np.testing.assert_array_equal(Y[:k] + Y[k:], 300)
+    np.testing.assert_array_equal(T[:k] + T[k:], 41)
+    assert np.all(Y >= 0) and np.all(T >= 0)
+    q, head, tail = (np.asarray(a) for a in (out.queue[0], out.head[0], out.tail[0]))
+    cap = q.shape[1]
+    for m in range(k):
+        got = [q[lane, i % cap] for lane in (m, k + m) for i in range(head[lane], tail[lane])]
+        np.testing.assert_array_equal(np.sort(got), times[m])
+    share = Y[k:] / 300.0
+    assert abs(share.mean() - 0.5) < 4 * share.std(ddof=1) / np.sqrt(k), share.mean()
+    assert share.std() > 0
+
+
+def test_slow_scale_tissue_divides_and_loses_no_molecule():
+    # As the exact test above, with the slow-scale kinetics: the reactions switched off, the
+    # queued productions of the start still complete, cells divide twice over; Y + the queued
+    # productions and T are constant, and the frames' drawn fast states keep one promoter
+    # and N sites per cell.
+    import equinox as eqx
+
+    kp = jt.preset("fig4", **SLOW_DIV_KP)
+    tp = jt.TissueParams(noise=0.2, division=True, division_trigger="reference",
+                         growth_rate=jt.TissueParams().S0 / 30)
+    c = cp.Coupling(kinetics="stochastic", ssa="slow-scale", volume="fixed")
+    net = cp.network_of(kp, c, 1024)
+    net = eqx.tree_at(lambda n: n.rates, net, jnp.zeros_like(net.rates))
+    mesh = stripe(4, 6, cell_capacity=128, vertex_capacity=400)
+    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), 70.0, frame_every=5.0,
+                      network=net, progress=False)
+    first, last = run.frames[0], run.frames[-1]
+    assert int(last["divisions"]) >= 40
+    assert int(last["alive"].sum()) == 24 + int(last["divisions"])
+    T = [int(f["T_total"]) for f in run.frames]
+    assert T[0] > 30 and T == [T[0]] * len(T)
+    start = cp.init_state(mesh, kp, tp, c, jax.random.split(jax.random.key(4))[0])
+    units = [int(f["Y"][f["alive"]].sum()) for f in (first, last)]
+    assert units[1] + _pending(run.state) == units[0] + _pending(start)
+    n = last["counts"][last["alive"]]
+    assert np.all(n[:, 0] + 2 * n[:, 1] + 2 * n[:, 3] + n[:, 6] == last["Y"][last["alive"]])
+    assert np.all(n[:, 2] + n[:, 3] == 1) and np.all(n[:, 5] + n[:, 6] == 2)
+    assert np.all(n >= 0) and np.all(last["counts"][~last["alive"]] == 0)
+
+
+def test_slow_scale_division_needs_the_fixed_volume():
+    with pytest.raises(jt.ParameterError, match="volume='fixed'"):
+        cp.Coupling(kinetics="stochastic", ssa="slow-scale").check(
+            jt.preset("fig4"), jt.TissueParams(division=True))

@@ -1,10 +1,12 @@
 """The host driver of a coupled run: chunks between frames, growth, frames, checkpoints.
 
-Each chunk is the jitted scan of :func:`~jaxtissue.coupled.run_chunk` over the steps between
-two frames; :func:`jaxtissue.driver.run_chunks` runs them, grows what a chunk found full
-(event queues, cell and vertex slots, ring length) and repeats that chunk, and checks every
-frame: a broken mesh, a negative count or a non-finite value stops the run with an error that
-names the time.
+Each chunk is one jitted call over several frames: a scan over the frames of a scan over the
+steps between two frames, which also computes each frame's arrays and its cheap check (no
+inverted cell), so the host pays one dispatch, one copy of the state and one transfer per
+chunk rather than per frame. :func:`jaxtissue.driver.run_chunks` runs the chunks, grows what
+a chunk found full (event queues, cell and vertex slots, ring length) and repeats that chunk,
+and checks every frame: a broken mesh, a negative count or a non-finite value stops the run
+with an error that names the time.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..tissue.run import grow_state
 from ..tissue.topology import check_topology
 from ..ssa.network import AUTOREPRESSOR_SPECIES
 from ..ssa.slow_scale import default_y_max
-from .step import Coupling, CoupledState, init_state, network_of, run_chunk
+from .step import Coupling, CoupledState, init_state, network_of, sharing_of, steps
 
 # Per-cell fields of a frame, beside the mesh.
 CELL_FIELDS = ("alive", "mother", "centroid", "area", "sides")
@@ -66,19 +68,47 @@ def _frame_arrays(state: CoupledState, deterministic: bool) -> dict:
     # The cheap part of the mesh check, on every frame: no alive cell inverted or crossed.
     broken = mesh.cell_alive & ((out["area"] <= 0) | self_intersecting(mesh))
     out["broken"] = jnp.where(broken.any(), jnp.argmax(broken), -1)
+    out["negative"] = state.negative
     if deterministic:
         out.update(x=state.kinetics.y[0], theta=state.kinetics.y[1])
     else:
-        out.update(counts=state.kinetics.counts)
+        out.update(counts=state.kinetics.counts, lane_events=state.kinetics.events)
     return out
+
+
+@eqx.filter_jit
+def _frames_chunk(state, kinetic, tissue, coupling, network, key, n_frames, per_frame, n_sub,
+                  sharing):
+    """``n_frames`` frames of ``per_frame`` steps (all static) in one call: the final state,
+    the step records (n_frames, per_frame, ...) and the frames' arrays (n_frames, ...)."""
+    deterministic = coupling.kinetics == "deterministic"
+
+    def frame(s, _):
+        s, rec = steps(s, kinetic, tissue, coupling, network, key, per_frame, n_sub, sharing)
+        return s, (rec, _frame_arrays(s, deterministic))
+
+    state, (recs, frames) = jax.lax.scan(frame, state, None, length=n_frames)
+    return state, recs, frames
+
+
+def frames_per_chunk(n_frames: int, most: int) -> int:
+    """The largest divisor of ``n_frames`` not above ``most``: every chunk has the same length,
+    so the chunk is compiled once."""
+    return max(f for f in range(1, max(1, min(most, n_frames)) + 1) if n_frames % f == 0)
 
 
 def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
            coupling: Coupling, dt: float) -> dict:
     """What a frame keeps of the state (host arrays); x is X / omega_i for stochastic runs,
     with omega_i = omega S_i / S0 under ``volume="area"`` with division."""
-    out = jax.device_get(_frame_arrays(state, coupling.kinetics == "deterministic"))
-    out["t"] = np.asarray(int(out.pop("step")) * dt)
+    return _host_frame(jax.device_get(_frame_arrays(state, coupling.kinetics == "deterministic")),
+                       kinetic, tissue, coupling, dt)
+
+
+def _host_frame(out: dict, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+                dt: float) -> dict:
+    """A frame from the host copy of its arrays (see :func:`_frame`)."""
+    out["t"] = np.asarray(int(out["step"]) * dt)
     alive = out["alive"]
     if coupling.kinetics == "deterministic":
         out["T_total"] = np.asarray(float(kinetic.omega) * out["theta"][alive].sum())
@@ -146,12 +176,13 @@ def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
     return CoupledState(tissue, kinetics, mother, state.drift, state.negative)
 
 
-def check_frame(frame: dict, state: CoupledState, full: bool = True) -> None:
+def check_frame(frame: dict, state: CoupledState | None = None) -> None:
     """Stop a run that went wrong, naming the time: a negative count, a non-finite
-    concentration, an inverted or self-intersecting cell and, with ``full``, any fault that
-    :func:`~jaxtissue.tissue.check_topology` finds (a host check, ~20 ms at 1560 cells)."""
+    concentration, an inverted or self-intersecting cell and, given the ``state`` of the frame,
+    any fault that :func:`~jaxtissue.tissue.check_topology` finds (a host check, ~20 ms at
+    1560 cells)."""
     t = float(frame["t"])
-    if bool(state.negative):
+    if bool(frame["negative"]):
         raise ParameterError(f"a T count went negative in the transport before t = {t:g}: the "
                              "step dt * alpha * L is too large; lower alpha or dt")
     alive = frame["alive"]
@@ -162,7 +193,7 @@ def check_frame(frame: dict, state: CoupledState, full: bool = True) -> None:
     if int(frame["broken"]) >= 0:
         raise TissueError(f"the tissue broke before t = {t:g}: cell {int(frame['broken'])} is "
                           "inverted or self-intersecting")
-    if full:
+    if state is not None:
         try:
             check_topology(state.tissue.mesh)
         except ParameterError as err:
@@ -174,7 +205,8 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                 k_limit: int = 32, cycle=None, network=None, queue_capacity: int = 64,
                 progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
-                check: bool = True, full_check_every: int = 10) -> CoupledRun:
+                check: bool = True, full_check_every: int = 10,
+                max_frames_per_chunk: int = 10) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
     ``frame_every`` time units (a multiple of the mechanics step ``tissue.dt``).
 
@@ -182,8 +214,11 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     divisions. Same key, same run; growth of a buffer and resuming from ``checkpoint`` (an
     ``.npz`` file written every ``checkpoint_every`` s and at the end) do not change it.
     ``check``: after every frame, stop with an error on an inverted or self-intersecting cell,
-    a negative count or a non-finite value, and every ``full_check_every`` frames and at the
-    end on anything :func:`~jaxtissue.tissue.check_topology` finds. ``network``: the
+    a negative count or a non-finite value, and every ``full_check_every`` frames (at the end
+    of the chunk that holds such a frame) and at the end on anything
+    :func:`~jaxtissue.tissue.check_topology` finds. ``max_frames_per_chunk``: frames per jitted
+    call, at most (the largest divisor of the frame count up to it; speed only, the run does
+    not depend on it). ``network``: the
     stochastic kinetics' network of one cell (default the auto-repressor of ``kinetic``, or
     its slow-scale network; another one must keep the species and their order, e.g. the same
     reactions with other rates). ``queue_capacity``: the SSA queues' start size (at least what
@@ -207,18 +242,26 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         slow["key"] = jax.random.fold_in(k_run, 2)
     if network is None:
         network = network_of(kinetic, coupling, slow.get("y_max"))
-    net = {"network": network}
+    net = {"network": network, "sharing": sharing_of(kinetic, tissue, coupling,
+                                                     slow.get("y_max"))}
+    per_chunk = frames_per_chunk(n_frames, max_frames_per_chunk)
+    n_sub = coupling.substeps(tissue)
+    # Numbers as arrays, once: a new value does not compile the chunk again.
+    kinetic_in, tissue_in = jax.tree.map(jnp.asarray, (kinetic, tissue))
 
-    def frame_of(s):
-        f = _frame(s, kinetic, tissue, coupling, dt)
-        return _full_counts(f, s, kinetic, slow) if coupling.slow_scale else f
+    def frame_of(f):
+        f = _host_frame(f, kinetic, tissue, coupling, dt)
+        return _full_counts(f, kinetic, slow) if coupling.slow_scale else f
 
-    frames = [frame_of(state)]
+    frames = [frame_of(jax.device_get(_frame_arrays(state,
+                                                    coupling.kinetics == "deterministic")))]
     events = [0]
     last = {"events": _lane_events(state, coupling)}
 
     def advance(s, c):
-        return run_chunk(s, kinetic, tissue, coupling, net["network"], k_run, per_frame)
+        new, recs, arrays = _frames_chunk(s, kinetic_in, tissue_in, coupling, net["network"],
+                                          k_run, per_chunk, per_frame, n_sub, net["sharing"])
+        return new, (recs, arrays)
 
     def grow_run(s, full):
         if full.buffer == "table":
@@ -227,24 +270,31 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                                     f"{full.where} needs {full.needed}; use grow=True")
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = network_of(kinetic, coupling, slow["y_max"])
+            net["sharing"] = sharing_of(kinetic, tissue, coupling, slow["y_max"])
         return _grow(s, full, coupling, grow, k_limit)
 
-    def record(s, rec, c):
-        frames.append(frame_of(s))
-        if check:
-            full = (c + 1) % full_check_every == 0 or c + 1 == n_frames
-            check_frame(frames[-1], s, full)
-        now = _lane_events(s, coupling)
-        before = np.pad(last["events"], (0, now.size - last["events"].size))
-        # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
-        events.append(int(((now - before) % 2 ** 32).sum()))
-        last["events"] = now
+    def record(s, out, c):
+        arrays = jax.device_get(out[1])
+        for i in range(per_chunk):
+            frame = frame_of({k: v[i] for k, v in arrays.items()})
+            now = frame.pop("lane_events", np.zeros(0)).astype(np.int64)
+            frames.append(frame)
+            if check:
+                check_frame(frame)
+            before = np.pad(last["events"], (0, now.size - last["events"].size))
+            # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
+            events.append(int(((now - before) % 2 ** 32).sum()))
+            last["events"] = now
+        done = (c + 1) * per_chunk
+        if check and (done // full_check_every > c * per_chunk // full_check_every
+                      or done == n_frames):
+            check_frame(frames[-1], s)
 
     ckpt = None
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.coupled.run_coupled", fingerprint(
             mesh, kinetic, tissue, coupling, key, t1, frame_every, grow, k_limit,
-            None if cycle is None else tuple(cycle), network), checkpoint_every)
+            None if cycle is None else tuple(cycle), network, per_chunk), checkpoint_every)
 
     def snapshot(s):
         return (s, frames, np.array(events, np.int64))
@@ -257,10 +307,11 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         return s
 
     def like(done):
-        return (state, [frames[0]] * (done + 1), np.zeros(done + 1, np.int64))
+        return (state, [frames[0]] * (done * per_chunk + 1),
+                np.zeros(done * per_chunk + 1, np.int64))
 
-    state = run_chunks(state, n_frames, advance,
-                       overflow=lambda s, rec: _overflow(s, rec, coupling),
+    state = run_chunks(state, n_frames // per_chunk, advance,
+                       overflow=lambda s, out: _overflow(s, out[0], coupling),
                        grow=grow_run,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
                        like=like, desc="run", progress=progress)
@@ -269,7 +320,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     return CoupledRun(state, frames, species, np.array(events, np.int64))
 
 
-def _full_counts(frame: dict, state: CoupledState, kinetic: KineticParams, slow: dict) -> dict:
+def _full_counts(frame: dict, kinetic: KineticParams, slow: dict) -> dict:
     """A slow-scale frame with every species: X, XD, D1, D1T drawn from the fast law given Y
     (the key of a frame is fold_in of the run's by its step, so a resume draws the same)."""
     from ..ssa.slow_scale import fast_law, full_counts, law_params, sample_fast_state
@@ -279,7 +330,7 @@ def _full_counts(frame: dict, state: CoupledState, kinetic: KineticParams, slow:
         slow["law_y_max"] = slow["y_max"]
     Y, T = frame["counts"][:, 0], frame["counts"][:, 1]
     fast = sample_fast_state(slow["law"], jnp.asarray(Y),
-                             jax.random.fold_in(slow["key"], int(state.tissue.step)))
+                             jax.random.fold_in(slow["key"], int(frame["step"])))
     counts = full_counts(int(np.asarray(kinetic.N)), Y, T, fast) * frame["alive"][:, None]
     out = dict(frame, counts=counts, Y=Y)
     out["x"] = counts[:, 0] / float(kinetic.omega)

@@ -33,6 +33,7 @@ from ..errors import ParameterError
 from ..kinetics import cell_kinetics, neighbour_sum, tissue_rhs
 from ..params import KineticParams, TissueParams, check_option
 from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
+from ..ssa import slow_scale
 from ..ssa.slow_scale import default_y_max, slow_variable
 from ..tissue.geometry import neighbour_table
 from ..tissue.run import StepRecord, TissueState, no_divisions
@@ -63,7 +64,7 @@ class Coupling(eqx.Module):
         ssa: the stochastic kinetics' method, ``"exact"`` (reactions 1-10, default) or
             ``"slow-scale"`` (only the slow reactions, with propensities averaged over the fast
             reactions' stationary law given Y = X + 2 XD + 2 D1 + D1T; see
-            :mod:`jaxtissue.ssa.slow_scale`). Slow-scale runs do not divide yet.
+            :mod:`jaxtissue.ssa.slow_scale`). With division it needs ``volume="fixed"``.
         max_divisions: at most this many divisions per step (default 8); more wait.
     """
 
@@ -107,9 +108,10 @@ class Coupling(eqx.Module):
         self.substeps(tissue)
         if self.kinetics == "deterministic":
             dde.steps_per_delay(kinetic.tau, self.dt)
-        if self.slow_scale and tissue.division:
-            raise ParameterError("division with ssa='slow-scale' is not supported (the fast "
-                                 "state would have to be drawn and split); use ssa='exact'")
+        if self.slow_scale and tissue.division and self.volume != "fixed":
+            raise ParameterError(f"division with ssa='slow-scale' needs volume='fixed', got "
+                                 f"volume={self.volume!r}: the fast law is tabulated for one "
+                                 "system size, and under 'area' each cell's follows its area")
 
     @property
     def slow_scale(self) -> bool:
@@ -176,8 +178,10 @@ def shared_rhs(t, y, y_delayed, args):
 
 
 def _divide(kinetics, coupling: Coupling, tissue: TissueParams, network, mother, daughter,
-            key):
+            key, sharing):
     """Step 4's kinetic part: each daughter slot gets its share of the mother's state."""
+    if coupling.slow_scale:
+        return slow_scale.divide(sharing, kinetics, mother, daughter, key)
     if coupling.kinetics == "stochastic":
         return ssa.divide(network, kinetics, mother, daughter, key)
     kinetics = dde.divide(kinetics, mother, daughter)
@@ -201,11 +205,13 @@ def _divide(kinetics, coupling: Coupling, tissue: TissueParams, network, mother,
 
 
 def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-         network, key: PRNGKeyArray, n_sub: int) -> tuple[CoupledState, StepRecord]:
+         network, key: PRNGKeyArray, n_sub: int, sharing=None) -> tuple[CoupledState, StepRecord]:
     """One mechanics step dt of the coupled tissue (jittable; see the module docstring).
 
     ``network`` is the SSA network of the stochastic kinetics (None for deterministic);
-    ``n_sub`` (static) the delay-solver steps per mechanics step (``coupling.substeps``). The
+    ``n_sub`` (static) the delay-solver steps per mechanics step (``coupling.substeps``);
+    ``sharing`` the :class:`~jaxtissue.ssa.slow_scale.Sharing` of a slow-scale run that divides
+    (:func:`sharing_of`; None otherwise). The
     random force of step n comes from ``fold_in(key_mech, n)`` and the division draws from
     ``fold_in(key_div, n)``, with ``key_mech, key_div = split(key)``, so a run does not depend
     on how it is cut into chunks.
@@ -222,7 +228,7 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     if tissue.division:
         div = rec.divisions
         kinetics = _divide(kinetics, coupling, tissue, network, div.mother, div.daughter,
-                           jax.random.fold_in(k_div, state.tissue.step))
+                           jax.random.fold_in(k_div, state.tissue.step), sharing)
         slots = jnp.where(div.daughter >= 0, div.daughter, mother.shape[0])
         mother = mother.at[slots].set(div.mother, mode="drop")
     new = CoupledState(new_tissue, kinetics, mother, state.drift + drift,
@@ -231,22 +237,29 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
 
 
 def run_chunk(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
-              coupling: Coupling, network, key: PRNGKeyArray, n_steps: int
+              coupling: Coupling, network, key: PRNGKeyArray, n_steps: int, sharing=None
               ) -> tuple[CoupledState, StepRecord]:
     """``n_steps`` (static) coupled steps in one jitted ``lax.scan``; the records stacked
-    (n_steps, ...).
+    (n_steps, ...). ``sharing``: see :func:`step`.
 
     Float parameters go in as arrays, so a new value does not compile the chunk again.
     """
     n_sub = coupling.substeps(tissue)
     kinetic, tissue = jax.tree.map(jnp.asarray, (kinetic, tissue))
-    return _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub)
+    return _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing)
 
 
 @eqx.filter_jit
-def _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub):
-    return jax.lax.scan(lambda s, _: step(s, kinetic, tissue, coupling, network, key, n_sub),
-                        state, None, length=n_steps)
+def _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing):
+    return steps(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing)
+
+
+def steps(state, kinetic, tissue, coupling, network, key, n_steps: int, n_sub: int, sharing):
+    """The scan of ``n_steps`` steps (traced; shared by :func:`run_chunk` and the frame chunks
+    of :func:`~jaxtissue.coupled.run_coupled`)."""
+    return jax.lax.scan(
+        lambda s, _: step(s, kinetic, tissue, coupling, network, key, n_sub, sharing),
+        state, None, length=n_steps)
 
 
 def network_of(kinetic: KineticParams, coupling: Coupling, y_max: int | None = None):
@@ -257,6 +270,16 @@ def network_of(kinetic: KineticParams, coupling: Coupling, y_max: int | None = N
     if coupling.slow_scale:
         return ssa.slow_scale_network(kinetic, y_max, with_T=True)
     return ssa.autorepressor(kinetic, with_T=True)
+
+
+def sharing_of(kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+               y_max: int | None):
+    """The :class:`~jaxtissue.ssa.slow_scale.Sharing` of a slow-scale run that divides (tables
+    up to ``y_max``), or None."""
+    if not (coupling.slow_scale and tissue.division):
+        return None
+    return slow_scale.Sharing(slow_scale.fast_law(slow_scale.law_params(kinetic, True), y_max),
+                              ssa.autorepressor(kinetic, with_T=True))
 
 
 def start_y_max(kinetic: KineticParams, counts) -> int:

@@ -44,6 +44,7 @@ from ..errors import CapacityError, ParameterError
 from ..params import KineticParams, check_count
 from .driver import Record, simulate
 from .engine import SSAState, init_state
+from .engine import divide as divide_lanes
 from .network import AUTOREPRESSOR_SPECIES, Network, Reaction
 
 SLOW_SPECIES = ("Y", "T", "overflow")
@@ -472,6 +473,61 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
     counts = full_counts(n_sites(params), Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
     return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
                            events=rec.events, y_max=y_max, law=law)
+
+
+class Sharing(eqx.Module):
+    """What a division of slow-scale lanes needs: the fast law's tables (to draw each mother's
+    fast state) and the full auto-repressor network (its genes: the promoter and the T sites).
+
+    Attributes:
+        law: the :class:`FastLaw` of the run's tables (its y_max at least every lane's Y).
+        full: the full network of the same parameters (:func:`~.network.autorepressor`).
+    """
+
+    law: FastLaw
+    full: Network
+
+
+def divide(sharing: Sharing, state: SSAState, mother: Int[Array, " k"],
+           daughter: Int[Array, " k"], key: PRNGKeyArray) -> SSAState:
+    """Division of slow-scale lanes (docs/model.md sections 5 and 9): lane ``mother[i]`` divides
+    into itself and lane ``daughter[i]`` (-1: padding).
+
+    Each mother's fast state (X, XD, D1, D1T) is drawn from pi(. | Y), and the full counts are
+    shared out as the exact engine shares them (:func:`~.engine.divide`: free X, XD and T by
+    binomial halves, the repressed promoter and each occupied T site by a fair coin with the
+    X units they hold, each queued production by a fair coin, FIFO order kept); each daughter's
+    Y is then X + 2 XD + 2 D1 + D1T of her share. So Y and T of a pair sum to the mother's,
+    and no queued event is lost. A lane's table-overflow flag goes to both daughters.
+    Pure and jittable (k is static).
+    """
+    law, full = sharing.law, sharing.full
+    L = state.n_lanes
+    mother, daughter = jnp.asarray(mother, jnp.int32), jnp.asarray(daughter, jnp.int32)
+    valid = (mother >= 0) & (daughter >= 0)
+    src = jnp.where(valid, mother, 0)
+    iY, iT, iO = (SLOW_SPECIES.index(s) for s in ("Y", "T", "overflow"))
+    k_fast, k_share = jax.random.split(key)
+    Y, T = state.counts[src, iY], state.counts[src, iT]
+    # A lane past the tables has its overflow flag set and the chunk is run again with larger
+    # tables; until then any draw will do.
+    fast = sample_fast_state(law, jnp.clip(Y, 0, law.y_max), k_fast)
+    rows = jnp.stack([fast.X, fast.XD, 1 - fast.D1, fast.D1, T, law.N - fast.D1T, fast.D1T],
+                     axis=1).astype(state.counts.dtype)
+    to_m, to_d = jnp.where(valid, mother, L), jnp.where(valid, daughter, L)
+    counts = jnp.zeros((L, len(AUTOREPRESSOR_SPECIES)), state.counts.dtype)
+    shared = divide_lanes(full, eqx.tree_at(lambda s: s.counts, state,
+                                            counts.at[to_m].set(rows, mode="drop")),
+                          mother, daughter, k_share)
+    n = {s: shared.counts[:, full.index(s)] for s in ("X", "XD", "D1", "D1T", "T")}
+    slow = jnp.stack([n["X"] + 2 * n["XD"] + 2 * n["D1"] + n["D1T"], n["T"],
+                      jnp.zeros_like(n["T"])], axis=1)
+    flag = state.counts[src, iO]
+    slow = slow.at[:, iO].set(slow[:, iO].at[to_m].set(flag, mode="drop")
+                              .at[to_d].set(flag, mode="drop"))
+    new = state.counts.at[to_m].set(slow[jnp.where(valid, mother, 0)], mode="drop")
+    new = new.at[to_d].set(slow[jnp.where(valid, daughter, 0)], mode="drop")
+    return eqx.tree_at(lambda s: s.counts, shared, new)
 
 
 def full_counts(N: int, Y, T, fast: FastState) -> np.ndarray:
