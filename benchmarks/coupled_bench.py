@@ -1,18 +1,20 @@
 """Cost of the coupled tissue on the 1560-cell stripe, part by part, and its headline runs.
 
-Prints four tables (jaxtissue only: no other tool simulates this coupled model):
+Prints four tables in one run (jaxtissue only: no other tool simulates this coupled model):
 1. cost per mechanics step dt = 0.05 of each part of the coupled step (kinetics, transport,
-   mechanics, T1, division, recording), deterministic (Euler, dt = 0.005) and stochastic,
-   each a jitted scan of the part alone, divided by its steps;
-2. fig3a as printed to t = 340 (1560 cells, Euler dt = 0.005, moving tissue, a frame per time
-   unit): wall time of ``run_coupled`` with and without its compilation;
-3. stochastic events/s at 1560 cells: the coupled step (SSA + transport + mechanics + T1)
-   against the engine alone on the same lanes and windows, from the same start;
+   mechanics with and without the step guard, T1, division, recording), deterministic (Euler,
+   dt = 0.005) and stochastic, each a jitted scan of the part alone, divided by its steps;
+2. fig3a as printed (1560 cells, Euler dt = 0.005, moving tissue, a frame per time unit):
+   wall time of ``run_coupled`` to ``--t1`` after its compilation, and t = 340 projected;
+3. stochastic events/s at 1560 lanes: the coupled step (SSA + transport + mechanics + T1),
+   the coupled step on a frozen tissue, and the engine alone on the same lanes, network (a
+   jit argument in every case) and windows, from the same start;
 4. fig3b and fig4 as printed: expected SSA events per cell and time unit at the uniform
-   steady state, and what t = 340 would take at the measured events/s.
+   steady state with the exact and the slow-scale SSA, and what t = 340 would take at the
+   measured events/s (slow-scale: the coupled slow-scale step timed on fig3b's numbers).
 
-Precision float32 (JAX's default); threads: XLA's default on this machine (state it with the
-numbers; run under ``taskset -c 0`` to pin to one core).
+The first line gives the precision (float32, JAX's default), the cores this process may use
+(``taskset -c 1`` pins it to one), XLA_FLAGS and the load average: quote it with the numbers.
 
     python benchmarks/coupled_bench.py [--quick]
 """
@@ -23,6 +25,7 @@ import argparse
 import os
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,7 +36,8 @@ from jaxtissue import dde, ssa
 from jaxtissue.coupled.run import _frame, check_frame
 from jaxtissue.kinetics import tissue_rhs
 from jaxtissue.tissue import mechanics_step, neighbour_table, proliferate, stripe, t1_pass
-from jaxtissue.workflows.scenarios import SCENARIOS, event_rate, setup
+from jaxtissue.ssa.slow_scale import default_y_max
+from jaxtissue.workflows.scenarios import event_rate, setup
 
 
 def best(fn, repeats=3):
@@ -80,7 +84,10 @@ def parts(rows, cols, steps):
     out.append(("transport of T (Eq. 12, conservative)", sec / steps))
     key = jax.random.key(1)
     sec = best(scan(lambda m: mechanics_step(m, tp, key), mesh, steps))
-    out.append(("mechanics (Eq. 2 with noise)", sec / steps))
+    out.append(("mechanics (Eq. 2 with noise), step guard on", sec / steps))
+    off = tp.replace(step_guard=False)
+    sec = best(scan(lambda m: mechanics_step(m, off, key), mesh, steps))
+    out.append(("mechanics (Eq. 2 with noise), step guard off", sec / steps))
     sec = best(scan(lambda m: t1_pass(m, tp.t1_threshold, tp.t1_new_length).mesh, mesh,
                     steps))
     out.append(("T1 pass", sec / steps))
@@ -90,61 +97,69 @@ def parts(rows, cols, steps):
     s0 = jnp.where(big.cell_alive, tp.S0, 0.0)
     sec = best(scan(lambda c: proliferate(c[0], c[1], tpd, 8)[:2], (big, s0), steps))
     out.append(("growth and division (none due)", sec / steps))
-    per_frame = []
-    for _ in range(3):
-        t = time.perf_counter()
-        check_frame(_frame(st, kp3, tp, det, 0.05), st)
-        per_frame.append(time.perf_counter() - t)
-    out.append(("recording + check of one frame (host, per frame)", min(per_frame[1:])))
+    for full, name in ((None, "cheap check"), (st, "full topology check")):
+        per_frame = []
+        for _ in range(3):
+            t = time.perf_counter()
+            check_frame(_frame(st, kp3, tp, det, 0.05), full)
+            per_frame.append(time.perf_counter() - t)
+        out.append((f"one frame recorded alone + {name} (host)", min(per_frame[1:])))
     sec = best(lambda: cp.run_chunk(st, kp3, tp, det, None, key, steps)[0])
     out.append(("full step, deterministic", sec / steps))
+    sec = best(lambda: cp.run_chunk(st, kp3, off, det, None, key, steps)[0])
+    out.append(("full step, deterministic, step guard off", sec / steps))
     sec = best(lambda: cp.run_chunk(ss, demo.kinetic, tp, sto, net, key, steps)[0], repeats=1)
     out.append(("full step, stochastic (demo numbers)", sec / steps))
     return out
 
 
 def fig3a(t1):
+    """Table 2: seconds of a compiled fig3a run to t1 (a t = 10 run compiles first)."""
     s = setup("fig3a", t1=t1)
     mesh = stripe(s.rows, s.cols)
     cycle = cp.lone_cycle(s.kinetic)
-    t = time.perf_counter()
-    cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), 1.0, cycle=cycle,
-                   progress=False)
-    first = time.perf_counter() - t
+    cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), 10.0,
+                   cycle=cycle, progress=False)
     t = time.perf_counter()
     run = cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), s.t1,
                          cycle=cycle, progress=False)
-    sec = time.perf_counter() - t
-    return first, sec, len(run.frames)
+    return time.perf_counter() - t, len(run.frames)
 
 
-def events_rate(rows, cols, steps):
-    """Table 3: events/s of the coupled step against the engine alone (same start)."""
-    demo = setup("demo")
+def events_rate(rows, cols, steps, name="demo", ssa_method="exact"):
+    """Table 3: events/s of the coupled step (moving and frozen tissue) against the engine
+    alone, same start, lanes, windows and network."""
+    sc = setup(name, overrides={"ssa": ssa_method})
     tp = jt.TissueParams()
-    sto = cp.Coupling(kinetics="stochastic")
+    sto = cp.Coupling(kinetics="stochastic", ssa=ssa_method)
+    frozen = cp.Coupling(kinetics="stochastic", ssa=ssa_method, mechanics=False)
     mesh = stripe(rows, cols)
-    st = cp.init_state(mesh, demo.kinetic, tp, sto, jax.random.key(0))
-    net = cp.network_of(demo.kinetic, sto)
+    st = cp.init_state(mesh, sc.kinetic, tp, sto, jax.random.key(0))
+    y_max = (default_y_max(sc.kinetic, np.asarray(st.kinetics.counts[:, 0]))
+             if sto.slow_scale else None)
+    net = cp.network_of(sc.kinetic, sto, y_max)
     windows = jnp.arange(1, steps + 1) * tp.dt
-    alone = jax.jit(lambda s: jax.lax.scan(lambda s, t: (ssa.advance(net, s, t), None), s,
-                                           windows)[0])
+    alone = eqx.filter_jit(lambda n, s: jax.lax.scan(lambda s, t: (ssa.advance(n, s, t), None),
+                                                     s, windows)[0])
 
     def events(a, b):
         return int(((np.asarray(b.events).astype(np.int64) - np.asarray(a.events)) % 2**32).sum())
 
-    out = {}
-    for name, fn in (("engine alone", lambda: alone(st.kinetics)),
-                     ("coupled step", lambda: cp.run_chunk(st, demo.kinetic, tp, sto, net,
-                                                           jax.random.key(1), steps)[0].kinetics)):
+    fns = {"engine alone": lambda: alone(net, st.kinetics),
+           "coupled, frozen tissue": lambda: cp.run_chunk(st, sc.kinetic, tp, frozen, net,
+                                                          jax.random.key(1), steps)[0].kinetics,
+           "coupled step": lambda: cp.run_chunk(st, sc.kinetic, tp, sto, net,
+                                                jax.random.key(1), steps)[0].kinetics}
+    for fn in fns.values():
         jax.block_until_ready(fn())
-        secs = []
-        for _ in range(3):
+    secs = {k: [] for k in fns}
+    # Interleaved, so that a change of the machine's load falls on all three alike.
+    for _ in range(3):
+        for k, fn in fns.items():
             t = time.perf_counter()
             end = jax.block_until_ready(fn())
-            secs.append(time.perf_counter() - t)
-        out[name] = (events(st.kinetics, end), min(secs))
-    return out
+            secs[k].append(time.perf_counter() - t)
+    return {k: (events(st.kinetics, fns[k]()), min(v)) for k, v in secs.items()}
 
 
 def main():
@@ -155,31 +170,45 @@ def main():
     ap.add_argument("--t1", type=float, default=340.0, help="end time of the fig3a run")
     ap.add_argument("--quick", action="store_true", help="t1 = 34 for fig3a")
     a = ap.parse_args()
-    print(f"jax {jax.__version__}, {jax.devices()[0]}, float32, {os.cpu_count()} cores, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '(default)')}, "
-          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"jax {jax.__version__}, {jax.devices()[0]}, float32, {cores} of {os.cpu_count()} "
+          f"cores, XLA_FLAGS={os.environ.get('XLA_FLAGS', '(default)')}, load "
+          f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"\n1. cost per mechanics step dt = 0.05, {a.rows * a.cols} cells")
     for name, sec in parts(a.rows, a.cols, a.steps):
         print(f"  {name:52s} {sec * 1e3:9.3f} ms")
     t1 = 34.0 if a.quick else a.t1
-    first, sec, n = fig3a(t1)
-    print(f"\n2. fig3a to t = {t1:g}: {sec:.1f} s ({n} frames; a t = 1 run with compilation "
-          f"took {first:.1f} s); target <= 10 s for t = 340")
-    rate = events_rate(a.rows, a.cols, 20)
-    print(f"\n3. stochastic events/s, {a.rows * a.cols} lanes, 20 windows of 0.05 (demo numbers)")
-    for name, (ev, s) in rate.items():
-        print(f"  {name:20s} {ev:12d} events {s:8.3f} s {ev / s / 1e6:8.2f} M events/s")
-    (ea, sa), (ec, sc) = rate["engine alone"], rate["coupled step"]
-    print(f"  coupled / alone: {(ec / sc) / (ea / sa):.2f} (target >= 0.8)")
-    measured = ea / sa
-    print(f"\n4. the printed numbers, exact SSA at {measured / 1e6:.1f} M events/s")
+    sec, n = fig3a(t1)
+    print(f"\n2. fig3a to t = {t1:g}: {sec:.1f} s compiled ({n} frames); t = 340 projected "
+          f"{sec * 340 / t1:.0f} s (target <= 10 s)")
+    for name, method in (("demo", "exact"), ("fig3b", "slow-scale")):
+        rate = events_rate(a.rows, a.cols, 20, name, method)
+        print(f"\n3. stochastic events/s, {a.rows * a.cols} lanes, 20 windows of 0.05 ({name} "
+              f"numbers, {method} SSA)")
+        for what, (ev, sec) in rate.items():
+            print(f"  {what:24s} {ev:12d} events {sec:8.3f} s {ev / sec / 1e6:8.2f} M events/s")
+        (ea, sa) = rate["engine alone"]
+        for what in ("coupled, frozen tissue", "coupled step"):
+            ec, sc = rate[what]
+            print(f"  {what} / alone: {(ec / sc) / (ea / sa):.2f} (target >= 0.8)")
+        ec, sc = rate["coupled step"]
+        if method == "exact":
+            exact_rate = ec / sc
+        if method == "slow-scale":
+            slow_rate, slow_step = ec / sc, sc / 20
+    print(f"\n4. the printed numbers at t = 340: exact SSA at {exact_rate / 1e6:.1f} M events/s "
+          f"(coupled), slow-scale at {slow_rate / 1e6:.1f} M events/s (coupled, fig3b) or at "
+          f"least {slow_step * 1e3:.0f} ms per step")
     for name in ("fig3b", "fig4"):
         s = setup(name)
-        r = event_rate(s.kinetic)
-        total = r * s.rows * s.cols * s.t1
-        print(f"  {name}: {r:.3g} events per cell and time unit at x* = "
-              f"{float(jt.steady_state(s.kinetic)[0]):.1f}; t = {s.t1:g} on {s.rows * s.cols} "
-              f"cells: {total:.2g} events, ~{total / measured / 3600:.1f} h")
+        cells = s.rows * s.cols
+        x = float(jt.steady_state(s.kinetic)[0])
+        for method, per_s in (("exact", exact_rate), ("slow-scale", slow_rate)):
+            r = event_rate(s.kinetic, method == "slow-scale")
+            total = r * cells * s.t1
+            wall = max(total / per_s, slow_step * s.t1 / float(s.tissue.dt))
+            print(f"  {name} {method:10s}: {r:9.3g} events per cell and time unit at x* = "
+                  f"{x:.1f}; {total:.2g} events on {cells} cells, ~{wall:.0f} s")
 
 
 if __name__ == "__main__":

@@ -348,7 +348,8 @@ def test_slow_scale_division_shares_Y_T_and_the_queue_and_loses_nothing():
     counts = np.zeros((2 * k, 3), np.int64)
     counts[:k] = (300, 41, 0)
     times = np.full((2 * k, 12), np.inf)
-    times[:k] = np.sort(np.random.default_rng(0).uniform(0.1, 6.0, (k, 12)), axis=1)
+    # float32 values, as the queues hold them.
+    times[:k] = np.sort(np.random.default_rng(0).uniform(0.1, 6.0, (k, 12)), axis=1).astype(np.float32)
     net = cp.network_of(kp, c, y_max)
     state = ssa.init_state(net, counts, jax.random.key(0), capacity=16,
                               pending={"production": times})
@@ -369,6 +370,7 @@ def test_slow_scale_division_shares_Y_T_and_the_queue_and_loses_nothing():
     assert share.std() > 0
 
 
+@pytest.mark.slow
 def test_slow_scale_tissue_divides_and_loses_no_molecule():
     # As the exact test above, with the slow-scale kinetics: the reactions switched off, the
     # queued productions of the start still complete, cells divide twice over; Y + the queued
@@ -376,7 +378,9 @@ def test_slow_scale_tissue_divides_and_loses_no_molecule():
     # and N sites per cell.
     import equinox as eqx
 
-    kp = jt.preset("fig4", **SLOW_DIV_KP)
+    # A_T = 50 only widens the run's tables (to Y = 576) past the start's Y plus its queued
+    # productions: the network's rates are all 0, its table-overflow reaction included.
+    kp = jt.preset("fig4", **dict(SLOW_DIV_KP, A_T=50.0))
     tp = jt.TissueParams(noise=0.2, division=True, division_trigger="reference",
                          growth_rate=jt.TissueParams().S0 / 30)
     c = cp.Coupling(kinetics="stochastic", ssa="slow-scale", volume="fixed")

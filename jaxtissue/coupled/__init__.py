@@ -4,9 +4,9 @@ moving epithelium in one jitted step, driven in chunks from the host."""
 from .run import CoupledRun, check_frame, run_coupled
 from .start import Cycle, lone_cycle
 from .step import (KINETICS, VOLUMES, Coupling, CoupledState, init_state, network_of, run_chunk,
-                   step)
+                   sharing_of, step)
 from .transport import TRANSPORT, Transfer, edge_fluxes, transport
 
 __all__ = ["KINETICS", "TRANSPORT", "VOLUMES", "CoupledRun", "Coupling", "CoupledState", "Cycle",
            "Transfer", "check_frame", "edge_fluxes", "init_state", "lone_cycle", "network_of",
-           "run_chunk", "run_coupled", "step", "transport"]
+           "run_chunk", "run_coupled", "sharing_of", "step", "transport"]
