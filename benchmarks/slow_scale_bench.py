@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import jax
@@ -32,30 +33,32 @@ def spectrum_side_by_side(seeds: int, t1: float) -> None:
     # of compilation on a loaded 2-core machine) is paid here once, so that each engine's
     # first call below pays only its own compilation.
     jt.lone_cell_spectrum(p, jax.random.key(0), seeds=2, t1=360.0, groups=1)
-    for ssa, repeats in (("exact", 1), ("slow-scale", 2)):
-        walls = []
-        for _ in range(repeats):
+    walls = {"exact": [], "slow-scale": []}
+    # Each engine twice, interleaved (exact, slow, exact, slow): the first call of each
+    # compiles, the second is compiled; interleaving puts a change of the machine's load on
+    # both engines alike. The ratio quoted is that of the compiled calls.
+    for _ in range(2):
+        for ssa in walls:
             t = time.perf_counter()
             res = jt.lone_cell_spectrum(p, jax.random.key(2026), seeds=seeds, t1=t1, ssa=ssa)
-            walls.append(time.perf_counter() - t)
-        rows[ssa] = (res, walls)
+            walls[ssa].append(time.perf_counter() - t)
+            rows[ssa] = (res, walls[ssa])
     ex, sl = rows["exact"][0], rows["slow-scale"][0]
     print(f"\nFig. 2b spectrum, {seeds} seeds, t = 0..{t1:g} (wall: first call, including the "
-          "engine's compilation; slow-scale also a second call, compiled)")
+          f"engine's compilation, and second call, compiled; load {os.getloadavg()[0]:.1f})")
     print("| engine | events | wall first (s) | wall second (s) | omega_1 (4 groups) | peaks |")
     print("| --- | --- | --- | --- | --- | --- |")
-    for ssa, (res, walls) in rows.items():
-        second = f"{walls[1]:.2f}" if len(walls) > 1 else "-"
-        print(f"| {ssa} | {res.events:.4g} | {walls[0]:.2f} | {second} | "
+    for ssa, (res, wall) in rows.items():
+        print(f"| {ssa} | {res.events:.4g} | {wall[0]:.2f} | {wall[1]:.2f} | "
               f"{res.omega1:.4f} +- {res.omega1_err:.4f} | "
               + ", ".join(f"{w:.3f}" for w in res.peaks) + " |")
-    w_ex, w_sl = rows["exact"][1][0], rows["slow-scale"][1]
+    w_ex, w_sl = rows["exact"][1], rows["slow-scale"][1]
     z = (ex.omega1 - sl.omega1) / math.hypot(ex.omega1_err, sl.omega1_err)
     band = (ex.omega > 0.1) & (ex.omega < 3.0)
     level = np.exp(np.mean(np.log(sl.power[band] / ex.power[band])))
     level_slow = np.exp(np.mean(np.log(sl.power_slow[band] / ex.power_slow[band])))
-    print(f"events ratio {ex.events / sl.events:.1f}x; wall ratio {w_ex / w_sl[0]:.1f}x (first "
-          f"calls), {w_ex / w_sl[-1]:.1f}x (exact first / slow-scale compiled); omega_1 "
+    print(f"events ratio {ex.events / sl.events:.1f}x; wall ratio {w_ex[1] / w_sl[1]:.1f}x "
+          f"(compiled calls; target >= 30x), {w_ex[0] / w_sl[0]:.1f}x (first calls); omega_1 "
           f"difference z = {z:.2f}; spectrum level slow/exact over 0.1 < omega < 3: "
           f"X {level:.3f}, total protein {level_slow:.3f}")
 
