@@ -178,7 +178,7 @@ def main():
         r = event_rate(s.kinetic)
         total = r * s.rows * s.cols * s.t1
         print(f"  {name}: {r:.3g} events per cell and time unit at x* = "
-              f"{float(jt.steady_state(s.kinetic)[0]):.1f}; t = {s.t1:g} on {s.rows * s.cols} "
+              f"{float(jt.steady_state(s.kinetic).x):.1f}; t = {s.t1:g} on {s.rows * s.cols} "
               f"cells: {total:.2g} events, ~{total / measured / 3600:.1f} h")
 
 

@@ -71,11 +71,11 @@ def separation_table(lanes: int, t1: float) -> None:
     for scale in (1.0, 0.1, 0.01):
         p = base.replace(**{k: getattr(base, k) * scale
                             for k in ("kpd", "kmd", "kp1", "km1", "kp2", "km2")})
-        start = jt.autorepressor_counts(p, X=4)
-        net = jt.autorepressor(p)
-        exact = jt.simulate(net, jt.init_state(net, start, jax.random.key(7), lanes=lanes,
+        start = jt.ssa.autorepressor_counts(p, X=4)
+        net = jt.ssa.autorepressor(p)
+        exact = jt.ssa.simulate(net, jt.ssa.init_state(net, start, jax.random.key(7), lanes=lanes,
                                                capacity=256), ts)
-        slow = jt.simulate_slow_scale(p, start, jax.random.key(8), lanes, ts, capacity=256)
+        slow = jt.ssa.simulate_slow_scale(p, start, jax.random.key(8), lanes, ts, capacity=256)
         ratio = exact.events.sum() / slow.events.sum()
         for name, f in (("Y", slow_variable), ("X", lambda c: c[..., ix])):
             e, s = (f(r.counts).astype(float) for r in (exact, slow))

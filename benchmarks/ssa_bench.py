@@ -51,10 +51,10 @@ def timed(fn, repeat=3):
 
 
 def jt_run(net, x0, lanes, t1, n_out, capacity=64, key=0):
-    state = jt.init_state(net, x0, jax.random.key(key), lanes=lanes, capacity=capacity)
+    state = jt.ssa.init_state(net, x0, jax.random.key(key), lanes=lanes, capacity=capacity)
     times = np.linspace(t1 / n_out, t1, n_out)
-    jt.simulate(net, state, times, chunk=n_out)           # compile
-    sec, rec = timed(lambda: jt.simulate(net, state, times, chunk=n_out))
+    jt.ssa.simulate(net, state, times, chunk=n_out)           # compile
+    sec, rec = timed(lambda: jt.ssa.simulate(net, state, times, chunk=n_out))
     return sec, int(rec.events.sum()), rec
 
 
@@ -80,9 +80,9 @@ X = 0
 A, B, TAU = 10.0, 1.0, 1.0
 
 
-def delayed_birth_death() -> jt.Network:
-    return jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, A, delay=TAU),
-                               jt.Reaction("death", {"X": 1}, {}, B)])
+def delayed_birth_death() -> jt.ssa.Network:
+    return jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, A, delay=TAU),
+                               jt.ssa.Reaction("death", {"X": 1}, {}, B)])
 
 
 def bioscrape_delayed_birth_death():
@@ -182,7 +182,7 @@ def runs_on_grid(one, t1: float, div: int, runs: int, seed: int):
     and {tool: (runs, T) counts of X} for jaxtissue and, if ``one`` is given, bioscrape."""
     grid = np.round(np.arange(0, t1 + TAU / div / 2, TAU / div), 10)
     net = delayed_birth_death()
-    rec = jt.simulate(net, jt.init_state(net, [0], jax.random.key(seed), lanes=runs), grid[1:])
+    rec = jt.ssa.simulate(net, jt.ssa.init_state(net, [0], jax.random.key(seed), lanes=runs), grid[1:])
     xs = {"jaxtissue": np.concatenate([np.zeros((runs, 1)), rec.counts[:, :, 0]], axis=1)}
     if one is not None:
         xs["bioscrape"] = np.array([one(grid) for _ in range(runs)])
@@ -277,8 +277,8 @@ def delay_bias(runs: int):
 
 def case_ensemble(lanes: int, rows: list):
     lam, mu, x0, t1 = 0.1, 0.11, 100, 50.0
-    net = jt.Network(("X",), [jt.Reaction("birth", {"X": 1}, {"X": 2}, lam),
-                              jt.Reaction("death", {"X": 1}, {}, mu)])
+    net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {"X": 1}, {"X": 2}, lam),
+                              jt.ssa.Reaction("death", {"X": 1}, {}, mu)])
     sec, ev, _ = jt_run(net, [x0], lanes, t1, 50)
     label = f"(ii) birth-death ensemble, {lanes} runs"
     rows.append((label, "jaxtissue", ev, sec))
@@ -310,10 +310,10 @@ def case_tissue(lanes: int, steps: int, rows: list):
     time unit (X and T rise towards their steady state), and so does the engine's efficiency:
     all lanes step together, so a window costs as many steps as its busiest lane needs."""
     p = jt.preset("fig4")
-    net = jt.autorepressor(p, with_T=True)
-    start = jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
+    net = jt.ssa.autorepressor(p, with_T=True)
+    start = jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
                           capacity=256)
-    step = jax.jit(lambda s, t: jt.advance(net, s, t))
+    step = jax.jit(lambda s, t: jt.ssa.advance(net, s, t))
     jax.block_until_ready(step(start, 0.05))                  # compile
     state, log = start, []
     for k in range(steps):

@@ -14,6 +14,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .errors import ParameterError
+from .kinetics import steady_state
 from .params import KineticParams, check_nonnegative, check_positive
 
 
@@ -96,9 +97,9 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
     white at the frequencies that matter and small. For counts X multiply by Omega^2.
     Works under jit, vmap and grad; call inside ``jax.enable_x64(True)`` for float64.
     """
-    from .bifurcation import characteristic, linearise, steady_state
+    from .bifurcation import characteristic, linearise
 
-    x_star = steady_state(params, lone=True)[0]
+    x_star = steady_state(params, lone=True).x
     J0, J1, _ = linearise(params, lone=True)
     g = -params.B / J0[0, 0]
     omega = jnp.asarray(omega)

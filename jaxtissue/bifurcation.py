@@ -265,7 +265,7 @@ def hopf_system(char_fn: Callable[[Complex[Array, ""], Float[Array, " q"]], Comp
 
 
 # ---------------------------------------------------------------------------------------------
-# The model: right-hand side of Eqs. 10-11 for one cell, steady state, linearisation
+# The model: right-hand side of Eqs. 10-11 for one cell and its linearisation
 # ---------------------------------------------------------------------------------------------
 
 
@@ -279,11 +279,6 @@ def _lone_cell_rhs(params: KineticParams, y, y_tau):
     return kinetics.cell_rhs(None, y, y_tau, params)
 
 
-def steady_state(params: KineticParams, lone: bool = False) -> Float[Array, " 2"]:
-    """:func:`jaxtissue.kinetics.steady_state` as a stacked vector (x*, theta*)."""
-    return jnp.stack(kinetics.steady_state(params, coupled=not lone))
-
-
 def linearise(params: KineticParams, lone: bool = False
               ) -> tuple[Float[Array, "m m"], Float[Array, "m m"], Float[Array, "m m"]]:
     """Jacobians of Eqs. 10-11 at the uniform steady state, by autodiff of the right-hand side.
@@ -294,7 +289,7 @@ def linearise(params: KineticParams, lone: bool = False
     ``alpha sum_j L_ij (theta_j - theta_i)``). For ``lone=True`` the matrices
     are the 1x1 ones of the x equation alone (theta = 0) and Jc is zero.
     """
-    y = steady_state(params, lone)
+    y = jnp.stack(kinetics.steady_state(params, lone))
     if lone:
         f = lambda a, b: _lone_cell_rhs(params, a, b)  # noqa: E731
         y1 = y[:1]
@@ -514,12 +509,12 @@ def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
         @jax.vmap
         def one(bt):
             q = p.replace(B_T=bt)
-            y = steady_state(q)
+            y = kinetics.steady_state(q)
             return y, mode_rightmost_roots(q, mu, n_nodes), lone_cell_rightmost_root(q, n_nodes)
 
         y, roots, lone = one(jnp.asarray(b_t))
-    y = np.asarray(y)
-    return TissueStability(b_t, mu, y[:, 0], y[:, 1], np.asarray(roots), np.asarray(lone))
+    return TissueStability(b_t, mu, np.asarray(y.x), np.asarray(y.theta), np.asarray(roots),
+                           np.asarray(lone))
 
 
 def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str, float]:
@@ -531,8 +526,8 @@ def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str,
     with jax.enable_x64(True):
         p = _float64(params)
         J0, J1, _ = linearise(p, lone)
-        y = steady_state(p, lone)
-    return {"x_star": float(y[0]), "theta_star": float(y[1]),
+        y = kinetics.steady_state(p, lone)
+    return {"x_star": float(y.x), "theta_star": float(y.theta),
             "p_over_B": float(J1[0, 0] / J0[0, 0]), "g": -float(p.B) / float(J0[0, 0])}
 
 
@@ -540,6 +535,5 @@ __all__ = [
     "Curve", "HopfCurve", "TissueStability", "characteristic", "continue_curve",
     "generator_matrix", "hopf_system", "laplacian_modes", "linearise", "lone_cell_characteristic",
     "lone_cell_hopf_curve", "lone_cell_neutral_curve", "lone_cell_rightmost_root",
-    "steady_state_summary", "mode_rightmost_roots", "rightmost_root", "steady_state",
-    "tissue_stability",
+    "steady_state_summary", "mode_rightmost_roots", "rightmost_root", "tissue_stability",
 ]

@@ -14,7 +14,7 @@ The tissue's neighbour table is an argument, not a constant, so the mechanics ca
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -86,35 +86,48 @@ def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
     return cell_kinetics(params, y, y_delayed, params.alpha * neighbour_sum(y[1], nbrs))
 
 
-def _x_balance(x, params: KineticParams, coupled: bool):
+def _x_balance(x, params: KineticParams, lone: bool):
     """Net production of X at a uniform steady state, as a function of x alone."""
     net = params.A / (1.0 + params.K * x**2) - params.B * x
-    if coupled:
+    if not lone:
         # At steady state B_T theta equals the T production, whatever B_T > 0 is.
         net = net + params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
     return net
 
 
-def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 80,
-                 newton_steps: int = 4) -> tuple[Float[Array, ""], Float[Array, ""]]:
-    """Steady state (x*, theta*) of the uniform tissue (``coupled=True``) or of the lone cell.
+class SteadyState(NamedTuple):
+    """A uniform steady state of Eqs. 10-11 (concentrations, in the parameters' dtype).
 
-    The lone cell (``coupled=False``, or N = 0) solves ``B x (1 + K x^2) = A`` and theta* = 0.
+    Attributes:
+        x: x*, the monomer concentration.
+        theta: theta*, the T concentration (0 for a lone cell, or where no T is made).
+    """
+
+    x: Float[Array, ""]
+    theta: Float[Array, ""]
+
+
+def steady_state(params: KineticParams, lone: bool = False, bisections: int = 80,
+                 newton_steps: int = 4) -> SteadyState:
+    """Steady state (x*, theta*) of the uniform tissue, or of the lone cell (``lone=True``).
+
+    The lone cell (``lone=True``, or N = 0) solves ``B x (1 + K x^2) = A`` and theta* = 0.
     The uniform tissue (no neighbour flux) solves ``A/(1+K x^2) + N A_T sigma x/(1+sigma x) =
     B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T``. The root is bracketed in
     [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the upper end), found by
     bisection and polished by Newton steps with the derivative from autodiff; gradients with
     respect to the parameters come from the Newton steps, which gives the implicit-function
     derivative at the root. Works in the dtype of the parameters (float64 under
-    ``jax.enable_x64``). Needs B > 0 and, where T is made (N > 0), B_T > 0 (ParameterError
-    otherwise). Where the tissue balance has several roots, this returns the one bisection finds.
+    ``jax.enable_x64``), under ``jit`` and ``vmap``. Needs B > 0 and, where T is made (N > 0),
+    B_T > 0 (ParameterError otherwise). Where the tissue balance has several roots, this returns
+    the one bisection finds. ``jnp.stack(steady_state(p))`` is the state as a vector.
     """
     check_positive("B", params.B)
-    if coupled and not isinstance(params.N, jax.core.Tracer) and np.any(np.asarray(params.N) > 0):
+    if not lone and not isinstance(params.N, jax.core.Tracer) and np.any(np.asarray(params.N) > 0):
         check_positive("B_T", params.B_T)  # T is produced but never converted: no steady state
     A = jnp.asarray(params.A)
     upper = A / params.B
-    if coupled:
+    if not lone:
         upper = upper + params.N * params.A_T / params.B
     dtype = jnp.result_type(upper, float)
     lo, hi = jnp.zeros((), dtype), jnp.asarray(upper, dtype)
@@ -123,21 +136,19 @@ def steady_state(params: KineticParams, coupled: bool = True, bisections: int = 
     def bisect(_, bracket):
         lo, hi = bracket
         mid = 0.5 * (lo + hi)
-        positive = _x_balance(mid, frozen, coupled) > 0
+        positive = _x_balance(mid, frozen, lone) > 0
         return jnp.where(positive, mid, lo), jnp.where(positive, hi, mid)
 
     lo, hi = jax.lax.fori_loop(0, bisections, bisect, (lo, hi))
     x = 0.5 * (lo + hi)
     slope = jax.grad(_x_balance)
     for _ in range(newton_steps):
-        x = x - _x_balance(x, params, coupled) / slope(x, params, coupled)
-    if coupled:
-        activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
-        # No T production (N = 0 or A_T = 0) means theta* = 0 even where B_T = 0.
-        theta = jnp.where(activation == 0, 0.0, activation / params.B_T)
-    else:
-        theta = jnp.zeros_like(x)
-    return x, theta
+        x = x - _x_balance(x, params, lone) / slope(x, params, lone)
+    if lone:
+        return SteadyState(x, jnp.zeros_like(x))
+    activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+    # No T production (N = 0 or A_T = 0) means theta* = 0 even where B_T = 0.
+    return SteadyState(x, jnp.where(activation == 0, 0.0, activation / params.B_T))
 
 
 def lna_params(params: KineticParams) -> KineticParams:

@@ -209,7 +209,7 @@ def test_lna_spectrum_against_simulated_linear_noise():
     p = jt.preset("fig2b")
     with jax.enable_x64(True):
         J0, J1, _ = bf.linearise(p, lone=True)
-        x_star = bf.steady_state(p, lone=True)[0]
+        x_star = jt.steady_state(p, lone=True).x
         noise = float(jnp.sqrt(2 * p.B * x_star / p.omega) * J0[0, 0] / -p.B)  # / g
     run = jax.jit(_linear_sde, static_argnums=(2, 3, 4, 5, 6, 8))
     y = run(float(J0[0, 0]), float(J1[0, 0]), p.tau, noise, 0.01, 400, 64,

@@ -101,20 +101,6 @@ def test_characteristic_holomorphic_grad():
     assert abs(complex(d) - (1 + b * tau * np.exp(-z * tau))) < 1e-12
 
 
-def test_steady_state_exact_and_differentiable():
-    p = jt.preset("fig2b")
-    with jax.enable_x64(True):
-        x_of_A = lambda A: bf.steady_state(p.replace(A=A), lone=True)[0]  # noqa: E731
-        x, dx_dA = (float(v) for v in jax.jit(jax.value_and_grad(x_of_A))(p.A))
-        xs = jax.jit(jax.vmap(lambda A: bf.steady_state(p.replace(A=A), lone=True)[0]))(
-            jnp.array([20.0, 200.0, 2000.0]))
-    assert abs(x - cubic_root(p.A, p.B, p.K)) < 1e-12 * x
-    # Implicit function theorem on B x (1 + K x^2) = A.
-    assert abs(dx_dA - 1 / (p.B * (1 + 3 * p.K * x**2))) < 1e-12
-    np.testing.assert_allclose(np.asarray(xs), [cubic_root(a, p.B, p.K) for a in (20, 200, 2000)],
-                               rtol=1e-13)
-
-
 def test_continue_curve_circle():
     # Upper half of the unit circle, from one bound (y = 0) to the other.
     F = lambda u: jnp.atleast_1d(u[0] ** 2 + u[1] ** 2 - 1.0)  # noqa: E731
@@ -152,11 +138,7 @@ def test_hopf_curve_bad_input():
         bf.lone_cell_hopf_curve(FIG2A, tau_B_range=(1.0, 5.0))
 
 
-def test_steady_state_bad_input():
-    with pytest.raises(jt.ParameterError, match="B_T"):
-        bf.steady_state(jt.preset("fig3", B_T=0.0))
-    with pytest.raises(jt.ParameterError, match="B must"):
-        bf.steady_state(jt.preset("fig2b", B=0.0), lone=True)
+def test_tissue_stability_bad_input():
     with pytest.raises(jt.ParameterError, match="B_T"):
         bf.tissue_stability(jt.preset("fig3"), [0.1, -1.0], np.array([0.0]))
 

@@ -115,7 +115,7 @@ def test_steps_that_cannot_be_right_are_refused(tmp_path, capsys, argv, message)
 
 def test_euler_stability_bound_against_the_closed_form():
     p = params.preset("fig3")
-    x = float(kinetics.steady_state(p, coupled=False)[0])
+    x = float(kinetics.steady_state(p, lone=True).x)
     g = 1 + 4 * float(p.c) * x
     # Euler on y' = -(B/g) y: |1 - dt B/g| <= 1 up to dt = 2 g / B.
     assert params.stable_step_bound([-float(p.B) / g], "euler") == pytest.approx(2 * g / p.B,

@@ -214,7 +214,7 @@ def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega(exact_ti
                       30.0, frame_every=0.5, progress=False)
     np.testing.assert_array_equal(exact_tissue.frames[0]["alive"], det.frames[0]["alive"])
     xs, xd = _settled(exact_tissue), _settled(det)
-    x_star = float(jt.steady_state(kp)[0])
+    x_star = float(jt.steady_state(kp).x)
     tol = 3 * _stderr(xs) + x_star / (float(kp.omega) * x_star)
     assert abs(xs.mean() - xd.mean()) < tol, (xs.mean(), xd.mean(), tol)
     assert exact_tissue.events.sum() > 1e6                   # the SSA did run

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import kinetics, lattice, params
+from jaxtissue import ParameterError, kinetics, lattice, params
 
 
 def _numpy_cell(x, xd, p):
@@ -62,7 +62,7 @@ def test_cell_rhs_gradient_is_the_linearisation():
     """d/dx(t - tau) of the lone-cell field is -p / g at the steady state (docs/model.md section 4)."""
     with jax.enable_x64(True):
         p = params.preset("fig2a")
-        x, _ = kinetics.steady_state(p, coupled=False)
+        x, _ = kinetics.steady_state(p, lone=True)
         x = float(x)
         dfd = jax.grad(kinetics.cell_rhs, argnums=2)(0.0, x, x, p)
         g = 1 + 4 * p.c * x
@@ -77,7 +77,7 @@ def test_cell_rhs_gradient_is_the_linearisation():
 def test_lone_cell_steady_state_is_the_cubic_root(preset, prefactor):
     with jax.enable_x64(True):
         p = params.preset(preset, prefactor=prefactor)
-        x, theta = kinetics.steady_state(p, coupled=False)
+        x, theta = kinetics.steady_state(p, lone=True)
         roots = np.roots([p.B * p.K, 0.0, p.B, -p.A])  # B x (1 + K x^2) = A
         real = roots[np.abs(roots.imag) < 1e-9].real
         assert real.size == 1
@@ -110,7 +110,7 @@ def test_steady_state_grad_and_vmap():
         p = params.preset("fig2a")
 
         def x_of(A):
-            return kinetics.steady_state(p.replace(A=A), coupled=False)[0]
+            return kinetics.steady_state(p.replace(A=A), lone=True).x
 
         A = 500.0
         x = float(x_of(A))
@@ -121,6 +121,13 @@ def test_steady_state_grad_and_vmap():
         batched = jax.vmap(x_of)(As)
         np.testing.assert_allclose(batched, [float(x_of(a)) for a in As], rtol=1e-14)
         np.testing.assert_allclose(jax.jit(x_of)(A), x, rtol=1e-14)
+
+
+def test_steady_state_bad_input():
+    with pytest.raises(ParameterError, match="B_T"):
+        kinetics.steady_state(params.preset("fig3", B_T=0.0))
+    with pytest.raises(ParameterError, match="B must"):
+        kinetics.steady_state(params.preset("fig2b", B=0.0), lone=True)
 
 
 def test_tissue_without_T_is_a_set_of_lone_cells():

@@ -216,7 +216,7 @@ def test_dominant_wavelength_of_plane_waves(wavelength):
 
 
 def test_dominant_wavelength_along_a_periodic_axis_and_with_moving_cells():
-    mesh = jt.stripe(24, 65)
+    mesh = jt.tissue.stripe(24, 65)
     box = pt.periodic_box(mesh)
     centres = jt.hex_centres(24, 65)
     for n in (5, 13):
@@ -253,7 +253,7 @@ def test_one_core_in_an_open_hexagon_patch():
 def test_one_core_on_the_periodic_stripe():
     # angle(r - r0) jumps across the periodic seam; angle(zeta - zeta0) with
     # zeta = exp(2 pi i (x + i y) / Lx) is periodic in x with one simple zero, at r0.
-    mesh = jt.stripe(12, 20)
+    mesh = jt.tissue.stripe(12, 20)
     centres = np.asarray(cell_centroids(mesh))
     lx = float(mesh.box[0])
     zeta = np.exp(2j * np.pi * (centres[:, 0] + 1j * centres[:, 1]) / lx)
@@ -296,7 +296,7 @@ def geometric_winding(phi, mesh):
 
 
 def test_random_phases_on_a_torus_are_neutral_and_match_the_geometric_order():
-    mesh = jt.stripe(8, 10, boundary="periodic")
+    mesh = jt.tissue.stripe(8, 10, boundary="periodic")
     phi = np.random.default_rng(5).uniform(-np.pi, np.pi, (3, 80))
     w = np.asarray(jax.jit(pt.winding_numbers)(phi, mesh))
     assert w.shape == (3, mesh.vertices.shape[0])
@@ -314,7 +314,7 @@ def t1_stripe():
 
     from jaxtissue.tissue import t1_pass
 
-    mesh = jt.stripe(8, 10, boundary="periodic")
+    mesh = jt.tissue.stripe(8, 10, boundary="periodic")
     ring, pos = np.asarray(mesh.cell_vertices), np.asarray(mesh.vertices).copy()
     for c, k in ((9, 0), (44, 2)):  # cell 9 is in the last column
         a, b = ring[c, k], ring[c, k + 1]
@@ -335,7 +335,7 @@ def test_after_t1_transitions_the_padded_rings_still_match_the_geometric_order()
 
 
 def test_boundary_and_dead_slots_give_no_charge():
-    mesh = jt.stripe(6, 10, cell_capacity=70)
+    mesh = jt.tissue.stripe(6, 10, cell_capacity=70)
     phi = np.random.default_rng(6).uniform(-np.pi, np.pi, 70)
     w = np.asarray(pt.winding_numbers(phi, mesh))
     assert np.all(w[np.asarray(mesh.pinned)] == 0) and np.any(w != 0)
@@ -385,7 +385,7 @@ def test_under_vmap_equal_to_a_loop():
                 np.testing.assert_allclose(np.asarray(a)[i], np.asarray(b), rtol=1e-5,
                                            atol=1e-6)
     # Stacked meshes, one per frame of a tissue that went through T1s, each with its phases.
-    meshes = [jt.stripe(8, 10, "periodic"), t1_stripe()]
+    meshes = [jt.tissue.stripe(8, 10, "periodic"), t1_stripe()]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *meshes)
     phases = rng.uniform(-np.pi, np.pi, (2, 80))
     w = jax.vmap(pt.winding_numbers)(phases, stacked)
@@ -410,7 +410,7 @@ def test_bad_input_names_the_argument():
         (lambda: pt.dominant_wavelength(x, centres, lambda_min=0.0), "lambda_min"),
         (lambda: pt.dominant_wavelength(x, centres, n_k=0), "n_k"),
         (lambda: pt.correlation_length(np.zeros(3), np.zeros(4)), "r and c"),
-        (lambda: pt.winding_numbers(np.zeros(15), jt.stripe(4, 4)), "phi"),
+        (lambda: pt.winding_numbers(np.zeros(15), jt.tissue.stripe(4, 4)), "phi"),
         (lambda: pt.count_cores(np.zeros((1, 2, 3), int)), "winding"),
     ]
     for call, name in cases:

@@ -21,8 +21,8 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 SKIPPED = ("pip install", "pytest")
 # Blocks that take a minute or more on two cores: full-size tissue runs, the Hopf continuation
 # and tissue stability, the SSA's compilations, the tissue commands.
-SLOW = ("jt.run_tissue(mesh, p, jax.random.key(0), 1000)", "tt.run_tissue(mesh, p,",
-        "jt.lone_cell_hopf_curve(", "jt.Network(", "jaxtissue tissue")
+SLOW = ("tt.run_tissue(mesh, p,",
+        "jt.lone_cell_hopf_curve(", "jt.ssa.Network(", "jaxtissue tissue")
 
 # Option values replaced in the README's commands: (pattern, replacement) per command.
 SMALLER = {

@@ -265,15 +265,15 @@ def test_simulate_picks_large_windows_for_queue_heavy_networks(monkeypatch):
                            Reaction("death", {"X": 1}, {}, 1.0)])
     st = init_state(net, [0], jax.random.key(9), lanes=256)
     times = np.linspace(0.5, 4.0, 8)
-    picked = jt.simulate(net, st, times, chunk=4)
+    picked = jt.ssa.simulate(net, st, times, chunk=4)
     assert seen == [(8, 16, 8)] * 2
-    small = jt.simulate(net, st, times, chunk=4, block=2, inner=16, tail=2)
+    small = jt.ssa.simulate(net, st, times, chunk=4, block=2, inner=16, tail=2)
     np.testing.assert_array_equal(picked.counts, small.counts)
     # The fig4 network (delayed events < 1%) keeps the small ones.
     seen.clear()
     p = jt.preset("fig4")
     net = autorepressor(p)
-    jt.simulate(net, init_state(net, autorepressor_counts(p, X=5), jax.random.key(9), lanes=256,
+    jt.ssa.simulate(net, init_state(net, autorepressor_counts(p, X=5), jax.random.key(9), lanes=256,
                                 capacity=256), [0.002, 0.004], chunk=1)
     assert seen == [(2, 16, 2)] * 2
     assert jt.ssa.engine.default_tuning(8, 0.9) == jt.ssa.engine.default_tuning(8, 0.0)
@@ -488,11 +488,11 @@ def test_one_lane_loop_equals_the_reference_and_the_batch():
     net = autorepressor(p)
     st = init_state(net, autorepressor_counts(p, X=3), jax.random.key(61), lanes=3, capacity=256)
     t_ends = [1.5, 4.0, 4.0, 7.25]
-    batch, batch_counts = jax.jit(lambda s: jt.advance_grid(
+    batch, batch_counts = jax.jit(lambda s: jt.ssa.advance_grid(
         net, s, jnp.asarray(t_ends)))(st)
     for lane in range(3):
         one = _lane(st, lane)
-        grid_state, grid_counts = jt.advance_grid(net, one, jnp.asarray(t_ends))
+        grid_state, grid_counts = jt.ssa.advance_grid(net, one, jnp.asarray(t_ends))
         stepped = one
         for t in t_ends:
             stepped = jax.jit(lambda s, t: advance(net, s, t))(stepped, t)
@@ -539,10 +539,10 @@ def test_one_lane_loop_equals_the_batch_on_other_networks(case):
         if case == "chain":
             assert not jt.ssa.engine._Events(net).packed
         st = init_state(net, x0, jax.random.key(5), lanes=3, capacity=capacity)
-        batch, batch_counts = jt.advance_grid(net, st, jnp.asarray(ts))
+        batch, batch_counts = jt.ssa.advance_grid(net, st, jnp.asarray(ts))
         assert int(np.asarray(batch.events).min()) > 20
         for lane in range(3):
-            alone, counts = jt.advance_grid(net, _lane(st, lane), jnp.asarray(ts))
+            alone, counts = jt.ssa.advance_grid(net, _lane(st, lane), jnp.asarray(ts))
             np.testing.assert_array_equal(counts, np.asarray(batch_counts)[:, lane:lane + 1])
             for f in ("t", "counts", "rng", "head", "tail", "events", "overflow", "negative"):
                 np.testing.assert_array_equal(getattr(alone, f), getattr(_lane(batch, lane), f),
@@ -573,7 +573,7 @@ def test_one_lane_stops_on_a_negative_count_and_vmaps_over_keys():
     with pytest.raises(ParameterError, match=r"lane 0 went negative \(X = -1\)"):
         simulate(net, init_state(net, [2], jax.random.key(63)), np.array([5.0, 20.0]))
     net = _burst_network(rate=5.0)
-    run = jax.jit(lambda key: jt.advance_grid(
+    run = jax.jit(lambda key: jt.ssa.advance_grid(
         net, init_state(net, [0], key, lanes=1), jnp.array([1.5, 4.0]))[1])
     keys = jax.random.split(jax.random.key(65), 4)
     separate = np.stack([np.asarray(run(k)) for k in keys])

@@ -12,13 +12,13 @@ TIMES = np.linspace(0.5, 12.0, 24)          # 8 chunks of 3 grid times
 
 
 def _network():
-    return jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, 6.0, delay=1.0),
-                               jt.Reaction("death", {"X": 1}, {}, 1.0)])
+    return jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, 6.0, delay=1.0),
+                               jt.ssa.Reaction("death", {"X": 1}, {}, 1.0)])
 
 
 def _start(seed=3):
     # Capacity 2 is far below the ~6 pending births, so the run grows its queues on the way.
-    return jt.init_state(_network(), [0], jax.random.key(seed), lanes=4, capacity=2)
+    return jt.ssa.init_state(_network(), [0], jax.random.key(seed), lanes=4, capacity=2)
 
 
 def _same(a, b):
@@ -44,29 +44,29 @@ def _interrupt_after(monkeypatch, calls):
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
     net, path = _network(), tmp_path / "run.npz"
-    ref = jt.simulate(net, _start(), TIMES, chunk=3)
+    ref = jt.ssa.simulate(net, _start(), TIMES, chunk=3)
     assert ref.state.capacity > 2 and ref.events.sum() > 200      # the queues grew
     real = _interrupt_after(monkeypatch, 6)
     with pytest.raises(KeyboardInterrupt):
-        jt.simulate(net, _start(), TIMES, chunk=3, checkpoint=path, checkpoint_every=0)
+        jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path, checkpoint_every=0)
     monkeypatch.setattr(driver, "_chunk", real)
     _, meta = load_checkpoint(path, (_start(), np.zeros((0, 4, 1), np.int32),
                                      np.zeros(4, np.int64)))
     assert 0 < meta["chunks_done"] < meta["chunks"] == 8
-    _same(jt.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), ref)
+    _same(jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), ref)
 
 
 def test_finished_checkpoint_is_read_back_without_running(tmp_path, monkeypatch):
     net, path = _network(), tmp_path / "run.npz"
-    first = jt.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
+    first = jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
     _interrupt_after(monkeypatch, 1)            # any chunk call would now fail
-    _same(jt.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), first)
+    _same(jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), first)
 
 
 @pytest.mark.parametrize("change", ["seed", "grid", "chunk", "rate"])
 def test_checkpoint_of_another_run_is_refused(tmp_path, change):
     net, path = _network(), tmp_path / "run.npz"
-    jt.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
+    jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
     state, times, chunk = _start(), TIMES, 3
     if change == "seed":
         state = _start(seed=4)
@@ -75,29 +75,29 @@ def test_checkpoint_of_another_run_is_refused(tmp_path, change):
     elif change == "chunk":
         chunk = 4
     else:
-        net = jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, 6.5, delay=1.0),
-                                  jt.Reaction("death", {"X": 1}, {}, 1.0)])
+        net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, 6.5, delay=1.0),
+                                  jt.ssa.Reaction("death", {"X": 1}, {}, 1.0)])
     with pytest.raises(jt.ParameterError, match="belongs to another run"):
-        jt.simulate(net, state, times, chunk=chunk, checkpoint=path)
+        jt.ssa.simulate(net, state, times, chunk=chunk, checkpoint=path)
 
 
 def test_unreadable_checkpoint_and_bad_interval_are_errors(tmp_path):
     path = tmp_path / "run.npz"
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(jt.ParameterError, match="not a readable jaxtissue checkpoint"):
-        jt.simulate(_network(), _start(), TIMES, chunk=3, checkpoint=path)
+        jt.ssa.simulate(_network(), _start(), TIMES, chunk=3, checkpoint=path)
     with pytest.raises(jt.ParameterError, match="checkpoint_every must be >= 0"):
-        jt.simulate(_network(), _start(), TIMES, checkpoint=tmp_path / "b.npz",
+        jt.ssa.simulate(_network(), _start(), TIMES, checkpoint=tmp_path / "b.npz",
                     checkpoint_every=-1)
 
 
 FINGERPRINT_SCRIPT = """
 import jax, numpy as np, jaxtissue as jt
 from jaxtissue.io import fingerprint
-net = jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, 6.0, delay=1.0),
-                          jt.Reaction("death", {"X": 1}, {}, 1.0,
+net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, 6.0, delay=1.0),
+                          jt.ssa.Reaction("death", {"X": 1}, {}, 1.0,
                                       propensity=lambda x, k: k * x["X"])])
-state = jt.init_state(net, [0], jax.random.key(3), lanes=4, capacity=2)
+state = jt.ssa.init_state(net, [0], jax.random.key(3), lanes=4, capacity=2)
 print(fingerprint(net, state, np.linspace(0.5, 12.0, 24), 3, jt.preset("fig4"), jax.random.key(1)))
 """
 

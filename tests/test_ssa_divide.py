@@ -235,7 +235,7 @@ def test_advance_to_the_past_is_an_error_and_to_now_a_no_op(lanes):
         jax.block_until_ready(jax.jit(lambda s: advance(BIRTH, s, 0.5))(st))
     with pytest.raises(Exception, match="times is before the clock of a lane"):
         jax.block_until_ready(jax.jit(
-            lambda s: jt.advance_grid(BIRTH, s, jnp.array([1.5, 1.2]))[0])(st))
+            lambda s: jt.ssa.advance_grid(BIRTH, s, jnp.array([1.5, 1.2]))[0])(st))
     per_lane = jnp.where(jnp.arange(lanes) == lanes - 1, 0.9, 2.0)
     with pytest.raises(ParameterError, match=f"\\(entry {lanes - 1}\\) is before the clock"):
         advance(BIRTH, st, per_lane)

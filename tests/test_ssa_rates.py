@@ -36,8 +36,8 @@ def test_per_lane_rates_equal_to_the_shared_ones_give_the_same_trajectory(lanes)
     same_record(got, want)
     jax.tree_util.tree_map(np.testing.assert_array_equal, got.state, want.state)
     # Numpy rates closed over by jit (constants, not traced) take the same path.
-    closed = jax.jit(lambda s: jt.advance(tiled, s, 1.0))(st)
-    np.testing.assert_array_equal(closed.counts, jt.advance(shared, st, 1.0).counts)
+    closed = jax.jit(lambda s: jt.ssa.advance(tiled, s, 1.0))(st)
+    np.testing.assert_array_equal(closed.counts, jt.ssa.advance(shared, st, 1.0).counts)
 
 
 def test_lanes_with_different_rates_match_separate_runs():
@@ -55,19 +55,19 @@ def test_lanes_with_different_rates_match_separate_runs():
     assert got.counts[fast, -1, 0].mean() > 2 * got.counts[~fast, -1, 0].mean()
     # The auto-repressor with one system size per cell (volume-dependent omega).
     p = jt.replace_params(jt.preset("fig4"), omega=np.array([1.0, 2.0, 0.5]))
-    net = jt.autorepressor(p)
+    net = jt.ssa.autorepressor(p)
     assert net.rates.shape == (3, 10)
-    start = init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=3)
+    start = init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3), lanes=3)
     rec = simulate(net, start, [0.001, 0.002])
     for i, omega in enumerate([1.0, 2.0, 0.5]):
-        alone = jt.autorepressor(jt.replace_params(jt.preset("fig4"), omega=omega))
+        alone = jt.ssa.autorepressor(jt.replace_params(jt.preset("fig4"), omega=omega))
         same_record(rec, simulate(alone, start, [0.001, 0.002]), [i])
 
 
 def test_per_lane_rates_must_match_the_lanes():
     mixed = delayed_network(np.array([1.0, 2.0, 3.0]))
     with pytest.raises(ParameterError, match=r"rates has shape \(3, 4\).*state has 5 lanes"):
-        jt.advance(mixed, init_state(mixed, [0, 0], jax.random.key(0), lanes=5), 1.0)
+        jt.ssa.advance(mixed, init_state(mixed, [0, 0], jax.random.key(0), lanes=5), 1.0)
     with pytest.raises(ParameterError, match="per-lane rates must all have one length L"):
         Network(("X",), [Reaction("a", {}, {"X": 1}, np.ones(3)),
                          Reaction("b", {"X": 1}, {}, np.ones(4))])

@@ -230,7 +230,7 @@ def test_sampling_and_the_slow_network_under_jit_and_vmap():
     # The slow network runs in the exact engine's jitted step, as the tissue would call it.
     net = slow_scale_network(p, 40, law=law)
     st = init_state(net, [6, 0, 0], jax.random.key(4), lanes=8, capacity=256)
-    st = jax.jit(lambda s: jt.advance(net, s, 5.0))(st)
+    st = jax.jit(lambda s: jt.ssa.advance(net, s, 5.0))(st)
     assert np.all(np.asarray(st.t) == 5.0) and np.all(np.asarray(st.counts[:, 2]) == 0)
     with pytest.raises(Exception, match="y_max"):
         sample_fast_state(law, jnp.array([41]), jax.random.key(0))
@@ -239,7 +239,7 @@ def test_sampling_and_the_slow_network_under_jit_and_vmap():
 def test_overflow_grows_the_table_and_gives_the_large_table_run():
     p = jt.preset("fig2b")
     ts = np.arange(5.0, 40.0, 0.5)
-    start = jt.autorepressor_counts(p, X=4)
+    start = jt.ssa.autorepressor_counts(p, X=4)
     small = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=16)
     large = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=small.y_max)
     assert small.y_max > 16 and small.Y.max() > 16
@@ -280,7 +280,7 @@ def two_sample_z(a, b):
 
 def run_both(p, lanes, ts, key, start_X=4, capacity=256):
     """Exact and slow-scale runs of the lone cell (or with T) from the same start."""
-    start = jt.autorepressor_counts(p, X=start_X)
+    start = jt.ssa.autorepressor_counts(p, X=start_X)
     net = autorepressor(p)
     exact = simulate(net, init_state(net, start, jax.random.key(key), lanes=lanes,
                                      capacity=capacity), ts)
@@ -306,7 +306,7 @@ def test_transient_mean_of_X_after_a_start_equals_the_exact_engine():
 def test_slow_scale_balance_A_D0_equals_B_X():
     # At stationarity total protein is made at rate A<D0> and lost at rate B<X>.
     p = jt.preset("fig2b")
-    slow = simulate_slow_scale(p, jt.autorepressor_counts(p, X=4), jax.random.key(21), 100,
+    slow = simulate_slow_scale(p, jt.ssa.autorepressor_counts(p, X=4), jax.random.key(21), 100,
                                np.arange(30.0, 400.0, 0.5))
     c = slow.counts.astype(float)
     d = (p.A * c[:, :, IDX["D0"]] - p.B * c[:, :, IDX["X"]]).mean(axis=1)

@@ -50,7 +50,7 @@ def _full_jacobians(params, nbrs):
         return jax.vmap(lambda a, b, c: bf._cell_rhs(params, a, b, c), in_axes=(1, 1, 0),
                         out_axes=1)(y, y_tau, coupling)
 
-    y0 = bf.steady_state(params)
+    y0 = jnp.stack(jt.steady_state(params))
     c = idx.shape[0]
     ys = jnp.broadcast_to(y0[:, None], (2, c))
     flat = lambda f: f.reshape(2 * c, 2 * c)  # noqa: E731

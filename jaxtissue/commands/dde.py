@@ -127,7 +127,7 @@ def run(args):
         def history(t):
             return x_hist(t), jnp.zeros(n_cells)
     y0, y_past = history(jnp.asarray(0.0)), history(jnp.asarray(-tau))
-    star = kinetics.steady_state(p, coupled=not lone)
+    star = kinetics.steady_state(p, lone=lone)
     y0s = [np.asarray(a) for a in jax.tree.leaves(y0)]
     slope = [np.abs(np.asarray(a)) * args.dt for a in jax.tree.leaves(f(0.0, y0, y_past, fargs))]
     check_time_step(args.dt, args.t1, tau, method=args.method, y0=y0s, increment=slope,

@@ -41,7 +41,7 @@ def lone_cycle(params: KineticParams, dt: float = 0.01, delays: int = 60) -> Cyc
     """The lone cell (no T) after ``delays`` delay times from x = 1.5 x*: its limit cycle, or
     its steady state. An oscillation counts where its last peak-to-peak swing is above 1e-3 x*
     (host function)."""
-    x_star = float(steady_state(params, coupled=False)[0])
+    x_star = float(steady_state(params, lone=True).x)
     t1 = delays * float(params.tau)
     sol = dde.solve(cell_rhs, 1.5 * x_star, t1, dt, params.tau, params, method="rk4",
                     saveat=np.arange(int(round(t1 / dt)) + 1) * dt)

@@ -150,7 +150,7 @@ def event_rate(params: KineticParams, slow_scale: bool = False) -> float:
     from ..kinetics import lna_params, steady_state
 
     p = lna_params(params)
-    x, theta = (float(v) for v in steady_state(p, coupled=int(np.asarray(p.N)) > 0))
+    x, theta = (float(v) for v in steady_state(p))
     w = float(p.omega)
     X, XD = w * x, w * float(p.delta) * x**2
     d1 = float(p.K) * x**2 / (1 + float(p.K) * x**2)

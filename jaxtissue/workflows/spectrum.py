@@ -132,9 +132,9 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
             it at each sample; see :mod:`jaxtissue.ssa.slow_scale` for where it is accurate).
         peak_k: a listed peak also stands ``peak_k`` standard errors of the lane mean above its
             local baseline (analysis.find_peaks with ``error``; not applied to a single lane).
-        progress: progress bar (see :func:`jaxtissue.simulate`).
+        progress: progress bar (see :func:`jaxtissue.ssa.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
-            (see :func:`jaxtissue.simulate`).
+            (see :func:`jaxtissue.ssa.simulate`).
     """
     check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
                            groups=groups)
