@@ -56,12 +56,12 @@ def jax_problem(spec: dict):
     """(field, history, args) of the problem for jaxtissue.dde and its reference."""
     import jax.numpy as jnp
 
-    from jaxtissue import kinetics, lattice, params
+    from jaxtissue import kinetics, neighbours, params
 
     p = params.preset("fig3")
     if spec["problem"] == "lone":
         return kinetics.cell_rhs, (lambda t: jnp.asarray(spec["x0"])), p
-    nb = lattice.Neighbours(jnp.asarray(spec["idx"], jnp.int32), jnp.asarray(spec["weight"]))
+    nb = neighbours.Neighbours(jnp.asarray(spec["idx"], jnp.int32), jnp.asarray(spec["weight"]))
     phase = jnp.asarray(spec["phase"])
     n = phase.shape[0]
 

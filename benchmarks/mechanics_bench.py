@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtissue import TissueParams
-from jaxtissue.tissue import Mesh, energy, forces, mechanics_step, stripe
+from jaxtissue.tissue import Mesh, energy, forces, from_polygons, mechanics_step, stripe
 
 
 def open_patch(rows: int, cols: int, jitter: float, seed: int = 0) -> tuple[np.ndarray, list]:
@@ -49,7 +49,7 @@ def open_patch(rows: int, cols: int, jitter: float, seed: int = 0) -> tuple[np.n
 
 
 def jax_mesh(vertices, rings) -> Mesh:
-    return Mesh.from_polygons(vertices, rings, k_max=10)
+    return from_polygons(vertices, rings, k_max=10)
 
 
 def tyssue_sheet(vertices, rings, params):

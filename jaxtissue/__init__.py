@@ -13,7 +13,7 @@ Each engine has its own namespace, so a name says whose it is:
 See README.md for a tour.
 """
 
-from . import analysis, bifurcation, coupled, dde, kinetics, patterns, ssa, tissue
+from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
 from .analysis import find_peaks, lna_spectrum, order_parameters, phases, welch
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,
@@ -21,8 +21,9 @@ from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, con
                           lone_cell_rightmost_root, mode_rightmost_roots, rightmost_root,
                           steady_state_summary, tissue_stability)
 from .errors import CapacityError, ParameterError, TissueError
-from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
-from .lattice import Neighbours, hex_centres, hex_neighbours
+from .kinetics import SteadyState, cell_rhs, steady_state, tissue_rhs
+from .lattice import hex_centres, hex_neighbours
+from .neighbours import Neighbours, neighbour_sum
 from .patterns import (correlation_length, count_cores, dominant_wavelength,
                        order_parameter_series, periodic_box, phase_distribution,
                        spatial_correlation, winding_numbers)
@@ -41,6 +42,7 @@ __all__ = [
     "analysis",
     "bifurcation",
     "kinetics",
+    "neighbours",
     "patterns",
     # errors
     "CapacityError",
@@ -54,6 +56,7 @@ __all__ = [
     "replace_params",
     # reduced kinetics and neighbour tables
     "Neighbours",
+    "SteadyState",
     "cell_rhs",
     "hex_centres",
     "hex_neighbours",

@@ -26,7 +26,7 @@ from jaxtyping import Array, Complex, Float
 
 from . import kinetics
 from .errors import ParameterError
-from .lattice import Neighbours, laplacian
+from .neighbours import Neighbours, laplacian
 from .params import KineticParams, check_nonnegative, check_positive
 
 # ---------------------------------------------------------------------------------------------
@@ -453,7 +453,7 @@ def mode_rightmost_roots(params: KineticParams, mu: Float[Array, " k"],
 
 
 def laplacian_modes(nbrs: Neighbours, decimals: int = 9) -> np.ndarray:
-    """The distinct values mu_k >= 0 (eigenvalues -mu_k of :func:`lattice.laplacian`), ascending.
+    """The distinct values mu_k >= 0 (eigenvalues -mu_k of :func:`jaxtissue.neighbours.laplacian`), ascending.
 
     Eigenvalues equal to ``decimals`` places are merged: degenerate modes have the same roots.
     """

@@ -23,16 +23,44 @@ import math
 import pkgutil
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from . import __version__, commands
 from .errors import CapacityError, ParameterError, TissueError
 
 
 def add_set_option(parser: argparse.ArgumentParser, what: str = "model parameter") -> None:
-    """``--set NAME=VALUE`` (repeatable) and ``--preset NAME``."""
+    """``--set NAME=VALUE`` (repeatable; read it with :func:`parse_assignments`)."""
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help=f"set a {what} (repeatable), e.g. --set A=20 --set tau=6")
+
+
+def _parse_value(text: str) -> Any:
+    """Parse a command-line value: bool (true/false), int, float, else the string itself."""
+    low = text.strip().lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def parse_assignments(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``["NAME=VALUE", ...]`` (the repeated ``--set``) into a dict."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
+        out[name.strip()] = _parse_value(text)
+    return out
 
 
 def add_preset_option(parser: argparse.ArgumentParser, default: str | None = None) -> None:

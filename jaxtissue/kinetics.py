@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .lattice import Neighbours
+from .neighbours import Neighbours, neighbour_sum
 from .params import KineticParams, check_positive
 
 
@@ -35,20 +35,6 @@ def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
     del t
     zero = jnp.zeros_like(x)
     return cell_kinetics(params, (x, zero), (x_delayed, zero), zero)[0]
-
-
-def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]:
-    """``sum_k w[i, k] (f[idx[i, k]] - f[i])`` over the padded neighbour table (shape (C,)).
-
-    One 1-D gather per neighbour column: on CPU this is ~2.5x faster than one (C, K) gather
-    (measured); padding slots point to the cell itself with weight 0. Inside an
-    unrolled multi-stage step XLA fuses the stage arithmetic into these gathers and gets slow;
-    :mod:`jaxtissue.dde` therefore rolls its RK4 stages into a loop.
-    """
-    total = jnp.zeros_like(f)
-    for k in range(nbrs.idx.shape[1]):
-        total = total + nbrs.weight[:, k] * (f[nbrs.idx[:, k]] - f)
-    return total
 
 
 def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Array, "*C"]],
@@ -78,7 +64,7 @@ def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
     """(dx/dt, dtheta/dt) of a tissue of C cells, Eqs. 10-11.
 
     ``y = (x, theta)``, ``y_delayed`` its value at t - tau (only its x is used), ``args =
-    (params, nbrs)`` with ``nbrs`` a padded :class:`~jaxtissue.lattice.Neighbours` table whose
+    (params, nbrs)`` with ``nbrs`` a padded :class:`~jaxtissue.neighbours.Neighbours` table whose
     weights are the shared-edge lengths L_ij.
     """
     del t

@@ -1,43 +1,23 @@
 """Static hexagonal lattices as padded neighbour tables (no geometry).
 
-The coupled model only needs, per cell, the indices of its neighbours and a weight per
-neighbour (the shared-edge length L_ij). This module builds that table for a regular lattice
-of unit hexagons, where every L_ij = 1; the vertex model (``jaxtissue.tissue``) produces the
-same table from the current geometry, with T1 transitions changing it between steps.
+This module builds the :class:`~jaxtissue.neighbours.Neighbours` table of a regular lattice of
+unit hexagons, where every L_ij = 1; the vertex model (``jaxtissue.tissue``) produces the same
+table from the current geometry, with T1 transitions changing it between steps.
 
 Layout: cell index ``r * cols + q`` for row r (0..rows-1) and column q (0..cols-1); pointy-top
 hexagons of side 1, odd rows shifted by half a cell along +x, so the centre of cell (r, q) is
 ``(sqrt(3) * (q + (r % 2) / 2), 1.5 * r)``. Rows run along x and are periodic with period
 ``sqrt(3) * cols``; ``periodic_rows=True`` also wraps along y (a torus; needs an even number
 of rows).
-
-Padding convention (used everywhere in jaxtissue): a missing neighbour slot points to the cell
-itself with weight 0, so ``sum_k w[i, k] * (f[idx[i, k]] - f[i])`` needs no mask.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
 
 from .errors import ParameterError
-
-MAX_NEIGHBOURS = 6
-
-
-class Neighbours(NamedTuple):
-    """Padded neighbour table of C cells with up to K neighbours each.
-
-    Attributes:
-        idx: (C, K) int32, index of neighbour k of cell i; padding slots hold i itself.
-        weight: (C, K) float, the weight (shared-edge length L_ij) of that neighbour; 0 for padding.
-    """
-
-    idx: Int[Array, "C K"]
-    weight: Float[Array, "C K"]
+from .neighbours import Neighbours
 
 
 def hex_neighbours(rows: int = 24, cols: int = 65, periodic_rows: bool = False) -> Neighbours:
@@ -76,15 +56,3 @@ def hex_centres(rows: int = 24, cols: int = 65) -> np.ndarray:
     """(rows*cols, 2) centres of the cells of :func:`hex_neighbours`' layout."""
     r, q = np.divmod(np.arange(rows * cols), cols)
     return np.stack([np.sqrt(3.0) * (q + (r % 2) / 2), 1.5 * r], axis=1)
-
-
-def laplacian(nbrs: Neighbours, n_cells: int | None = None) -> np.ndarray:
-    """Dense weighted graph Laplacian M with (M f)_i = sum_k w_ik (f_j - f_i) (host, numpy)."""
-    idx = np.asarray(nbrs.idx)
-    w = np.asarray(nbrs.weight, dtype=float)
-    n = idx.shape[0] if n_cells is None else n_cells
-    m = np.zeros((n, n))
-    rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
-    np.add.at(m, (rows, idx.ravel()), w.ravel())
-    m[np.arange(idx.shape[0]), np.arange(idx.shape[0])] -= w.sum(axis=1)
-    return m

@@ -360,34 +360,6 @@ def preset(name: str, **overrides: Any) -> KineticParams:
     return KineticParams(**PRESETS[name]).replace(**overrides)
 
 
-def parse_value(text: str) -> Any:
-    """Parse a command-line value: bool (true/false), int, float, else the string itself."""
-    low = text.strip().lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
-def parse_assignments(items: list[str] | None) -> dict[str, Any]:
-    """Parse ``["NAME=VALUE", ...]`` (the CLI's repeated ``--set``) into a dict."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        name, sep, text = item.partition("=")
-        if not sep or not name.strip():
-            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
-        out[name.strip()] = parse_value(text)
-    return out
-
-
 # --- time steps of the fixed-step solvers ---
 
 def working_precision() -> tuple[str, float]:

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from jaxtissue import cli
+from jaxtissue import ParameterError, cli
 from jaxtissue.cli import main
 
 # Small runs of every command that computes (run and draw have tests of their own).
@@ -99,3 +99,10 @@ def test_every_command_records_options_and_provenance(tmp_path, command):
     assert run["command"] == command and run["x64"] is False and run["out"] == str(tmp_path)
     assert set(run["provenance"]) == {"jaxtissue", "git_commit", "jax", "device", "precision"}
     assert run["provenance"]["precision"] == "float32"
+
+
+def test_parse_assignments():
+    assert cli.parse_assignments(["A=20", "prefactor=paper", "division=true", "eps=1e-1"]) == {
+        "A": 20, "prefactor": "paper", "division": True, "eps": 0.1}
+    with pytest.raises(ParameterError, match="NAME=VALUE"):
+        cli.parse_assignments(["A20"])

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import cli, dde, kinetics, lattice, params
+from jaxtissue import cli, dde, kinetics, neighbours, params
 from jaxtissue.io import read_csv
 
 
@@ -40,7 +40,7 @@ def test_uniform_tissue_matches_one_coupled_cell(tmp_path):
     assert list(table) == ["t", "x_mean", "x_std", "x_min", "x_max", "theta_mean"]
     # A uniform start stays uniform: the tissue is one cell with T and no net neighbour flux.
     assert np.max(table["x_std"]) < 1e-4 * np.max(table["x_mean"])
-    one = lattice.Neighbours(jnp.zeros((1, 1), jnp.int32), jnp.zeros((1, 1)))
+    one = neighbours.Neighbours(jnp.zeros((1, 1), jnp.int32), jnp.zeros((1, 1)))
     p = params.preset("fig3", B_T=0.5)
     with jax.enable_x64(True):
         x, theta = dde.solve(kinetics.tissue_rhs, (jnp.full(1, 10.0), jnp.zeros(1)), 12.0,

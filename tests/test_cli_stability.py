@@ -21,7 +21,7 @@ def test_stability_command(tmp_path):
     np.testing.assert_allclose(p.A / (1 + p.K * x**2) + h, p.B * x, rtol=1e-10)
     np.testing.assert_allclose(table["theta_star"] * table["B_T"], h, rtol=1e-10)
     # The 2 x 3 stripe's Laplacian has these distinct modes; max_real is their maximum.
-    mu = np.unique(np.round(-np.linalg.eigvalsh(jt.lattice.laplacian(jt.hex_neighbours(2, 3))), 9))
+    mu = np.unique(np.round(-np.linalg.eigvalsh(jt.neighbours.laplacian(jt.hex_neighbours(2, 3))), 9))
     np.testing.assert_allclose(np.unique(modes["mu"]), np.clip(mu, 0, None), atol=1e-9)
     per_bt = [modes["real"][modes["B_T"] == b].max() for b in table["B_T"]]
     np.testing.assert_allclose(table["max_real"], per_bt, rtol=1e-12)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import ParameterError, kinetics, lattice, params
+from jaxtissue import ParameterError, kinetics, lattice, neighbours, params
 
 
 def _numpy_cell(x, xd, p):
@@ -42,7 +42,7 @@ def test_tissue_rhs_matches_numpy_with_random_weights(prefactor):
     nb = lattice.hex_neighbours(4, 5)
     rng = np.random.default_rng(1)
     w = np.asarray(nb.weight) * rng.uniform(0.2, 1.5, nb.weight.shape)  # keeps padding at 0
-    nb = lattice.Neighbours(nb.idx, jnp.asarray(w))
+    nb = neighbours.Neighbours(nb.idx, jnp.asarray(w))
     x, th, xd = (rng.uniform(0, 40, 20) for _ in range(3))
     dx, dth = jax.jit(kinetics.tissue_rhs)(0.0, (jnp.asarray(x), jnp.asarray(th)),
                                            (jnp.asarray(xd), None), (p, nb))
@@ -54,8 +54,8 @@ def test_tissue_rhs_matches_numpy_with_random_weights(prefactor):
 def test_neighbour_sum_is_the_laplacian_under_jit_and_vmap():
     nb = lattice.hex_neighbours(6, 7)
     f = np.random.default_rng(2).normal(size=(3, 42))
-    got = jax.jit(jax.vmap(kinetics.neighbour_sum, in_axes=(0, None)))(jnp.asarray(f), nb)
-    np.testing.assert_allclose(got, f @ lattice.laplacian(nb).T, atol=1e-5)
+    got = jax.jit(jax.vmap(neighbours.neighbour_sum, in_axes=(0, None)))(jnp.asarray(f), nb)
+    np.testing.assert_allclose(got, f @ neighbours.laplacian(nb).T, atol=1e-5)
 
 
 def test_cell_rhs_gradient_is_the_linearisation():
@@ -99,7 +99,7 @@ def test_uniform_tissue_steady_state_is_a_root_of_the_quartic():
         # docs/model.md section 8: x* ~ 90.7 for the Fig. 3 numbers, whatever B_T is.
         assert abs(x - 90.7) < 0.05
         y = (jnp.full(3, x), jnp.full(3, theta))
-        nb = lattice.Neighbours(jnp.array([[1], [2], [0]]), jnp.ones((3, 1)))
+        nb = neighbours.Neighbours(jnp.array([[1], [2], [0]]), jnp.ones((3, 1)))
         dx, dth = kinetics.tissue_rhs(0.0, y, y, (p, nb))
         np.testing.assert_allclose(np.asarray(dx), 0.0, atol=1e-10)
         np.testing.assert_allclose(np.asarray(dth), 0.0, atol=1e-9)

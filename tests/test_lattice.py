@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, hex_centres, hex_neighbours
-from jaxtissue.lattice import laplacian
+from jaxtissue.neighbours import laplacian
 
 
 @pytest.mark.parametrize("periodic_rows", [False, True])

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from jaxtissue import KineticParams, ParameterError, preset
-from jaxtissue.params import parse_assignments
 
 
 def test_derived_quantities_of_fig3_caption():
@@ -70,10 +69,3 @@ def test_is_a_pytree_under_jit_vmap_grad():
     np.testing.assert_allclose(jax.vmap(f)(stacked), 20 * 0.02 / 5 * np.asarray(scales), rtol=1e-6)
     g = jax.grad(lambda a: f(p.replace(A=a)))(20.0)
     assert np.isclose(g, 0.02 / 5)
-
-
-def test_parse_assignments():
-    assert parse_assignments(["A=20", "prefactor=paper", "division=true", "eps=1e-1"]) == {
-        "A": 20, "prefactor": "paper", "division": True, "eps": 0.1}
-    with pytest.raises(ParameterError, match="NAME=VALUE"):
-        parse_assignments(["A20"])

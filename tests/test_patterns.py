@@ -12,7 +12,7 @@ import pytest
 import jaxtissue as jt
 from jaxtissue import patterns as pt
 from jaxtissue.errors import ParameterError
-from jaxtissue.tissue import Mesh, cell_centroids
+from jaxtissue.tissue import cell_centroids, from_polygons
 
 
 def hex_patch(rows, cols, cell_capacity=None):
@@ -22,7 +22,7 @@ def hex_patch(rows, cols, cell_capacity=None):
     iy = (3 * r)[:, None] + np.array([1, 2, 1, -1, -2, -1])
     keys, ring = np.unique(np.stack([iy.ravel(), ix.ravel()], 1), axis=0, return_inverse=True)
     pos = np.stack([keys[:, 1] * np.sqrt(3) / 2, keys[:, 0] / 2], 1)
-    return Mesh.from_polygons(pos, ring.reshape(-1, 6), cell_capacity=cell_capacity)
+    return from_polygons(pos, ring.reshape(-1, 6), cell_capacity=cell_capacity)
 
 
 def square_patch(n):
@@ -30,7 +30,7 @@ def square_patch(n):
     pos = np.array([[i, j] for j in range(n + 1) for i in range(n + 1)], float)
     cells = [[j * (n + 1) + i, j * (n + 1) + i + 1, (j + 1) * (n + 1) + i + 1,
               (j + 1) * (n + 1) + i] for j in range(n) for i in range(n)]
-    return Mesh.from_polygons(pos, cells, k_max=6)
+    return from_polygons(pos, cells, k_max=6)
 
 
 def vortex(centres, r0, sign=1):

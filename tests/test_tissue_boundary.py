@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxtissue.params import TissueParams
-from jaxtissue.tissue import Mesh, check_topology, run_tissue, stripe, t1_pass
+from jaxtissue.tissue import check_topology, from_polygons, run_tissue, stripe, t1_pass
 
 t1 = jax.jit(t1_pass)
 
@@ -37,7 +37,7 @@ def test_boundary_t1_makes_the_two_side_cells_neighbours():
     vid = lambda i, j: j * 4 + i  # noqa: E731
     cells = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)]
              for j in range(2) for i in range(3)]
-    mesh = Mesh.from_polygons(np.array(pos, float), cells)
+    mesh = from_polygons(np.array(pos, float), cells)
     squeezed, mid = _squeeze(mesh, 1, 2)
     out = t1(squeezed, 0.1, 0.15)
     assert int(out.count) == 1 and int(out.merged) == 0

@@ -11,14 +11,14 @@ import pytest
 from jaxtissue.cli import main
 from jaxtissue.errors import ParameterError, TissueError
 from jaxtissue.params import TissueParams
-from jaxtissue.tissue import (Mesh, check_topology, guard_displacements, invalid_cells,
+from jaxtissue.tissue import (check_topology, from_polygons, guard_displacements, invalid_cells,
                               run_steps, run_tissue, shortest_incident_edges, stripe)
 
 
 def test_guard_shortens_long_moves_and_unfolds_an_inverting_step():
     # A unit square and a thin rectangle (0.2 high) on top of it.
     pos = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [1, 1.2], [0, 1.2]], float)
-    mesh = Mesh.from_polygons(pos, [[0, 1, 2, 3], [3, 2, 4, 5]])
+    mesh = from_polygons(pos, [[0, 1, 2, 3], [3, 2, 4, 5]])
     np.testing.assert_allclose(shortest_incident_edges(mesh), [1, 1, 0.2, 0.2, 0.2, 0.2],
                                rtol=1e-6)
     # Vertex 0 moves 0.3 (capped to 0.25 * 1); vertex 4 moves 0.1 down (0.05 allowed).
@@ -37,7 +37,7 @@ def test_guard_shortens_long_moves_and_unfolds_an_inverting_step():
     # against edges of 1) crossing the opposite edge. The guard halves it until the cell is
     # valid.
     flat = np.array([[0, 0], [1, 0], [0.5, 0.02]], float)
-    tri = Mesh.from_polygons(flat, [[0, 1, 2]])
+    tri = from_polygons(flat, [[0, 1, 2]])
     down = jnp.zeros((3, 2)).at[2].set([0.0, -0.03])
     assert bool(invalid_cells(dataclasses.replace(tri, vertices=tri.vertices + down))[0])
     moved, count = guard_displacements(tri, down, 0.25)

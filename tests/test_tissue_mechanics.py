@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, TissueParams
-from jaxtissue.tissue import (Mesh, cell_perimeters, energy, forces, mechanics_step, run_steps,
-                              run_tissue, stripe, tissue_step)
+from jaxtissue.tissue import (cell_perimeters, energy, forces, from_polygons, mechanics_step,
+                              run_steps, run_tissue, stripe, tissue_step)
 
 
 def _with(mesh, pos):
@@ -24,7 +24,7 @@ def _jiggled(mesh, seed, scale=0.1):
 def _hexagon(side, centre=(0.3, -0.2)):
     ang = np.deg2rad(30 + 60 * np.arange(6))
     pts = np.asarray(centre) + side * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    return Mesh.from_polygons(pts, [list(range(6))])
+    return from_polygons(pts, [list(range(6))])
 
 
 @pytest.mark.parametrize("side", [0.5, 1.0, 1.7])

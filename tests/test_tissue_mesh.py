@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, TissueParams, hex_centres, hex_neighbours
-from jaxtissue.tissue import (Mesh, areas_and_perimeters, cell_areas, cell_centroids,
-                              cell_perimeters, cell_polygons, cell_shape, check_topology,
-                              edge_lengths, edge_vectors, grow_mesh, neighbour_table,
-                              self_intersecting, stripe, validate_mesh)
+from jaxtissue.tissue import (areas_and_perimeters, cell_areas, cell_centroids, cell_perimeters,
+                              cell_polygons, cell_shape, check_topology, edge_lengths, edge_vectors,
+                              from_polygons, grow_mesh, neighbour_table, self_intersecting, stripe,
+                              validate_mesh)
 
 S0 = 3 * np.sqrt(3) / 2
 
@@ -61,7 +61,7 @@ def test_default_stripe_is_the_papers():
 
 
 def _patch(points, cells, **kw):
-    return Mesh.from_polygons(np.asarray(points, float), cells, **kw)
+    return from_polygons(np.asarray(points, float), cells, **kw)
 
 
 def test_geometry_closed_forms_rectangle_and_triangle():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxtissue.params import TissueParams
-from jaxtissue.tissue import (Mesh, cell_areas, cell_centroids, check_topology, grow_mesh,
+from jaxtissue.tissue import (cell_areas, cell_centroids, check_topology, from_polygons, grow_mesh,
                               stripe)
 from jaxtissue.tissue.proliferation import (divide_cells, grow_reference_areas,
                                             proliferate)
@@ -21,7 +21,7 @@ def elongated_cell(angle=0.3, offset=(0.3, 0.1)):
     its centroid at ``offset`` (both by symmetry, independent of the geometry code)."""
     rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     ring = np.array([[2, 0], [1, 0.8], [-1, 0.8], [-2, 0], [-1, -0.8], [1, -0.8]], float)
-    return Mesh.from_polygons(ring @ rot.T + np.asarray(offset), [list(range(6))],
+    return from_polygons(ring @ rot.T + np.asarray(offset), [list(range(6))],
                               cell_capacity=3, vertex_capacity=10)
 
 
@@ -69,7 +69,7 @@ def test_off_centre_cut_of_an_asymmetric_cell():
     # A 4 x 1 rectangle with a triangle (base 1, height 2) on its right, symmetric about y = 0:
     # the long axis is x; area 5, centroid x = (4 * 2 + 1 * 14/3) / 5.
     ring = np.array([[0, -0.5], [4, -0.5], [6, 0], [4, 0.5], [0, 0.5]], float)
-    mesh = Mesh.from_polygons(ring, [[0, 1, 2, 3, 4]], cell_capacity=2, vertex_capacity=7)
+    mesh = from_polygons(ring, [[0, 1, 2, 3, 4]], cell_capacity=2, vertex_capacity=7)
     area = 5.0
     xc = (4 * 2 + 14 / 3) / area
     new, _, rec = divide(mesh, jnp.ones(2), DIVIDE.replace(division_area=1.0), MAX)

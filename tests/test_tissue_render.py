@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxtissue.errors import ParameterError
-from jaxtissue.tissue import Mesh
+from jaxtissue.tissue import from_polygons
 from jaxtissue.tissue.render import (Frame, draw_tissue, frame_polygons, save_animation,
                                      save_tissue_png, value_range)
 
@@ -21,7 +21,7 @@ def square_lattice(shift=0.5, cell_capacity=None):
 
     cells = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)]
              for j in range(NY) for i in range(NX)]
-    return Mesh.from_polygons(pos, cells, box=(NX, 0.0), periodic=(True, False), k_max=6,
+    return from_polygons(pos, cells, box=(NX, 0.0), periodic=(True, False), k_max=6,
                               cell_capacity=cell_capacity)
 
 

@@ -70,8 +70,8 @@ def test_modes_match_full_tissue_jacobian(B_T):
     best = modes[np.argmax(modes.real)]
     # Newton on the full determinant meets a cluster of nearly equal mode roots: 1e-7.
     assert abs(full - complex(best.real, np.sign(full.imag) * abs(best.imag))) < 1e-7
-    # Spectrum of the neighbour Laplacian used for the modes is that of lattice.laplacian.
-    mu = np.sort(-np.linalg.eigvalsh(jt.lattice.laplacian(nbrs)))
+    # Spectrum of the neighbour Laplacian used for the modes is that of neighbours.laplacian.
+    mu = np.sort(-np.linalg.eigvalsh(jt.neighbours.laplacian(nbrs)))
     assert set(np.round(mu, 9).clip(0)) == set(bf.laplacian_modes(nbrs))
 
 

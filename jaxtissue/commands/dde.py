@@ -11,11 +11,11 @@ import numpy as np
 
 from .. import dde, kinetics, lattice
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_at_least, check_memory, options_record)
+                   add_set_option, check_at_least, check_memory, options_record,
+                   parse_assignments)
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
-from ..params import (KineticParams, check_positive, check_time_step, parse_assignments, plain,
-                      preset)
+from ..params import KineticParams, check_positive, check_time_step, plain, preset
 from ..plotting import plot_trajectory
 
 NAME = "dde"

@@ -6,8 +6,9 @@ import argparse
 
 import numpy as np
 
-from ..cli import add_out_option, add_preset_option, add_set_option, check_range, options_record
-from ..params import PREFACTORS, parse_assignments, preset
+from ..cli import (add_out_option, add_preset_option, add_set_option, check_range, options_record,
+                   parse_assignments)
+from ..params import PREFACTORS, preset
 
 NAME = "hopf"
 HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane (Fig. 2a); "

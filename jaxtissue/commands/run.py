@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import add_checkpoint_option, add_out_option, add_progress_option, add_set_option
+from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
+                   parse_assignments)
 
 NAME = "run"
 HELP = ("run a coupled-tissue scenario (fig3a, fig3b, fig4, fig5, demo; --list); write "
@@ -51,7 +52,6 @@ def list_scenarios() -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
-    from ..params import parse_assignments
     from ..workflows.scenarios import run_scenario
 
     if args.list:

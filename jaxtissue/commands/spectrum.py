@@ -6,7 +6,7 @@ import argparse
 import math
 
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_memory, options_record)
+                   add_set_option, check_memory, options_record, parse_assignments)
 
 NAME = "spectrum"
 HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "
@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     from ..io import prepare_out_dir, write_csv, write_json, write_run_json
-    from ..params import parse_assignments, preset
+    from ..params import preset
     from ..plotting import plot_spectrum
     from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 

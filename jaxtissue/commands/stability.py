@@ -8,9 +8,9 @@ import argparse
 import numpy as np
 
 from ..cli import (add_out_option, add_preset_option, add_set_option, check_at_least,
-                   check_memory, check_range, options_record)
+                   check_memory, check_range, options_record, parse_assignments)
 from ..errors import ParameterError
-from ..params import parse_assignments, preset
+from ..params import preset
 
 NAME = "stability"
 HELP = ("rightmost characteristic roots of the uniform tissue state, per spatial mode, against "

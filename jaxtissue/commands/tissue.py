@@ -7,9 +7,9 @@ import argparse
 import numpy as np
 
 from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
-                   check_at_least, check_memory, options_record)
+                   check_at_least, check_memory, options_record, parse_assignments)
 from ..errors import ParameterError
-from ..params import TissueParams, check_positive, parse_assignments
+from ..params import TissueParams, check_positive
 
 NAME = "tissue"
 HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "

@@ -30,7 +30,8 @@ from jaxtyping import Array, Bool, Int, PRNGKeyArray
 from .. import dde
 from .. import ssa
 from ..errors import ParameterError
-from ..kinetics import cell_kinetics, neighbour_sum, tissue_rhs
+from ..kinetics import cell_kinetics, tissue_rhs
+from ..neighbours import neighbour_sum
 from ..params import KineticParams, TissueParams, check_option
 from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
 from ..ssa.slow_scale import default_y_max, slow_variable

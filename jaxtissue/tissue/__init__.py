@@ -1,11 +1,14 @@
-"""The vertex-model tissue (docs/model.md section 5): mesh arrays, geometry, mechanics, topology."""
+"""The vertex-model tissue (docs/model.md section 5): mesh arrays, geometry, mechanics, topology,
+and the constructors of valid meshes (``from_polygons``, ``stripe``)."""
 
+from ..params import BOUNDARIES
+from .build import from_polygons, stripe
 from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroids,
                        cell_perimeters, cell_polygons, cell_shape, edge_lengths, edge_vectors,
                        neighbour_table, self_intersecting)
 from .mechanics import (StepInfo, energy, forces, guard_displacements, invalid_cells,
                         mechanics_step, run_steps, shortest_incident_edges, tissue_step)
-from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
+from .mesh import Mesh, grow_mesh
 from .topology import (MergeResult, T1Result, TopologyReport, boundary_merge_pass, check_topology,
                        expected_euler, shared_edge_slots, t1_pass, validate_mesh)
 
@@ -35,6 +38,7 @@ __all__ = [
     "energy",
     "expected_euler",
     "forces",
+    "from_polygons",
     "grow_mesh",
     "guard_displacements",
     "invalid_cells",

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ..lattice import Neighbours
+from ..neighbours import Neighbours
 from .mesh import Mesh
 
 
@@ -154,7 +154,7 @@ def cell_shape(mesh: Mesh) -> CellShape:
 
 
 def neighbour_table(mesh: Mesh) -> Neighbours:
-    """The current neighbours as a :class:`jaxtissue.lattice.Neighbours` table (C, K_max).
+    """The current neighbours as a :class:`jaxtissue.neighbours.Neighbours` table (C, K_max).
 
     ``idx[i, k]`` is the cell across edge k of cell i and ``weight[i, k]`` that edge's length
     L_ij; boundary edges, padding and dead cells point to the cell itself with weight 0.
