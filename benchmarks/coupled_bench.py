@@ -202,7 +202,7 @@ def main():
     for name in ("fig3b", "fig4"):
         s = setup(name)
         cells = s.rows * s.cols
-        x = float(jt.steady_state(s.kinetic)[0])
+        x = float(jt.steady_state(s.kinetic).x)
         for method, per_s in (("exact", exact_rate), ("slow-scale", slow_rate)):
             r = event_rate(s.kinetic, method == "slow-scale")
             total = r * cells * s.t1
