@@ -114,7 +114,8 @@ def parts(rows, cols, steps):
 
 
 def fig3a(t1):
-    """Table 2: seconds of a compiled fig3a run to t1 (a t = 10 run compiles first)."""
+    """Table 2: seconds of a compiled fig3a run to t1 (a t = 10 run compiles first: its chunk
+    of 10 frames is the timed run's when t1 is a multiple of 10)."""
     s = setup("fig3a", t1=t1)
     mesh = stripe(s.rows, s.cols)
     cycle = cp.lone_cycle(s.kinetic)
@@ -168,7 +169,7 @@ def main():
     ap.add_argument("--cols", type=int, default=65)
     ap.add_argument("--steps", type=int, default=40, help="mechanics steps per timed scan")
     ap.add_argument("--t1", type=float, default=340.0, help="end time of the fig3a run")
-    ap.add_argument("--quick", action="store_true", help="t1 = 34 for fig3a")
+    ap.add_argument("--quick", action="store_true", help="t1 = 40 for fig3a")
     a = ap.parse_args()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"jax {jax.__version__}, {jax.devices()[0]}, float32, {cores} of {os.cpu_count()} "
@@ -177,7 +178,7 @@ def main():
     print(f"\n1. cost per mechanics step dt = 0.05, {a.rows * a.cols} cells")
     for name, sec in parts(a.rows, a.cols, a.steps):
         print(f"  {name:52s} {sec * 1e3:9.3f} ms")
-    t1 = 34.0 if a.quick else a.t1
+    t1 = 40.0 if a.quick else a.t1
     sec, n = fig3a(t1)
     print(f"\n2. fig3a to t = {t1:g}: {sec:.1f} s compiled ({n} frames); t = 340 projected "
           f"{sec * 340 / t1:.0f} s (target <= 10 s)")
