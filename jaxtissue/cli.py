@@ -117,12 +117,6 @@ def check_range(option: str, pair: Sequence[float], *, positive: bool = True,
     return lo, hi
 
 
-def check_at_least(option: str, value: int, least: int = 1) -> None:
-    """An integer option must be >= ``least``."""
-    if value < least:
-        raise ParameterError(f"{option} must be an integer >= {least}, got {value}")
-
-
 def available_memory() -> int | None:
     """Bytes of memory available to a new run (MemAvailable of /proc/meminfo), or None where
     the system does not say."""

@@ -18,6 +18,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .neighbours import Neighbours
+from .params import check_positive_int
 
 
 def hex_neighbours(rows: int = 24, cols: int = 65, periodic_rows: bool = False) -> Neighbours:
@@ -26,11 +27,8 @@ def hex_neighbours(rows: int = 24, cols: int = 65, periodic_rows: bool = False) 
     Periodic along the rows (x); along y the first and last rows have missing neighbours
     (padded) unless ``periodic_rows``.
     """
-    for name, value in (("rows", rows), ("cols", cols)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
-    if cols < 3:
-        raise ParameterError(f"cols must be >= 3 for a periodic row, got {cols!r}")
+    check_positive_int("rows", rows)
+    check_positive_int("cols", cols, 3)  # a periodic row needs three cells
     if periodic_rows and (rows % 2 or rows < 4):
         raise ParameterError(f"rows must be even and >= 4 when periodic_rows=True, got {rows!r}")
     r, q = np.divmod(np.arange(rows * cols), cols)

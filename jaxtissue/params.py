@@ -80,6 +80,17 @@ def check_count(name: str, value: Any) -> None:
         raise ParameterError(f"{name} must be a non-negative integer, got {plain(value)}")
 
 
+def check_positive_int(name: str, value: Any, least: int = 1) -> int:
+    """``value`` as an int, or ParameterError unless it is a Python or numpy integer (not a
+    bool) of at least ``least``: for sizes, counts and capacities (a float such as 2.0 is
+    refused, since it is the mark of a mistyped or computed size)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < least:
+        need = "a positive integer" if least == 1 else f"an integer >= {least}"
+        raise ParameterError(f"{name} must be {need}, got {plain(value)}")
+    return int(value)
+
+
 def check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
     """Raise ParameterError unless ``value`` is one of ``allowed``."""
     if value not in allowed:

@@ -24,7 +24,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .analysis import order_parameters
 from .errors import ParameterError
-from .params import check_positive
+from .params import check_positive, check_positive_int
 from .tissue.mesh import Mesh
 
 Box = tuple[float | None, float | None]
@@ -129,9 +129,7 @@ def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] 
 
 
 def _check_bins(name: str, bins) -> int:
-    if isinstance(bins, bool) or not isinstance(bins, (int, np.integer)) or bins < 1:
-        raise ParameterError(f"{name} must be a positive integer, got {bins!r}")
-    return int(bins)
+    return check_positive_int(name, bins)
 
 
 def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,

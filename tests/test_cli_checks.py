@@ -66,10 +66,10 @@ def test_available_memory_reads_meminfo():
     (["hopf", "--tau-a", "0", "10"], "--tau-a must be MIN MAX with 0 < MIN < MAX, got 0 10"),
     (["hopf", "--tau-b", "50", "5"], "--tau-b must be MIN MAX with 0 < MIN < MAX, got 50 5"),
     (["stability", "--set", "B_T=0"], "give its range with --b-t MIN MAX, not --set B_T=0"),
-    (["stability", "--rows", "0"], "--rows must be an integer >= 1, got 0"),
+    (["stability", "--rows", "0"], "--rows must be a positive integer, got 0"),
     (["spectrum", "--segment", "1e9"], "--segment must be shorter than the recorded span "
      "--t1 - --t-drop = 700, got 1000000000.0"),
-    (["tissue", "--t1", "1", "--frames", "0"], "--frames must be an integer >= 1, got 0"),
+    (["tissue", "--t1", "1", "--frames", "0"], "--frames must be a positive integer, got 0"),
     (["dde", "--cells", "lattice", "--cols", "2"], "--cols must be an integer >= 3, got 2"),
 ])
 def test_bad_options_are_named_with_plain_numbers(tmp_path, capsys, argv, message):

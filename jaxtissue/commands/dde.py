@@ -11,11 +11,12 @@ import numpy as np
 
 from .. import dde, kinetics, lattice
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_at_least, check_memory, options_record,
+                   add_set_option, check_memory, options_record,
                    parse_assignments)
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
-from ..params import KineticParams, check_positive, check_time_step, plain, preset
+from ..params import (KineticParams, check_positive, check_positive_int, check_time_step, plain,
+                      preset)
 from ..plotting import plot_trajectory
 
 NAME = "dde"
@@ -102,8 +103,8 @@ def run(args):
     lone = args.cells == "1"
     n_cells = 1
     if not lone:
-        check_at_least("--rows", args.rows)
-        check_at_least("--cols", args.cols, 3)
+        check_positive_int("--rows", args.rows)
+        check_positive_int("--cols", args.cols, 3)
         n_cells = args.rows * args.cols
     stride, n_total = _save_stride(args.t1, args.dt, args.save_dt)
     n_rows = n_total // stride + 1

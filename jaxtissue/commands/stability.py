@@ -7,10 +7,10 @@ import argparse
 
 import numpy as np
 
-from ..cli import (add_out_option, add_preset_option, add_set_option, check_at_least,
-                   check_memory, check_range, options_record, parse_assignments)
+from ..cli import (add_out_option, add_preset_option, add_set_option, check_memory, check_range,
+                   options_record, parse_assignments)
 from ..errors import ParameterError
-from ..params import preset
+from ..params import check_positive_int, preset
 
 NAME = "stability"
 HELP = ("rightmost characteristic roots of the uniform tissue state, per spatial mode, against "
@@ -40,9 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from ..plotting import plot_tissue_stability
 
     out = prepare_out_dir(args.out)
-    check_at_least("--points", args.points)
-    check_at_least("--rows", args.rows)
-    check_at_least("--cols", args.cols, 3)
+    check_positive_int("--points", args.points)
+    check_positive_int("--rows", args.rows)
+    check_positive_int("--cols", args.cols, 3)
     lo, hi = check_range("--b-t", args.b_t, equal=True)
     sets = parse_assignments(args.set)
     if "B_T" in sets:

@@ -7,9 +7,9 @@ import argparse
 import numpy as np
 
 from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
-                   check_at_least, check_memory, options_record, parse_assignments)
+                   check_memory, options_record, parse_assignments)
 from ..errors import ParameterError
-from ..params import TissueParams, check_positive
+from ..params import TissueParams, check_positive, check_positive_int
 
 NAME = "tissue"
 HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "
@@ -47,9 +47,9 @@ def run(args: argparse.Namespace) -> int:
 
     out = prepare_out_dir(args.out)
     check_positive("--t1", args.t1)
-    check_at_least("--frames", args.frames)
-    check_at_least("--rows", args.rows)
-    check_at_least("--cols", args.cols, 3)
+    check_positive_int("--frames", args.frames)
+    check_positive_int("--rows", args.rows)
+    check_positive_int("--cols", args.cols, 3)
     params = TissueParams().replace(**parse_assignments(args.set))
     n_steps = int(round(args.t1 / float(params.dt)))
     if n_steps < 1:

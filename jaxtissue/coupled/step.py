@@ -32,7 +32,7 @@ from .. import ssa
 from ..errors import ParameterError
 from ..kinetics import cell_kinetics, tissue_rhs
 from ..neighbours import neighbour_sum
-from ..params import KineticParams, TissueParams, check_option
+from ..params import KineticParams, TissueParams, check_option, check_positive_int
 from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
 from ..ssa.slow_scale import default_y_max, slow_variable
 from ..tissue.geometry import neighbour_table
@@ -85,9 +85,7 @@ class Coupling(eqx.Module):
         check_option("ssa", self.ssa, SSA_METHODS)
         if not (isinstance(self.dt, (int, float)) and self.dt > 0):
             raise ParameterError(f"dt must be a positive number, got {self.dt!r}")
-        if not isinstance(self.max_divisions, int) or self.max_divisions < 1:
-            raise ParameterError(f"max_divisions must be a positive integer, got "
-                                 f"{self.max_divisions!r}")
+        check_positive_int("max_divisions", self.max_divisions)
 
     def substeps(self, tissue: TissueParams) -> int:
         """Delay-solver steps per mechanics step, checked to be a positive integer."""

@@ -33,7 +33,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..errors import ParameterError
-from ..params import KineticParams, check_nonnegative, check_option, check_positive
+from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
+                      check_positive_int)
 
 CONVENTIONS = ("mass_action", "combinatorial")
 
@@ -93,10 +94,8 @@ def _stoich(reaction: str, what: str, mapping: Mapping[str, int]) -> tuple[tuple
                              f"coefficient, got {mapping!r}")
     out = []
     for species, nu in mapping.items():
-        if not isinstance(nu, (int, np.integer)) or isinstance(nu, bool) or nu < 1:
-            raise ParameterError(f"{what} of reaction {reaction!r}: coefficient of {species!r} "
-                                 f"must be a positive integer, got {nu!r}")
-        out.append((str(species), int(nu)))
+        nu = check_positive_int(f"{what} of reaction {reaction!r}: coefficient of {species!r}", nu)
+        out.append((str(species), nu))
     return tuple(out)
 
 

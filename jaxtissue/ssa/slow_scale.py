@@ -41,7 +41,7 @@ from jax.scipy.special import gammaln, logsumexp, xlogy
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..errors import CapacityError, ParameterError
-from ..params import KineticParams, check_count
+from ..params import KineticParams, check_count, check_positive_int
 from .driver import Record, simulate
 from .engine import SSAState, init_state
 from .network import AUTOREPRESSOR_SPECIES, Network, Reaction
@@ -130,9 +130,8 @@ def fast_law(params: KineticParams, y_max: int, exact_below: int = EXACT_BELOW) 
         exact_below: classes up to min(y_max, exact_below) get an exact inverse-CDF table of
             the dimer law for :func:`sample_fast_state`; larger ones an approximation.
     """
-    for name, value in (("y_max", y_max), ("exact_below", exact_below)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
+    check_positive_int("y_max", y_max)
+    check_positive_int("exact_below", exact_below)
     N = n_sites(params)
     delta, eps, sigma = fast_constants(params)
     dtype = jnp.result_type(float)
@@ -449,9 +448,7 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
     if capacity is None:
         capacity = int(1.5 * float(params.A) * float(params.omega) * float(params.tau)) + 16
     y_max = default_y_max(params, counts0[..., 0]) if y_max is None else y_max
-    if not isinstance(y_max, (int, np.integer)) or y_max < 1:
-        raise ParameterError(f"y_max must be a positive integer, got {y_max!r}")
-    y_max = max(int(y_max), int(np.max(counts0[..., 0], initial=0)))
+    y_max = max(check_positive_int("y_max", y_max), int(np.max(counts0[..., 0], initial=0)))
     with_T = n_sites(params) > 0 if with_T is None else bool(with_T)
     while True:
         law = fast_law(law_params(params, with_T), y_max, exact_below)

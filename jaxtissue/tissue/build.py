@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ParameterError
-from ..params import BOUNDARIES, check_option
+from ..params import BOUNDARIES, check_option, check_positive_int
 from .mesh import DEFAULT_K_MAX, Mesh, ring_neighbours
 from .topology import validate_mesh
 
@@ -96,11 +96,8 @@ def stripe(rows: int = 24, cols: int = 65, boundary: str = "pinned", *,
     ``"free"`` (the long edges move freely). The default is the paper's 1560-cell stripe.
     """
     check_option("boundary", boundary, BOUNDARIES)
-    for name, value in (("rows", rows), ("cols", cols)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
-    if cols < 3:
-        raise ParameterError(f"cols must be >= 3 for a periodic row, got {cols!r}")
+    check_positive_int("rows", rows)
+    check_positive_int("cols", cols, 3)  # a periodic row needs three cells
     torus = boundary == "periodic"
     if torus and (rows % 2 or rows < 4):
         raise ParameterError(f"rows must be even and >= 4 for boundary='periodic', got {rows!r}")

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
-from ..params import KineticParams, TissueParams, preset
+from ..params import KineticParams, TissueParams, check_positive_int, preset
 
 # A stochastic run above this many expected events is refused before it starts: at the
 # exact engine's ~4e7 events/s on this kind of machine it would take about seven hours.
@@ -134,9 +134,8 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     t1 = sc.t1 if t1 is None else float(t1)
     rows = sc.rows if rows is None else rows
     cols = sc.cols if cols is None else cols
-    for what, value in (("rows", rows), ("cols", cols)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"--{what} must be a positive integer, got {value!r}")
+    check_positive_int("--rows", rows)
+    check_positive_int("--cols", cols)
     if not np.isfinite(t1) or t1 <= 0:
         raise ParameterError(f"--t1 must be a positive number, got {t1!r}")
     return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
@@ -244,9 +243,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     s = setup(name, overrides=overrides, t1=t1, rows=rows, cols=cols, kinetics=kinetics)
     out = check_out_dir(out)
     dt = float(s.tissue.dt)
-    n_frames = int(round(s.t1)) if frames is None else int(frames)
-    if n_frames < 1:
-        raise ParameterError(f"--frames must be a positive integer, got {frames!r}")
+    n_frames = max(1, int(round(s.t1))) if frames is None else check_positive_int("--frames", frames)
     per_frame = max(1, int(round(s.t1 / n_frames / dt)))
     frame_every = per_frame * dt
     n_frames = int(round(s.t1 / frame_every))

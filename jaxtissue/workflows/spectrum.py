@@ -18,7 +18,8 @@ import numpy as np
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
-from ..params import KineticParams, check_nonnegative, check_option, check_positive, plain
+from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
+                      check_positive_int, plain)
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
 from ..ssa.engine import init_state
@@ -85,9 +86,9 @@ def check_spectrum_options(*, seeds: int, t1: float, t_drop: float, dt: float, s
     for name, value in (("--t1", t1), ("--dt", dt), ("--segment", segment)):
         check_positive(name, value)
     check_nonnegative("--t-drop", t_drop)
-    if not isinstance(seeds, (int, np.integer)) or seeds < 1:
-        raise ParameterError(f"--seeds must be a positive integer, got {plain(seeds)}")
-    if not isinstance(groups, (int, np.integer)) or groups < 1 or seeds % groups:
+    check_positive_int("--seeds", seeds)
+    check_positive_int("--groups", groups)
+    if seeds % groups:
         raise ParameterError(f"--groups must be a positive divisor of --seeds {seeds}, got "
                              f"{plain(groups)}")
     if not t_drop < t1:
