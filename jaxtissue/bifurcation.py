@@ -29,6 +29,13 @@ from .errors import ParameterError
 from .neighbours import Neighbours, laplacian
 from .params import KineticParams, check_nonnegative, check_positive
 
+# Most points a continuation traces in each direction from its start.
+MAX_POINTS = 2000
+# Chebyshev nodes of the generator's discretisation: roots with |lambda| tau < N_NODES are resolved.
+N_NODES = 32
+# tau*A samples of the rightmost-root table that finds the Hopf curve's start.
+_START_SAMPLES = 64
+
 # ---------------------------------------------------------------------------------------------
 # Generic pseudo-arclength continuation
 # ---------------------------------------------------------------------------------------------
@@ -81,7 +88,7 @@ def _tangent(jac: np.ndarray, t_prev: np.ndarray) -> np.ndarray:
 def continue_curve(F: Callable[[Float[Array, " n1"]], Float[Array, " n"]],
                    u0: Float[Array, " n1"], lower: Float[Array, " n1"],
                    upper: Float[Array, " n1"], *, fix: int | None = None, step: float = 0.02,
-                   min_step: float = 1e-7, max_step: float = 0.1, max_points: int = 2000,
+                   min_step: float = 1e-7, max_step: float = 0.1, max_points: int = MAX_POINTS,
                    tol: float = 1e-12, max_iter: int = 12) -> Curve:
     """Pseudo-arclength continuation of the curve ``F(u) = 0`` through ``u0``, inside a box.
 
@@ -196,7 +203,7 @@ def _cheb(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def generator_matrix(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[Array, ""],
-                     n_nodes: int = 32) -> Float[Array, "mM mM"]:
+                     n_nodes: int = N_NODES) -> Float[Array, "mM mM"]:
     """Pseudospectral discretisation of the DDE's infinitesimal generator (Breda, Maset &
     Vermiglio, SIAM J. Sci. Comput. 27 (2005) 482).
 
@@ -214,7 +221,7 @@ def generator_matrix(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Floa
 
 
 def rightmost_root(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[Array, ""],
-                   n_nodes: int = 32, n_candidates: int = 6,
+                   n_nodes: int = N_NODES, n_candidates: int = 6,
                    newton_steps: int = 8) -> Complex[Array, ""]:
     """The characteristic root of ``y' = J0 y + J1 y(t - tau)`` with the largest real part.
 
@@ -315,7 +322,7 @@ def lone_cell_characteristic(lam: Complex[Array, ""], params: KineticParams) -> 
     return characteristic(lam, J0, J1, params.tau)
 
 
-def lone_cell_rightmost_root(params: KineticParams, n_nodes: int = 32,
+def lone_cell_rightmost_root(params: KineticParams, n_nodes: int = N_NODES,
                              newton_steps: int = 8) -> Complex[Array, ""]:
     """Rightmost characteristic root of the lone cell (theta = 0): Re > 0 means it oscillates
     (a Hopf-born limit cycle; Im is the angular frequency at onset). Works under jit and vmap;
@@ -406,12 +413,25 @@ def lone_cell_hopf_curve(params: KineticParams, tau_A_range: tuple[float, float]
     return HopfCurve(np.exp(pts[:, 0]), np.exp(pts[:, 1]), pts[:, 2], ends)
 
 
+def hopf_curve_memory() -> float:
+    """Bytes that :func:`lone_cell_hopf_curve` holds at most, for the check before a run.
+
+    The continuation keeps up to ``MAX_POINTS`` points per direction, each a float64 array of 3
+    (~140 bytes with its numpy header), and a caller's table of them (4 Python floats per point,
+    ~32 bytes each); the start tabulates ``_START_SAMPLES`` generator matrices of side
+    ``N_NODES + 1``, whose complex eigen-decomposition needs about four such matrices each.
+    """
+    points = 2 * MAX_POINTS * (140 + 4 * 32)
+    start = _START_SAMPLES * 4 * 16 * (N_NODES + 1) ** 2
+    return float(points + start)
+
+
 def _hopf_start(p: KineticParams, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """(ln tau A, ln tau B, omega) near the first stable -> oscillatory change along tau A.
 
     Rows of constant tau*B are tried from the middle of the box outwards.
     """
-    log_ta = jnp.linspace(lo[0], hi[0], 64)
+    log_ta = jnp.linspace(lo[0], hi[0], _START_SAMPLES)
     root_at = jax.jit(jax.vmap(lambda a, b: lone_cell_rightmost_root(_at_tau_ab(p, a, b),
                                                                      newton_steps=0),
                                in_axes=(0, None)))
@@ -438,7 +458,7 @@ def _hopf_start(p: KineticParams, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def mode_rightmost_roots(params: KineticParams, mu: Float[Array, " k"],
-                         n_nodes: int = 32) -> Complex[Array, " k"]:
+                         n_nodes: int = N_NODES) -> Complex[Array, " k"]:
     """Rightmost characteristic root of each spatial mode of the uniform tissue state.
 
     The Jacobian of Eqs. 10-11 on a tissue is ``I (x) J0 + M (x) alpha Jc`` with M the weighted
@@ -486,7 +506,7 @@ class TissueStability(NamedTuple):
 
 
 def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
-                     modes: Neighbours | Float[Array, " k"], n_nodes: int = 32) -> TissueStability:
+                     modes: Neighbours | Float[Array, " k"], n_nodes: int = N_NODES) -> TissueStability:
     """Tabulate the stability of the uniform tissue state against B_T, mode by mode (float64).
 
     Args:
@@ -532,8 +552,8 @@ def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str,
 
 
 __all__ = [
-    "Curve", "HopfCurve", "TissueStability", "characteristic", "continue_curve",
-    "generator_matrix", "hopf_system", "laplacian_modes", "linearise", "lone_cell_characteristic",
+    "Curve", "HopfCurve", "MAX_POINTS", "N_NODES", "TissueStability", "characteristic",
+    "continue_curve", "generator_matrix", "hopf_curve_memory", "hopf_system", "laplacian_modes", "linearise", "lone_cell_characteristic",
     "lone_cell_hopf_curve", "lone_cell_neutral_curve", "lone_cell_rightmost_root",
     "steady_state_summary", "mode_rightmost_roots", "rightmost_root", "tissue_stability",
 ]

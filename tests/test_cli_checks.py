@@ -38,7 +38,7 @@ def test_out_that_is_a_file_or_unwritable_fails_first(tmp_path, capsys, command)
     assert "is not writable" in _one_line_error(capsys, command)
 
 
-@pytest.mark.parametrize("command", ["dde", "stability", "spectrum", "tissue"])
+@pytest.mark.parametrize("command", ["dde", "hopf", "stability", "spectrum", "tissue"])
 def test_runs_bigger_than_the_memory_are_refused_up_front(tmp_path, capsys, monkeypatch,
                                                            command):
     monkeypatch.setattr(cli, "available_memory", lambda: 1000)

@@ -56,14 +56,21 @@ def test_unknown_name_and_preset_are_errors():
 
 def test_is_a_pytree_under_jit_vmap_grad():
     p = preset("fig4")
-    leaves = jax.tree_util.tree_leaves(p)
-    assert len(leaves) == 14  # numeric fields only; options are static
+    assert not any(isinstance(leaf, str) for leaf in jax.tree_util.tree_leaves(p))
+    traces = []
 
     @jax.jit
     def f(q):
+        traces.append(q.prefactor)
         return q.A * q.K / q.B
 
     assert np.isclose(f(p), 20 * 0.02 / 5)
+    # Numbers are traced leaves: a new value reuses the program. Options are static: a new
+    # option is a new program (it may change the model's code path).
+    f(p.replace(A=30.0))
+    assert traces == ["derived"]
+    f(p.replace(prefactor="paper"))
+    assert traces == ["derived", "paper"]
     scales = jnp.array([1.0, 2.0, 3.0])
     stacked = jax.vmap(lambda k: p.replace(A=p.A * k))(scales)
     np.testing.assert_allclose(jax.vmap(f)(stacked), 20 * 0.02 / 5 * np.asarray(scales), rtol=1e-6)

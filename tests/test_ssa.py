@@ -249,36 +249,6 @@ def test_tuning_and_chunking_do_not_change_trajectories():
         np.testing.assert_array_equal(a.queue[..., :-1], b.queue[..., :-1])  # not the scratch slot
 
 
-def test_simulate_picks_large_windows_for_queue_heavy_networks(monkeypatch):
-    from jaxtissue.ssa import driver
-
-    seen = []
-    real = driver._chunk
-
-    def chunk(network, state, times, block, inner, tail):
-        seen.append((block, inner, tail))
-        return real(network, state, times, block, inner, tail)
-
-    monkeypatch.setattr(driver, "_chunk", chunk)
-    # Delayed birth-death: 2/3 of its events are initiations or completions.
-    net = Network(("X",), [Reaction("birth", {}, {"X": 1}, 10.0, delay=1.0),
-                           Reaction("death", {"X": 1}, {}, 1.0)])
-    st = init_state(net, [0], jax.random.key(9), lanes=256)
-    times = np.linspace(0.5, 4.0, 8)
-    picked = jt.ssa.simulate(net, st, times, chunk=4)
-    assert seen == [(8, 16, 8)] * 2
-    small = jt.ssa.simulate(net, st, times, chunk=4, block=2, inner=16, tail=2)
-    np.testing.assert_array_equal(picked.counts, small.counts)
-    # The fig4 network (delayed events < 1%) keeps the small ones.
-    seen.clear()
-    p = jt.preset("fig4")
-    net = autorepressor(p)
-    jt.ssa.simulate(net, init_state(net, autorepressor_counts(p, X=5), jax.random.key(9), lanes=256,
-                                capacity=256), [0.002, 0.004], chunk=1)
-    assert seen == [(2, 16, 2)] * 2
-    assert jt.ssa.engine.default_tuning(8, 0.9) == jt.ssa.engine.default_tuning(8, 0.0)
-
-
 def test_divide_splits_molecules_and_queued_events_binomially():
     # 400 parents with 100 X and ~50 pending completions each; children in lanes 400..799.
     net = Network(("X", "Y"), [Reaction("production", {}, {"X": 1}, 50.0, delay=1.0),

@@ -6,8 +6,8 @@ import argparse
 
 import numpy as np
 
-from ..cli import (add_out_option, add_preset_option, add_set_option, check_range, options_record,
-                   parse_assignments)
+from ..cli import (add_out_option, add_preset_option, add_set_option, check_memory, check_range,
+                   options_record, parse_assignments)
 from ..params import PREFACTORS, preset
 
 NAME = "hopf"
@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bifurcation import lone_cell_hopf_curve
+    from ..bifurcation import hopf_curve_memory, lone_cell_hopf_curve
     from ..io import prepare_out_dir, write_csv, write_run_json
     from ..plotting import plot_hopf_curve
 
@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         prefactors = list(PREFACTORS)
     base = preset(args.preset, **sets)
+    check_memory(f"hopf with {len(prefactors)} curve(s)", len(prefactors) * hopf_curve_memory())
     rows = {"prefactor": [], "tau_A": [], "tau_B": [], "omega": []}
     curves = {}
     for pre in prefactors:
