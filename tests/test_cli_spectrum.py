@@ -20,10 +20,16 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     assert list(table) == ["omega", "power", "power_lna", "power_slow"]
     w = table["omega"]
     np.testing.assert_allclose(np.diff(w), 2 * np.pi / 64, rtol=1e-5)
+    # power_lna against the closed form of the linear-noise spectrum (README, docs/model.md
+    # section 4), from x*, g and the feedback gain p computed here in numpy.
     p = jt.preset("fig2b")
-    with jax.enable_x64(True):
-        np.testing.assert_allclose(table["power_lna"], np.asarray(jt.lna_spectrum(p, w)),
-                                   rtol=1e-5)
+    A, B, K, tau, c = (float(v) for v in (p.A, p.B, p.K, p.tau, p.c))
+    roots = np.roots([B * K, 0.0, B, -A])
+    x = roots[np.abs(roots.imag) < 1e-9].real[0]
+    g, gain = 1 + 4 * c * x, 2 * A * K * x / (1 + K * x**2) ** 2
+    denominator = np.abs(1j * w * g + B + gain * np.exp(-1j * w * tau)) ** 2
+    lna = 2 * B * x / (np.pi * float(p.omega) * denominator)
+    np.testing.assert_allclose(table["power_lna"], lna, rtol=1e-4)
     assert np.all(table["power"][1:] > 0)
     # Fast version of the slow LNA test below: the slow variable follows the LNA level, the
     # monomer sits above it (aliased dimerisation noise).
@@ -36,8 +42,11 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     assert peaks["params"]["propensity"] == "mass_action" and peaks["params"]["A"] == 20.0
     assert len(peaks["omega1_groups"]) == 2 and peaks["events"] > 0
     assert all(w[0] < f < w[-1] for f in peaks["peaks"])
-    # The fundamental lies near pi/tau (0.52) rather than anywhere in the band (independent
-    # of the seed up to the statistical spread of 8 short runs).
+    # A smoke test of the peak: with 8 short runs the fundamental is found, not a harmonic
+    # (1.4, 2.3), but its spread (single runs jump between harmonics) cannot tell the two
+    # propensity conventions apart (0.454 against 0.471 at 200 seeds, README): their rates are
+    # tested in test_ssa_master_equation.py, the peak against the LNA's in
+    # test_spectrum_approaches_linear_noise_as_omega_grows (slow).
     assert 0.3 < peaks["omega1"] < 0.7
     png = (tmp_path / "spectrum.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
