@@ -2,8 +2,8 @@
 
 The coupled model needs, per cell, the indices of its neighbours and a weight per neighbour
 (the shared-edge length L_ij): the tissue right-hand side of Eqs. 10-11, the coupled step, the
-stability analysis of :mod:`jaxtissue.bifurcation` and the mesh's geometry all use one table. It comes from a
-static lattice (:func:`jaxtissue.lattice.hex_neighbours`) or from the current mesh
+stability analysis of :mod:`jaxtissue.bifurcation` and the mesh's geometry all use one table.
+It comes from a static lattice (:func:`jaxtissue.lattice.hex_neighbours`) or from the current mesh
 (:func:`jaxtissue.tissue.neighbour_table`).
 
 Padding convention (used everywhere in jaxtissue): a missing neighbour slot points to the cell
@@ -34,8 +34,8 @@ class Neighbours(NamedTuple):
 def neighbour_sum(f: Float[Array, " C"], nbrs: Neighbours) -> Float[Array, " C"]:
     """``sum_k w[i, k] (f[idx[i, k]] - f[i])`` over the padded neighbour table (shape (C,)).
 
-    One 1-D gather per neighbour column: on CPU this is ~2.5x faster than one (C, K) gather
-    (measured); padding slots point to the cell itself with weight 0. Inside an
+    One 1-D gather per neighbour column, which XLA's CPU backend runs faster than one (C, K)
+    gather; padding slots point to the cell itself with weight 0. Inside an
     unrolled multi-stage step XLA fuses the stage arithmetic into these gathers and gets slow;
     :mod:`jaxtissue.dde` therefore rolls its RK4 stages into a loop.
     """

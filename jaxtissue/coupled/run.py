@@ -28,9 +28,6 @@ from ..ssa.network import AUTOREPRESSOR_SPECIES
 from ..ssa.slow_scale import default_y_max
 from .step import Coupling, CoupledState, init_state, network_of, run_chunk
 
-# Per-cell fields of a frame, beside the mesh.
-CELL_FIELDS = ("alive", "mother", "centroid", "area", "sides")
-
 
 class CoupledRun(NamedTuple):
     """Result of :func:`run_coupled`.

@@ -32,7 +32,7 @@ def _local_rings(mesh: Mesh) -> _Rings:
     """The rings gathered per coordinate: (C, K) arrays instead of a trailing axis of 2.
 
     Why: element-wise geometry on (C, K, 2) arrays (slicing the last axis, stacking it back)
-    dominated the energy and its gradient; separate x and y arrays are ~2-3x faster.
+    dominated the energy and its gradient; separate x and y arrays avoid that work.
     """
     x = mesh.vertices[:, 0][mesh.cell_vertices]
     y = mesh.vertices[:, 1][mesh.cell_vertices]
