@@ -4,6 +4,7 @@ mobile epithelium (Bratsun & Zakharov, arXiv:1506.03687), in JAX.
 The public API is re-exported here; see README.md for a tour.
 """
 
+from . import _config  # noqa: F401, I001 - first: sets XLA_FLAGS before JAX starts
 from .analysis import find_peaks, lna_spectrum, order_parameters, phases, welch
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,

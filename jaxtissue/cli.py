@@ -71,6 +71,26 @@ def add_precision_option(parser: argparse.ArgumentParser) -> None:
                         "steps, long runs and extreme parameters; recorded in run.json)")
 
 
+def add_devices_option(parser: argparse.ArgumentParser) -> None:
+    """``--devices N``: split the batch over the first N devices JAX sees (jaxtissue.devices)."""
+    parser.add_argument("--devices", type=int, default=None, metavar="N",
+                        help="split the lanes over the first N devices JAX sees (default: all; "
+                        "on a CPU, one host device per core)")
+
+
+def add_process_options(parser: argparse.ArgumentParser) -> None:
+    """``--coordinator``, ``--num-processes``, ``--process-id``: one of a group of processes
+    sharing the batch (jaxtissue.devices.init_processes; a SLURM job step joins by itself)."""
+    parser.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                        help="address of process 0 of a group sharing the run (with "
+                        "--num-processes and --process-id; under SLURM found by itself)")
+    parser.add_argument("--num-processes", type=int, default=None, metavar="N",
+                        help="processes of the group (default: 1, or SLURM's tasks)")
+    parser.add_argument("--process-id", type=int, default=None, metavar="I",
+                        help="this process's id in the group, 0 to N-1; process 0 writes the "
+                        "files")
+
+
 def options_record(args: argparse.Namespace) -> dict:
     """The parsed options of a command as JSON-ready values, for its run.json."""
     return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_memory, options_record)
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
+                   add_process_options, add_progress_option, add_set_option, check_memory,
+                   options_record)
 
 NAME = "spectrum"
 HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "
@@ -42,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "dimerisation and repression replaced by their stationary law, ~100x "
                         "fewer events, accurate while those reactions are much faster than "
                         "B (see README)")
+    add_devices_option(parser)
+    add_process_options(parser)
     add_checkpoint_option(parser)
     add_progress_option(parser)
     add_out_option(parser)
@@ -50,12 +53,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import jax
 
+    from ..devices import init_processes
     from ..io import prepare_out_dir, write_csv, write_json, write_run_json
     from ..params import parse_assignments, preset
     from ..plotting import plot_spectrum
     from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 
-    out = prepare_out_dir(args.out)
+    # Before any array: a group of processes must be joined before JAX starts its backend.
+    init_processes(args.coordinator, args.num_processes, args.process_id)
+    writer = jax.process_index() == 0           # every process holds the result; one writes
+    out = prepare_out_dir(args.out) if writer else None
     p = preset(args.preset, **parse_assignments(args.set))
     sizes = dict(seeds=args.seeds, t1=args.t1, t_drop=args.t_drop, dt=args.dt,
                  segment=args.segment)
@@ -63,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
     check_memory(f"spectrum of {args.seeds} seeds", memory_need(p, **sizes))
     res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,
                              t_drop=args.t_drop, dt=args.dt, segment=args.segment,
-                             groups=args.groups, ssa=args.ssa, progress=args.progress,
-                             checkpoint=args.checkpoint)
+                             groups=args.groups, ssa=args.ssa, devices=args.devices,
+                             progress=args.progress, checkpoint=args.checkpoint)
+    if not writer:
+        return 0
     write_csv(out / "spectrum.csv", {"omega": res.omega, "power": res.power,
                                      "power_lna": res.power_lna, "power_slow": res.power_slow})
     pi_tau = math.pi / float(p.tau)

@@ -6,15 +6,22 @@ recorded every ``dt``, the first ``t_drop`` is discarded, and the Welch spectra
 (:func:`jaxtissue.analysis.welch`) are averaged over lanes. The ensemble is split into
 ``groups`` independent sub-ensembles; the fundamental omega_1 (the dominant peak) of each
 group's spectrum gives the statistical uncertainty of omega_1 (standard error of the group mean).
+
+The exact SSA's lanes are split over the devices JAX sees (:mod:`jaxtissue.devices`) and, in a
+group of processes (:func:`jaxtissue.devices.init_processes`), over the processes, whose
+counts are gathered before the spectra: every lane keeps its own random stream, so the result
+is the same, bit for bit, on any number of devices and processes.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import numpy as np
 
+from .. import devices as dv
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..errors import ParameterError
@@ -114,7 +121,7 @@ def memory_need(params: KineticParams, *, seeds: int, t1: float, t_drop: float, 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
                        t_drop: float = 100.0, dt: float = 0.25, segment: float = 256.0,
                        groups: int = 4, min_prominence: float = 0.1, peak_k: float = 4.0,
-                       ssa: str = "exact",
+                       ssa: str = "exact", devices: int | None = None,
                        progress: bool | None = None, checkpoint=None) -> SpectrumResult:
     """Run ``seeds`` lone cells to ``t1`` and return their averaged spectrum and peaks.
 
@@ -132,13 +139,20 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
             it at each sample; see :mod:`jaxtissue.ssa.slow_scale` for where it is accurate).
         peak_k: a listed peak also stands ``peak_k`` standard errors of the lane mean above its
             local baseline (analysis.find_peaks with ``error``; not applied to a single lane).
+        devices: local devices the exact SSA's lanes are split over (None: all); the
+            slow-scale SSA runs on one device, in one process.
         progress: progress bar (see :func:`jaxtissue.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
-            (see :func:`jaxtissue.simulate`).
+            (see :func:`jaxtissue.simulate`); in a group of processes each keeps its own,
+            named with ``.process<i>`` before the suffix.
     """
     check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
                            groups=groups)
     check_option("ssa", ssa, SSA_METHODS)
+    mesh = dv.batch_mesh(devices)
+    if ssa != "exact" and jax.process_count() > 1:
+        raise ParameterError(f"the {ssa} SSA runs in one process; {jax.process_count()} "
+                             "processes need ssa='exact'")
     p = params
     # Pending productions never exceed A omega tau in expectation; start a little above.
     capacity = int(1.5 * float(p.A) * float(p.omega) * float(p.tau)) + 16
@@ -147,11 +161,20 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     if ssa == "exact":
         net = autorepressor(p, with_T=False)
         state = init_state(net, start, key, lanes=seeds, capacity=capacity)
-        rec = simulate(net, state, times, progress=progress, checkpoint=checkpoint)
+        share = dv.process_share(seeds)
+        state = dv.take(state, share.start, share.stop, dv.ssa_lane_axes(state))
+        if checkpoint is not None and jax.process_count() > 1:
+            path = Path(checkpoint)
+            checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
+        rec = simulate(net, dv.shard_lanes(state, mesh), times, checkpoint=checkpoint,
+                       progress=progress if jax.process_index() == 0 else False)
+        lanes = share.stop - share.start
+        raw, lane_events = dv.gather(rec.counts[:lanes]), dv.gather(rec.events[:lanes])
     else:
         rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
-    counts = rec.counts.astype(float) / float(p.omega)
+        raw, lane_events = rec.counts, rec.events
+    counts = raw.astype(float) / float(p.omega)
     col = AUTOREPRESSOR_SPECIES.index
     x = counts[:, :, col("X")]
     total = x + 2 * counts[:, :, col("XD")] + 2 * counts[:, :, col("D1")]
@@ -180,4 +203,4 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
                           peaks=peaks,
                           omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
                           omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
-                          events=int(rec.events.sum()), lane_power=power)
+                          events=int(lane_events.sum()), lane_power=power)

@@ -1,0 +1,185 @@
+"""Throughput of jaxtissue's engines on whatever devices JAX sees, batch axes sharded.
+
+Parts (each prints one table row per size; the header names the device, the device count,
+JAX's thread flags, the processor affinity and the precision):
+  ssa      the auto-repressor with T (preset fig4) from X = 5, capacity 256, advanced in
+           dt_mech = 0.05 windows (ssa_bench.py case (iii)); events/s over ``--steps``
+           windows after one compiling window, lanes split over ``--devices`` devices
+           (jaxtissue.devices.shard_lanes; the counts are checked to equal one device's).
+  dde      the Fig. 3 tissue (preset fig3, hexagonal stripe, 65 columns), Euler dt = 0.005,
+           float32: seconds per step and, at 1560 cells, the run to t = 340.
+  mech     the vertex model on the 65-column stripe (float32): one force evaluation and one
+           mechanics step inside a jitted scan.
+  coupled  the deterministic coupled step (fig3 kinetics, Euler dt = 0.005, mechanics, T1)
+           per dt_mech = 0.05, inside one jitted chunk.
+Compile time is excluded everywhere and printed for the ssa part. Run it under the thread
+setting to state, e.g. ``taskset -c 1 python benchmarks/device_bench.py`` (one core) or
+``XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/device_bench.py
+--devices 2`` (two host devices).
+
+    python benchmarks/device_bench.py [--parts ssa dde mech coupled] [--lanes 1560 15600 156000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxtissue as jt
+from jaxtissue import devices as dv
+
+COLS = 65
+
+
+def best(fn, repeats: int) -> float:
+    """Fastest of ``repeats`` timed calls after one untimed (compiling) call, seconds."""
+    jax.block_until_ready(fn())
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        out.append(time.perf_counter() - t)
+    return min(out)
+
+
+def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
+    """(events, seconds, compile seconds, equal to one device) of ``steps`` windows."""
+    p = jt.preset("fig4")
+    net = jt.autorepressor(p, with_T=True)
+    start = jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
+                          capacity=256)
+    mesh = dv.batch_mesh(devices)
+    sharded = dv.shard_lanes(start, mesh)
+    windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
+    run = jax.jit(lambda s: jax.lax.scan(lambda s, t: (jt.advance(net, s, t), None), s,
+                                         windows)[0])
+    t = time.perf_counter()
+    end = jax.block_until_ready(run(sharded))
+    first = time.perf_counter() - t
+    sec = min(_timed(lambda: run(sharded)) for _ in range(repeats))
+    assert not np.asarray(end.overflow).any()
+    end = dv.unpad(end, lanes, dv.ssa_lane_axes(end))
+    events = int(((np.asarray(end.events).astype(np.int64) - np.asarray(start.events))
+                  % 2 ** 32).sum())
+    same = None
+    if mesh.devices.size > 1 and lanes <= 15600:
+        one = run(start)
+        same = bool(np.array_equal(np.asarray(one.counts), np.asarray(end.counts)))
+    return events, sec, max(first - sec, 0.0), same
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t
+
+
+def dde_step(cells: int, steps: int, repeats: int) -> float:
+    """Seconds per Euler step of the Fig. 3 tissue, ``steps`` steps in one jitted solve."""
+    from jaxtissue import dde, kinetics, lattice
+
+    p = jt.preset("fig3")
+    nb = lattice.hex_neighbours(cells // COLS, COLS)
+    phase = jnp.asarray(np.random.default_rng(0).uniform(0, 2 * np.pi, nb.idx.shape[0]))
+    n = phase.shape[0]
+
+    def history(t):
+        return 10.0 * (1 + 0.5 * jnp.sin(jnp.pi * t / p.tau + phase)), jnp.zeros(n)
+
+    dt = 0.005
+    solve = jax.jit(lambda a: dde.solve(kinetics.tissue_rhs, history, steps * dt, dt, p.tau, a,
+                                        method="euler", saveat=np.array([steps * dt])).ys)
+    return best(lambda: solve((p, nb)), repeats) / steps
+
+
+def mech_times(cells: int, scan_steps: int, repeats: int) -> tuple[float, float]:
+    """(one force evaluation, one step inside a jitted scan) in seconds."""
+    from jaxtissue.tissue import forces, mechanics_step, stripe
+
+    mesh = stripe(cells // COLS, COLS)
+    tp = jt.TissueParams()
+    key = jax.random.key(0)
+    force = jax.jit(forces)
+    scan = jax.jit(lambda m: jax.lax.scan(
+        lambda c, t: (mechanics_step(c, tp, jax.random.fold_in(key, t)), None), m,
+        jnp.arange(scan_steps))[0].vertices)
+    return (best(lambda: force(mesh, tp), repeats),
+            best(lambda: scan(mesh), max(1, repeats // 10)) / scan_steps)
+
+
+def coupled_step(cells: int, steps: int, repeats: int) -> float:
+    """Seconds per dt_mech of the deterministic coupled step, ``steps`` in one chunk."""
+    from jaxtissue import coupled as cp
+    from jaxtissue.tissue import stripe
+
+    mesh = stripe(cells // COLS, COLS)
+    kp, tp, det = jt.preset("fig3"), jt.TissueParams(), cp.Coupling()
+    st = cp.init_state(mesh, kp, tp, det, jax.random.key(0))
+    key = jax.random.key(1)
+    return best(lambda: cp.run_chunk(st, kp, tp, det, None, key, steps)[0], repeats) / steps
+
+
+def header() -> str:
+    d = jax.devices()[0]
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = list(range(os.cpu_count() or 1))
+    return (f"jax {jax.__version__}; {jax.device_count()} x {d.platform} ({d.device_kind}); "
+            f"float32; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; processors {cores} "
+            f"of {os.cpu_count()}; {time.strftime('%Y-%m-%d', time.gmtime())}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="+", default=["ssa", "dde", "mech", "coupled"],
+                    choices=["ssa", "dde", "mech", "coupled"])
+    ap.add_argument("--lanes", type=int, nargs="+", default=[1560, 15600, 156000])
+    ap.add_argument("--steps", type=int, default=20, help="dt_mech windows of the ssa part")
+    ap.add_argument("--cells", type=int, nargs="+", default=[1560, 156000],
+                    help="cells of the dde, mech and coupled parts (multiples of 65)")
+    ap.add_argument("--devices", type=int, default=None,
+                    help="devices the ssa lanes are split over (default: all)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--dde-t340", action="store_true",
+                    help="also the 1560-cell DDE run to t = 340 (68000 steps)")
+    args = ap.parse_args()
+    print(header())
+    for cells in args.cells:
+        if cells % COLS:
+            ap.error(f"--cells must be multiples of {COLS}, got {cells}")
+    if "ssa" in args.parts:
+        print(f"{'ssa lanes':>10} {'devices':>7} {'windows':>7} {'events':>11} {'s':>8} "
+              f"{'Mev/s':>8} {'compile s':>9} {'= 1 device':>10}")
+        for lanes in args.lanes:
+            n = dv.check_devices(args.devices)
+            ev, sec, comp, same = ssa_rate(lanes, args.steps, n, args.repeats)
+            print(f"{lanes:>10} {n:>7} {args.steps:>7} {ev:>11} {sec:>8.3f} "
+                  f"{ev / sec / 1e6:>8.1f} {comp:>9.1f} {str(same):>10}", flush=True)
+    if "dde" in args.parts:
+        for cells in args.cells:
+            steps = max(20, 68000 * 1560 // cells // 10)
+            per = dde_step(cells, steps, args.repeats)
+            print(f"dde {cells} cells: {per * 1e6:.1f} us per Euler step ({steps} steps)",
+                  flush=True)
+        if args.dde_t340:
+            print(f"dde 1560 cells to t = 340: {dde_step(1560, 68000, args.repeats) * 68000:.3f} s",
+                  flush=True)
+    if "mech" in args.parts:
+        for cells in args.cells:
+            f, s = mech_times(cells, 50, 10 * args.repeats)
+            print(f"mech {cells} cells: force {f * 1e3:.3f} ms, step in scan {s * 1e3:.3f} ms",
+                  flush=True)
+    if "coupled" in args.parts:
+        for cells in args.cells:
+            per = coupled_step(cells, 20, args.repeats)
+            print(f"coupled {cells} cells: {per * 1e3:.2f} ms per dt_mech step", flush=True)
+
+
+if __name__ == "__main__":
+    main()

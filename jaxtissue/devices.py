@@ -1,0 +1,180 @@
+"""Batches spread over the devices JAX sees: one-axis meshes and sharded batch axes.
+
+A batch of independent problems (SSA lanes = cells x seeds, seed ensembles, sweep points) is
+split along its batch axis over a :class:`jax.sharding.Mesh` of devices with
+:class:`jax.sharding.NamedSharding`; jitted code that takes the sharded batch runs each
+device's share on that device. On a CPU the devices are host devices: jaxtissue asks XLA for
+one per core when it starts (:mod:`jaxtissue._config`; README, "Running bigger"). A batch whose size is not a multiple of the device count is padded
+with copies of its last member (inert: no member reads another) and the copies are dropped
+afterwards (:func:`unpad`).
+
+Processes (:func:`init_processes`): several processes, on one host or a cluster, each take a
+contiguous share of a batch (:func:`process_share`) and gather their results
+(:func:`gather`).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from .errors import ParameterError
+
+BATCH = "batch"
+"""Name of the mesh axis over which batches are split."""
+
+
+def check_devices(devices: int | None, available: int | None = None) -> int:
+    """The number of devices to use: ``devices``, or all local ones where None; a
+    ParameterError names a value that is not an integer in 1..available."""
+    available = jax.local_device_count() if available is None else available
+    if devices is None:
+        return available
+    if (isinstance(devices, bool) or not isinstance(devices, (int, np.integer))
+            or not 1 <= devices <= available):
+        raise ParameterError(f"devices must be an integer from 1 to the {available} device(s) "
+                             f"JAX sees, got {devices!r}")
+    return int(devices)
+
+
+def batch_mesh(devices: int | None = None) -> Mesh:
+    """A one-axis mesh (axis :data:`BATCH`) over the first ``devices`` local devices (None:
+    all of them)."""
+    n = check_devices(devices)
+    return Mesh(np.array(jax.local_devices()[:n]), (BATCH,))
+
+
+def padded_size(size: int, mesh: Mesh) -> int:
+    """``size`` rounded up to a multiple of the mesh's device count."""
+    d = mesh.devices.size
+    return -(-size // d) * d
+
+
+def _axes_like(tree, axis):
+    """``axis`` broadcast to one batch axis per leaf of ``tree``."""
+    if isinstance(axis, (int, np.integer)):
+        return jax.tree.map(lambda _: int(axis), tree)
+    return axis
+
+
+def pad(tree, size: int, axis: Any = 0):
+    """Every leaf of ``tree`` grown along its batch axis (``axis``: an int, or a tree like
+    ``tree`` of ints) to ``size`` by repeating its last member."""
+    def grow(a, ax):
+        extra = size - a.shape[ax]
+        if extra < 0:
+            raise ParameterError(f"pad size {size} is below the batch size {a.shape[ax]}")
+        if extra == 0:
+            return a
+        last = jax.lax.slice_in_dim(a, a.shape[ax] - 1, a.shape[ax], axis=ax)
+        reps = [1] * a.ndim
+        reps[ax] = extra
+        return jnp.concatenate([a, jnp.tile(last, reps)], axis=ax)
+
+    return jax.tree.map(grow, tree, _axes_like(tree, axis))
+
+
+def take(tree, start: int, stop: int, axis: Any = 0):
+    """Members ``start`` to ``stop`` (excluded) of the batch axis of every leaf."""
+    return jax.tree.map(lambda a, ax: jax.lax.slice_in_dim(a, start, stop, axis=ax), tree,
+                        _axes_like(tree, axis))
+
+
+def unpad(tree, size: int, axis: Any = 0):
+    """The first ``size`` members of the batch axis of every leaf (the padding dropped)."""
+    return take(tree, 0, size, axis)
+
+
+def shard(tree, mesh: Mesh, axis: Any = 0):
+    """``tree`` with every leaf's batch axis split over ``mesh`` (its size must be a multiple
+    of the device count: :func:`pad` first)."""
+    d = mesh.devices.size
+
+    def put(a, ax):
+        if a.shape[ax] % d:
+            raise ParameterError(f"batch axis {ax} of size {a.shape[ax]} is not a multiple of "
+                                 f"the {d} devices: pad it first")
+        return jax.device_put(a, NamedSharding(mesh, P(*([None] * ax), BATCH)))
+
+    return jax.tree.map(put, tree, _axes_like(tree, axis))
+
+
+def ssa_lane_axes(state):
+    """The lane axis of each field of an :class:`~jaxtissue.ssa.SSAState` (its queues and
+    ring counters hold channels first)."""
+    from .ssa.engine import SSAState
+
+    by_channel = {"queue", "head", "tail", "overflow"}
+    return SSAState(**{f: 1 if f in by_channel else 0 for f in SSAState.__dataclass_fields__})
+
+
+def shard_lanes(state, mesh: Mesh):
+    """An SSA state padded to a multiple of the mesh's devices and split over them by lane;
+    runs of it give each real lane exactly what one device gives (a lane's trajectory depends
+    on its own stream only). Drop the padding with ``unpad(x, lanes, ssa_lane_axes(x))``."""
+    axes = ssa_lane_axes(state)
+    return shard(pad(state, padded_size(state.n_lanes, mesh), axes), mesh, axes)
+
+
+def init_processes(coordinator: str | None = None, num_processes: int | None = None,
+                   process_id: int | None = None) -> int:
+    """Join a group of processes (:func:`jax.distributed.initialize`) and return their number.
+
+    With no arguments, a SLURM job step of several tasks (``SLURM_NTASKS`` > 1) is detected
+    and joined by JAX from its environment; else nothing is started and the result is 1.
+    Explicit arguments: the coordinator's ``host:port`` (process 0 serves it), the number of
+    processes and this one's id (0-based).
+    """
+    if coordinator is None and num_processes is None and process_id is None:
+        if int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
+            return 1
+        jax.distributed.initialize()
+        return jax.process_count()
+    if coordinator is None or num_processes is None or process_id is None:
+        raise ParameterError("coordinator, num_processes and process_id go together, got "
+                             f"{coordinator!r}, {num_processes!r}, {process_id!r}")
+    if not isinstance(num_processes, (int, np.integer)) or num_processes < 1:
+        raise ParameterError(f"num_processes must be a positive integer, got {num_processes!r}")
+    if not isinstance(process_id, (int, np.integer)) or not 0 <= process_id < num_processes:
+        raise ParameterError(f"process_id must be an integer in 0..{num_processes - 1}, got "
+                             f"{process_id!r}")
+    if num_processes > 1:
+        jax.distributed.initialize(coordinator_address=coordinator,
+                                   num_processes=num_processes, process_id=process_id)
+    return num_processes
+
+
+def process_share(size: int) -> slice:
+    """This process's contiguous share of a batch of ``size`` members (shares differ by at
+    most one member; the first processes take the larger)."""
+    n, i = jax.process_count(), jax.process_index()
+    if size < n:
+        raise ParameterError(f"a batch of {size} cannot be shared by {n} processes")
+    base, extra = divmod(size, n)
+    start = i * base + min(i, extra)
+    return slice(start, start + base + (i < extra))
+
+
+def gather(local: np.ndarray) -> np.ndarray:
+    """Every process's share of a batch (axis 0), in process order: the whole batch, on every
+    process. One process: ``local`` itself."""
+    local = np.asarray(local)
+    if jax.process_count() == 1:
+        return local
+    from jax.experimental import multihost_utils
+
+    # Shares may differ by one member: pad to the largest, gather, then cut each back.
+    # 64-bit on: int64 event totals and float64 values must not pass through 32 bits.
+    with jax.enable_x64(True):
+        sizes = np.asarray(multihost_utils.process_allgather(np.int64(local.shape[0])))
+        top = int(sizes.max())
+        grown = np.concatenate([local, np.zeros((top - local.shape[0],) + local.shape[1:],
+                                                local.dtype)])
+        every = np.asarray(multihost_utils.process_allgather(grown))
+    return np.concatenate([every[i, :int(s)] for i, s in enumerate(sizes)])

@@ -1,0 +1,147 @@
+"""Thread defaults at start-up, batches sharded over devices, and runs split over processes.
+
+What several host devices or processes must show runs in a subprocess whose XLA_FLAGS ask for
+them (a backend, once started, keeps its device count).
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtissue import _config
+from jaxtissue import devices as dv
+from jaxtissue.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_python(code: str, env_extra: dict, drop=("XLA_FLAGS", "JAXTISSUE_THREADS"),
+               timeout: float = 300) -> str:
+    """stdout of ``code`` in a fresh interpreter importing this checkout's jaxtissue."""
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.update(env_extra)
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=ROOT,
+                         capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_default_flags_follow_the_setting():
+    assert _config.default_flags({"JAXTISSUE_THREADS": "xla"}) is None
+    three = _config.default_flags({"JAXTISSUE_THREADS": "3"})
+    assert "--xla_force_host_platform_device_count=3" in three
+    assert "device_count" not in _config.default_flags({"JAXTISSUE_THREADS": "1"})
+    auto = _config.default_flags({})
+    assert ("device_count" in auto) == (_config.cores() > 1)
+    with pytest.raises(ParameterError, match="JAXTISSUE_THREADS must be .* got 'many'"):
+        _config.default_flags({"JAXTISSUE_THREADS": "many"})
+
+
+def test_apply_leaves_a_users_flags_alone():
+    env = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
+    assert _config.apply(env) is None and env == {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
+    env = {"JAXTISSUE_THREADS": "2"}
+    assert _config.apply(env) == env["XLA_FLAGS"]
+    assert "--xla_force_host_platform_device_count=2" in env["XLA_FLAGS"]
+    env = {"JAXTISSUE_THREADS": "xla"}
+    assert _config.apply(env) is None and "XLA_FLAGS" not in env
+
+
+def test_import_sets_the_flags_only_where_the_user_did_not():
+    code = """
+        import os, jaxtissue, jax
+        print(os.environ.get("XLA_FLAGS"), "|", jax.device_count())
+    """
+    flags, count = run_python(code, {"JAXTISSUE_THREADS": "3"}).rsplit("|", 1)
+    assert "--xla_force_host_platform_device_count=3" in flags and int(count) == 3
+    mine = "--xla_cpu_multi_thread_eigen=true"
+    flags, count = run_python(code, {"JAXTISSUE_THREADS": "3", "XLA_FLAGS": mine}).rsplit("|", 1)
+    assert flags.strip() == mine and int(count) == 1
+
+
+def test_pad_shard_and_unpad_keep_every_member():
+    mesh = dv.batch_mesh(1)
+    tree = {"a": jnp.arange(5.0), "b": jnp.arange(10).reshape(2, 5)}
+    axes = {"a": 0, "b": 1}
+    grown = dv.pad(tree, 7, axes)
+    assert grown["a"].tolist() == [0, 1, 2, 3, 4, 4, 4]
+    assert grown["b"][:, 5:].tolist() == [[4, 4], [9, 9]]
+    back = dv.unpad(dv.shard(grown, mesh, axes), 5, axes)
+    assert all(np.array_equal(back[k], tree[k]) for k in tree)
+    assert dv.padded_size(5, mesh) == 5
+
+
+@pytest.mark.parametrize("devices", [0, -1, 1.5, True, 10**6])
+def test_bad_device_counts_are_named(devices):
+    with pytest.raises(ParameterError, match=f"devices must be an integer .* got {devices!r}"):
+        dv.batch_mesh(devices)
+
+
+def test_process_options_go_together():
+    with pytest.raises(ParameterError, match="go together"):
+        dv.init_processes(coordinator="localhost:1234")
+    with pytest.raises(ParameterError, match="process_id must be .* got 2"):
+        dv.init_processes("localhost:1234", 2, 2)
+    assert dv.init_processes("localhost:1234", 1, 0) == 1
+    assert dv.process_share(7) == slice(0, 7) and np.array_equal(dv.gather([1, 2]), [1, 2])
+
+
+SPECTRUM = ["spectrum", "--seeds", "5", "--groups", "1", "--t1", "60", "--t-drop", "10",
+            "--segment", "16", "--no-progress"]
+
+
+def test_two_devices_give_one_devices_spectrum_bit_for_bit(tmp_path):
+    """5 lanes on 2 host devices (one padding lane) against the same 5 on one device: the
+    spectrum command's spectrum.csv and its event total (peaks.json)."""
+    code = f"""
+        import jax
+        from jaxtissue.cli import main
+        assert jax.device_count() == 2
+        for n in (1, 2):
+            assert main({SPECTRUM!r} + ["--devices", str(n), "--out", r"{tmp_path}/d" + str(n)]) == 0
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    for name in ("spectrum.csv", "peaks.json"):
+        one = (tmp_path / "d1" / name).read_bytes()
+        assert one == (tmp_path / "d2" / name).read_bytes(), name
+    assert json.loads(one)["events"] > 0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_write_one_processes_spectrum(tmp_path):
+    """The ensemble split over 2 local processes (jax.distributed on the CPU), gathered by
+    process 0 into one spectrum.csv, equals the one-process run."""
+    coordinator = f"localhost:{free_port()}"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
+    env.update(PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""),
+               JAXTISSUE_THREADS="1")
+    cmd = [sys.executable, "-m", "jaxtissue", *SPECTRUM]
+    procs = [subprocess.Popen(cmd + ["--coordinator", coordinator, "--num-processes", "2",
+                                     "--process-id", str(i), "--out", str(tmp_path / "two")],
+                              env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in range(2)]
+    single = subprocess.run(cmd + ["--out", str(tmp_path / "one")], env=env, cwd=ROOT,
+                            capture_output=True, text=True, timeout=300)
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-3000:]
+    assert single.returncode == 0, single.stderr[-3000:]
+    assert sorted(x.name for x in (tmp_path / "two").iterdir()) == sorted(
+        x.name for x in (tmp_path / "one").iterdir())
+    assert ((tmp_path / "two" / "spectrum.csv").read_bytes()
+            == (tmp_path / "one" / "spectrum.csv").read_bytes())
