@@ -23,7 +23,13 @@ Cases:
         second half, and the queue bytes per lane.
 Events of the other tools are counted as the same expected number of events (same model,
 same time span), measured by jaxtissue. Timings are wall-clock on a shared machine: compare
-the ratios printed side by side.
+the ratios printed side by side. Like for like: case (i) is also run with jaxtissue recording
+on bioscrape's tau/200 grid (the step bioscrape needs), and that ratio is the headline; both
+tools compute in their default precision (jaxtissue float32 clocks, bioscrape float64), which
+the table states; jaxtissue's compile time is excluded from its rate and printed beside it.
+The first line states the devices, XLA_FLAGS and the processors the run may use (under
+``taskset -c 1`` one core; jaxtissue's default, one host device per core, shards case (iii)'s
+lanes over them).
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import jax
 import numpy as np
 
 import jaxtissue as jt
+from jaxtissue import devices as dv
 
 
 def timed(fn, repeat=3):
@@ -50,12 +57,16 @@ def timed(fn, repeat=3):
     return best, out
 
 
+COMPILE: dict = {}
+"""Compile seconds of each jaxtissue row (first call minus the best timed one)."""
+
+
 def jt_run(net, x0, lanes, t1, n_out, capacity=64, key=0):
     state = jt.init_state(net, x0, jax.random.key(key), lanes=lanes, capacity=capacity)
     times = np.linspace(t1 / n_out, t1, n_out)
-    jt.simulate(net, state, times, chunk=n_out)           # compile
+    first, _ = timed(lambda: jt.simulate(net, state, times, chunk=n_out), repeat=1)
     sec, rec = timed(lambda: jt.simulate(net, state, times, chunk=n_out))
-    return sec, int(rec.events.sum()), rec
+    return sec, int(rec.events.sum()), rec, max(first - sec, 0.0)
 
 
 STOCHPY_MODEL = """# Delayed birth-death: 0 -> X completes tau after initiation; X -> 0.
@@ -105,10 +116,18 @@ def case_delayed(t1: float, rows: list, lanes: int = 1):
     """Case (i) on one lane; with ``lanes`` > 1, the same process as an ensemble (bioscrape
     runs its trajectories one after another: a sample of them is timed and scaled)."""
     net = delayed_birth_death()
-    sec, ev, _ = jt_run(net, [0], lanes, t1, 100)
+    sec, ev, _, comp = jt_run(net, [0], lanes, t1, 100)
     label = (f"(i) delayed birth-death, 1 trajectory" if lanes == 1 else
              f"(i') delayed birth-death, {lanes} trajectories, t = {t1:g}")
-    rows.append((label, "jaxtissue (exact delays)", ev, sec))
+    tool = "jaxtissue (exact delays, 100 outputs, f32)"
+    rows.append((label, tool, ev, sec))
+    COMPILE[label, tool] = comp
+    same = "(i) same work: both on the output grid tau/200"
+    if lanes == 1:
+        # The headline: jaxtissue recording on the grid bioscrape needs (see transient_bias).
+        sec_g, ev_g, _, comp = jt_run(net, [0], 1, t1, round(t1 / TAU * 200))
+        rows.append((same, "jaxtissue on the tau/200 grid (f32)", ev_g, sec_g))
+        COMPILE[same, "jaxtissue on the tau/200 grid (f32)"] = comp
     try:
         one = bioscrape_delayed_birth_death()
         sample = min(lanes, 50)
@@ -118,6 +137,8 @@ def case_delayed(t1: float, rows: list, lanes: int = 1):
                              repeat=1 if div >= 500 or lanes > 1 else 3)
             rows.append((label, f"bioscrape dt = tau/{div}" + (
                 f" ({sample} runs timed, scaled)" if lanes > 1 else ""), ev, sec_b * lanes / sample))
+            if lanes == 1 and div == 200:
+                rows.append((same, "bioscrape dt = tau/200 (f64)", ev, sec_b))
     except Exception as err:  # noqa: BLE001 - any failure is reported in the table
         rows.append((label, f"bioscrape: {type(err).__name__}: {err}"[:80], 0, np.nan))
     if lanes > 1:
@@ -279,9 +300,10 @@ def case_ensemble(lanes: int, rows: list):
     lam, mu, x0, t1 = 0.1, 0.11, 100, 50.0
     net = jt.Network(("X",), [jt.Reaction("birth", {"X": 1}, {"X": 2}, lam),
                               jt.Reaction("death", {"X": 1}, {}, mu)])
-    sec, ev, _ = jt_run(net, [x0], lanes, t1, 50)
+    sec, ev, _, comp = jt_run(net, [x0], lanes, t1, 50)
     label = f"(ii) birth-death ensemble, {lanes} runs"
-    rows.append((label, "jaxtissue", ev, sec))
+    rows.append((label, "jaxtissue (f32)", ev, sec))
+    COMPILE[label, "jaxtissue (f32)"] = comp
     try:
         # GillesPy2 finds the scons builder on PATH; it lives beside this venv's python.
         os.environ["PATH"] = os.path.dirname(sys.executable) + os.pathsep + os.environ["PATH"]
@@ -311,8 +333,8 @@ def case_tissue(lanes: int, steps: int, rows: list):
     all lanes step together, so a window costs as many steps as its busiest lane needs."""
     p = jt.preset("fig4")
     net = jt.autorepressor(p, with_T=True)
-    start = jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
-                          capacity=256)
+    start = dv.shard_lanes(jt.init_state(net, jt.autorepressor_counts(p, X=5), jax.random.key(3),
+                                         lanes=lanes, capacity=256), dv.batch_mesh())
     step = jax.jit(lambda s, t: jt.advance(net, s, t))
     jax.block_until_ready(step(start, 0.05))                  # compile
     state, log = start, []
@@ -325,7 +347,8 @@ def case_tissue(lanes: int, steps: int, rows: list):
         log.append((int(ev.sum()), sec, ev.mean() / max(ev.max(), 1)))
     assert not np.asarray(state.overflow).any()
     qbytes = start.queue.dtype.itemsize * start.queue.shape[0] * start.queue.shape[2]
-    label = f"(iii) auto-repressor + T, {lanes} lanes (queue {qbytes} B/lane)"
+    label = (f"(iii) auto-repressor + T, {lanes} lanes on {jax.device_count()} device(s) "
+             f"(queue {qbytes} B/lane)")
     for name, part in ((f"windows 1-2 (t = 0-0.1)", log[:2]),
                        (f"windows 1-{steps} (t = 0-{0.05 * steps:g})", log),
                        (f"windows {steps // 2 + 1}-{steps}", log[steps // 2:])):
@@ -346,17 +369,27 @@ def main():
                     help="runs per output step of the stationary delay-bias table (0: skip it)")
     ap.add_argument("--transient-runs", type=int, default=20000,
                     help="runs per output step of the transient delay-bias table (0: skip it)")
+    ap.add_argument("--cases", nargs="+", default=["i", "ii", "iii"], choices=["i", "ii", "iii"],
+                    help="cases to run (i includes i')")
     args = ap.parse_args()
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+    print(f"jax {jax.__version__}; {jax.device_count()} x {jax.devices()[0].platform}; "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; processors {cores} of "
+          f"{os.cpu_count()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     if args.bias_runs:
         delay_bias(args.bias_runs)
     need = transient_bias(args.transient_runs) if args.transient_runs else None
     rows: list = []
-    case_delayed(args.t1, rows)
-    if args.delayed_ensemble:
-        case_delayed(200.0, rows, lanes=args.delayed_ensemble)
-    case_ensemble(args.ensemble, rows)
-    case_tissue(args.lanes, args.steps, rows)
-    print(f"{'case':<52} {'tool':<52} {'events':>11} {'s':>8} {'Mev/s':>8} {'ratio':>7}")
+    if "i" in args.cases:
+        case_delayed(args.t1, rows)
+        if args.delayed_ensemble:
+            case_delayed(200.0, rows, lanes=args.delayed_ensemble)
+    if "ii" in args.cases:
+        case_ensemble(args.ensemble, rows)
+    if "iii" in args.cases:
+        case_tissue(args.lanes, args.steps, rows)
+    print(f"{'case':<52} {'tool':<52} {'events':>11} {'s':>8} {'Mev/s':>8} {'ratio':>7} "
+          f"{'compile s':>9}")
     base = {}
     for case, tool, ev, sec in rows:
         rate = ev / sec / 1e6 if np.isfinite(sec) and sec > 0 else np.nan
@@ -364,8 +397,11 @@ def main():
             base.setdefault(case, rate)
         ratio = base.get(case, np.nan) / rate if rate == rate and not tool.startswith(
             "jaxtissue") else np.nan
-        print(f"{case:<52} {tool:<52} {ev:>11d} {sec:>8.3f} {rate:>8.3f} {ratio:>7.1f}")
-    print("ratio = jaxtissue events/s over the tool's on the same case")
+        comp = COMPILE.get((case, tool))
+        print(f"{case:<52} {tool:<52} {ev:>11d} {sec:>8.3f} {rate:>8.3f} {ratio:>7.1f} "
+              + (f"{comp:>9.2f}" if comp is not None else ""))
+    print("ratio = jaxtissue events/s over the tool's on the same case (the first jaxtissue row "
+          "of the case); rates exclude compilation")
     needs = [(tool, ev / sec / 1e6) for case, tool, ev, sec in rows
              if case.startswith("(i) ") and tool.startswith("bioscrape dt") and sec > 0]
     if needs:

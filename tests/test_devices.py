@@ -123,6 +123,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # three interpreters compiling side by side: 115 s at a load of 11 on 2 cores
 def test_two_processes_write_one_processes_spectrum(tmp_path):
     """The ensemble split over 2 local processes (jax.distributed on the CPU), gathered by
     process 0 into one spectrum.csv, equals the one-process run."""
