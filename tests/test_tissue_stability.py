@@ -50,7 +50,7 @@ def _full_jacobians(params, nbrs):
         return jax.vmap(lambda a, b, c: bf._cell_rhs(params, a, b, c), in_axes=(1, 1, 0),
                         out_axes=1)(y, y_tau, coupling)
 
-    y0 = bf.steady_state(params)
+    y0 = jnp.stack(jt.steady_state(params))
     c = idx.shape[0]
     ys = jnp.broadcast_to(y0[:, None], (2, c))
     flat = lambda f: f.reshape(2 * c, 2 * c)  # noqa: E731
@@ -70,8 +70,8 @@ def test_modes_match_full_tissue_jacobian(B_T):
     best = modes[np.argmax(modes.real)]
     # Newton on the full determinant meets a cluster of nearly equal mode roots: 1e-7.
     assert abs(full - complex(best.real, np.sign(full.imag) * abs(best.imag))) < 1e-7
-    # Spectrum of the neighbour Laplacian used for the modes is that of lattice.laplacian.
-    mu = np.sort(-np.linalg.eigvalsh(jt.lattice.laplacian(nbrs)))
+    # Spectrum of the neighbour Laplacian used for the modes is that of neighbours.laplacian.
+    mu = np.sort(-np.linalg.eigvalsh(jt.neighbours.laplacian(nbrs)))
     assert set(np.round(mu, 9).clip(0)) == set(bf.laplacian_modes(nbrs))
 
 

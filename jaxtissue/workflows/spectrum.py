@@ -141,9 +141,9 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
             local baseline (analysis.find_peaks with ``error``; not applied to a single lane).
         devices: local devices the exact SSA's lanes are split over (None: all); the
             slow-scale SSA runs on one device, in one process.
-        progress: progress bar (see :func:`jaxtissue.simulate`).
+        progress: progress bar (see :func:`jaxtissue.ssa.simulate`).
         checkpoint: optional file from which an interrupted ensemble run resumes
-            (see :func:`jaxtissue.simulate`); in a group of processes each keeps its own,
+            (see :func:`jaxtissue.ssa.simulate`); in a group of processes each keeps its own,
             named with ``.process<i>`` before the suffix.
     """
     check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
