@@ -404,7 +404,7 @@ def main():
     print("ratio = jaxtissue events/s over the tool's on the same case (the first jaxtissue row "
           "of the case); rates exclude compilation")
     needs = [(tool, ev / sec / 1e6) for case, tool, ev, sec in rows
-             if case.startswith("(i) ") and tool.startswith("bioscrape dt") and sec > 0]
+             if case.startswith("(i) delayed") and tool.startswith("bioscrape dt") and sec > 0]
     if needs:
         print("case (i), target 50x bioscrape: events/s needed = "
               + ", ".join(f"{50 * r:.0f}M at {tool.split('= ')[1]}" for tool, r in needs)
