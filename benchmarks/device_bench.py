@@ -51,8 +51,8 @@ def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
     """(events, seconds, compile seconds, equal to one device) of ``steps`` windows."""
     p = jt.preset("fig4")
     net = jt.ssa.autorepressor(p, with_T=True)
-    start = jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3), lanes=lanes,
-                          capacity=256)
+    start = jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3),
+                              lanes=lanes, capacity=256)
     mesh = dv.batch_mesh(devices)
     sharded = dv.shard_lanes(start, mesh)
     windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05

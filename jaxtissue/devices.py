@@ -4,9 +4,9 @@ A batch of independent problems (SSA lanes = cells x seeds, seed ensembles, swee
 split along its batch axis over a :class:`jax.sharding.Mesh` of devices with
 :class:`jax.sharding.NamedSharding`; jitted code that takes the sharded batch runs each
 device's share on that device. On a CPU the devices are host devices: jaxtissue asks XLA for
-one per core when it starts (:mod:`jaxtissue._config`; README, "Running bigger"). A batch whose size is not a multiple of the device count is padded
-with copies of its last member (inert: no member reads another) and the copies are dropped
-afterwards (:func:`unpad`).
+one per core when it starts (:mod:`jaxtissue._config`; README, "Running bigger"). A batch
+whose size is not a multiple of the device count is padded with copies of its last member
+(inert: no member reads another) and the copies are dropped afterwards (:func:`unpad`).
 
 Processes (:func:`init_processes`): several processes, on one host or a cluster, each take a
 contiguous share of a batch (:func:`process_share`) and gather their results

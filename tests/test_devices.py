@@ -108,7 +108,8 @@ def test_two_devices_give_one_devices_spectrum_bit_for_bit(tmp_path):
         from jaxtissue.cli import main
         assert jax.device_count() == 2
         for n in (1, 2):
-            assert main({SPECTRUM!r} + ["--devices", str(n), "--out", r"{tmp_path}/d" + str(n)]) == 0
+            out = r"{tmp_path}/d" + str(n)
+            assert main({SPECTRUM!r} + ["--devices", str(n), "--out", out]) == 0
     """
     run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     for name in ("spectrum.csv", "peaks.json"):
