@@ -45,14 +45,20 @@ def lone_cycle(params: KineticParams, dt: float = 0.01, delays: int = 60) -> Cyc
     t1 = delays * float(params.tau)
     sol = dde.solve(cell_rhs, 1.5 * x_star, t1, dt, params.tau, params, method="rk4",
                     saveat=np.arange(int(round(t1 / dt)) + 1) * dt)
-    t, x = np.asarray(sol.ts), np.asarray(sol.ys)
-    last = t >= t1 - 4 * float(params.tau)
+    return settled_cycle(np.asarray(sol.ts), np.asarray(sol.ys), x_star, float(params.tau))
+
+
+def settled_cycle(t: np.ndarray, x: np.ndarray, x_star: float, tau: float) -> Cycle:
+    """The :class:`Cycle` of a lone cell's run ``x`` (n,) at ``t`` (n,), judged on its last
+    four delays (host function; shared by :func:`lone_cycle` and batched callers)."""
+    t1 = float(t[-1])
+    last = t >= t1 - 4 * tau
     if np.ptp(x[last]) <= 1e-3 * x_star:
         return Cycle(t[-2:], np.full(2, x_star), None)
     centred = x[last] - x[last].mean()
     up = np.flatnonzero((centred[:-1] < 0) & (centred[1:] >= 0))
     period = float(np.mean(np.diff(t[last][up])))
-    keep = t >= t1 - period - float(params.tau)
+    keep = t >= t1 - period - tau
     return Cycle(t[keep], x[keep], period)
 
 

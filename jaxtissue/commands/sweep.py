@@ -1,0 +1,65 @@
+"""``jaxtissue sweep``: a regime map of a scenario's kinetics on the static lattice."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..cli import add_out_option, add_progress_option, add_set_option
+
+NAME = "sweep"
+HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
+        "(stability of every mode, a deterministic run from random phases, a class per point); "
+        "write sweep.nc and sweep.png; resumes an interrupted map")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from ..workflows.sweep import SWEEPABLE
+
+    parser.add_argument("scenario", help="the scenario whose kinetics is the base "
+                        "(jaxtissue run --list)")
+    parser.add_argument("--param", nargs=3, action="append", default=[],
+                        metavar=("NAME", "LO", "HI"),
+                        help=f"a swept parameter and its range (one to three; {', '.join(SWEEPABLE)})")
+    parser.add_argument("--points", type=int, default=8, help="values per parameter (default 8)")
+    parser.add_argument("--log", action="store_true", help="geometric spacing of the values")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="random-phase starts per point (default 1; a seed dimension when > 1)")
+    parser.add_argument("--rows", type=int, default=None, help="lattice rows (default: the "
+                        "scenario's)")
+    parser.add_argument("--cols", type=int, default=None, help="lattice columns, periodic "
+                        "(default: the scenario's)")
+    parser.add_argument("--t1", type=float, default=200.0, help="end time of each run "
+                        "(default 200)")
+    parser.add_argument("--dt", type=float, default=0.05,
+                        help="RK4 step; tau/dt an integer (default 0.05)")
+    parser.add_argument("--batch", type=int, default=None,
+                        help="points per vmapped batch (default: what fits in about 1 GB, <= 64)")
+    add_set_option(parser, "kinetic parameter of the base (not swept)")
+    add_progress_option(parser)
+    add_out_option(parser, "sweep")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import ParameterError
+    from ..params import parse_assignments
+    from ..workflows.sweep import sweep
+
+    if not args.param:
+        raise ParameterError("give at least one --param NAME LO HI")
+    params = []
+    for name, lo, hi in args.param:
+        try:
+            params.append((name, float(lo), float(hi)))
+        except ValueError:
+            raise ParameterError(f"--param {name} LO HI must be numbers, got {lo!r} {hi!r}") \
+                from None
+    if args.batch is not None and args.batch < 1:
+        raise ParameterError(f"--batch must be a positive integer, got {args.batch}")
+    ds = sweep(args.scenario, params, args.out, points=args.points, log=args.log,
+               seeds=args.seeds, rows=args.rows, cols=args.cols, t1=args.t1, dt=args.dt,
+               batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress)
+    print(f"{NAME} {args.scenario}: {int(ds.regime.size)} points on the static "
+          f"{ds.attrs['rows']} x {ds.attrs['cols']} lattice in {ds.attrs['wall_time_s']:.1f} s "
+          f"({ds.attrs['batches_run']} batches run); wrote {args.out}/sweep.nc, "
+          f"{args.out}/sweep.png")
+    return 0

@@ -1,0 +1,534 @@
+"""Regime maps: a scenario's kinetics swept over one to three parameters on the static lattice.
+
+Every point of the grid gets numbers, then a class:
+
+- ``max_real``: the largest real part of the characteristic roots of the uniform steady state
+  over the lattice's spatial modes (:func:`jaxtissue.bifurcation.mode_rightmost_roots`, float64);
+  ``lone_real`` the same for the lone cell (no T);
+- a deterministic run of Eqs. 10-11 (RK4) on the static hexagonal stripe from the random-phase
+  start of :mod:`jaxtissue.coupled.start`, measured over its last ``window`` time units:
+  ``amplitude`` (median over cells of half the peak-to-peak swing, over the mean of x),
+  ``spread`` (standard deviation over cells of the time-mean of x, over the mean of x),
+  ``period_over_tau`` (median over cells of the spacing of upward mean crossings, over tau),
+  ``R1``, ``R2`` (Kuramoto order parameters of the band-passed phases, docs/model.md 6, averaged
+  over the middle half of the window, where the FFT filter has no edge effects), ``local``
+  (mean cosine of the phase difference of neighbouring cells, same frames), ``wavelength``
+  (:func:`jaxtissue.patterns.dominant_wavelength` of x, in cell sides) and ``cores`` (the
+  smallest number, over the sampled frames, of vertices of non-zero winding: spiral cores that
+  persist through the middle of the window);
+- ``regime``: an integer code, names in :data:`REGIMES`, from :func:`classify`.
+
+Points are run in batches under ``jax.vmap``; the float parameters are traced, so one compiled
+function serves a whole map (N, which sets no shape but is an integer count, is grouped: each
+value has its batches). Each finished batch is saved in ``DIR/batches/``; a rerun of the same
+sweep skips them, so an interrupted map resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from ..errors import ParameterError
+from ..io import fingerprint
+
+# --- the classification: thresholds fixed before any sweep, the same for every point ---
+
+REGIMES = ("stable uniform", "oscillation death", "synchronised", "travelling or spiral waves",
+           "anti-phase clusters", "incoherent")
+# Below this relative amplitude a cell counts as at rest: the random-phase start swings by
+# tens of percent, so 1 % left after the transient is a decayed oscillation.
+AMPLITUDE_REST = 0.01
+# A tissue at rest whose cells sit at levels differing by more than this (relative standard
+# deviation of their mean) has died into a patterned state, not into the uniform one.
+SPREAD_DEATH = 0.05
+# Phase locking: C independent phases give R1 ~ 1/sqrt(C) (0.08 on 12 x 12, 0.03 on 24 x 65).
+R1_SYNC = 0.9
+# Two anti-phase groups: R2 high while R1 stays low.
+R2_CLUSTERS, R1_CLUSTERS = 0.5, 0.5
+# Neighbours in step (mean cos of their phase difference) while the tissue as a whole is not:
+# a smooth phase field, i.e. a wave; independent phases give ~0.
+LOCAL_WAVES = 0.5
+# A spiral is a vertex of non-zero winding that lasts through the middle of the window.
+CORES_SPIRAL = 1
+
+SWEEPABLE = ("A", "B", "kpd", "kmd", "kp1", "km1", "kp2", "km2", "A_T", "B_T", "alpha", "N")
+# Modes beyond this number are thinned (evenly in rank, both ends kept) for max_real: on the
+# 1560-cell stripe there are hundreds of distinct Laplacian eigenvalues, and the roots vary
+# smoothly with the eigenvalue.
+MAX_MODES = 64
+
+
+def classify(amplitude, spread, R1, R2, local, cores) -> np.ndarray:
+    """The regime code (index into :data:`REGIMES`) of each point from its numbers (arrays of
+    one shape).
+
+    In order: at rest (amplitude < AMPLITUDE_REST, or NaN) -> oscillation death if spread >=
+    SPREAD_DEATH, else stable uniform; R1 >= R1_SYNC without persistent cores -> synchronised;
+    R2 >= R2_CLUSTERS with R1 < R1_CLUSTERS -> anti-phase clusters; local >= LOCAL_WAVES ->
+    travelling or spiral waves (a smooth phase field that is not one phase: with cores,
+    spirals, also against a synchronised background; without, travelling waves); otherwise
+    incoherent. Cores count only in a smooth phase field: independent phases wind around many
+    vertices."""
+    amplitude, spread, R1, R2, local, cores = np.broadcast_arrays(
+        *(np.asarray(a, float) for a in (amplitude, spread, R1, R2, local, cores)))
+    code = np.full(amplitude.shape, 5, np.int8)
+    code = np.where(local >= LOCAL_WAVES, 3, code)
+    code = np.where((R2 >= R2_CLUSTERS) & (R1 < R1_CLUSTERS), 4, code)
+    code = np.where((R1 >= R1_SYNC) & ~(cores >= CORES_SPIRAL), 2, code)
+    rest = ~(amplitude >= AMPLITUDE_REST)
+    return np.where(rest, np.where(spread >= SPREAD_DEATH, 1, 0), code).astype(np.int8)
+
+
+# --- the grid ---
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One swept parameter: its name and its values (ints for N)."""
+
+    name: str
+    values: np.ndarray
+
+
+def make_axes(params: Sequence[tuple[str, float, float]], points: int = 8,
+              log: bool = False) -> list[Axis]:
+    """The grid's axes from (NAME, LO, HI) triples: ``points`` values from LO to HI, evenly or
+    (``log``) geometrically spaced; N takes the distinct integers of that spacing."""
+    if not 1 <= len(params) <= 3:
+        raise ParameterError(f"--param must be given one to three times, got {len(params)}")
+    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 1:
+        raise ParameterError(f"--points must be a positive integer, got {points!r}")
+    axes, seen = [], set()
+    for name, lo, hi in params:
+        if name not in SWEEPABLE:
+            raise ParameterError(f"--param {name!r} cannot be swept (sweepable: "
+                                 f"{', '.join(SWEEPABLE)})")
+        if name in seen:
+            raise ParameterError(f"--param {name!r} is given twice")
+        seen.add(name)
+        lo, hi = float(lo), float(hi)
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi or lo < 0 \
+                or (log and lo <= 0) or (points > 1 and lo == hi):
+            need = "0 < LO < HI" if log else "0 <= LO < HI"
+            raise ParameterError(f"--param {name} LO HI must have {need} (finite), got "
+                                 f"{lo:g} {hi:g}")
+        if name == "N" and (lo != round(lo) or hi != round(hi)):
+            raise ParameterError(f"--param N takes integers, got {lo:g} {hi:g}")
+        values = np.geomspace(lo, hi, points) if log else np.linspace(lo, hi, points)
+        if name == "N":
+            values = np.unique(np.round(values).astype(np.int64))
+        axes.append(Axis(name, values))
+    return axes
+
+
+# --- one batch of points ---
+
+
+# The point's index travels with the swept values, so a batch has a mapped axis even when only
+# N (a static group) is swept.
+_POINT = "point"
+
+
+def _at(base, values: dict[str, Any]):
+    """The kinetic parameters of one point: ``base`` with its swept values."""
+    return base.replace(**{k: v for k, v in values.items() if k != _POINT})
+
+
+def static_lattice(rows: int, cols: int, boundary: str = "pinned"):
+    """(neighbour table, centres (C, 2), periodic box, mesh) of the static rows x cols stripe
+    (the mesh only serves the windings of the cell phases)."""
+    from ..lattice import hex_centres, hex_neighbours
+    from ..tissue import stripe
+
+    periodic = boundary == "periodic"
+    nbrs = hex_neighbours(rows, cols, periodic_rows=periodic)
+    box = (math.sqrt(3.0) * cols, 1.5 * rows if periodic else None)
+    return nbrs, jnp.asarray(hex_centres(rows, cols)), box, stripe(rows, cols, boundary)
+
+
+def _mode_values(nbrs) -> np.ndarray:
+    from ..bifurcation import laplacian_modes
+
+    mu = laplacian_modes(nbrs)
+    if mu.size > MAX_MODES:
+        mu = mu[np.unique(np.round(np.linspace(0, mu.size - 1, MAX_MODES)).astype(int))]
+    return mu
+
+
+class _Group:
+    """The compiled functions of the points that share one N (each is traced once: the swept
+    values are their arguments, the rest of the parameters constants)."""
+
+    def __init__(self, base, mu, lattice, *, t1, dt, window, save_dt):
+        from .. import dde
+        from ..bifurcation import linearise, lone_cell_rightmost_root, mode_rightmost_roots
+        from ..coupled.start import deterministic_state
+        from ..kinetics import cell_rhs, steady_state, tissue_rhs
+
+        self.base, self.dt = base, dt
+        self.n_cells = lattice[0].idx.shape[0]
+        tau = float(base.tau)
+        with jax.enable_x64(True):
+            p64 = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), base)
+            mu64 = jnp.asarray(mu, jnp.float64)
+
+        def stability(v):
+            p = _at(p64, v)
+            roots = mode_rightmost_roots(p, mu64)
+            J0, _, Jc = linearise(p)
+            rates = jnp.concatenate([jnp.linalg.eigvals(J0 - p.alpha * m * Jc)
+                                     for m in (mu64[0], mu64[-1])])
+            return jnp.max(roots.real), lone_cell_rightmost_root(p).real, rates
+
+        # The lone cell settles for 60 delays from 1.5 x*, as coupled.start.lone_cycle does.
+        self.lone_t = np.arange(int(round(60 * tau / 0.01)) + 1) * 0.01
+
+        def lone(v):
+            p = _at(base, v)
+            x_star = steady_state(p, coupled=False)[0]
+            sol = dde.solve(cell_rhs, 1.5 * x_star, float(self.lone_t[-1]), 0.01, tau, p,
+                            method="rk4", saveat=self.lone_t)
+            return x_star, sol.ys
+
+        nbrs, centres, box, mesh = lattice
+        n_window = int(round(window / save_dt))
+        stride = int(round(save_dt / dt))
+        n_before = int(round(t1 / dt)) - n_window * stride
+        ts = t1 - window + save_dt * np.arange(1, n_window + 1)
+
+        def run(v, x_table, theta):
+            p = _at(base, v)
+            state = deterministic_state(x_table, theta, tau, dt, "rk4")
+            state = dde.advance(tissue_rhs, state, n_before, (p, nbrs))
+
+            def frame(st, _):
+                st = dde.advance(tissue_rhs, st, stride, (p, nbrs))
+                return st, st.y[0]
+
+            _, xs = jax.lax.scan(frame, state, None, length=n_window)
+            return measure(ts, xs, tau, nbrs, centres, box, mesh)
+
+        self._stability = jax.jit(jax.vmap(stability))
+        self._lone = jax.jit(jax.vmap(lone))
+        self._run = jax.jit(jax.vmap(run))
+
+    def stability(self, values):
+        """(max_real, lone_real, step rates) per point, in float64; the step rates are the
+        eigenvalues of the instantaneous Jacobian at the steady state for the extreme modes."""
+        with jax.enable_x64(True):
+            out = self._stability({k: jnp.asarray(a, jnp.float64) for k, a in values.items()})
+            return tuple(np.asarray(a) for a in out)
+
+    def histories(self, values, seeds):
+        """Random-phase starts (x table (P, M+1, C), theta0 (P, C)) of the points, seed
+        ``seeds[i]`` for point i: the lone cells solved together, each cycle on the host."""
+        from ..coupled.start import history_table, settled_cycle
+
+        x_star, xs = (np.asarray(a) for a in self._lone(_device(values)))
+        alive = np.ones(self.n_cells, bool)
+        tables, thetas = [], []
+        for i in range(x_star.size):
+            p = _at(self.base, {k: float(a[i]) for k, a in values.items()})
+            cycle = settled_cycle(self.lone_t, xs[i], float(x_star[i]), float(p.tau))
+            x, theta = history_table(p, alive, jax.random.key(int(seeds[i])), self.dt, cycle)
+            tables.append(x)
+            thetas.append(theta)
+        return np.stack(tables), np.stack(thetas)
+
+    def run(self, values, table, theta0):
+        """The metrics of the points' deterministic runs (one vmapped call)."""
+        out = self._run(_device(values), jnp.asarray(table), jnp.asarray(theta0))
+        return {k: np.asarray(v, float) for k, v in out.items()}
+
+
+def _device(values):
+    return {k: jnp.asarray(a) for k, a in values.items()}
+
+
+def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
+    """The numbers of one run (module docstring) from its frames ``x`` (S, C) at the evenly
+    spaced times ``ts`` (S,), on the static lattice: neighbour table ``nbrs``, cell centres
+    (C, 2), periodic ``box`` (:mod:`jaxtissue.patterns`) and the lattice's ``mesh`` (for the
+    windings). Pure JAX (vmapped over points in a sweep)."""
+    from ..analysis import order_parameters, phases
+    from ..patterns import count_cores, dominant_wavelength, winding_numbers
+
+    dt = ts[1] - ts[0]
+    mean = jnp.mean(x)
+    amplitude = jnp.median(0.5 * (x.max(0) - x.min(0))) / mean
+    spread = jnp.std(x.mean(0)) / mean
+    # Period: spacing of each cell's upward crossings of its own mean (linear interpolation).
+    c = x - x.mean(0)
+    up = (c[:-1] < 0) & (c[1:] >= 0)
+    frac = -c[:-1] / jnp.where(up, c[1:] - c[:-1], 1.0)
+    tc = jnp.asarray(ts[:-1])[:, None] + frac * dt
+    n_up = up.sum(0)
+    first = jnp.min(jnp.where(up, tc, jnp.inf), axis=0)
+    last = jnp.max(jnp.where(up, tc, -jnp.inf), axis=0)
+    per_cell = jnp.where(n_up >= 2, (last - first) / jnp.maximum(n_up - 1, 1), jnp.nan)
+    period = jnp.nanmedian(per_cell) / tau
+    phi = phases(x.T, float(dt)).T                                   # (S, C)
+    s = x.shape[0]
+    mid = slice(s // 4, s - s // 4)
+    R1, R2 = order_parameters(phi[mid], axis=1)
+    d = phi[mid][:, nbrs.idx] - phi[mid][:, :, None]
+    w = nbrs.weight
+    local = jnp.mean(jnp.sum(w * jnp.cos(d), axis=-1) / jnp.sum(w, axis=-1))
+    sample = np.unique(np.linspace(s // 4, s - s // 4 - 1, 8).round().astype(int))
+    wavelength = dominant_wavelength(x[sample], centres, box=box)
+    n_plus, n_minus = count_cores(winding_numbers(phi[sample], mesh))
+    return {"amplitude": amplitude, "spread": spread, "period_over_tau": period,
+            "R1": R1.mean(), "R2": R2.mean(), "local": local, "wavelength": wavelength,
+            "cores": jnp.min(n_plus + n_minus)}
+
+
+METRICS = ("amplitude", "spread", "period_over_tau", "R1", "R2", "local", "wavelength", "cores")
+
+
+# --- the sweep ---
+
+
+def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | Path, *,
+          points: int = 8, log: bool = False, seeds: int = 1, rows: int | None = None,
+          cols: int | None = None, t1: float = 200.0, dt: float = 0.05,
+          window: float | None = None, save_dt: float = 0.5, batch: int | None = None,
+          overrides: dict[str, Any] | None = None, progress: bool | None = None):
+    """Sweep ``scenario``'s kinetics over ``params`` and write ``out/sweep.nc`` and
+    ``out/sweep.png``; returns the xarray Dataset.
+
+    Args:
+        scenario: a name of :data:`jaxtissue.workflows.scenarios.SCENARIOS`; its kinetic
+            parameters (with ``overrides``) are the base, its stripe the default lattice.
+        params: (NAME, LO, HI) per swept parameter (one to three; names in :data:`SWEEPABLE`).
+        points: values per axis; ``log``: geometric spacing.
+        seeds: random-phase starts per point (seeds 0..S-1; a ``seed`` dimension when > 1).
+        rows, cols: the static stripe (default the scenario's).
+        t1, dt: end time and RK4 step (tau/dt an integer); ``save_dt`` the frame spacing.
+        window: the measured time at the end of the run (default min(t1/2, 10 tau)).
+        batch: points per vmapped batch (default: as many as fit in ~1 GB, at most 64).
+    """
+    from ..driver import progress as progress_bar
+    from ..io import prepare_out_dir
+    from .scenarios import setup
+
+    s = setup(scenario, overrides=overrides, rows=rows, cols=cols)
+    base = s.kinetic
+    axes = make_axes(params, points, log)
+    if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ParameterError(f"--seeds must be a positive integer, got {seeds!r}")
+    tau = float(base.tau)
+    from ..dde import steps_per_delay
+
+    m = steps_per_delay(tau, dt)
+    window = min(t1 / 2, 10 * tau) if window is None else float(window)
+    for name, value in (("--t1", t1), ("window", window), ("save_dt", save_dt)):
+        if not (math.isfinite(value) and value > 0):
+            raise ParameterError(f"{name} must be a positive number, got {value!r}")
+    if window > t1 or abs(save_dt / dt - round(save_dt / dt)) > 1e-9 or \
+            abs(window / save_dt - round(window / save_dt)) > 1e-9 or \
+            abs(t1 / dt - round(t1 / dt)) > 1e-9 or window / save_dt < 8:
+        raise ParameterError(f"need window <= --t1, and --t1, window, save_dt on the step grid "
+                             f"with >= 8 frames in the window; got t1={t1:g}, window={window:g}, "
+                             f"save_dt={save_dt:g}, dt={dt:g}")
+    out = prepare_out_dir(out)
+    lattice = static_lattice(s.rows, s.cols, s.tissue.boundary)
+    n_cells = s.rows * s.cols
+    mu = _mode_values(lattice[0])
+    n_window = int(round(window / save_dt))
+    # Per point: the RK4 ring (x, theta, values and midpoints) with the copies a segment makes
+    # of it, and the window's frames with their phases.
+    per_point = n_cells * 8 * (2 * 2 * m * 3 + 4 * n_window)
+    batch = batch or max(1, min(64, int(1e9 // per_point)))
+
+    shape = tuple(a.values.size for a in axes) + ((seeds,) if seeds > 1 else ())
+    grids = np.meshgrid(*[a.values for a in axes], np.arange(seeds), indexing="ij")
+    flat = {a.name: g.ravel() for a, g in zip(axes, grids[:-1])}
+    seed_of = grids[-1].ravel()
+    n_points = seed_of.size
+    names = tuple(a.name for a in axes if a.name != "N")
+    groups = np.unique(flat["N"]) if "N" in flat else [None]
+    run_id = fingerprint(base, [(a.name, a.values) for a in axes], seeds, s.rows, s.cols,
+                         s.tissue.boundary, t1, dt, window, save_dt, batch, MAX_MODES,
+                         REGIMES, AMPLITUDE_REST, SPREAD_DEATH, R1_SYNC, R2_CLUSTERS,
+                         R1_CLUSTERS, LOCAL_WAVES, CORES_SPIRAL)
+    folder = out / "batches"
+    folder.mkdir(exist_ok=True)
+    jobs = []
+    for n_value in groups:
+        idx = np.flatnonzero(flat["N"] == n_value) if n_value is not None else np.arange(n_points)
+        for k in range(0, idx.size, batch):
+            jobs.append((n_value, idx[k:k + batch]))
+    results = {k: np.full(n_points, np.nan) for k in ("max_real", "lone_real") + METRICS}
+    clock = time.monotonic()
+    todo = []
+    for j, (n_value, idx) in enumerate(jobs):
+        path = folder / f"batch_{j:04d}.npz"
+        if path.exists():
+            with np.load(path) as f:
+                if str(f["run"]) != run_id:
+                    raise ParameterError(f"{path} belongs to another sweep; remove {folder} or "
+                                         "choose another --out")
+                for k in results:
+                    results[k][idx] = f[k]
+        else:
+            todo.append((j, n_value, idx))
+    from ..params import stable_step_bound
+
+    compiled: dict[Any, _Group] = {}
+    for j, n_value, idx in progress_bar(todo, total=len(todo), desc="sweep", enabled=progress):
+        if n_value not in compiled:
+            kin = base if n_value is None else base.replace(N=int(n_value))
+            compiled[n_value] = _Group(kin, mu, lattice, t1=t1, dt=dt, window=window,
+                                       save_dt=save_dt)
+        group = compiled[n_value]
+        full = np.concatenate([idx, np.full(batch - idx.size, idx[-1])])  # one compiled shape
+        values = {k: flat[k][full].astype(float) for k in names}
+        values[_POINT] = full.astype(float)
+        max_real, lone_real, rates = group.stability(values)
+        for i in range(idx.size):
+            bound = stable_step_bound(rates[i], "rk4")
+            if dt > bound:
+                where = ", ".join(f"{k}={flat[k][full[i]]:g}" for k in flat)
+                raise ParameterError(f"--dt {dt:g} exceeds RK4's stability bound {bound:.3g} at "
+                                     f"the point {where}; use a smaller --dt")
+        table, theta0 = group.histories(values, seed_of[full])
+        record = {"max_real": max_real, "lone_real": lone_real,
+                  **group.run(values, table, theta0)}
+        for k in results:
+            results[k][idx] = record[k][:idx.size]
+        np.savez(folder / f"batch_{j:04d}.npz", run=run_id,
+                 **{k: record[k][:idx.size] for k in results})
+    wall = time.monotonic() - clock
+    regime = classify(*(results[k] for k in ("amplitude", "spread", "R1", "R2", "local",
+                                             "cores")))
+    ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo)
+    write_sweep(out / "sweep.nc", ds)
+    plot_sweep(ds, out / "sweep.png")
+    return ds
+
+
+def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo):
+    import xarray as xr
+
+    from ..io import provenance
+    from .scenarios import _fields
+
+    dims = tuple(a.name for a in axes) + (("seed",) if seeds > 1 else ())
+    coords = {a.name: a.values for a in axes}
+    if seeds > 1:
+        coords["seed"] = np.arange(seeds)
+    data = {k: (dims, v.reshape(shape)) for k, v in results.items()}
+    data["regime"] = (dims, regime.reshape(shape).astype(np.int8))
+    attrs = {"scenario": s.name, "regime_names": json.dumps(list(REGIMES)),
+             "thresholds": json.dumps({
+                 "AMPLITUDE_REST": AMPLITUDE_REST, "SPREAD_DEATH": SPREAD_DEATH,
+                 "R1_SYNC": R1_SYNC, "R2_CLUSTERS": R2_CLUSTERS, "R1_CLUSTERS": R1_CLUSTERS,
+                 "LOCAL_WAVES": LOCAL_WAVES, "CORES_SPIRAL": CORES_SPIRAL}),
+             "rows": s.rows, "cols": s.cols, "boundary": s.tissue.boundary, "t1": t1,
+             "dt": dt, "window": window, "method": "rk4", "lattice": "static",
+             "base": json.dumps(_fields(base)), "wall_time_s": wall,
+             "batches_run": len(todo), **{k: json.dumps(v) if not isinstance(v, (str, int, float))
+                                          else v for k, v in provenance().items()}}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def write_sweep(path: Path, ds) -> Path:
+    """``sweep.nc`` (netCDF4 via h5netcdf, compressed, like :func:`jaxtissue.io.write_fields`)."""
+    encoding = {name: {"zlib": True, "complevel": 4} for name in ds.data_vars}
+    ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
+    return path
+
+
+def regime_names(ds) -> list[str]:
+    """The class names of a sweep Dataset's ``regime`` codes."""
+    return json.loads(ds.attrs["regime_names"])
+
+
+def plot_sweep(ds, path: str | Path) -> Path:
+    """Maps of max_real, amplitude, period_over_tau, R1, R2, wavelength, cores and regime (the
+    first seed; for three parameters, at the middle value of the third); the scenario's own
+    values of the swept parameters are marked with a white star where they are in range."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    if "seed" in ds.dims:
+        ds = ds.isel(seed=0)
+    dims = [d for d in ds.dims]
+    if len(dims) == 3:
+        ds = ds.isel({dims[2]: ds.sizes[dims[2]] // 2})
+        dims = dims[:2]
+    base = json.loads(ds.attrs["base"])
+    names = ["max_real", "amplitude", "period_over_tau", "R1", "R2", "wavelength", "cores",
+             "regime"]
+    fig, axs = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
+    labels = regime_names(ds)
+    colours = ListedColormap(["#bbbbbb", "#7f3b08", "#1b7837", "#2166ac", "#b2182b", "#e08214"])
+    for ax, name in zip(axs.ravel(), names):
+        v = np.asarray(ds[name], float)
+        if len(dims) == 1:
+            x = ds[dims[0]].values
+            ax.plot(x, v, "o-")
+            if name == "regime":
+                ax.set_yticks(range(len(labels)), labels, fontsize=7)
+            ax.set_xlabel(dims[0])
+            if _is_log(x):
+                ax.set_xscale("log")
+            mark = base.get(dims[0])
+            if mark is not None and x.min() <= mark <= x.max():
+                ax.axvline(mark, color="k", ls=":")
+        else:
+            x, y = ds[dims[0]].values, ds[dims[1]].values
+            kw = dict(cmap=colours, vmin=-0.5, vmax=len(labels) - 0.5) if name == "regime" \
+                else dict(cmap="RdBu_r" if name == "max_real" else "viridis")
+            if name == "max_real":
+                lim = np.nanmax(np.abs(v)) or 1.0
+                kw.update(vmin=-lim, vmax=lim)
+            im = ax.pcolormesh(_edges(y), _edges(x), v, shading="flat", **kw)
+            cb = fig.colorbar(im, ax=ax)
+            if name == "regime":
+                cb.set_ticks(range(len(labels)), labels=labels, fontsize=7)
+            if name == "max_real" and np.nanmin(v) < 0 < np.nanmax(v):
+                ax.contour(y, x, v, levels=[0.0], colors="k", linewidths=1)
+            ax.set_xlabel(dims[1])
+            ax.set_ylabel(dims[0])
+            if _is_log(y):
+                ax.set_xscale("log")
+            if _is_log(x):
+                ax.set_yscale("log")
+            mx, my = base.get(dims[1]), base.get(dims[0])
+            if mx is not None and my is not None and y.min() <= mx <= y.max() \
+                    and x.min() <= my <= x.max():
+                ax.plot([mx], [my], "*", color="w", mec="k", ms=14)
+        ax.set_title(name)
+    fig.suptitle(f"{ds.attrs['scenario']}: static {ds.attrs['rows']} x {ds.attrs['cols']} "
+                 f"lattice, t1 = {ds.attrs['t1']:g} (star: the scenario's values)")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)
+
+
+def _is_log(v) -> bool:
+    v = np.asarray(v, float)
+    return v.size > 2 and v.min() > 0 and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))
+
+
+def _edges(v) -> np.ndarray:
+    """Cell edges around grid values (geometric midpoints on a log axis)."""
+    v = np.asarray(v, float)
+    if v.size == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if v[0] else np.array([-0.5, 0.5])
+    f = np.log if _is_log(v) else (lambda a: a)
+    g = np.exp if _is_log(v) else (lambda a: a)
+    u = f(v)
+    mid = 0.5 * (u[1:] + u[:-1])
+    return g(np.concatenate([[2 * u[0] - mid[0]], mid, [2 * u[-1] - mid[-1]]]))
