@@ -1,6 +1,7 @@
 """The sweep tool: the measures and classes on planted fields with known answers, max_real
 against tissue_stability, resuming, and the command's errors."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -23,15 +24,23 @@ def lattice():
 
 def _planted(phase, level=None):
     """Frames (S, C) of cells oscillating with the given phases (C,) about ``level`` (C,)."""
-    ts = np.arange(1, 121) * 0.5
+    ts = TIMES
     level = np.full(phase.shape, 10.0) if level is None else level
     return ts, level[None, :] * (1 + 0.3 * np.cos(OMEGA * ts[:, None] + phase[None, :]))
 
 
-def _measure(lattice, ts, x):
+TIMES = np.arange(1, 121) * 0.5
+
+
+@pytest.fixture(scope="module")
+def measure(lattice):
     nbrs, centres, box, mesh = lattice
-    out = sw.measure(ts, np.asarray(x, np.float32), TAU, nbrs, centres, box, mesh)
-    return {k: float(v) for k, v in out.items()}
+    return jax.jit(lambda x: sw.measure(TIMES, x, TAU, nbrs, centres, box, mesh))
+
+
+def _measure(measure, ts, x):
+    assert ts is TIMES
+    return {k: float(v) for k, v in measure(np.asarray(x, np.float32)).items()}
 
 
 def _regime(m):
@@ -39,34 +48,34 @@ def _regime(m):
     return sw.REGIMES[int(code)]
 
 
-def test_planted_fields_get_their_class_and_numbers(lattice):
+def test_planted_fields_get_their_class_and_numbers(lattice, measure):
     centres = np.asarray(lattice[1])
     n = centres.shape[0]
     rng = np.random.default_rng(0)
-    ts = np.arange(1, 121) * 0.5
+    ts = TIMES
 
-    rest = _measure(lattice, ts, np.full((ts.size, n), 10.0) + 1e-4 * np.sin(ts)[:, None])
+    rest = _measure(measure, ts, np.full((ts.size, n), 10.0) + 1e-4 * np.sin(ts)[:, None])
     assert _regime(rest) == "stable uniform"
 
     levels = np.where(np.arange(n) % 2 == 0, 8.0, 12.0)     # resting at two levels: spread 0.2
-    dead = _measure(lattice, ts, np.broadcast_to(levels, (ts.size, n)))
+    dead = _measure(measure, ts, np.broadcast_to(levels, (ts.size, n)))
     assert dead["spread"] == pytest.approx(0.2, rel=1e-4)
     assert _regime(dead) == "oscillation death"
 
-    sync = _measure(lattice, *_planted(np.zeros(n)))
+    sync = _measure(measure, *_planted(np.zeros(n)))
     assert sync["R1"] > 0.99 and sync["cores"] == 0
     assert sync["amplitude"] == pytest.approx(0.3, rel=0.02)
     assert sync["period_over_tau"] == pytest.approx(2.5, rel=1e-3)
     assert _regime(sync) == "synchronised"
 
     # Two anti-phase groups scattered over the tissue: R1 ~ 0, R2 ~ 1.
-    clusters = _measure(lattice, *_planted(np.pi * rng.integers(0, 2, n)))
+    clusters = _measure(measure, *_planted(np.pi * rng.integers(0, 2, n)))
     assert clusters["R2"] > 0.99 and clusters["R1"] < 0.2
     assert _regime(clusters) == "anti-phase clusters"
 
     # One phase turn along the periodic rows: a travelling wave of wavelength sqrt(3) COLS.
     length = np.sqrt(3) * COLS
-    wave = _measure(lattice, *_planted(2 * np.pi * centres[:, 0] / length))
+    wave = _measure(measure, *_planted(2 * np.pi * centres[:, 0] / length))
     assert wave["wavelength"] == pytest.approx(length, rel=1e-4)
     assert wave["local"] > 0.9 and wave["R1"] < 0.1 and wave["cores"] == 0
     assert _regime(wave) == "travelling or spiral waves"
@@ -77,12 +86,12 @@ def test_planted_fields_get_their_class_and_numbers(lattice):
     middle = centres.mean(axis=0) + np.array([0.3, 0.2])
     d = centres - middle
     u = 2 * np.pi * d[:, 0] / length
-    spiral = _measure(lattice, *_planted(np.arctan2(d[:, 1] + 10.0 * (1 - np.cos(u)),
+    spiral = _measure(measure, *_planted(np.arctan2(d[:, 1] + 10.0 * (1 - np.cos(u)),
                                                     length / (2 * np.pi) * np.sin(u))))
     assert spiral["cores"] == 1
     assert _regime(spiral) == "travelling or spiral waves"
 
-    noise = _measure(lattice, *_planted(rng.uniform(0, 2 * np.pi, n)))
+    noise = _measure(measure, *_planted(rng.uniform(0, 2 * np.pi, n)))
     assert noise["R1"] < 0.3 and abs(noise["local"]) < 0.3
     assert _regime(noise) == "incoherent"
 
@@ -94,33 +103,35 @@ def test_classify_is_elementwise_and_reads_nan_at_rest_as_rest():
                                               "travelling or spiral waves"]
 
 
+GRID = [("B_T", 0.2, 5.0), ("N", 1, 2)]
+TINY = dict(points=3, rows=6, cols=6, t1=24.0, window=12.0, batch=2, progress=False)
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """A 3 x 2 map (A_T x N) on a 6 x 6 lattice, in batches of two points."""
+    """A 3 x 2 map (B_T x N) of fig3 with A_T = 2 on a 6 x 6 lattice, two points per batch."""
     out = tmp_path_factory.mktemp("sweep")
-    ds = sw.sweep("fig3a", [("A_T", 2.0, 50.0), ("N", 1, 2)], out, points=3, rows=6, cols=6,
-                  t1=24.0, window=12.0, batch=2, progress=False)
-    return out, ds
+    return out, sw.sweep("fig3a", GRID, out, overrides={"A_T": 2.0}, **TINY)
 
 
+@pytest.mark.slow
 def test_tiny_sweep_max_real_is_tissue_stability(tiny):
-    _, ds = tiny
-    assert ds.max_real.dims == ("A_T", "N")
-    assert list(ds.N.values) == [1, 2]
+    out, ds = tiny
+    assert ds.max_real.dims == ("B_T", "N") and list(ds.N.values) == [1, 2]
     nbrs = hex_neighbours(6, 6)
-    for a in ds.A_T.values:
-        for n in ds.N.values:
-            p = preset("fig3").replace(A_T=float(a), N=int(n))
-            direct = tissue_stability(p, [float(p.B_T)], nbrs).max_real[0]
-            assert float(ds.max_real.sel(A_T=a, N=n)) == pytest.approx(direct, rel=1e-9,
-                                                                        abs=1e-12)
-    # A_T = 2 oscillates (max_real > 0) and A_T = 50 is stable: the run agrees in amplitude.
-    assert float(ds.max_real.sel(A_T=2.0, N=1)) > 0 > float(ds.max_real.sel(A_T=50.0, N=1))
+    for n in ds.N.values:
+        direct = tissue_stability(preset("fig3", A_T=2.0, N=int(n)), ds.B_T.values, nbrs)
+        np.testing.assert_allclose(ds.max_real.sel(N=n).values, direct.max_real, rtol=1e-9)
+    # Above the curve (every max_real > 0 here) the runs keep oscillating.
+    assert np.all(ds.max_real.values > 0) and np.all(ds.amplitude.values > 0.1)
     assert sw.regime_names(ds) == list(sw.REGIMES)
     for name in ("amplitude", "period_over_tau", "R1", "R2", "wavelength", "cores", "regime"):
         assert ds[name].shape == (3, 2)
+    with pytest.raises(ParameterError, match="another sweep"):
+        sw.sweep("fig3a", GRID, out, overrides={"A_T": 3.0}, **TINY)
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_file(tiny):
     import xarray as xr
 
@@ -129,15 +140,11 @@ def test_resume_gives_the_same_file(tiny):
     assert len(batches) == 4                      # per N: 3 points, two per batch
     batches[1].unlink()
     (out / "sweep.nc").unlink()
-    again = sw.sweep("fig3a", [("A_T", 2.0, 50.0), ("N", 1, 2)], out, points=3, rows=6,
-                     cols=6, t1=24.0, window=12.0, batch=2, progress=False)
+    again = sw.sweep("fig3a", GRID, out, overrides={"A_T": 2.0}, **TINY)
     assert again.attrs["batches_run"] == 1
     reread = xr.open_dataset(out / "sweep.nc", engine="h5netcdf")
     for name in first.data_vars:
         np.testing.assert_array_equal(reread[name].values, first[name].values)
-    with pytest.raises(ParameterError, match="another sweep"):
-        sw.sweep("fig3a", [("A_T", 2.0, 60.0), ("N", 1, 2)], out, points=3, rows=6, cols=6,
-                 t1=24.0, window=12.0, batch=2, progress=False)
 
 
 @pytest.mark.parametrize("argv, message", [

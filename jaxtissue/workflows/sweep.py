@@ -251,6 +251,11 @@ class _Group:
         return {k: np.asarray(v, float) for k, v in out.items()}
 
 
+# Compiled groups of this process by their fingerprint, so that a resumed or repeated sweep
+# (a notebook, a test) does not compile again.
+_COMPILED: dict[str, _Group] = {}
+
+
 def _device(values):
     return {k: jnp.asarray(a) for k, a in values.items()}
 
@@ -384,13 +389,13 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             todo.append((j, n_value, idx))
     from ..params import stable_step_bound
 
-    compiled: dict[Any, _Group] = {}
     for j, n_value, idx in progress_bar(todo, total=len(todo), desc="sweep", enabled=progress):
-        if n_value not in compiled:
-            kin = base if n_value is None else base.replace(N=int(n_value))
-            compiled[n_value] = _Group(kin, mu, lattice, t1=t1, dt=dt, window=window,
-                                       save_dt=save_dt)
-        group = compiled[n_value]
+        kin = base if n_value is None else base.replace(N=int(n_value))
+        key = fingerprint(kin, s.rows, s.cols, s.tissue.boundary, t1, dt, window, save_dt)
+        if key not in _COMPILED:
+            _COMPILED[key] = _Group(kin, mu, lattice, t1=t1, dt=dt, window=window,
+                                    save_dt=save_dt)
+        group = _COMPILED[key]
         full = np.concatenate([idx, np.full(batch - idx.size, idx[-1])])  # one compiled shape
         values = {k: flat[k][full].astype(float) for k in names}
         values[_POINT] = full.astype(float)
