@@ -158,3 +158,48 @@ def test_bad_param_is_one_line_exit_2(argv, message, tmp_path, capsys):
     assert main(["sweep", "fig3a", *argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and err.startswith("jaxtissue sweep:")
+
+
+def _coupled_run(name, rows, cols, t1, frame_every, seed=0):
+    """A scenario's run on a reduced stripe: times (T,) and x (T, C) of its frames."""
+    from jaxtissue import coupled
+    from jaxtissue.tissue import stripe
+    from jaxtissue.workflows.scenarios import setup
+
+    s = setup(name, rows=rows, cols=cols, t1=t1)
+    run = coupled.run_coupled(stripe(rows, cols, s.tissue.boundary), s.kinetic, s.tissue,
+                              s.coupling, jax.random.key(seed), t1, frame_every=frame_every,
+                              progress=False)
+    t = np.array([float(f["t"]) for f in run.frames])
+    return t, np.stack([np.asarray(f["x"], float) for f in run.frames])
+
+
+def test_fig3a_audited_oscillates_with_period_near_three_tau():
+    # The moving tissue (6 x 8 cells) over its last six delays: every cell swings by more than
+    # a fifth of its mean (the printed fig3a decays at ~0.06 per time unit, to ~2 % here), at
+    # a period within 2.5-3.1 tau (the linear onset period is 2.7 tau, docs/model.md 4).
+    t, x = _coupled_run("fig3a-audited", 6, 8, 60.0, 0.5)
+    last = t >= 60.0 - 6 * TAU
+    swing = 0.5 * (x[last].max(0) - x[last].min(0)) / x[last].mean()
+    assert swing.min() > 0.2
+    c = x[last] - x[last].mean(0)
+    periods = []
+    for cell in c.T:
+        up = np.flatnonzero((cell[:-1] < 0) & (cell[1:] >= 0))
+        periods.append(np.diff(t[last][up]).mean())
+    assert 2.5 * TAU < np.nanmedian(periods) < 3.1 * TAU
+
+
+@pytest.mark.slow
+def test_fig4_audited_oscillates_near_pi_over_tau():
+    # Stochastic, 6 x 8 cells, seed 0: the cells' mean periodogram over t = 10..60 (resolution
+    # 0.126) peaks within 0.6-1.2 pi/tau; the linear-noise fundamental of the lone cell is
+    # ~0.88 pi/tau (docs/model.md 4). With 48 cells a bin's mean power has a relative spread
+    # of ~0.14, so a spurious peak outside the band would need a 4-sigma excursion.
+    t, x = _coupled_run("fig4-audited", 6, 8, 60.0, 0.25)
+    keep = t > 10.0
+    z = x[keep] - x[keep].mean(0)
+    power = (np.abs(np.fft.rfft(z, axis=0)) ** 2).mean(1)
+    w = 2 * np.pi * np.fft.rfftfreq(z.shape[0], 0.25)
+    peak = w[1 + np.argmax(power[1:])]
+    assert 0.6 * np.pi / TAU < peak < 1.2 * np.pi / TAU

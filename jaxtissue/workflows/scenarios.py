@@ -84,6 +84,18 @@ SCENARIOS: dict[str, Scenario] = {
                      "stochastic", "fig4",
                      kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
                      rows=12, cols=20, t1=120.0, snapshots=_one_period, phase_window=True),
+    # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports (README,
+    # "Where the paper's phenomena live"); each says what it shows and what was not found.
+    "fig3a-audited": Scenario("Fig. 3a audited: A_T cut from 500 to 4 (N A_T sigma = 0.4 < B) "
+                              "keeps the T loop weak, so the tissue above Hopf oscillates with "
+                              "period ~2.8 tau; no synchrony or waves were found", "deterministic",
+                              "fig3", kinetic=dict(A_T=4.0), snapshots=_fig3_frames),
+    "fig4-audited": Scenario("Fig. 4 audited: below Hopf (A = 20), N = 8 with a weak T loop "
+                             "(A_T = 5) and the strongest transport the step allows (alpha = 3, "
+                             "B_T = 0.1): noisy oscillations peaked near pi/tau; no synchrony "
+                             "or anti-phase clusters were found", "stochastic", "fig4",
+                             kinetic=dict(N=8, A_T=5.0, alpha=3.0, B_T=0.1), rows=12, cols=20,
+                             t1=120.0, snapshots=_one_period, phase_window=True),
 }
 
 _COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
