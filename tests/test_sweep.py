@@ -203,3 +203,8 @@ def test_fig4_audited_oscillates_near_pi_over_tau():
     w = 2 * np.pi * np.fft.rfftfreq(z.shape[0], 0.25)
     peak = w[1 + np.argmax(power[1:])]
     assert 0.6 * np.pi / TAU < peak < 1.2 * np.pi / TAU
+
+
+def test_a_range_outside_the_parameter_s_domain_is_refused(tmp_path, capsys):
+    assert main(["sweep", "fig3a", "--param", "kmd", "0", "10", "--out", str(tmp_path)]) == 2
+    assert "kmd must be > 0, got 0" in capsys.readouterr().err

@@ -19,11 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(jaxtissue run --list)")
     parser.add_argument("--param", nargs=3, action="append", default=[],
                         metavar=("NAME", "LO", "HI"),
-                        help=f"a swept parameter and its range (one to three; {', '.join(SWEEPABLE)})")
+                        help="a swept parameter and its range (one to three; "
+                        f"{', '.join(SWEEPABLE)})")
     parser.add_argument("--points", type=int, default=8, help="values per parameter (default 8)")
     parser.add_argument("--log", action="store_true", help="geometric spacing of the values")
     parser.add_argument("--seeds", type=int, default=1,
-                        help="random-phase starts per point (default 1; a seed dimension when > 1)")
+                        help="random-phase starts per point (default 1; a seed dimension "
+                        "when > 1)")
     parser.add_argument("--rows", type=int, default=None, help="lattice rows (default: the "
                         "scenario's)")
     parser.add_argument("--cols", type=int, default=None, help="lattice columns, periodic "

@@ -329,6 +329,9 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     s = setup(scenario, overrides=overrides, rows=rows, cols=cols)
     base = s.kinetic
     axes = make_axes(params, points, log)
+    for a in axes:  # the parameters' own checks (e.g. kmd > 0) on both ends of each range
+        for end in (a.values[0], a.values[-1]):
+            base.replace(**{a.name: end.item()})
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ParameterError(f"--seeds must be a positive integer, got {seeds!r}")
     tau = float(base.tau)
