@@ -208,3 +208,22 @@ def test_fig4_audited_oscillates_near_pi_over_tau():
 def test_a_range_outside_the_parameter_s_domain_is_refused(tmp_path, capsys):
     assert main(["sweep", "fig3a", "--param", "kmd", "0", "10", "--out", str(tmp_path)]) == 2
     assert "kmd must be > 0, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_command_writes_the_map_and_its_run_json(tiny, tmp_path, capsys):
+    import json
+
+    import xarray as xr
+
+    _, ds = tiny
+    argv = ["sweep", "fig3a", "--param", "B_T", "0.2", "5", "--param", "N", "1", "2",
+            "--points", "3", "--rows", "6", "--cols", "6", "--t1", "24", "--batch", "2",
+            "--set", "A_T=2", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    assert "6 points on the static 6 x 6 lattice" in capsys.readouterr().out
+    again = xr.open_dataset(tmp_path / "sweep.nc", engine="h5netcdf")
+    np.testing.assert_array_equal(again.regime.values, ds.regime.values)
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["command"] == "sweep" and run["param"] == [["B_T", "0.2", "5"], ["N", "1", "2"]]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import add_out_option, add_progress_option, add_set_option
+from ..cli import (add_out_option, add_progress_option, add_set_option, options_record,
+                   parse_assignments)
 
 NAME = "sweep"
 HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
@@ -43,7 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
-    from ..params import parse_assignments
     from ..workflows.sweep import sweep
 
     if not args.param:
@@ -60,8 +60,12 @@ def run(args: argparse.Namespace) -> int:
     ds = sweep(args.scenario, params, args.out, points=args.points, log=args.log,
                seeds=args.seeds, rows=args.rows, cols=args.cols, t1=args.t1, dt=args.dt,
                batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress)
+    from ..io import write_run_json
+
+    write_run_json(args.out / "run.json", {"command": NAME, **options_record(args),
+                                           "wall_time_s": ds.attrs["wall_time_s"]})
     print(f"{NAME} {args.scenario}: {int(ds.regime.size)} points on the static "
           f"{ds.attrs['rows']} x {ds.attrs['cols']} lattice in {ds.attrs['wall_time_s']:.1f} s "
           f"({ds.attrs['batches_run']} batches run); wrote {args.out}/sweep.nc, "
-          f"{args.out}/sweep.png")
+          f"{args.out}/sweep.png, {args.out}/run.json")
     return 0

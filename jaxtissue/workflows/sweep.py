@@ -195,7 +195,7 @@ class _Group:
 
         def lone(v):
             p = _at(base, v)
-            x_star = steady_state(p, coupled=False)[0]
+            x_star = steady_state(p, lone=True).x
             sol = dde.solve(cell_rhs, 1.5 * x_star, float(self.lone_t[-1]), 0.01, tau, p,
                             method="rk4", saveat=self.lone_t)
             return x_star, sol.ys
@@ -357,6 +357,10 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     # of it, and the window's frames with their phases.
     per_point = n_cells * 8 * (2 * 2 * m * 3 + 4 * n_window)
     batch = batch or max(1, min(64, int(1e9 // per_point)))
+    from ..cli import check_memory
+
+    check_memory(f"a sweep batch of {batch} points on {s.rows} x {s.cols} cells",
+                 batch * per_point)
 
     shape = tuple(a.values.size for a in axes) + ((seeds,) if seeds > 1 else ())
     grids = np.meshgrid(*[a.values for a in axes], np.arange(seeds), indexing="ij")
