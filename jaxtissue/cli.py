@@ -99,6 +99,26 @@ def add_precision_option(parser: argparse.ArgumentParser) -> None:
                         "steps, long runs and extreme parameters; recorded in run.json)")
 
 
+def add_devices_option(parser: argparse.ArgumentParser) -> None:
+    """``--devices N``: split the batch over the first N devices JAX sees (jaxtissue.devices)."""
+    parser.add_argument("--devices", type=int, default=None, metavar="N",
+                        help="split the lanes over the first N devices JAX sees (default: all; "
+                        "on a CPU, one host device per core)")
+
+
+def add_process_options(parser: argparse.ArgumentParser) -> None:
+    """``--coordinator``, ``--num-processes``, ``--process-id``: one of a group of processes
+    sharing the batch (jaxtissue.devices.init_processes; a SLURM job step joins by itself)."""
+    parser.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                        help="address of process 0 of a group sharing the run (with "
+                        "--num-processes and --process-id; under SLURM found by itself)")
+    parser.add_argument("--num-processes", type=int, default=None, metavar="N",
+                        help="processes of the group (default: 1, or SLURM's tasks)")
+    parser.add_argument("--process-id", type=int, default=None, metavar="I",
+                        help="this process's id in the group, 0 to N-1; process 0 writes the "
+                        "files")
+
+
 def options_record(args: argparse.Namespace) -> dict:
     """The parsed options of a command as JSON-ready values, for its run.json."""
     return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
@@ -115,12 +135,6 @@ def check_range(option: str, pair: Sequence[float], *, positive: bool = True,
         need = ("0 < " if positive else "") + ("MIN <= MAX" if equal else "MIN < MAX")
         raise ParameterError(f"{option} must be MIN MAX with {need}, got {lo:g} {hi:g}")
     return lo, hi
-
-
-def check_at_least(option: str, value: int, least: int = 1) -> None:
-    """An integer option must be >= ``least``."""
-    if value < least:
-        raise ParameterError(f"{option} must be an integer >= {least}, got {value}")
 
 
 def available_memory() -> int | None:

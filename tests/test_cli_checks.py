@@ -38,7 +38,7 @@ def test_out_that_is_a_file_or_unwritable_fails_first(tmp_path, capsys, command)
     assert "is not writable" in _one_line_error(capsys, command)
 
 
-@pytest.mark.parametrize("command", ["dde", "stability", "spectrum", "tissue"])
+@pytest.mark.parametrize("command", ["dde", "hopf", "stability", "spectrum", "tissue"])
 def test_runs_bigger_than_the_memory_are_refused_up_front(tmp_path, capsys, monkeypatch,
                                                            command):
     monkeypatch.setattr(cli, "available_memory", lambda: 1000)
@@ -66,10 +66,10 @@ def test_available_memory_reads_meminfo():
     (["hopf", "--tau-a", "0", "10"], "--tau-a must be MIN MAX with 0 < MIN < MAX, got 0 10"),
     (["hopf", "--tau-b", "50", "5"], "--tau-b must be MIN MAX with 0 < MIN < MAX, got 50 5"),
     (["stability", "--set", "B_T=0"], "give its range with --b-t MIN MAX, not --set B_T=0"),
-    (["stability", "--rows", "0"], "--rows must be an integer >= 1, got 0"),
+    (["stability", "--rows", "0"], "--rows must be a positive integer, got 0"),
     (["spectrum", "--segment", "1e9"], "--segment must be shorter than the recorded span "
      "--t1 - --t-drop = 700, got 1000000000.0"),
-    (["tissue", "--t1", "1", "--frames", "0"], "--frames must be an integer >= 1, got 0"),
+    (["tissue", "--t1", "1", "--frames", "0"], "--frames must be a positive integer, got 0"),
     (["dde", "--cells", "lattice", "--cols", "2"], "--cols must be an integer >= 3, got 2"),
 ])
 def test_bad_options_are_named_with_plain_numbers(tmp_path, capsys, argv, message):

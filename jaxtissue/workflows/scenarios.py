@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
-from ..params import KineticParams, TissueParams, preset
+from ..params import KineticParams, TissueParams, check_positive_int, preset
 
 # A stochastic run above this many expected events is refused before it starts: at the
 # exact engine's ~4e7 events/s on this kind of machine it would take about seven hours.
@@ -84,6 +84,18 @@ SCENARIOS: dict[str, Scenario] = {
                      "stochastic", "fig4",
                      kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
                      rows=12, cols=20, t1=120.0, snapshots=_one_period, phase_window=True),
+    # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports (README,
+    # "Where the paper's phenomena live"); each says what it shows and what was not found.
+    "fig3a-audited": Scenario("Fig. 3a audited: A_T cut from 500 to 4 (N A_T sigma = 0.4 < B) "
+                              "keeps the T loop weak, so the tissue above Hopf oscillates with "
+                              "period ~2.8 tau; no synchrony or waves were found", "deterministic",
+                              "fig3", kinetic=dict(A_T=4.0), snapshots=_fig3_frames),
+    "fig4-audited": Scenario("Fig. 4 audited: below Hopf (A = 20), N = 8 with a weak T loop "
+                             "(A_T = 5) and the strongest transport the step allows (alpha = 3, "
+                             "B_T = 0.1): noisy oscillations peaked near pi/tau; no synchrony "
+                             "or anti-phase clusters were found", "stochastic", "fig4",
+                             kinetic=dict(N=8, A_T=5.0, alpha=3.0, B_T=0.1), rows=12, cols=20,
+                             t1=120.0, snapshots=_one_period, phase_window=True),
 }
 
 _COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
@@ -134,9 +146,8 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     t1 = sc.t1 if t1 is None else float(t1)
     rows = sc.rows if rows is None else rows
     cols = sc.cols if cols is None else cols
-    for what, value in (("rows", rows), ("cols", cols)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"--{what} must be a positive integer, got {value!r}")
+    check_positive_int("--rows", rows)
+    check_positive_int("--cols", cols)
     if not np.isfinite(t1) or t1 <= 0:
         raise ParameterError(f"--t1 must be a positive number, got {t1!r}")
     return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
@@ -244,9 +255,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     s = setup(name, overrides=overrides, t1=t1, rows=rows, cols=cols, kinetics=kinetics)
     out = check_out_dir(out)
     dt = float(s.tissue.dt)
-    n_frames = int(round(s.t1)) if frames is None else int(frames)
-    if n_frames < 1:
-        raise ParameterError(f"--frames must be a positive integer, got {frames!r}")
+    n_frames = max(1, int(round(s.t1))) if frames is None else check_positive_int("--frames", frames)
     per_frame = max(1, int(round(s.t1 / n_frames / dt)))
     frame_every = per_frame * dt
     n_frames = int(round(s.t1 / frame_every))

@@ -1,0 +1,229 @@
+"""The sweep tool: the measures and classes on planted fields with known answers, max_real
+against tissue_stability, resuming, and the command's errors."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxtissue.bifurcation import tissue_stability
+from jaxtissue.cli import main
+from jaxtissue.errors import ParameterError
+from jaxtissue.lattice import hex_neighbours
+from jaxtissue.params import preset
+from jaxtissue.workflows import sweep as sw
+
+ROWS, COLS = 12, 12
+TAU = 6.0
+OMEGA = 2 * np.pi / (2.5 * TAU)          # a planted period of 2.5 tau
+
+
+@pytest.fixture(scope="module")
+def lattice():
+    return sw.static_lattice(ROWS, COLS)
+
+
+def _planted(phase, level=None):
+    """Frames (S, C) of cells oscillating with the given phases (C,) about ``level`` (C,)."""
+    ts = TIMES
+    level = np.full(phase.shape, 10.0) if level is None else level
+    return ts, level[None, :] * (1 + 0.3 * np.cos(OMEGA * ts[:, None] + phase[None, :]))
+
+
+TIMES = np.arange(1, 121) * 0.5
+
+
+@pytest.fixture(scope="module")
+def measure(lattice):
+    nbrs, centres, box, mesh = lattice
+    return jax.jit(lambda x: sw.measure(TIMES, x, TAU, nbrs, centres, box, mesh))
+
+
+def _measure(measure, ts, x):
+    assert ts is TIMES
+    return {k: float(v) for k, v in measure(np.asarray(x, np.float32)).items()}
+
+
+def _regime(m):
+    code = sw.classify(m["amplitude"], m["spread"], m["R1"], m["R2"], m["local"], m["cores"])
+    return sw.REGIMES[int(code)]
+
+
+def test_planted_fields_get_their_class_and_numbers(lattice, measure):
+    centres = np.asarray(lattice[1])
+    n = centres.shape[0]
+    rng = np.random.default_rng(0)
+    ts = TIMES
+
+    rest = _measure(measure, ts, np.full((ts.size, n), 10.0) + 1e-4 * np.sin(ts)[:, None])
+    assert _regime(rest) == "stable uniform"
+
+    levels = np.where(np.arange(n) % 2 == 0, 8.0, 12.0)     # resting at two levels: spread 0.2
+    dead = _measure(measure, ts, np.broadcast_to(levels, (ts.size, n)))
+    assert dead["spread"] == pytest.approx(0.2, rel=1e-4)
+    assert _regime(dead) == "oscillation death"
+
+    sync = _measure(measure, *_planted(np.zeros(n)))
+    assert sync["R1"] > 0.99 and sync["cores"] == 0
+    assert sync["amplitude"] == pytest.approx(0.3, rel=0.02)
+    assert sync["period_over_tau"] == pytest.approx(2.5, rel=1e-3)
+    assert _regime(sync) == "synchronised"
+
+    # Two anti-phase groups scattered over the tissue: R1 ~ 0, R2 ~ 1.
+    clusters = _measure(measure, *_planted(np.pi * rng.integers(0, 2, n)))
+    assert clusters["R2"] > 0.99 and clusters["R1"] < 0.2
+    assert _regime(clusters) == "anti-phase clusters"
+
+    # One phase turn along the periodic rows: a travelling wave of wavelength sqrt(3) COLS.
+    length = np.sqrt(3) * COLS
+    wave = _measure(measure, *_planted(2 * np.pi * centres[:, 0] / length))
+    assert wave["wavelength"] == pytest.approx(length, rel=1e-4)
+    assert wave["local"] > 0.9 and wave["R1"] < 0.1 and wave["cores"] == 0
+    assert _regime(wave) == "travelling or spiral waves"
+
+    # A spiral about the middle of the stripe, its phase periodic along the rows: the angle
+    # of (L/2pi sin(2pi dx/L), dy + h (1 - cos(2pi dx/L))) vanishes once in the tissue (its
+    # other zero, at dx = L/2, dy = -2h, lies below it), so there is exactly one core.
+    middle = centres.mean(axis=0) + np.array([0.3, 0.2])
+    d = centres - middle
+    u = 2 * np.pi * d[:, 0] / length
+    spiral = _measure(measure, *_planted(np.arctan2(d[:, 1] + 10.0 * (1 - np.cos(u)),
+                                                    length / (2 * np.pi) * np.sin(u))))
+    assert spiral["cores"] == 1
+    assert _regime(spiral) == "travelling or spiral waves"
+
+    noise = _measure(measure, *_planted(rng.uniform(0, 2 * np.pi, n)))
+    assert noise["R1"] < 0.3 and abs(noise["local"]) < 0.3
+    assert _regime(noise) == "incoherent"
+
+
+def test_classify_is_elementwise_and_reads_nan_at_rest_as_rest():
+    codes = sw.classify([np.nan, 0.5, 0.5], [0.0, 0.0, 0.0], [np.nan, 0.95, 0.95],
+                        [np.nan, 0.9, 0.9], [np.nan, 0.95, 0.95], [np.nan, 0, 2])
+    assert [sw.REGIMES[c] for c in codes] == ["stable uniform", "synchronised",
+                                              "travelling or spiral waves"]
+
+
+GRID = [("B_T", 0.2, 5.0), ("N", 1, 2)]
+TINY = dict(points=3, rows=6, cols=6, t1=24.0, window=12.0, batch=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 3 x 2 map (B_T x N) of fig3 with A_T = 2 on a 6 x 6 lattice, two points per batch."""
+    out = tmp_path_factory.mktemp("sweep")
+    return out, sw.sweep("fig3a", GRID, out, overrides={"A_T": 2.0}, **TINY)
+
+
+@pytest.mark.slow
+def test_tiny_sweep_max_real_is_tissue_stability(tiny):
+    out, ds = tiny
+    assert ds.max_real.dims == ("B_T", "N") and list(ds.N.values) == [1, 2]
+    nbrs = hex_neighbours(6, 6)
+    for n in ds.N.values:
+        direct = tissue_stability(preset("fig3", A_T=2.0, N=int(n)), ds.B_T.values, nbrs)
+        np.testing.assert_allclose(ds.max_real.sel(N=n).values, direct.max_real, rtol=1e-9)
+    # Above the curve (every max_real > 0 here) the runs keep oscillating.
+    assert np.all(ds.max_real.values > 0) and np.all(ds.amplitude.values > 0.1)
+    assert sw.regime_names(ds) == list(sw.REGIMES)
+    for name in ("amplitude", "period_over_tau", "R1", "R2", "wavelength", "cores", "regime"):
+        assert ds[name].shape == (3, 2)
+    with pytest.raises(ParameterError, match="another sweep"):
+        sw.sweep("fig3a", GRID, out, overrides={"A_T": 3.0}, **TINY)
+
+
+@pytest.mark.slow
+def test_resume_gives_the_same_file(tiny):
+    import xarray as xr
+
+    out, first = tiny
+    batches = sorted((out / "batches").glob("batch_*.npz"))
+    assert len(batches) == 4                      # per N: 3 points, two per batch
+    batches[1].unlink()
+    (out / "sweep.nc").unlink()
+    again = sw.sweep("fig3a", GRID, out, overrides={"A_T": 2.0}, **TINY)
+    assert again.attrs["batches_run"] == 1
+    reread = xr.open_dataset(out / "sweep.nc", engine="h5netcdf")
+    for name in first.data_vars:
+        np.testing.assert_array_equal(reread[name].values, first[name].values)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--param", "tau", "1", "2"], "--param 'tau' cannot be swept"),
+    (["--param", "A_T", "5", "1"], "--param A_T LO HI must have"),
+    (["--param", "A_T", "0", "1", "--log"], "--param A_T LO HI must have 0 < LO < HI"),
+    (["--param", "A_T", "one", "2"], "must be numbers"),
+    (["--param", "N", "1.5", "3"], "--param N takes integers"),
+])
+def test_bad_param_is_one_line_exit_2(argv, message, tmp_path, capsys):
+    assert main(["sweep", "fig3a", *argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and err.startswith("jaxtissue sweep:")
+
+
+def _coupled_run(name, rows, cols, t1, frame_every, seed=0):
+    """A scenario's run on a reduced stripe: times (T,) and x (T, C) of its frames."""
+    from jaxtissue import coupled
+    from jaxtissue.tissue import stripe
+    from jaxtissue.workflows.scenarios import setup
+
+    s = setup(name, rows=rows, cols=cols, t1=t1)
+    run = coupled.run_coupled(stripe(rows, cols, s.tissue.boundary), s.kinetic, s.tissue,
+                              s.coupling, jax.random.key(seed), t1, frame_every=frame_every,
+                              progress=False)
+    t = np.array([float(f["t"]) for f in run.frames])
+    return t, np.stack([np.asarray(f["x"], float) for f in run.frames])
+
+
+def test_fig3a_audited_oscillates_with_period_near_three_tau():
+    # The moving tissue (6 x 8 cells) over its last six delays: every cell swings by more than
+    # a fifth of its mean (the printed fig3a decays at ~0.06 per time unit, to ~2 % here), at
+    # a period within 2.5-3.1 tau (the linear onset period is 2.7 tau, docs/model.md 4).
+    t, x = _coupled_run("fig3a-audited", 6, 8, 60.0, 0.5)
+    last = t >= 60.0 - 6 * TAU
+    swing = 0.5 * (x[last].max(0) - x[last].min(0)) / x[last].mean()
+    assert swing.min() > 0.2
+    c = x[last] - x[last].mean(0)
+    periods = []
+    for cell in c.T:
+        up = np.flatnonzero((cell[:-1] < 0) & (cell[1:] >= 0))
+        periods.append(np.diff(t[last][up]).mean())
+    assert 2.5 * TAU < np.nanmedian(periods) < 3.1 * TAU
+
+
+@pytest.mark.slow
+def test_fig4_audited_oscillates_near_pi_over_tau():
+    # Stochastic, 6 x 8 cells, seed 0: the cells' mean periodogram over t = 10..60 (resolution
+    # 0.126) peaks within 0.6-1.2 pi/tau; the linear-noise fundamental of the lone cell is
+    # ~0.88 pi/tau (docs/model.md 4). With 48 cells a bin's mean power has a relative spread
+    # of ~0.14, so a spurious peak outside the band would need a 4-sigma excursion.
+    t, x = _coupled_run("fig4-audited", 6, 8, 60.0, 0.25)
+    keep = t > 10.0
+    z = x[keep] - x[keep].mean(0)
+    power = (np.abs(np.fft.rfft(z, axis=0)) ** 2).mean(1)
+    w = 2 * np.pi * np.fft.rfftfreq(z.shape[0], 0.25)
+    peak = w[1 + np.argmax(power[1:])]
+    assert 0.6 * np.pi / TAU < peak < 1.2 * np.pi / TAU
+
+
+def test_a_range_outside_the_parameter_s_domain_is_refused(tmp_path, capsys):
+    assert main(["sweep", "fig3a", "--param", "kmd", "0", "10", "--out", str(tmp_path)]) == 2
+    assert "kmd must be > 0, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_command_writes_the_map_and_its_run_json(tiny, tmp_path, capsys):
+    import json
+
+    import xarray as xr
+
+    _, ds = tiny
+    argv = ["sweep", "fig3a", "--param", "B_T", "0.2", "5", "--param", "N", "1", "2",
+            "--points", "3", "--rows", "6", "--cols", "6", "--t1", "24", "--batch", "2",
+            "--set", "A_T=2", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    assert "6 points on the static 6 x 6 lattice" in capsys.readouterr().out
+    again = xr.open_dataset(tmp_path / "sweep.nc", engine="h5netcdf")
+    np.testing.assert_array_equal(again.regime.values, ds.regime.values)
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["command"] == "sweep" and run["param"] == [["B_T", "0.2", "5"], ["N", "1", "2"]]
