@@ -79,8 +79,8 @@ def separation_table(lanes: int, t1: float) -> None:
         ratio = exact.events.sum() / slow.events.sum()
         for name, f in (("Y", slow_variable), ("X", lambda c: c[..., ix])):
             e, s = (f(r.counts).astype(float) for r in (exact, slow))
-            for what, fe, fs in (("mean", e.mean(1), s.mean(1)),
-                                 ("var", e.var(1, ddof=1), s.var(1, ddof=1))):
+            for what, fe, fs in (("mean", e.mean(0), s.mean(0)),     # per lane
+                                 ("var", e.var(0, ddof=1), s.var(0, ddof=1))):
                 z = (fe.mean() - fs.mean()) / math.sqrt(fe.var(ddof=1) / lanes
                                                          + fs.var(ddof=1) / lanes)
                 print(f"| {p.kmd:g} | {what} {name} | {fe.mean():.3f} | {fs.mean():.3f} | "

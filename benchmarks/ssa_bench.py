@@ -183,7 +183,7 @@ def runs_on_grid(one, t1: float, div: int, runs: int, seed: int):
     grid = np.round(np.arange(0, t1 + TAU / div / 2, TAU / div), 10)
     net = delayed_birth_death()
     rec = jt.simulate(net, jt.init_state(net, [0], jax.random.key(seed), lanes=runs), grid[1:])
-    xs = {"jaxtissue": np.concatenate([np.zeros((runs, 1)), rec.counts[:, :, 0]], axis=1)}
+    xs = {"jaxtissue": np.concatenate([np.zeros((runs, 1)), rec.counts[:, :, 0].T], axis=1)}
     if one is not None:
         xs["bioscrape"] = np.array([one(grid) for _ in range(runs)])
     return grid, xs

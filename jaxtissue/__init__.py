@@ -17,7 +17,7 @@ from .dde import init as init_dde
 from .dde import solve as solve_dde
 from .dde import solve_chunked as solve_dde_chunked
 from .dde import solve_reference as solve_dde_reference
-from .errors import CapacityError, ParameterError, TissueError
+from .errors import CapacityError, ParameterError, SolverError, TissueError
 from .kinetics import cell_rhs, neighbour_sum, steady_state, tissue_rhs
 from .lattice import Neighbours, hex_centres, hex_neighbours
 from .patterns import (correlation_length, count_cores, dominant_wavelength,
@@ -102,6 +102,7 @@ __all__ = [
     "Neighbours",
     "PRESETS",
     "ParameterError",
+    "SolverError",
     "TissueError",
     "TissueParams",
     "check_topology",

@@ -11,8 +11,8 @@ adding a command touches no shared file. A command module defines
 Every sub-command also gets ``--x64`` (see :func:`add_precision_option`), applied by
 :func:`main` before the command runs.
 
-Errors a user can cause (ParameterError, CapacityError, TissueError, ValueError) are printed as
-one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
+Errors a user can cause (ParameterError, CapacityError, SolverError, TissueError, ValueError)
+are printed as one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Sequence
 
 from . import __version__, commands
-from .errors import CapacityError, ParameterError, TissueError
+from .errors import CapacityError, ParameterError, SolverError, TissueError
 
 
 def add_set_option(parser: argparse.ArgumentParser, what: str = "model parameter") -> None:
@@ -160,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         jax.config.update("jax_enable_x64", True)
     try:
         code = args._run(args)
-    except (ParameterError, CapacityError, TissueError, ValueError) as err:
+    except (ParameterError, CapacityError, SolverError, TissueError, ValueError) as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2
     finally:

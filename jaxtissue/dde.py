@@ -38,9 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PyTree
 
-from .driver import Checkpoint
-from .driver import progress as progress_bar
-from .errors import ParameterError
+from .driver import Checkpoint, Overflow, run_chunks
+from .errors import ParameterError, SolverError
 from .io import fingerprint
 from .params import check_option, check_positive
 
@@ -86,12 +85,82 @@ class DDEState(eqx.Module):
         return self.t0 + self.n * self.dt
 
 
+SUCCESS, NONFINITE = 0, 1
+STATUS_NAMES = {SUCCESS: "success", NONFINITE: "non-finite"}
+
+
+class Status(eqx.Module):
+    """How a solve went, a value computed inside the jitted solve (no host check per step).
+
+    Attributes:
+        code: () int32, :data:`SUCCESS` (0), or :data:`NONFINITE` (1): y became NaN or
+            infinite (values saved after that time are not meaningful).
+        t: () float, the first step time at which y was not finite; NaN on success.
+        cell: () int32, where: the index on the leading axis of the first leaf of y that was
+            not finite (the cell of a tissue state; 0 for a scalar y); -1 on success.
+    """
+
+    code: Int[Array, ""]
+    t: Float[Array, ""]
+    cell: Int[Array, ""]
+
+    @property
+    def ok(self) -> bool:
+        """True when the solve succeeded (host; needs concrete values)."""
+        return bool(np.all(np.asarray(self.code) == SUCCESS))
+
+    def error(self) -> SolverError | None:
+        """The :class:`~jaxtissue.errors.SolverError` that describes a failure, or None (host;
+        under vmap, the failed member with the earliest time)."""
+        code, t, cell = (np.ravel(np.asarray(a)) for a in (self.code, self.t, self.cell))
+        failed = np.flatnonzero(code != SUCCESS)
+        if not failed.size:
+            return None
+        i = failed[np.argmin(t[failed])]
+        batch = f" (batch member {int(i)})" if code.size > 1 else ""
+        return SolverError(f"the solution became non-finite (NaN or infinite) at t = "
+                           f"{float(t[i]):.6g} in cell {int(cell[i])}{batch}; try a smaller "
+                           "dt, RK4, or float64 (--x64)", float(t[i]), int(cell[i]))
+
+
+def _no_failure() -> Status:
+    return Status(jnp.asarray(SUCCESS, jnp.int32), jnp.asarray(jnp.nan, jnp.result_type(float)),
+                  jnp.asarray(-1, jnp.int32))
+
+
+def _first_failure(earlier: Status, later: Status) -> Status:
+    return tmap(lambda a, b: jnp.where(earlier.code != SUCCESS, a, b), earlier, later)
+
+
+def _watch(ys: PyTree, t_first: Float[Array, ""], dt: float) -> Status:
+    """The status of the values ``ys`` (leading axis: consecutive steps, the first at
+    ``t_first``): the first step with a value that is not finite, and its cell."""
+    rows, cells = [], []
+    for leaf in jax.tree.leaves(ys):
+        bad = ~jnp.isfinite(leaf.reshape(leaf.shape[:2] + (-1,)) if leaf.ndim > 1
+                            else leaf[:, None, None])
+        per_cell = bad.any(axis=2)                      # (steps, cells)
+        rows.append(per_cell.any(axis=1))
+        cells.append(per_cell)
+    bad_step = jnp.stack(rows).any(axis=0)              # (steps,)
+    i = jnp.argmax(bad_step)
+    leaf = jnp.argmax(jnp.stack([r[i] for r in rows]))
+    cell = jnp.stack([jnp.argmax(c[i]) for c in cells])[leaf]
+    failed = bad_step.any()
+    return Status(jnp.where(failed, NONFINITE, SUCCESS).astype(jnp.int32),
+                  jnp.where(failed, t_first + i * dt, jnp.nan).astype(jnp.result_type(float)),
+                  jnp.where(failed, cell, -1).astype(jnp.int32))
+
+
 class Solution(eqx.Module):
-    """Output of :func:`solve`: ``ys`` at times ``ts`` (leading axis of each leaf), final state."""
+    """Output of :func:`solve`: ``ys`` at times ``ts`` (leading axis of each leaf), the final
+    state, and the :class:`Status` of the solve (``status.code == SUCCESS`` unless y became
+    non-finite: with ``throw=False`` a failed solve is returned, not raised)."""
 
     ts: Float[Array, " S"]
     ys: PyTree
     state: DDEState
+    status: Status
 
 
 def _concrete_float(name: str, value: Any) -> float:
@@ -181,8 +250,10 @@ def _axpy(y: PyTree, h, k: PyTree) -> PyTree:
     return tmap(lambda a, b: a + h * b, y, k)
 
 
-def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"] | None):
-    """Advance ``s <= m`` steps; return the new state and ``y`` at local steps ``rows``."""
+def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"] | None,
+             watch: bool = False):
+    """Advance ``s <= m`` steps; return the new state, ``y`` at local steps ``rows`` and, with
+    ``watch``, the :class:`Status` of the segment's values (else None)."""
     m, dt, n = state.m, state.dt, state.n
     slots = (n - m + jnp.arange(s + 1)) % m
     grid = tmap(lambda p: p[slots], state.past)
@@ -238,33 +309,40 @@ def _segment(f: Field, state: DDEState, s: int, args: Any, rows: Int[Array, " Q"
     new = DDEState(n=n + s, y=y_end, past=past, past_mid=past_mid, t0=state.t0, dt=dt,
                    tau=state.tau, method=state.method)
     saved = None if rows is None else tmap(lambda e: e[rows], ext)
-    return new, saved
+    return new, saved, _watch(post, t_start + dt, dt) if watch else None
 
 
-def _run(f: Field, state: DDEState, n_steps: int, args: Any, table: Int[Array, "G Q"] | None):
+def _run(f: Field, state: DDEState, n_steps: int, args: Any, table: Int[Array, "G Q"] | None,
+         watch: bool = False):
     """``n_steps`` steps as full segments of m steps (scanned) and one shorter remainder.
 
     ``table[g]`` lists the local steps (0..segment length) of segment g to save; the saved
-    values come back flattened to (G * Q, ...).
+    values come back flattened to (G * Q, ...). With ``watch``, also the :class:`Status` of
+    every step's value (else None).
     """
     m = state.m
     full, rest = divmod(int(n_steps), m)
     pieces = []
+    status = _no_failure() if watch else None
     if full:
-        def body(st, rows):
-            return _segment(f, st, m, args, rows)
+        def body(carry, rows):
+            st, status = carry
+            st, saved, seg = _segment(f, st, m, args, rows, watch)
+            return (st, None if seg is None else _first_failure(status, seg)), saved
 
         xs = None if table is None else table[:full]
-        state, saved = jax.lax.scan(body, state, xs, length=full)
+        (state, status), saved = jax.lax.scan(body, (state, status), xs, length=full)
         if table is not None:
             pieces.append(tmap(lambda a: a.reshape((-1,) + a.shape[2:]), saved))
     if rest:
-        state, saved = _segment(f, state, rest, args, None if table is None else table[full])
+        state, saved, seg = _segment(f, state, rest, args,
+                                     None if table is None else table[full], watch)
+        status = None if seg is None else _first_failure(status, seg)
         if table is not None:
             pieces.append(saved)
     if table is None:
-        return state, None
-    return state, tmap(lambda *a: jnp.concatenate(a), *pieces)
+        return state, None, status
+    return state, tmap(lambda *a: jnp.concatenate(a), *pieces), status
 
 
 def advance(f: Field, state: DDEState, n_steps: int, args: Any = None) -> DDEState:
@@ -277,6 +355,14 @@ def advance(f: Field, state: DDEState, n_steps: int, args: Any = None) -> DDESta
     if int(n_steps) < 0:
         raise ParameterError(f"n_steps must be >= 0, got {n_steps!r}")
     return _run(f, state, n_steps, args, None)[0]
+
+
+def _watched_run(f: Field, state: DDEState, n_steps: int, args: Any, table: Int[Array, "G Q"]):
+    return _run(f, state, n_steps, args, table, watch=True)
+
+
+# The chunk of solve_chunked: compiled once per field, chunk length and save width.
+_chunk = jax.jit(_watched_run, static_argnums=(0, 2))
 
 
 def _save_steps(saveat: Any, t0: float, t1: float, dt: float) -> tuple[np.ndarray, int]:
@@ -333,7 +419,8 @@ def _save_width(steps: np.ndarray, n_steps: int, m: int) -> int:
 
 
 def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float, args: Any = None,
-          *, t0: float = 0.0, method: str = "rk4", saveat: Any = None) -> Solution:
+          *, t0: float = 0.0, method: str = "rk4", saveat: Any = None,
+          throw: bool = True) -> Solution:
     """Solve ``y' = f(t, y, y(t - tau), args)`` from t0 to t1 with fixed step ``dt``.
 
     Args:
@@ -345,84 +432,118 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
         args: passed to ``f`` (parameters, neighbour table); may be traced (vmap, grad).
         method: ``"euler"`` (order 1) or ``"rk4"`` (order 4).
         saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
+        throw: raise a :class:`~jaxtissue.errors.SolverError` when y becomes non-finite
+            (default; under jit an error from ``eqx.error_if``, which cannot carry the time:
+            use ``throw=False`` there and read ``status``); False returns the failed solve.
 
-    Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)) and the final
-    state, from which :func:`advance` continues. Pure: works under jit (close over f, t1, dt,
-    tau, method and saveat, which fix shapes), vmap (over args and histories) and grad.
+    Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)), the final
+    state, from which :func:`advance` continues, and the :class:`Status`. Pure: works under
+    jit (close over f, t1, dt, tau, method and saveat, which fix shapes), vmap (over args and
+    histories) and grad.
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
     steps, n_total = _save_steps(saveat, state.t0, float(t1), state.dt)
     width = _save_width(steps, n_total, state.m)
     table, select = _save_table(steps, n_total, state.m, width)
-    state, flat = _run(f, state, n_total, args, jnp.asarray(table))
+    state, flat, status = _run(f, state, n_total, args, jnp.asarray(table), watch=True)
     ys = tmap(lambda a: a[select], flat)
-    return Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state)
+    sol = Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state,
+                   status=status)
+    if not throw:
+        return sol
+    if isinstance(status.code, jax.core.Tracer):
+        return eqx.error_if(sol, status.code != SUCCESS,
+                            "the solution became non-finite (NaN or infinite); solve with "
+                            "throw=False and read Solution.status for the time and cell")
+    error = status.error()
+    if error is not None:
+        raise error
+    return sol
 
 
 def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float,
                   args: Any = None, *, t0: float = 0.0, method: str = "rk4", saveat: Any = None,
-                  chunk_intervals: int = 4, progress: bool | None = None,
-                  checkpoint: Any = None, checkpoint_every: float = 60.0) -> Solution:
-    """:func:`solve` driven from the host in jitted chunks of ``chunk_intervals`` delay intervals.
+                  chunk: int | None = None, progress: bool | None = None,
+                  checkpoint: Any = None, checkpoint_every: float = 60.0,
+                  throw: bool = True) -> Solution:
+    """:func:`solve` driven from the host (:func:`jaxtissue.driver.run_chunks`) in jitted
+    chunks of ``chunk`` steps of ``dt`` (default 4 tau/dt, four delay intervals).
 
     Same arguments and result as :func:`solve` (to rounding); a progress bar
     (:func:`jaxtissue.driver.progress`) shows the chunks. The chunk function is compiled at most
     twice (full chunks and the last, shorter one), and saved values are fetched per chunk, so
     memory holds one chunk's output at a time on the device.
 
+    Failure as a value: every chunk returns its :class:`Status` (computed in the jitted chunk).
+    When y becomes non-finite the run stops after that chunk; ``throw=True`` (default) raises
+    a :class:`~jaxtissue.errors.SolverError` naming the time and the cell, ``throw=False``
+    returns the solution with that status (the saves after the failing chunk are NaN).
+
     ``checkpoint``: optional ``.npz`` file of the run so far, written every ``checkpoint_every``
     seconds of wall clock and after the last chunk (:class:`jaxtissue.driver.Checkpoint`). A
     call that finds the checkpoint of the same run (field by its name, start state, args, grid,
     saves and chunking) resumes from it and returns exactly the uninterrupted result.
     """
-    if not isinstance(chunk_intervals, (int, np.integer)) or chunk_intervals < 1:
-        raise ParameterError(f"chunk_intervals must be a positive integer, got {chunk_intervals!r}")
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
     steps, n_total = _save_steps(saveat, state.t0, float(t1), state.dt)
     m = state.m
-    width = _save_width(steps, n_total, m)
-    length = chunk_intervals * m
-    n_chunks = -(-n_total // length)
-    owner = np.minimum(steps // length, n_chunks - 1)
-    run = jax.jit(_run, static_argnums=(0, 2))
-    outputs, start = [], 0
-    if checkpoint is not None:
-        checkpoint = Checkpoint(checkpoint, "jaxtissue.dde.solve_chunked", fingerprint(
-            f, state, args, steps, n_total, length), checkpoint_every)
-        saved, start = checkpoint.load(
-            (state, tmap(lambda y: np.zeros((0,) + y.shape, y.dtype), state.y)))
-        if saved is not None:
-            state, done = saved
-            outputs = [done]
-    for c in progress_bar(range(start, n_chunks), total=n_chunks - start, desc="dde",
-                          enabled=progress):
-        n_steps = min(length, n_total - c * length)
-        mine = steps[owner == c] - c * length
+    if chunk is None:
+        chunk = 4 * m
+    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ParameterError(f"chunk must be a positive integer, got {chunk!r}")
+    n_chunks = -(-n_total // chunk)
+    owner = np.minimum(steps // chunk, n_chunks - 1)
+
+    def plan(c):
+        """Chunk c's steps, and the local steps it saves."""
+        return min(chunk, n_total - c * chunk), steps[owner == c] - c * chunk
+
+    # One save width for every chunk, so that they share a compilation.
+    width = max(_save_width(mine, n, m) for n, mine in map(plan, range(n_chunks)))
+    outputs, failure = [], []
+
+    def advance_chunk(st, c):
+        n_steps, mine = plan(c)
         table, select = _save_table(mine, n_steps, m, width)
-        t_start = float(state.t)
-        state, flat = run(f, state, n_steps, args, jnp.asarray(table))
+        new, flat, status = _chunk(f, st, n_steps, args, jnp.asarray(table))
+        return new, (flat, select, status)
+
+    def record(start, new, out, c):
+        flat, select, status = out
         outputs.append(tmap(lambda a: np.asarray(a)[select], flat))
-        _check_finite_chunk(state, t_start)
-        if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
-            outputs = [tmap(lambda *a: np.concatenate(a), *outputs)]
-            checkpoint.save((state, outputs[0]), c + 1, n_chunks)
-    ys = tmap(lambda *a: jnp.asarray(np.concatenate(a)), *outputs)
-    return Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state)
+        if int(status.code) != SUCCESS:
+            failure.append(status)
+            return True
+        return False
 
+    def snapshot(st):
+        outputs[:] = [tmap(lambda *a: np.concatenate(a), *outputs)]
+        return st, outputs[0]
 
-def _check_finite_chunk(state: DDEState, t_start: float) -> None:
-    """Stop a run whose state has become NaN or infinite, naming when and where: a blown-up
-    state stays non-finite, so the chunk's end shows it."""
-    for k, leaf in enumerate(jax.tree.leaves(state.y)):
-        bad = ~np.isfinite(np.asarray(leaf))
-        if bad.any():
-            where = f"cell {int(np.argmax(bad.ravel()))}" if bad.ndim else "the cell"
-            comp = f" (component {k})" if len(jax.tree.leaves(state.y)) > 1 else ""
-            raise ParameterError(f"the solution became non-finite (NaN or infinite) between "
-                                 f"t = {t_start:g} and t = {float(state.t):g} in {where}{comp}; "
-                                 "try a smaller dt, RK4, or float64 (--x64)")
+    def restore(tree):
+        st, done = tree
+        outputs[:] = [done]
+        return st
+
+    ckpt = None
+    if checkpoint is not None:
+        ckpt = Checkpoint(checkpoint, "jaxtissue.dde.solve_chunked", fingerprint(
+            f, state, args, steps, n_total, chunk), checkpoint_every)
+    like = (state, tmap(lambda y: np.zeros((0,) + y.shape, y.dtype), state.y))
+    state = run_chunks(state, n_chunks, advance_chunk, record=record, checkpoint=ckpt,
+                       snapshot=snapshot, restore=restore, like=like, desc="dde",
+                       progress=progress)
+    status = failure[0] if failure else _no_failure()
+    if failure and throw:
+        raise status.error()
+    ys = tmap(lambda *a: np.concatenate(a), *outputs)
+    # Saves after a failing chunk were not reached.
+    ys = tmap(lambda a: jnp.asarray(np.concatenate(
+        [a, np.full((steps.size - a.shape[0],) + a.shape[1:], np.nan, a.dtype)])), ys)
+    return Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state,
+                    status=status)
 
 
 class _HistoryInterp(eqx.Module):
@@ -529,9 +650,13 @@ def divide(state: DDEState, mother: Int[Array, " k"], daughter: Int[Array, " k"]
         lambda p: p.at[:, dst].set(p[:, src], mode="drop"))
 
 
-def grow(state: DDEState, cells: int) -> DDEState:
-    """A copy with ``cells`` cell slots (host call; the new slots are zeros, for dead cells)."""
+def grow(state: DDEState, full: Overflow) -> DDEState:
+    """A copy with room for ``full`` (host call): ``"cells"`` gives exactly ``full.needed``
+    cell slots, the new ones zeros (dead cells, see :func:`masked`)."""
+    if full.buffer != "cells":
+        raise ParameterError(f"a DDE state has no {full.buffer!r} buffer (it has cells)")
     n_cells = jax.tree.leaves(state.y)[0].shape[0]
+    cells = full.needed
     if cells < n_cells:
         raise ParameterError(f"cells must be >= the current {n_cells} slots, got {cells}")
 

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, TypeVar
 
-from .errors import ParameterError
+from .errors import CapacityError, ParameterError
 from .io import load_checkpoint, save_checkpoint
 from .params import check_nonnegative
 
@@ -103,35 +103,57 @@ class Checkpoint:
 
 @dataclasses.dataclass(frozen=True)
 class Overflow:
-    """A fixed-capacity buffer that a chunk found full: which one (``buffer``, e.g. "queue",
-    "cells", "k_max"), the size it needs (``needed``) and where (``where``, for messages)."""
+    """A fixed-capacity buffer that a chunk found full.
+
+    Every engine reports its full buffers this way (its ``overflow(state, ...)`` function) and
+    makes room with its host-side ``grow(state, overflow)``.
+
+    Attributes:
+        buffer: which buffer: ``"queue"`` (SSA event queue), ``"lanes"`` (SSA lanes),
+            ``"cells"`` (cell slots of the tissue or the DDE), ``"k_max"`` (sides of a cell's
+            vertex ring), ``"table"`` (slow-scale tables).
+        needed: the size it needs at least (the engine's ``grow`` may give more).
+        where: where it was found full (a lane, a cell, a time), for messages.
+        capacity: its size when it was found full.
+    """
 
     buffer: str
     needed: int
     where: str = ""
+    capacity: int | None = None
+
+    def __str__(self) -> str:
+        size = "" if self.capacity is None else f"capacity {self.capacity}, "
+        return (f"{self.where + ': ' if self.where else ''}the {self.buffer} buffer is full "
+                f"({size}needs at least {self.needed})")
 
 
 def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any]], *,
                overflow: Callable[[T, Any], Overflow | None] | None = None,
                grow: Callable[[T, Overflow], T] | None = None,
-               record: Callable[[T, Any, int], None] | None = None,
+               record: Callable[[T, T, Any, int], bool | None] | None = None,
                checkpoint: Checkpoint | None = None,
                snapshot: Callable[[T], Any] | None = None,
                restore: Callable[[Any], T] | None = None,
-               like: Callable[[int], Any] | None = None,
+               like: Any = None,
                desc: str = "run", progress: bool | None = None) -> T:
     """The chunk loop of every driver: returns the state after ``n_chunks`` chunks.
+
+    A chunk is one call of the jitted ``advance`` between two host checks; each driver says
+    how many steps make its chunk (its ``chunk`` argument).
 
     - ``advance(state, c) -> (new, out)`` runs chunk c (a jitted function).
     - ``overflow(new, out)`` returns an :class:`Overflow` when a buffer was full during the
       chunk (its result is then not valid); ``grow(state, overflow)`` returns the state at the
       chunk's start with room for it (or raises CapacityError), and the chunk is repeated.
       Growth must not change the run, so a grown run equals one that had the room from the
-      start.
-    - ``record(new, out, c)`` keeps what the chunk produced (host side).
+      start. Without ``grow`` a full buffer raises CapacityError.
+    - ``record(start, new, out, c)`` keeps what the chunk produced (host side); ``start`` is
+      the state the chunk started from (grown, when it was). A true return value ends the run
+      after chunk c (a failure the driver returns as a value), without a checkpoint.
     - ``checkpoint``: saved when due with ``snapshot(state)`` (the carry and everything
       recorded so far); a saved run is resumed with ``restore(tree) -> state``, its structure
-      given by ``like(chunks_done)``.
+      given by ``like`` (a tree, or a function of the chunks done).
     - Progress: :func:`progress` (a bar on a terminal; elsewhere a start line and the expected
       time; ``progress=False``: silent).
     """
@@ -146,11 +168,12 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
             full = None if overflow is None else overflow(new, out)
             if full is None:
                 break
+            if grow is None:
+                raise CapacityError(f"{full}; use grow=True")
             state = grow(state, full)
+        if record is not None and record(state, new, out, c):
+            return new
         state = new
-        if record is not None:
-            record(state, out, c)
         if checkpoint is not None and checkpoint.due(c + 1, n_chunks):
             checkpoint.save(snapshot(state), c + 1, n_chunks)
     return state
-

@@ -32,3 +32,23 @@ class TissueError(RuntimeError):
         super().__init__(message)
         self.step = step
         self.t = t
+
+
+class SolverError(RuntimeError):
+    """A solver's state became NaN or infinite during a run (e.g. an Euler step beyond the
+    stability bound, or parameters large enough to overflow float32).
+
+    Raised by the drivers with ``throw=True`` (the default; :func:`jaxtissue.dde.solve_chunked`,
+    :func:`jaxtissue.dde.solve`, the coupled run); with ``throw=False`` the failure comes back
+    as the result's status. The message names the time and the cell.
+
+    Attributes:
+        t: the first time at which the state was not finite (for the coupled run: the frame
+            by which it was).
+        cell: the cell (slot) where it was not finite.
+    """
+
+    def __init__(self, message: str, t: float, cell: int):
+        super().__init__(message)
+        self.t = t
+        self.cell = cell

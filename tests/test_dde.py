@@ -195,7 +195,7 @@ def test_solve_chunked_equals_solve():
     p = params.preset("fig3")
     ts = np.arange(0.0, 30.01, 0.5)
     a = dde.solve(lone_cell, 4.0, 30.0, 0.05, 6.0, p, saveat=ts)
-    b = dde.solve_chunked(lone_cell, 4.0, 30.0, 0.05, 6.0, p, saveat=ts, chunk_intervals=2,
+    b = dde.solve_chunked(lone_cell, 4.0, 30.0, 0.05, 6.0, p, saveat=ts, chunk=240,
                           progress=False)
     np.testing.assert_allclose(b.ts, a.ts)
     np.testing.assert_allclose(b.ys, a.ys, rtol=1e-6)
@@ -204,26 +204,22 @@ def test_solve_chunked_equals_solve():
 def test_solve_chunked_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     p = params.preset("fig3")
     ts = np.arange(0.0, 30.01, 0.5)
-    kw = dict(saveat=ts, chunk_intervals=1, progress=False)
+    kw = dict(saveat=ts, chunk=120, progress=False)
     ref = dde.solve_chunked(lone_cell, 4.0, 30.0, 0.05, 6.0, p, **kw)
     path = tmp_path / "dde.npz"
-    real_jit, calls = jax.jit, []
+    real_chunk, calls = dde._chunk, []
 
-    def failing_jit(fn, **jit_kw):
-        compiled = real_jit(fn, **jit_kw)
+    def failing_chunk(*args):
+        calls.append(1)
+        if len(calls) == 3:                           # killed during the third of 5 chunks
+            raise KeyboardInterrupt
+        return real_chunk(*args)
 
-        def run(*args):
-            calls.append(1)
-            if len(calls) == 3:                       # killed during the third of 5 chunks
-                raise KeyboardInterrupt
-            return compiled(*args)
-        return run
-
-    monkeypatch.setattr(dde.jax, "jit", failing_jit)
+    monkeypatch.setattr(dde, "_chunk", failing_chunk)
     with pytest.raises(KeyboardInterrupt):
         dde.solve_chunked(lone_cell, 4.0, 30.0, 0.05, 6.0, p, checkpoint=path,
                           checkpoint_every=0, **kw)
-    monkeypatch.setattr(dde.jax, "jit", real_jit)
+    monkeypatch.setattr(dde, "_chunk", real_chunk)
     with np.load(path) as saved:
         assert json.loads(str(saved["meta"]))["chunks_done"] == 2
     resumed = dde.solve_chunked(lone_cell, 4.0, 30.0, 0.05, 6.0, p, checkpoint=path, **kw)

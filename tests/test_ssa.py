@@ -25,12 +25,12 @@ from jaxtissue.ssa.queue import pending_times
 
 
 def dsmts_check(samples, mu, var, label=""):
-    """Assert the DSMTS z and y scores of ``samples`` (n, T) against means/variances (T,)."""
+    """Assert the DSMTS z and y scores of ``samples`` (T, n) against means/variances (T,)."""
     samples = np.asarray(samples, float)
-    n = samples.shape[0]
+    n = samples.shape[1]
     mu, var = np.asarray(mu, float), np.asarray(var, float)
-    z = np.sqrt(n) * (samples.mean(0) - mu) / np.sqrt(var)
-    y = np.sqrt(n / 2) * (samples.var(0, ddof=1) / var - 1)
+    z = np.sqrt(n) * (samples.mean(1) - mu) / np.sqrt(var)
+    y = np.sqrt(n / 2) * (samples.var(1, ddof=1) / var - 1)
     assert np.all(np.abs(z) <= 3), f"{label} z = {z}"
     assert np.all(np.abs(y) <= 5), f"{label} y = {y}"
 
@@ -79,7 +79,7 @@ def test_dsmts_003_01_dimerisation_against_master_equation():
         for name, values, col in (("P", p, 0), ("P2", d, 1)):
             m = prob @ values
             v = prob @ values ** 2 - m ** 2
-            dsmts_check(rec.counts[:, i:i + 1, col], [m], [v], f"003-01 {name} t={t}")
+            dsmts_check(rec.counts[i:i + 1, :, col], [m], [v], f"003-01 {name} t={t}")
 
 
 # --- delayed channels ---
@@ -91,9 +91,9 @@ def test_delayed_production_is_poisson():
     ts = np.array([1.0, 1.49, 2.0, 3.0, 8.0])
     rec = simulate(net, init_state(net, [0], jax.random.key(21), lanes=3000), ts, chunk=5)
     x = rec.counts[:, :, 0]
-    assert np.all(x[:, :2] == 0)       # nothing completes before tau
+    assert np.all(x[:2] == 0)       # nothing completes before tau
     mean = A / B * (1 - np.exp(-B * (ts[2:] - tau)))
-    dsmts_check(x[:, 2:], mean, mean, "delayed production")
+    dsmts_check(x[2:], mean, mean, "delayed production")
 
 
 def test_prefilled_queue_gives_a_start_under_way():
@@ -145,8 +145,8 @@ def test_consuming_channel_holds_molecules_for_tau_and_grid_is_exact():
     S, Y = rec.counts[:, :, 0], rec.counts[:, :, 1]
     transit = M - S - Y
     dsmts_check(transit, k * np.minimum(ts, tau), k * np.minimum(ts, tau), "in transit")
-    assert np.all(Y[:, :2] == 0)
-    dsmts_check(Y[:, 2:], k * (ts[2:] - tau), k * (ts[2:] - tau), "completed")
+    assert np.all(Y[:2] == 0)
+    dsmts_check(Y[2:], k * (ts[2:] - tau), k * (ts[2:] - tau), "completed")
     # Exact-grid rule at the final time: pending completions are those initiated in
     # (t - tau, t), i.e. due in [t, t + tau), and the queue holds exactly the molecules in transit.
     st = rec.state
@@ -166,7 +166,7 @@ def test_lone_autorepressor_balance_A_D0_equals_B_X():
     ts = np.arange(20.0, 60.0, 0.1)
     rec = simulate(net, st, ts)
     X, D0 = rec.counts[:, :, 0], rec.counts[:, :, 2]
-    d = (p.A * D0 - p.B * X).mean(axis=1)           # one independent value per lane
+    d = (p.A * D0 - p.B * X).mean(axis=0)           # one independent value per lane
     z = np.sqrt(d.size) * d.mean() / d.std(ddof=1)
     assert abs(z) < 3, z
     # The promoter conserves D0 + D1 = 1, and T stays untouched without reactions 7-10.
@@ -201,8 +201,8 @@ def test_mean_converges_to_dde_as_omega_grows():
     rec = simulate(net, init_state(net, autorepressor_counts(p), jax.random.key(41), lanes=lanes,
                                    capacity=2048), ts, chunk=5)
     x = rec.counts[:, :, 0] / p.omega
-    se = x.std(0, ddof=1) / np.sqrt(lanes)
-    assert np.all(np.abs(x.mean(0) - ref) <= 3 * se + 0.02 * ref), (x.mean(0), ref, se)
+    se = x.std(1, ddof=1) / np.sqrt(lanes)
+    assert np.all(np.abs(x.mean(1) - ref) <= 3 * se + 0.02 * ref), (x.mean(1), ref, se)
     # The transient is resolved: X/omega rises from 0 at tau to ~4 and falls back.
     assert ref[0] > 2 and ref[3] > ref[4] + 0.5
 
@@ -298,7 +298,7 @@ def test_divide_splits_molecules_and_queued_events_binomially():
         assert np.all(np.diff(a) >= 0) and np.all(np.diff(b) >= 0)          # FIFO kept
         np.testing.assert_array_equal(np.sort(np.concatenate([a, b])), before[i])
     # Binomial(100, 1/2) molecules and Binomial(m, 1/2) events to the child (DSMTS scores).
-    dsmts_check(counts[n:, :1], [50.0], [25.0], "divided X")
+    dsmts_check(counts[n:, :1].T, [50.0], [25.0], "divided X")
     m = np.array([len(b) for b in before[:n]])
     got = np.array([len(a) for a in after[n:]])
     z = (got - m / 2).sum() / np.sqrt((m / 4).sum())
@@ -561,7 +561,7 @@ def test_one_lane_loop_wraps_small_rings_and_grows_them():
     small = grow_capacity(_lane(st, 0), 16)
     alone = simulate(net, small, ts, chunk=20)
     assert alone.state.capacity > 16
-    np.testing.assert_array_equal(alone.counts, batch.counts[:1])
+    np.testing.assert_array_equal(alone.counts, batch.counts[:, :1])
     np.testing.assert_array_equal(alone.events, batch.events[:1])
     with pytest.raises(CapacityError, match=r"in lane 0 is full .* capacity 16, needs at least 17"):
         simulate(net, small, ts, chunk=20, grow=False)

@@ -172,7 +172,7 @@ def test_dead_lanes_draw_nothing_and_never_change(lanes):
         np.testing.assert_array_equal(np.asarray(s.events)[dead], 0)
         np.testing.assert_array_equal(np.asarray(s.rng)[dead], 0)
         assert np.all(np.asarray(s.events)[:lanes] > 0)
-    np.testing.assert_array_equal(rec.counts[dead], 0)
+    np.testing.assert_array_equal(rec.counts[:, dead], 0)
     np.testing.assert_array_equal(rec.events[dead], 0)
     np.testing.assert_array_equal(np.asarray(after.t), 2.0)       # dead clocks follow along
     np.testing.assert_array_equal(alone.counts, 0)
@@ -192,7 +192,7 @@ def test_grown_state_runs_the_original_lanes_unchanged(lanes):
     np.testing.assert_array_equal(np.asarray(grown.tail - grown.head)[:, lanes:], 0)
     times = np.linspace(0.003, 0.006, 4)
     want, got = simulate(NET, st, times, chunk=2), simulate(NET, grown, times, chunk=2)
-    np.testing.assert_array_equal(got.counts[:lanes], want.counts)
+    np.testing.assert_array_equal(got.counts[:, :lanes], want.counts)
     np.testing.assert_array_equal(got.events[:lanes], want.events)
     assert_same(lanes_of(got.state, np.arange(lanes)), lanes_of(want.state, np.arange(lanes)))
     with pytest.raises(ParameterError, match="lanes must be an integer >= the state's"):

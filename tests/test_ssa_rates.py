@@ -21,7 +21,7 @@ TIMES = np.linspace(0.5, 4.0, 8)
 
 
 def same_record(a, b, lanes=slice(None)):
-    np.testing.assert_array_equal(a.counts[lanes], b.counts[lanes])
+    np.testing.assert_array_equal(a.counts[:, lanes], b.counts[:, lanes])
     np.testing.assert_array_equal(a.events[lanes], b.events[lanes])
 
 
@@ -52,7 +52,7 @@ def test_lanes_with_different_rates_match_separate_runs():
     got = simulate(mixed, st, TIMES, chunk=4)
     for which, b, d in ((fast, 40.0, 2.0), (~fast, 5.0, 0.5)):
         same_record(got, simulate(delayed_network(b, d), st, TIMES, chunk=4), which)
-    assert got.counts[fast, -1, 0].mean() > 2 * got.counts[~fast, -1, 0].mean()
+    assert got.counts[-1, fast, 0].mean() > 2 * got.counts[-1, ~fast, 0].mean()
     # The auto-repressor with one system size per cell (volume-dependent omega).
     p = jt.replace_params(jt.preset("fig4"), omega=np.array([1.0, 2.0, 0.5]))
     net = jt.autorepressor(p)

@@ -127,7 +127,7 @@ def test_fast_law_equals_the_exact_engine_on_the_fast_subsystem():
     lanes = 3000
     start = np.array([Y, 0, 1, 0, 0, 2, 0])
     rec = simulate(net, init_state(net, start, jax.random.key(3), lanes=lanes), [0.05])
-    c = rec.counts[:, 0]
+    c = rec.counts[0]
     assert np.all(slow_variable(c) == Y)
     states, _ = fast_states(Y, 2)
     law = fast_law(p, Y)
@@ -250,7 +250,7 @@ def test_overflow_grows_the_table_and_gives_the_large_table_run():
     net = slow_scale_network(p, 6)
     rec = simulate(net, init_state(net, [4, 0, 0], jax.random.key(8), lanes=16, capacity=256),
                    ts)
-    assert rec.counts[:, -1, SLOW_SPECIES.index("overflow")].any()
+    assert rec.counts[-1, :, SLOW_SPECIES.index("overflow")].any()
 
 
 def test_bad_input_names_what_is_wrong():
@@ -270,8 +270,8 @@ def test_bad_input_names_what_is_wrong():
 # --- the reduced process against the exact engine ---
 
 def lane_stats(values):
-    """Per-lane time means and variances (L,) of (L, T) samples: one independent pair per lane."""
-    return values.mean(axis=1), values.var(axis=1, ddof=1)
+    """Per-lane time means and variances (L,) of (T, L) samples: one independent pair per lane."""
+    return values.mean(axis=0), values.var(axis=0, ddof=1)
 
 
 def two_sample_z(a, b):
@@ -293,11 +293,11 @@ def test_transient_mean_of_X_after_a_start_equals_the_exact_engine():
     p = jt.preset("fig2b")
     ts = np.array([5.9, 6.3, 7.0, 8.0, 10.0, 13.0])
     exact, slow = run_both(p, 400, ts, 11, start_X=0)
-    assert np.all(exact.counts[:, 0, IDX["X"]] == 0) and np.all(slow.counts[:, 0, IDX["X"]] == 0)
+    assert np.all(exact.counts[0, :, IDX["X"]] == 0) and np.all(slow.counts[0, :, IDX["X"]] == 0)
     for name in ("X", "XD", "D0"):
         for i in range(1, ts.size):
-            z = two_sample_z(exact.counts[:, i, IDX[name]].astype(float),
-                             slow.counts[:, i, IDX[name]].astype(float))
+            z = two_sample_z(exact.counts[i, :, IDX[name]].astype(float),
+                             slow.counts[i, :, IDX[name]].astype(float))
             assert abs(z) <= 3, (name, ts[i], z)
     # The slow-scale run makes far fewer events.
     assert exact.events.sum() > 30 * slow.events.sum()
@@ -309,7 +309,7 @@ def test_slow_scale_balance_A_D0_equals_B_X():
     slow = simulate_slow_scale(p, jt.autorepressor_counts(p, X=4), jax.random.key(21), 100,
                                np.arange(30.0, 400.0, 0.5))
     c = slow.counts.astype(float)
-    d = (p.A * c[:, :, IDX["D0"]] - p.B * c[:, :, IDX["X"]]).mean(axis=1)
+    d = (p.A * c[:, :, IDX["D0"]] - p.B * c[:, :, IDX["X"]]).mean(axis=0)
     z = math.sqrt(d.size) * d.mean() / d.std(ddof=1)
     assert abs(z) <= 3, z
 

@@ -18,11 +18,11 @@ import numpy as np
 
 from .. import dde, ssa
 from ..driver import Checkpoint, Overflow, run_chunks
-from ..errors import CapacityError, ParameterError, TissueError
+from ..errors import ParameterError, SolverError, TissueError
 from ..io import fingerprint
 from ..params import KineticParams, TissueParams
 from ..tissue.geometry import cell_areas, cell_centroids, self_intersecting
-from ..tissue.run import grow_state
+from ..tissue import run as tissue_run
 from ..tissue.topology import check_topology
 from ..ssa.network import AUTOREPRESSOR_SPECIES
 from ..ssa.slow_scale import default_y_max
@@ -92,56 +92,38 @@ def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
     return out
 
 
-def _overflow(new: CoupledState, rec, coupling: Coupling) -> Overflow | None:
+def _overflow(new: CoupledState, rec, coupling: Coupling, network) -> Overflow | None:
     """The first buffer a chunk found full, or None."""
-    t1_over = np.asarray(rec.t1_overflow)
-    div = rec.divisions
-    if np.any(t1_over >= 0) or np.any(np.asarray(div.overflow_sides)):
-        where = (f"cell {int(t1_over[t1_over >= 0][0])}" if np.any(t1_over >= 0)
-                 else "a dividing cell or its neighbour")
-        return Overflow("k_max", new.tissue.mesh.k_max + 1, where)
-    if np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)):
-        return Overflow("cells", new.tissue.mesh.cell_sides.shape[0] + 1, "a dividing cell")
+    full = tissue_run.overflow(new.tissue, rec, coupling.max_divisions)
+    if full is not None:
+        return full
     if coupling.slow_scale:
         over = np.asarray(new.kinetics.counts[:, 2])
         if over.any():
             return Overflow("table", int(np.asarray(new.kinetics.counts[:, 0]).max()) + 1,
                             f"cell {int(np.argmax(over))}")
     if coupling.kinetics == "stochastic":
-        ovf = np.asarray(new.kinetics.overflow)
-        if ovf.any():
-            k, lane = np.unravel_index(int(np.argmax(ovf)), ovf.shape)
-            return Overflow("queue", int(ovf.max()), f"cell {lane}")
+        return ssa.overflow(network, new.kinetics)
     return None
 
 
-def _grow(state: CoupledState, full: Overflow, coupling: Coupling, grow: bool,
-          k_limit: int) -> CoupledState:
-    """The state with room for ``full`` (host), or a CapacityError."""
-    mesh = state.tissue.mesh
-    if not grow:
-        raise CapacityError(f"{full.buffer} is full at {full.where}: needs at least "
-                            f"{full.needed}; use grow=True")
+def _grow(state: CoupledState, full: Overflow, coupling: Coupling, k_limit: int
+          ) -> CoupledState:
+    """The state with room for ``full`` (host): each engine grows its own buffer, and new cell
+    slots get as many kinetic cells (DDE) or lanes (SSA)."""
     if full.buffer == "table":
         return state                # the tables live in the network: see run_coupled
     if full.buffer == "queue":
-        cap = state.kinetics.capacity
-        return eqx.tree_at(lambda s: s.kinetics, state,
-                           ssa.grow_capacity(state.kinetics, max(2 * cap, full.needed)))
+        return eqx.tree_at(lambda s: s.kinetics, state, ssa.grow(state.kinetics, full))
+    tissue = tissue_run.grow(state.tissue, full, k_limit=k_limit)
     if full.buffer == "k_max":
-        if mesh.k_max + 2 > k_limit:
-            raise CapacityError(f"{full.where} needs more than k_max={mesh.k_max} sides (limit "
-                                f"{k_limit})")
-        return eqx.tree_at(lambda s: s.tissue, state, grow_state(state.tissue,
-                                                                 k_max=mesh.k_max + 2))
-    # Doubling keeps the number of growths (each one a new compilation) logarithmic.
-    n_cells, n_verts = mesh.cell_sides.shape[0], mesh.vertices.shape[0]
-    extra = max(coupling.max_divisions, n_cells)
-    tissue = grow_state(state.tissue, cells=n_cells + extra, vertices=n_verts + 2 * extra)
+        return eqx.tree_at(lambda s: s.tissue, state, tissue)
+    cells = tissue.mesh.cell_sides.shape[0]
+    extra = cells - state.tissue.mesh.cell_sides.shape[0]
     if coupling.kinetics == "deterministic":
-        kinetics = dde.grow(state.kinetics, n_cells + extra)
+        kinetics = dde.grow(state.kinetics, Overflow("cells", cells))
     else:
-        kinetics = ssa.grow_lanes(state.kinetics, n_cells + extra)
+        kinetics = ssa.grow(state.kinetics, Overflow("lanes", cells))
     mother = jnp.pad(state.mother, (0, extra), constant_values=-1)
     return CoupledState(tissue, kinetics, mother, state.drift, state.negative)
 
@@ -157,8 +139,9 @@ def check_frame(frame: dict, state: CoupledState, full: bool = True) -> None:
     alive = frame["alive"]
     bad = np.flatnonzero(alive & ~np.isfinite(frame["x"]))
     if bad.size:
-        raise ParameterError(f"x became non-finite in cell {int(bad[0])} before t = {t:g}: the "
-                             "kinetic step is unstable; lower the kinetic dt or use method=rk4")
+        raise SolverError(f"x became non-finite in cell {int(bad[0])} before t = {t:g}: the "
+                          "kinetic step is unstable; lower the kinetic dt or use method=rk4",
+                          t, int(bad[0]))
     if int(frame["broken"]) >= 0:
         raise TissueError(f"the tissue broke before t = {t:g}: cell {int(frame['broken'])} is "
                           "inverted or self-intersecting")
@@ -215,30 +198,24 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
 
     frames = [frame_of(state)]
     events = [0]
-    last = {"events": _lane_events(state, coupling)}
 
     def advance(s, c):
         return run_chunk(s, kinetic, tissue, coupling, net["network"], k_run, per_frame)
 
     def grow_run(s, full):
         if full.buffer == "table":
-            if not grow:
-                raise CapacityError(f"the slow-scale tables end at Y = {slow['y_max']}, "
-                                    f"{full.where} needs {full.needed}; use grow=True")
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = network_of(kinetic, coupling, slow["y_max"])
-        return _grow(s, full, coupling, grow, k_limit)
+        return _grow(s, full, coupling, k_limit)
 
-    def record(s, rec, c):
+    def record(start, s, rec, c):
         frames.append(frame_of(s))
         if check:
             full = (c + 1) % full_check_every == 0 or c + 1 == n_frames
             check_frame(frames[-1], s, full)
-        now = _lane_events(s, coupling)
-        before = np.pad(last["events"], (0, now.size - last["events"].size))
         # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
+        now, before = _lane_events(s, coupling), _lane_events(start, coupling)
         events.append(int(((now - before) % 2 ** 32).sum()))
-        last["events"] = now
 
     ckpt = None
     if checkpoint is not None:
@@ -253,15 +230,14 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         s, saved, ev = tree
         frames[:] = [dict(f) for f in saved]
         events[:] = [int(e) for e in ev]
-        last["events"] = _lane_events(s, coupling)
         return s
 
     def like(done):
         return (state, [frames[0]] * (done + 1), np.zeros(done + 1, np.int64))
 
     state = run_chunks(state, n_frames, advance,
-                       overflow=lambda s, rec: _overflow(s, rec, coupling),
-                       grow=grow_run,
+                       overflow=lambda s, rec: _overflow(s, rec, coupling, net["network"]),
+                       grow=grow_run if grow else None,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
                        like=like, desc="run", progress=progress)
     species = () if network is None else (

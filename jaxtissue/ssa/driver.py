@@ -25,8 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..driver import Checkpoint
-from ..driver import progress as progress_bar
+from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
 from . import queue as q
@@ -39,8 +38,8 @@ class Record(NamedTuple):
 
     Attributes:
         times: (T,) the output grid.
-        counts: (L, T, S) int32 numpy array, counts at each grid time (after all events
-            strictly before it).
+        counts: (T, L, S) int32 numpy array, counts at each grid time (after all events
+            strictly before it), time first as in every engine's output.
         state: the final :class:`SSAState` (continue from it with another call).
         events: (L,) int64 numpy array, events per lane during the call (reactions fired plus
             delayed completions).
@@ -150,52 +149,76 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
     dtype = state.t.dtype
     out = []
     events = np.zeros(state.n_lanes, np.int64)
-    start = 0
-    if checkpoint is not None:
-        checkpoint = Checkpoint(checkpoint, "jaxtissue.ssa.simulate",
-                                fingerprint(network, state, padded, chunk),
-                                checkpoint_every)
-        saved, start = checkpoint.load((state, np.zeros((0,) + state.counts.shape,
-                                                        state.counts.dtype), events))
-        if saved is not None:
-            state, done, events = saved
-            out = [done]
-    tune = block is None and inner is None and tail is None
-    if tune:
+    tune = {"on": block is None and inner is None and tail is None}
+    if tune["on"]:
         # Until the first chunk has measured it: the share the propensities give now (each
         # delayed reaction is two events, its initiation and its completion).
-        block, inner, tail = _tuning(state.n_lanes, *np.asarray(_start_share(network, state)))
-    for i in progress_bar(range(start, n_chunks), total=n_chunks - start, desc="ssa",
-                          enabled=progress):
-        ts = np.asarray(padded[i * chunk:(i + 1) * chunk], dtype)    # no eager XLA op
-        while True:
-            new, counts = _chunk(network, state, ts, block, inner, tail)
-            _check_negative(network, new)
-            ovf = np.asarray(new.overflow)
-            if not ovf.any():
-                break
-            k, lane = np.unravel_index(int(np.argmax(ovf)), ovf.shape)
-            needed = int(ovf.max())
-            if not grow:
-                raise CapacityError(
-                    f"event queue of delayed channel {k} ({_channel_name(network, k)!r}) in lane "
-                    f"{lane} is full at t = {float(new.t[lane]):.6g}: capacity {state.capacity}, "
-                    f"needs at least {needed}; raise the capacity or use grow=True")
-            state = grow_capacity(state, max(2 * state.capacity, needed))
-        step_events = (np.asarray(new.events).astype(np.int64) - np.asarray(state.events)) % 2 ** 32
-        events += step_events
-        if tune:
-            tune = False
+        tune["loop"] = _tuning(state.n_lanes, *np.asarray(_start_share(network, state)))
+    else:
+        tune["loop"] = block, inner, tail
+
+    def advance_chunk(s, c):
+        ts = np.asarray(padded[c * chunk:(c + 1) * chunk], dtype)    # no eager XLA op
+        return _chunk(network, s, ts, *tune["loop"])
+
+    def record(start, new, counts, c):
+        _check_negative(network, new)
+        step_events = (np.asarray(new.events).astype(np.int64)
+                       - np.asarray(start.events)) % 2 ** 32
+        events[:] += step_events
+        if tune["on"]:
+            tune["on"] = False
             queued = sum(int((np.asarray(b) - np.asarray(a)).sum())
-                         for a, b in ((state.head, new.head), (state.tail, new.tail)))
-            block, inner, tail = _tuning(state.n_lanes, queued, step_events.sum())
-        state = new
+                         for a, b in ((start.head, new.head), (start.tail, new.tail)))
+            tune["loop"] = _tuning(start.n_lanes, queued, step_events.sum())
         out.append(np.asarray(counts))
-        if checkpoint is not None and checkpoint.due(i + 1, n_chunks):
-            out = [np.concatenate(out)]
-            checkpoint.save((state, out[0], events), i + 1, n_chunks)
-    counts = np.concatenate(out)[:T].transpose(1, 0, 2)
-    return Record(times=grid, counts=counts, state=state, events=events)
+
+    def snapshot(s):
+        out[:] = [np.concatenate(out)]
+        return s, out[0], events
+
+    def restore(tree):
+        s, done, saved_events = tree
+        out[:] = [done]
+        events[:] = saved_events
+        return s
+
+    ckpt = None
+    if checkpoint is not None:
+        ckpt = Checkpoint(checkpoint, "jaxtissue.ssa.simulate",
+                          fingerprint(network, state, padded, chunk), checkpoint_every)
+    like = (state, np.zeros((0,) + state.counts.shape, state.counts.dtype), events)
+    state = run_chunks(state, n_chunks, advance_chunk, overflow=lambda s, _: overflow(network, s),
+                       grow=_grow if grow else None, record=record, checkpoint=ckpt,
+                       snapshot=snapshot, restore=restore, like=like, desc="ssa",
+                       progress=progress)
+    return Record(times=grid, counts=np.concatenate(out)[:T], state=state, events=events)
+
+
+def overflow(network: Network, state: SSAState) -> Overflow | None:
+    """The first full event queue of a chunk's result (lanes that overflowed stopped before
+    the event that found it full), or None."""
+    ovf = np.asarray(state.overflow)
+    if not ovf.any():
+        return None
+    k, lane = np.unravel_index(int(np.argmax(ovf)), ovf.shape)
+    return Overflow("queue", int(ovf.max()),
+                    f"lane {lane}, delayed channel {k} ({_channel_name(network, k)!r}), "
+                    f"t = {float(state.t[lane]):.6g}", state.capacity)
+
+
+def grow(state: SSAState, full: Overflow) -> SSAState:
+    """The state with room for ``full`` (host call): a full ``"queue"`` at least doubles the
+    capacity (so a run grows a logarithmic number of times, each a new compilation); ``"lanes"``
+    gives exactly ``full.needed`` lanes (see :func:`grow_lanes`)."""
+    if full.buffer == "queue":
+        return grow_capacity(state, max(2 * state.capacity, full.needed))
+    if full.buffer == "lanes":
+        return grow_lanes(state, full.needed)
+    raise ParameterError(f"an SSA state has no {full.buffer!r} buffer (it has queue, lanes)")
+
+
+_grow = grow    # simulate's flag of the same name hides it there
 
 
 @jax.jit

@@ -371,9 +371,9 @@ class SlowScaleRecord(NamedTuple):
 
     Attributes:
         times: (T,) the output grid.
-        counts: (L, T, 7) int32, counts of ``species`` at each grid time: Y and T from the slow
+        counts: (T, L, 7) int32, counts of ``species`` at each grid time: Y and T from the slow
             process, X, XD, D0, D1, D0T, D1T drawn from the fast law given Y.
-        Y: (L, T) int32, the slow variable X + 2 XD + 2 D1 + D1T.
+        Y: (T, L) int32, the slow variable X + 2 XD + 2 D1 + D1T.
         state: the final :class:`SSAState` of the slow network (continue from it).
         events: (L,) int64, slow events per lane (reactions fired plus delayed completions).
         y_max: the table size the run ended with.
@@ -468,7 +468,8 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
                                 "y_max (and a new checkpoint file)")
         y_max *= 2
     Y = rec.counts[:, :, SLOW_SPECIES.index("Y")]
-    fast = _sample(law, jnp.asarray(Y), k_fast)
+    # Drawn in (lanes, times) order, which keeps the draws of a key as they always were.
+    fast = jax.tree.map(lambda a: a.T, _sample(law, jnp.asarray(Y.T), k_fast))
     counts = full_counts(n_sites(params), Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
     return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
                            events=rec.events, y_max=y_max, law=law)

@@ -18,8 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from ..driver import Checkpoint
-from ..driver import progress as progress_bar
+from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import TissueParams, check_positive
@@ -120,16 +119,24 @@ def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
     return new, StepRecord(info.t1, info.overflow, div, info.guarded, info.merged)
 
 
-@eqx.filter_jit
 def run_chunk(state: TissueState, params: TissueParams, key: PRNGKeyArray, n_steps: int,
               max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
-    """``n_steps`` (static) steps in one ``lax.scan``; the records stacked, shape (n_steps,...).
+    """``n_steps`` (static) steps in one jitted ``lax.scan``; the records stacked, shape
+    (n_steps, ...).
 
     Same key, same result, however a run is cut into chunks (step t uses fold_in(key, t)).
-    Batch over states or keys with ``vmap``.
+    Batch over states or keys with ``vmap``. Float parameters go in as arrays, so a new value
+    does not compile the chunk again.
     """
+    return _run_chunk(state, jax.tree.map(jnp.asarray, params), key, n_steps, max_divisions)
+
+
+def _steps(state, params, key, n_steps, max_divisions):
     return jax.lax.scan(lambda s, _: step(s, params, key, max_divisions), state, None,
                         length=n_steps)
+
+
+_run_chunk = eqx.filter_jit(_steps)
 
 
 def side_counts(mesh: Mesh) -> dict[str, int]:
@@ -211,7 +218,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     dt = float(params.dt)
     frames, rows, divisions, t1 = [], [], [], []
 
-    def record(state):
+    def record_frame(state):
         m = _host(state.mesh)
         t = int(state.step) * dt
         frames.append(Frame(t, m, np.asarray(cell_areas(state.mesh))))
@@ -219,41 +226,42 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
                          t1_events=int(state.t1_events), divisions=int(state.divisions),
                          guarded=int(state.guarded), edge_merges=int(state.edge_merges)))
 
-    starts = range(0, n_steps, chunk)
-    done = 0
-    if checkpoint is not None:
-        checkpoint = Checkpoint(checkpoint, "jaxtissue.tissue.run_tissue", fingerprint(
-            mesh, params, key, n_steps, chunk, max_divisions, grow, k_limit, cell_limit,
-            target_area), checkpoint_every)
-        saved, done = checkpoint.load(lambda n: _records_like(state, n))
-        if saved is not None:
-            state, frames, rows, divisions, t1 = _records_from(saved)
-    if not done:
-        record(state)
-    for c in progress_bar(range(done, len(starts)), total=len(starts) - done, desc="tissue",
-                          enabled=progress):
-        start = starts[c]
-        steps = min(chunk, n_steps - start)
-        while True:
-            new, rec = run_chunk(state, params, key, steps, max_divisions)
-            grown = _grown(state, rec, grow, k_limit, cell_limit, max_divisions)
-            if grown is None:
-                break
-            state = grown
+    def advance(s, c):
+        return run_chunk(s, params, key, min(chunk, n_steps - c * chunk), max_divisions)
+
+    def record(start, new, rec, c):
         if check:
-            _check_chunk(state, new, params, key, max_divisions)
-        state = new
+            _check_chunk(start, new, params, key, max_divisions)
         div = rec.divisions
         for k, (mothers, daughters) in enumerate(zip(np.asarray(div.mother),
                                                      np.asarray(div.daughter))):
             for m_, d_ in zip(mothers[mothers >= 0], daughters[mothers >= 0]):
-                divisions.append((start + k, int(m_), int(d_)))
+                divisions.append((c * chunk + k, int(m_), int(d_)))
         t1.append(np.asarray(rec.t1))
-        record(state)
+        record_frame(new)
         if on_chunk is not None:
-            on_chunk(state)
-        if checkpoint is not None and checkpoint.due(c + 1, len(starts)):
-            checkpoint.save(_records_tree(state, frames, rows, divisions, t1), c + 1, len(starts))
+            on_chunk(new)
+
+    def restore(tree):
+        s, *records = _records_from(tree)
+        for kept, saved in zip((frames, rows, divisions, t1), records):
+            kept[:] = saved
+        return s
+
+    ckpt = None
+    if checkpoint is not None:
+        ckpt = Checkpoint(checkpoint, "jaxtissue.tissue.run_tissue", fingerprint(
+            mesh, params, key, n_steps, chunk, max_divisions, grow, k_limit, cell_limit,
+            target_area), checkpoint_every)
+    record_frame(state)         # t = 0; a resumed run restores its own
+    state = run_chunks(
+        state, -(-n_steps // chunk), advance,
+        overflow=lambda s, rec: overflow(s, rec, max_divisions),
+        grow=(lambda s, full: _grow(s, full, k_limit=k_limit, cell_limit=cell_limit))
+        if grow else None,
+        record=record, checkpoint=ckpt,
+        snapshot=lambda s: _records_tree(s, frames, rows, divisions, t1), restore=restore,
+        like=lambda n: _records_like(state, n), desc="tissue", progress=progress)
     topology = {name: np.array([r[name] for r in rows]) for name in _ROW_COLUMNS}
     return TissueRun(state, frames, topology, *_event_arrays(divisions, t1))
 
@@ -313,28 +321,47 @@ def _check_chunk(before: TissueState, after: TissueState, params: TissueParams, 
     raise TissueError(f"the tissue broke in step {step} (t = {t:g}): {error}", step, t) from error
 
 
-def _grown(state: TissueState, rec: StepRecord, grow: bool, k_limit: int,
-           cell_limit: int | None, max_divisions: int) -> TissueState | None:
-    """The state with the capacities a chunk ran out of, or None when nothing ran out."""
+def overflow(state: TissueState, rec: StepRecord, max_divisions: int) -> Overflow | None:
+    """The first buffer a chunk found full (``rec``: its stacked step records, ``state``: its
+    result), or None: ``"k_max"`` when a T1 or a division needed a longer vertex ring,
+    ``"cells"`` when a division found no free cell or vertex slot (room for ``max_divisions``
+    more is needed: one step's worth)."""
     t1_over = np.asarray(rec.t1_overflow)
     div = rec.divisions
-    sides = bool(np.any(np.asarray(div.overflow_sides))) or bool(np.any(t1_over >= 0))
-    slots = bool(np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)))
-    if not (sides or slots):
-        return None
-    k_max = state.mesh.k_max
-    n_cells, n_verts = state.mesh.cell_sides.shape[0], state.mesh.vertices.shape[0]
-    if sides:
+    if np.any(t1_over >= 0) or np.any(np.asarray(div.overflow_sides)):
         where = (f"cell {int(t1_over[t1_over >= 0][0])}" if np.any(t1_over >= 0)
                  else "a dividing cell or its neighbour")
-        if not grow or k_max + 2 > k_limit:
-            raise CapacityError(f"{where} needs more than k_max={k_max} sides; "
-                                f"use a mesh with k_max >= {k_max + 1}")
-        return grow_state(state, k_max=k_max + 2)
-    # Doubling keeps the number of growths (each one a new compilation) logarithmic.
-    extra = max(max_divisions, n_cells)
-    if not grow or (cell_limit is not None and n_cells + extra > cell_limit):
-        raise CapacityError(f"a dividing cell found no free slot: the cell capacity {n_cells} "
-                            f"and vertex capacity {n_verts} are full; cells capacity needed "
-                            f"> {n_cells} (and 2 vertex slots per division)")
-    return grow_state(state, cells=n_cells + extra, vertices=n_verts + 2 * extra)
+        k_max = state.mesh.k_max
+        return Overflow("k_max", k_max + 1, where, k_max)
+    if np.any(np.asarray(div.overflow_cells) | np.asarray(div.overflow_vertices)):
+        n_cells = state.mesh.cell_sides.shape[0]
+        return Overflow("cells", n_cells + max_divisions, "a dividing cell", n_cells)
+    return None
+
+
+def grow(state: TissueState, full: Overflow, *, k_limit: int | None = None,
+         cell_limit: int | None = None) -> TissueState:
+    """The state with room for ``full`` (host call), or a CapacityError past a limit.
+
+    ``"k_max"`` lengthens the vertex rings by 2 (at least to ``full.needed``; up to
+    ``k_limit``); ``"cells"`` at least doubles the cell slots (so a run grows a logarithmic
+    number of times, each a new compilation), with two vertex slots per new cell slot (up to
+    ``cell_limit`` cells). The grown run equals one that had the room from the start.
+    """
+    mesh = state.mesh
+    if full.buffer == "k_max":
+        k_max = max(mesh.k_max + 2, full.needed)
+        if k_limit is not None and k_max > k_limit:
+            raise CapacityError(f"{full}; k_max is limited to {k_limit}: use a mesh with "
+                                f"k_max >= {full.needed}")
+        return grow_state(state, k_max=k_max)
+    if full.buffer == "cells":
+        n_cells, n_verts = mesh.cell_sides.shape[0], mesh.vertices.shape[0]
+        cells = max(2 * n_cells, full.needed)
+        if cell_limit is not None and cells > cell_limit:
+            raise CapacityError(f"{full}; the cells are limited to {cell_limit}")
+        return grow_state(state, cells=cells, vertices=n_verts + 2 * (cells - n_cells))
+    raise ParameterError(f"a tissue state has no {full.buffer!r} buffer (it has k_max, cells)")
+
+
+_grow = grow    # run_tissue's flag of the same name hides it there

@@ -151,7 +151,8 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     else:
         rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
-    counts = rec.counts.astype(float) / float(p.omega)
+    # (seeds, times, species): each seed's time series along the last axis, as welch takes it.
+    counts = rec.counts.transpose(1, 0, 2).astype(float) / float(p.omega)
     col = AUTOREPRESSOR_SPECIES.index
     x = counts[:, :, col("X")]
     total = x + 2 * counts[:, :, col("XD")] + 2 * counts[:, :, col("D1")]
