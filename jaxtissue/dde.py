@@ -415,7 +415,7 @@ def _save_table(steps: np.ndarray, n_steps: int, m: int, width: int):
 
 def _save_width(steps: np.ndarray, n_steps: int, m: int) -> int:
     seg = np.minimum(steps // m, -(-n_steps // m) - 1)
-    return int(np.bincount(seg).max())
+    return int(np.bincount(seg).max(initial=0))
 
 
 def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float, args: Any = None,
