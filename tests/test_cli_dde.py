@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxtissue import cli, dde, kinetics, lattice, params
+from jaxtissue.errors import SolverError
 from jaxtissue.io import read_csv
 
 
@@ -140,9 +141,71 @@ def test_x64_runs_in_float64_and_records_it(tmp_path):
     np.testing.assert_allclose(table["x"], ref, rtol=1e-12)
 
 
+def blow_up(t, y, yd, a):
+    return y ** 2 * jnp.array([0.0, 1.0])
+
+
+def euler_blow_up_time(dt=0.01):
+    """The first step at which Euler on y' = y^2 from y = 1 (infinite at t = 1) overflows
+    float32, by the same recursion in numpy."""
+    y, n = np.float32(1.0), 0
+    with np.errstate(over="ignore"):
+        while np.isfinite(y):
+            y, n = np.float32(y + np.float32(dt) * y * y), n + 1
+    return n * dt
+
+
 def test_a_blow_up_stops_with_the_time_and_cell():
-    # y' = y^2 from y = 1 is infinite at t = 1; Euler reaches inf a little later.
-    with pytest.raises(params.ParameterError,
-                       match=r"non-finite \(NaN or infinite\) between t = 0 and t = 4 in cell 1"):
-        dde.solve_chunked(lambda t, y, yd, a: y ** 2 * jnp.array([0.0, 1.0]), jnp.ones(2), 8.0,
-                          0.01, 1.0, method="euler")
+    t_bad = euler_blow_up_time()
+    assert 1.0 < t_bad < 1.5
+    for solve in (dde.solve, dde.solve_chunked):
+        with pytest.raises(SolverError, match=rf"non-finite \(NaN or infinite\) at t = "
+                           rf"{t_bad:.6g} in cell 1;") as err:
+            solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler")
+        assert err.value.t == pytest.approx(t_bad) and err.value.cell == 1
+
+
+def test_a_blow_up_is_a_value_with_throw_false():
+    t_bad = euler_blow_up_time()
+    ts = np.arange(0.0, 8.01, 0.5)
+    one = dde.solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler", saveat=ts,
+                    throw=False)
+    chunked = dde.solve_chunked(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler",
+                                saveat=ts, throw=False, chunk=200, progress=False)
+    # The chunked run stopped after its failing chunk (steps 0..199, saves before t = 2):
+    # no step beyond it, and the saves it did not reach are NaN.
+    reached = ts < 2.0
+    for sol, saved in ((one, ts >= 0), (chunked, reached)):
+        assert int(sol.status.code) == dde.NONFINITE and int(sol.status.cell) == 1
+        assert float(sol.status.t) == pytest.approx(t_bad)
+        ys = np.asarray(sol.ys)[saved]
+        np.testing.assert_array_equal(ys[:, 0], 1.0)                  # cell 0 stays finite
+        assert np.all(np.isfinite(ys[ts[saved] < t_bad, 1])) and not np.isfinite(ys[-1, 1])
+    assert int(chunked.state.n) == 200 and int(one.state.n) == 800
+    assert np.all(np.isnan(np.asarray(chunked.ys)[~reached]))
+    np.testing.assert_array_equal(np.asarray(chunked.ys)[reached], np.asarray(one.ys)[reached])
+    # Under jit the status is computed inside (throw=False), and a clean run reports success.
+    status = jax.jit(lambda: dde.solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler",
+                                       throw=False).status)()
+    assert int(status.code) == dde.NONFINITE and float(status.t) == pytest.approx(t_bad)
+    fine = dde.solve(blow_up, jnp.ones(2), 0.5, 0.01, 1.0, method="euler")
+    assert int(fine.status.code) == dde.SUCCESS and int(fine.status.cell) == -1
+
+
+def test_the_command_names_the_time_of_a_blow_up(tmp_path, capsys, monkeypatch):
+    # The up-front checks refuse what they can foresee; a field that blows up later (here
+    # made to at t = 5) is stopped by the solver's status, as one line with exit code 2.
+    rhs = kinetics.cell_rhs
+
+    def late_blow_up(t, x, x_delayed, p):
+        if t is None:                                   # the steady-state analysis
+            return rhs(t, x, x_delayed, p)
+        return rhs(t, x, x_delayed, p) + jnp.where(t >= 4.999, jnp.inf, 0.0)
+
+    monkeypatch.setattr(kinetics, "cell_rhs", late_blow_up)
+    assert cli.main(["dde", "--t1", "12", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith("jaxtissue dde: error: the solution became non-finite")
+    assert "at t = 5.005 in cell 0" in err
+    assert not (tmp_path / "trajectory.csv").exists()
