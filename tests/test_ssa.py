@@ -229,8 +229,8 @@ def test_queue_overflow_raises_with_lane_and_capacity():
     net = _burst_network()
     st = init_state(net, [0], jax.random.key(52), lanes=4, capacity=8)
     # ~50 initiations per lane before the first completion at t = 1: every lane overflows.
-    with pytest.raises(CapacityError, match=r"channel 0 \('production'\) in lane 0 is full at "
-                       r"t = 0\.\d+: capacity 8, needs at least 9"):
+    with pytest.raises(CapacityError, match=r"lane 0, delayed channel 0 \('production'\), "
+                       r"t = 0\.\d+: the queue buffer is full \(capacity 8, needs at least 9\)"):
         simulate(net, st, np.array([1.0]), grow=False)
 
 
@@ -563,7 +563,7 @@ def test_one_lane_loop_wraps_small_rings_and_grows_them():
     assert alone.state.capacity > 16
     np.testing.assert_array_equal(alone.counts, batch.counts[:, :1])
     np.testing.assert_array_equal(alone.events, batch.events[:1])
-    with pytest.raises(CapacityError, match=r"in lane 0 is full .* capacity 16, needs at least 17"):
+    with pytest.raises(CapacityError, match=r"lane 0, .* full \(capacity 16, needs at least 17\)"):
         simulate(net, small, ts, chunk=20, grow=False)
 
 

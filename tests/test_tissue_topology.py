@@ -136,7 +136,8 @@ def test_side_count_overflow_is_flagged_then_grown_or_raised():
     assert int(out.count) == 0 and int(out.overflow) in (r_, s_)
     np.testing.assert_array_equal(out.mesh.cell_vertices, mesh.cell_vertices)
     frozen = TissueParams(noise=0.0, F0=1e9)  # nothing moves: the T1 is the only change
-    with pytest.raises(CapacityError, match=f"cell {int(out.overflow)} needs more than k_max=6"):
+    with pytest.raises(CapacityError,
+                       match=rf"cell {int(out.overflow)}: the k_max buffer is full \(capacity 6"):
         run_tissue(mesh, frozen, jax.random.key(0), 3, grow=False)
     grown = run_tissue(mesh, frozen, jax.random.key(0), 3)
     assert grown.state.mesh.k_max == 8 and grown.t1_per_step.tolist() == [1, 0, 0]
