@@ -1,8 +1,9 @@
 """Chunked host driver of the SSA: records on an output grid, grows queues, loses no event.
 
 A jitted chunk advances all lanes through a few grid times (``lax.scan`` over
-:func:`~jaxtissue.ssa.engine.advance`) and records the counts at each. Between chunks the host
-shows progress, and checks the overflow flags: when a lane's queue was full, the chunk is
+:func:`~jaxtissue.ssa.engine.advance`) and records the counts at each; the chunks run on
+:func:`jaxtissue.driver.run_chunks`. Between chunks the host shows progress, and checks the
+overflow flags (:func:`overflow`): when a lane's queue was full, the chunk is
 repeated from its start with a larger queue (``grow=True``, the default; the repeat gives
 exactly the trajectory a large queue would have given, since a lane's random stream does not
 depend on the capacity), or a :class:`~jaxtissue.errors.CapacityError` names the lane and the
@@ -122,7 +123,8 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
         times: (T,) strictly increasing output times.
         grow: on a queue overflow, double the capacity and repeat the chunk (default), else
             raise CapacityError.
-        chunk: grid times per jitted chunk (default: about 50 chunks in all).
+        chunk: steps per jitted chunk, a step being one output time (default: about 50
+            chunks in all).
         progress: show a progress bar (None: only on a terminal, see driver.progress).
         block, inner, tail: loop tuning of :func:`advance` (speed only). When all three are
             None, :func:`default_tuning` picks them by lane count and share of delayed events:

@@ -3,9 +3,10 @@
 The jitted step is :func:`jaxtissue.tissue.tissue_step` (Eq. 2 and one T1 pass) followed, when
 ``params.division`` is on, by :func:`jaxtissue.tissue.proliferate` (growth of the reference
 areas and division). :func:`run_chunk` scans it over a chunk of steps; :func:`run_tissue`
-drives the chunks from a host loop: progress bar, overflow flags (the arrays grow and the
-chunk is repeated from its start, which gives the result of a run that had the capacity from
-the beginning), one recorded frame per chunk, and the topology table of the ``tissue`` command.
+drives the chunks with :func:`jaxtissue.driver.run_chunks`: progress bar, overflow flags
+(:func:`overflow`; :func:`grow` enlarges the arrays and the chunk is repeated from its start,
+which gives the result of a run that had the capacity from the beginning), one recorded frame
+per chunk, and the topology table of the ``tissue`` command.
 """
 
 from __future__ import annotations
