@@ -93,10 +93,10 @@ def test_ssa_simulate_does_not_compile_again_for_new_rates(monkeypatch):
     traces = _counting(monkeypatch, ssa_driver, "advance_grid")
     tuning = default_tuning(8)
     for birth in (10.0, 7.5, 12.25):
-        net = jt.Network(("X",), [jt.Reaction("birth", {}, {"X": 1}, birth, delay=1.0),
-                                  jt.Reaction("death", {"X": 1}, {}, birth / 10)])
-        state = jt.init_state(net, [0], jax.random.key(0), lanes=8, capacity=64)
-        jt.simulate(net, state, np.linspace(0.5, 3.0, 6), chunk=3, progress=False, **tuning)
+        net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, birth, delay=1.0),
+                                  jt.ssa.Reaction("death", {"X": 1}, {}, birth / 10)])
+        state = jt.ssa.init_state(net, [0], jax.random.key(0), lanes=8, capacity=64)
+        jt.ssa.simulate(net, state, np.linspace(0.5, 3.0, 6), chunk=3, progress=False, **tuning)
         if birth == 10.0:
             first = len(traces)
     assert len(traces) == first <= 1
@@ -118,7 +118,7 @@ def test_run_tissue_does_not_compile_again_for_new_parameters(monkeypatch):
     traces = _counting(monkeypatch, tissue_run, "step")
     counts = []
     for noise, kappa in ((0.01, 1.0), (0.02, 0.9), (0.005, 1.1)):
-        jt.run_tissue(jt.tissue.stripe(3, 4), jt.TissueParams(noise=noise, kappa=kappa),
+        jt.tissue.run_tissue(jt.tissue.stripe(3, 4), jt.TissueParams(noise=noise, kappa=kappa),
                       jax.random.key(0), 4, chunk=2, progress=False)
         counts.append(len(traces))
     assert counts[0] == counts[1] == counts[2] <= 1
