@@ -11,11 +11,11 @@ import numpy as np
 
 from .. import dde, kinetics, lattice
 from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_at_least, check_memory, options_record)
+                   add_set_option, check_at_least, check_memory, options_record,
+                   parse_assignments)
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
-from ..params import (KineticParams, check_positive, check_time_step, parse_assignments, plain,
-                      preset)
+from ..params import KineticParams, check_positive, check_time_step, plain, preset
 from ..plotting import plot_trajectory
 
 NAME = "dde"
@@ -127,7 +127,7 @@ def run(args):
         def history(t):
             return x_hist(t), jnp.zeros(n_cells)
     y0, y_past = history(jnp.asarray(0.0)), history(jnp.asarray(-tau))
-    star = kinetics.steady_state(p, coupled=not lone)
+    star = kinetics.steady_state(p, lone=lone)
     y0s = [np.asarray(a) for a in jax.tree.leaves(y0)]
     slope = [np.abs(np.asarray(a)) * args.dt for a in jax.tree.leaves(f(0.0, y0, y_past, fargs))]
     check_time_step(args.dt, args.t1, tau, method=args.method, y0=y0s, increment=slope,
