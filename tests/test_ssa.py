@@ -154,7 +154,7 @@ def test_consuming_channel_holds_molecules_for_tau_and_grid_is_exact():
     t = float(st.t[0])
     assert t == ts[-1]
     assert all(np.all((p >= t) & (p < t + tau + 1e-5)) for p in pend)
-    assert np.array_equal([len(p) for p in pend], transit[:, -1])
+    assert np.array_equal([len(p) for p in pend], transit[-1])
     assert all(np.all(np.diff(p) >= 0) for p in pend)          # FIFO order
 
 
