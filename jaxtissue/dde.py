@@ -453,9 +453,11 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
     if not throw:
         return sol
     if isinstance(status.code, jax.core.Tracer):
-        return eqx.error_if(sol, status.code != SUCCESS,
-                            "the solution became non-finite (NaN or infinite); solve with "
-                            "throw=False and read Solution.status for the time and cell")
+        # On the saved values only: checked through the whole solution, the final state's
+        # ring buffer (m x the state) goes through the check too, which costs.
+        return eqx.tree_at(lambda s: s.ys, sol, eqx.error_if(
+            ys, status.code != SUCCESS, "the solution became non-finite (NaN or infinite); "
+            "solve with throw=False and read Solution.status for the time and cell"))
     error = status.error()
     if error is not None:
         raise error
