@@ -432,9 +432,11 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
         args: passed to ``f`` (parameters, neighbour table); may be traced (vmap, grad).
         method: ``"euler"`` (order 1) or ``"rk4"`` (order 4).
         saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
-        throw: raise a :class:`~jaxtissue.errors.SolverError` when y becomes non-finite
-            (default; under jit an error from ``eqx.error_if``, which cannot carry the time:
-            use ``throw=False`` there and read ``status``); False returns the failed solve.
+        throw: raise a :class:`~jaxtissue.errors.SolverError` naming the time and the cell
+            when y becomes non-finite (default); False returns the failed solve. Under jit
+            (traced values) nothing can be raised with the time: the solve returns its
+            ``status`` to read (a check by ``eqx.error_if`` there slows the solve markedly
+            and could not name the time either).
 
     Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)), the final
     state, from which :func:`advance` continues, and the :class:`Status`. Pure: works under
@@ -450,14 +452,8 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
     ys = tmap(lambda a: a[select], flat)
     sol = Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state,
                    status=status)
-    if not throw:
+    if not throw or isinstance(status.code, jax.core.Tracer):
         return sol
-    if isinstance(status.code, jax.core.Tracer):
-        # On the saved values only: checked through the whole solution, the final state's
-        # ring buffer (m x the state) goes through the check too, which costs.
-        return eqx.tree_at(lambda s: s.ys, sol, eqx.error_if(
-            ys, status.code != SUCCESS, "the solution became non-finite (NaN or infinite); "
-            "solve with throw=False and read Solution.status for the time and cell"))
     error = status.error()
     if error is not None:
         raise error
