@@ -13,6 +13,7 @@ Each engine has its own namespace, so a name says whose it is:
 See README.md for a tour.
 """
 
+from . import _config  # noqa: F401, I001 - first: sets XLA_FLAGS before JAX starts
 from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
 from .analysis import find_peaks, lna_spectrum, order_parameters, phases, welch
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
