@@ -21,7 +21,7 @@ from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, con
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
                           lone_cell_rightmost_root, mode_rightmost_roots, rightmost_root,
                           steady_state_summary, tissue_stability)
-from .errors import CapacityError, ParameterError, TissueError
+from .errors import CapacityError, ParameterError, SolverError, TissueError
 from .kinetics import SteadyState, cell_rhs, steady_state, tissue_rhs
 from .lattice import hex_centres, hex_neighbours
 from .neighbours import Neighbours, neighbour_sum
@@ -48,6 +48,7 @@ __all__ = [
     # errors
     "CapacityError",
     "ParameterError",
+    "SolverError",
     "TissueError",
     # parameters
     "KineticParams",

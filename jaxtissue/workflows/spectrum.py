@@ -170,12 +170,14 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         rec = simulate(net, dv.shard_lanes(state, mesh), times, checkpoint=checkpoint,
                        progress=progress if jax.process_index() == 0 else False)
         lanes = share.stop - share.start
-        raw, lane_events = dv.gather(rec.counts[:lanes]), dv.gather(rec.events[:lanes])
+        # Lanes first for the gather (batch on axis 0) and for welch (time on the last axis).
+        raw = dv.gather(rec.counts[:, :lanes].transpose(1, 0, 2))
+        lane_events = dv.gather(rec.events[:lanes])
     else:
         rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
-        raw, lane_events = rec.counts, rec.events
-    counts = raw.astype(float) / float(p.omega)
+        raw, lane_events = rec.counts.transpose(1, 0, 2), rec.events
+    counts = raw.astype(float) / float(p.omega)                 # (seeds, times, species)
     col = AUTOREPRESSOR_SPECIES.index
     x = counts[:, :, col("X")]
     total = x + 2 * counts[:, :, col("XD")] + 2 * counts[:, :, col("D1")]
