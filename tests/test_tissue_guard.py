@@ -13,6 +13,7 @@ from jaxtissue.errors import ParameterError, TissueError
 from jaxtissue.params import TissueParams
 from jaxtissue.tissue import (Mesh, check_topology, guard_displacements, invalid_cells,
                               run_steps, run_tissue, shortest_incident_edges, stripe)
+from jaxtissue.tissue.mechanics import _exact_guard, _surely_harmless
 
 
 def test_guard_shortens_long_moves_and_unfolds_an_inverting_step():
@@ -44,6 +45,70 @@ def test_guard_shortens_long_moves_and_unfolds_an_inverting_step():
     check_topology(moved)
     assert int(count) == 1
     assert -0.03 < float(moved.vertices[2, 1] - 0.02) < 0  # it moved down, less far
+
+
+def _valid_jittered_patch(seed, jitter):
+    mesh = stripe(6, 8, "free")
+    rng = np.random.default_rng(seed)
+    while True:
+        pos = np.asarray(mesh.vertices) + jitter * rng.standard_normal(mesh.vertices.shape)
+        moved = dataclasses.replace(mesh, vertices=jnp.asarray(pos, mesh.vertices.dtype))
+        if not bool(jnp.any(invalid_cells(moved))):
+            return moved
+
+
+def test_the_cheap_test_never_skips_a_step_the_exact_guard_would_change():
+    # The guard skips its exact part (cap + halving) when a per-cell test says it has nothing
+    # to do. Reference: the exact part itself, and the validity of vertices + d. Patches with
+    # concave cells, moves from far below to far above the cell sizes, and a cap below the
+    # clearance bound (limit 0.1) cover every outcome; the patch with concave cells is always
+    # left to the exact guard.
+    harmless = jax.jit(jax.vmap(_surely_harmless, in_axes=(None, 0, None)))
+    exact = jax.jit(jax.vmap(_exact_guard, in_axes=(None, 0, 0, None)))
+    guard = jax.jit(jax.vmap(guard_displacements, in_axes=(None, 0, None)))
+    skipped = 0
+    for seed, (jitter, limit) in enumerate([(0.05, 0.25), (0.05, 0.1), (0.3, 0.25)]):
+        mesh = _valid_jittered_patch(seed, jitter)
+        rng = np.random.default_rng(100 + seed)
+        scales = np.repeat(np.geomspace(1e-3, 1.0, 16), 4)
+        d = scales[:, None, None] * rng.standard_normal((len(scales), *mesh.vertices.shape))
+        d = jnp.asarray(d, mesh.vertices.dtype)
+        size2 = jnp.sum(d * d, axis=-1)
+        ok = np.asarray(harmless(mesh, size2, limit))
+        ref, ref_count = exact(mesh, d, jnp.sqrt(size2), limit)
+        plain = mesh.vertices + d
+        broken = jax.vmap(lambda v: invalid_cells(dataclasses.replace(mesh, vertices=v)))(plain)
+        assert not np.any(np.asarray(ref_count)[ok])
+        assert not np.any(np.asarray(broken)[ok])
+        np.testing.assert_array_equal(np.asarray(ref.vertices)[ok], np.asarray(plain)[ok])
+        got, count = guard(mesh, d, limit)
+        np.testing.assert_array_equal(got.vertices, ref.vertices)
+        np.testing.assert_array_equal(count, ref_count)
+        skipped += int(ok.sum())
+        assert not ok.all()
+    assert skipped > 0
+
+
+@pytest.mark.parametrize("shape", ["sliver", "chevron"])
+def test_the_cheap_test_sees_moves_that_fold_a_thin_or_concave_cell(shape):
+    # sliver: a triangle 0.02 high on a base of 1; its apex moving down 0.03 (within the cap,
+    # 0.25 x its shortest edge) crosses the base. chevron: a concave quadrilateral whose notch
+    # vertex, 0.2 below the roof, crosses it moving up 0.3 (cap 0.32); being concave, it is
+    # always left to the exact guard.
+    if shape == "sliver":
+        pos, ring, v, far = [[0, 0], [1, 0], [0.5, 0.02]], [[0, 1, 2]], 2, [0.0, -0.03]
+    else:
+        pos, ring, v, far = [[0, 0], [1, 0.8], [2, 0], [1, 1]], [[0, 1, 2, 3]], 1, [0.0, 0.3]
+    cell = Mesh.from_polygons(np.asarray(pos, float), ring)
+    for move, breaks in ((far, True), ([0.0, 0.001], False)):
+        d = jnp.zeros_like(cell.vertices).at[v].set(jnp.asarray(move, cell.vertices.dtype))
+        moved = dataclasses.replace(cell, vertices=cell.vertices + d)
+        assert bool(invalid_cells(moved)[0]) == breaks
+        harmless = bool(_surely_harmless(cell, jnp.sum(d * d, axis=-1), 0.25))
+        assert harmless == (shape == "sliver" and not breaks)
+        got, count = guard_displacements(cell, d, 0.25)
+        check_topology(got)
+        assert int(count) == int(breaks)
 
 
 def test_guard_never_acts_at_the_default_noise():

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, Scalar
 
 from ..params import TissueParams
-from .geometry import areas_and_perimeters, cell_areas, edge_lengths, self_intersecting
+from .geometry import (_local_rings, areas_and_perimeters, cell_areas, edge_lengths,
+                       self_intersecting)
 from .mesh import Mesh
 from .topology import t1_pass
 
@@ -86,6 +87,38 @@ def invalid_cells(mesh: Mesh) -> Bool[Array, " C"]:
 # holding a cell still can break a neighbour, which is then held still too, a few rings out.
 _HALVINGS = 4
 _HOLDS = 4
+# Share of the clearance bound a vertex may use in the cheap test: half of it is the exact
+# bound (see _surely_harmless), the rest is a margin for rounding in the moved positions.
+_CLEARANCE_SHARE = 0.45
+
+
+def _surely_harmless(mesh: Mesh, size2: Float[Array, " V"], limit) -> Bool[Array, ""]:
+    """Whether moves of squared lengths ``size2`` (V,) leave the guard nothing to do.
+
+    Two per-cell tests over data gathered along the rings (no scatter, no edge pairs):
+    - the length cap does not bind: every vertex of a cell moves at most ``limit`` times the
+      cell's shortest edge (a vertex's shortest incident edge belongs to one of its cells);
+    - no cell can break: the cell is strictly convex and every vertex moves less than half of
+      h = min_k dist(v_k, line(v_(k-1), v_(k+1))). For a convex ring every edge not incident
+      to v_k lies beyond that line, so h bounds the distance from any vertex to any edge not
+      incident to it; moves below h/2 keep every such distance positive along the whole
+      move, so no edge can cross another and the (continuous, nonzero) area keeps its sign.
+    A False (a concave cell, a long move) only means the exact guard must run.
+    """
+    r = _local_rings(mesh)
+    mask, k = mesh.edge_mask, jnp.arange(mesh.k_max)
+    ex, ey = jnp.roll(r.x, -1, axis=1) - r.x, jnp.roll(r.y, -1, axis=1) - r.y
+    # The edge into slot k; into slot 0 it is the closing edge, v_(n-1) -> v_0 = -x_(n-1)
+    # (rings are relative to their first vertex).
+    last = jnp.maximum(mesh.cell_sides - 1, 0)[:, None]
+    px = jnp.where(k == 0, -jnp.take_along_axis(r.x, last, axis=1), jnp.roll(ex, 1, axis=1))
+    py = jnp.where(k == 0, -jnp.take_along_axis(r.y, last, axis=1), jnp.roll(ey, 1, axis=1))
+    cross = px * ey - py * ex
+    chord2 = (px + ex) ** 2 + (py + ey) ** 2
+    reach2 = jnp.max(jnp.where(mask, size2[mesh.cell_vertices], 0.0), axis=1, keepdims=True)
+    capped = reach2 <= limit ** 2 * (ex * ex + ey * ey)
+    clear = (cross > 0) & (reach2 * chord2 < _CLEARANCE_SHARE ** 2 * cross * cross)
+    return jnp.all(~mask | (capped & clear))
 
 
 def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
@@ -100,14 +133,33 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
     restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where
     the guard does nothing the result is ``vertices + d`` exactly.
 
+    A cheap test runs first (per cell: convex, and every move short against the cell's
+    edges and its clearance); the exact guard (scatter of the edge lengths, the check of
+    every pair of edges) runs under ``lax.cond`` only when that test fails somewhere. At the
+    default noise it never fails, so the guard costs a few element-wise passes over the
+    rings. Under ``vmap`` the condition is per batch and both branches run.
+
     ``enabled`` (a bool, traced or not) False: ``vertices + d`` as it is. It is a value, not
     a branch, so that a run with the guard off is the same program as one with it on: where
     the guard does nothing both give the same bits.
 
     Returns the moved mesh and the number of vertices whose displacement was reduced.
     """
-    size = jnp.sqrt(jnp.sum(d * d, axis=-1))
-    cap = jnp.where(enabled, limit * shortest_incident_edges(mesh), jnp.inf)
+    size2 = jnp.sum(d * d, axis=-1)
+
+    def untouched():
+        return dataclasses.replace(mesh, vertices=mesh.vertices + d), jnp.zeros((), jnp.int32)
+
+    def exact():
+        return _exact_guard(mesh, d, jnp.sqrt(size2), limit)
+
+    skip = ~jnp.asarray(enabled) | _surely_harmless(mesh, size2, limit)
+    return jax.lax.cond(skip, untouched, exact)
+
+
+def _exact_guard(mesh, d, size, limit):
+    """:func:`guard_displacements` with the guard on: the cap, then halve and hold."""
+    cap = limit * shortest_incident_edges(mesh)
     scale = jnp.where(size > cap, cap / jnp.where(size > cap, size, 1.0), 1.0)
     n_v = mesh.vertices.shape[0]
 
@@ -124,10 +176,10 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
         ring = jnp.where(mesh.edge_mask & bad[:, None], mesh.cell_vertices, n_v)
         hit = jnp.zeros(n_v, bool).at[ring.ravel()].set(True, mode="drop")
         scale = jnp.where(hit, jnp.where(it < _HALVINGS, 0.5 * scale, 0.0), scale)
-        return scale, enabled & invalid_cells(moved(scale)), it + 1
+        return scale, invalid_cells(moved(scale)), it + 1
 
     scale, _, _ = jax.lax.while_loop(
-        cond, body, (scale, enabled & invalid_cells(moved(scale)), jnp.zeros((), jnp.int32)))
+        cond, body, (scale, invalid_cells(moved(scale)), jnp.zeros((), jnp.int32)))
     return moved(scale), jnp.sum((scale < 1) & (size > 0), dtype=jnp.int32)
 
 
