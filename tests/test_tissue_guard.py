@@ -12,7 +12,8 @@ from jaxtissue.cli import main
 from jaxtissue.errors import ParameterError, TissueError
 from jaxtissue.params import TissueParams
 from jaxtissue.tissue import (Mesh, check_topology, guard_displacements, invalid_cells,
-                              run_steps, run_tissue, shortest_incident_edges, stripe)
+                              init_state, run_chunk, run_tissue, shortest_incident_edges,
+                              stripe)
 from jaxtissue.tissue.mechanics import _exact_guard, _surely_harmless
 
 
@@ -116,10 +117,10 @@ def test_guard_never_acts_at_the_default_noise():
     mesh = stripe()
     p = TissueParams()
     key = jax.random.key(7)
-    on, info = run_steps(mesh, p, key, 0, 200)
-    off, info_off = run_steps(mesh, p.replace(step_guard=False), key, 0, 200)
-    assert int(info.guarded.sum()) == 0 and int(info_off.guarded.sum()) == 0
-    np.testing.assert_array_equal(on.vertices, off.vertices)
+    on, rec = run_chunk(init_state(mesh, p), p, key, 200)
+    off, rec_off = run_chunk(init_state(mesh, p), p.replace(step_guard=False), key, 200)
+    assert int(rec.guarded.sum()) == 0 and int(rec_off.guarded.sum()) == 0
+    np.testing.assert_array_equal(on.mesh.vertices, off.mesh.vertices)
 
 
 def _strong_noise_run(noise, n_steps, chunk):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxtissue import ParameterError, TissueParams
-from jaxtissue.tissue import (Mesh, cell_perimeters, energy, forces, mechanics_step, run_steps,
-                              run_tissue, stripe, tissue_step)
+from jaxtissue.tissue import (Mesh, cell_perimeters, energy, forces, mechanics_step, run_tissue,
+                              stripe, tissue_step)
 
 
 def _with(mesh, pos):
@@ -19,6 +19,14 @@ def _with(mesh, pos):
 def _jiggled(mesh, seed, scale=0.1):
     rng = np.random.default_rng(seed)
     return _with(mesh, np.asarray(mesh.vertices) + rng.normal(0, scale, mesh.vertices.shape))
+
+
+def _stepped(mesh, p, key, n_steps, target_area=None):
+    """The mesh after n_steps of tissue_step one jitted call at a time (no scan, no chunks)."""
+    step = jax.jit(tissue_step)
+    for t in range(n_steps):
+        mesh = step(mesh, p, jax.random.fold_in(key, t), target_area)[0].mesh
+    return mesh
 
 
 def _hexagon(side, centre=(0.3, -0.2)):
@@ -149,19 +157,18 @@ def test_chunked_runs_are_reproducible_and_chunk_independent():
     b = run_tissue(mesh, p, key, 30, chunk=30)
     np.testing.assert_array_equal(a.state.mesh.vertices, b.state.mesh.vertices)
     assert a.t1_per_step.shape == (30,)
-    c, info = run_steps(mesh, p, key, jnp.asarray(0), 30)
-    np.testing.assert_array_equal(c.vertices, a.state.mesh.vertices)
+    np.testing.assert_array_equal(_stepped(mesh, p, key, 30).vertices, a.state.mesh.vertices)
     d = run_tissue(mesh, p, jax.random.key(8), 30, chunk=30)
     assert not np.array_equal(d.state.mesh.vertices, a.state.mesh.vertices)
 
 
-def test_run_tissue_per_cell_target_area_equals_run_steps():
+def test_run_tissue_per_cell_target_area_equals_single_steps():
     mesh = stripe(4, 5, "periodic")
     p = TissueParams(noise=0.1, boundary="periodic")
     target = np.linspace(2.0, 3.0, mesh.cell_alive.shape[0]).astype(np.float32)
     key = jax.random.key(2)
     res = run_tissue(mesh, p, key, 12, chunk=5, target_area=target)
-    ref, _ = run_steps(mesh, p, key, jnp.asarray(0), 12, jnp.asarray(target))
+    ref = _stepped(mesh, p, key, 12, jnp.asarray(target))
     np.testing.assert_array_equal(res.state.mesh.vertices, ref.vertices)
     plain = run_tissue(mesh, p, key, 12, chunk=5)
     assert not np.array_equal(plain.state.mesh.vertices, ref.vertices)
@@ -175,9 +182,11 @@ def test_tissue_step_under_vmap_over_keys_equals_a_loop():
     mesh = stripe(4, 5, "periodic")
     p = TissueParams(noise=0.3, boundary="periodic")
     keys = jax.random.split(jax.random.key(3), 3)
-    batch, info = jax.vmap(tissue_step, in_axes=(None, None, 0))(mesh, p, keys)
+    batch, guarded = jax.vmap(tissue_step, in_axes=(None, None, 0))(mesh, p, keys)
     step = jax.jit(tissue_step)
     for i in range(3):
-        one, one_info = step(mesh, p, keys[i])
-        np.testing.assert_allclose(batch.vertices[i], one.vertices, rtol=1e-6, atol=1e-6)
-        assert int(info.t1[i]) == int(one_info.t1)
+        one, one_guarded = step(mesh, p, keys[i])
+        np.testing.assert_allclose(batch.mesh.vertices[i], one.mesh.vertices, rtol=1e-6,
+                                   atol=1e-6)
+        assert int(batch.count[i]) == int(one.count)
+        assert int(guarded[i]) == int(one_guarded)

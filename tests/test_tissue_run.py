@@ -3,6 +3,7 @@ nothing, the records agree with the meshes, vmap over keys, and the ``tissue`` c
 
 import json
 
+import equinox as eqx
 import jax
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from jaxtissue.errors import CapacityError, ParameterError
 from jaxtissue.io import read_csv
 from jaxtissue.params import TissueParams
 from jaxtissue.tissue import (check_topology, init_state, run_chunk, run_tissue, stripe)
+from jaxtissue.tissue import run as run_module
 from jaxtissue.tissue.run import SIDE_COLUMNS
 
 # A free stripe with weak contractility grows when its reference areas grow (with the default
@@ -82,7 +84,6 @@ def test_capacity_growth_gives_the_same_run_as_enough_capacity():
 
 
 def test_interrupted_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
-    from jaxtissue.tissue import run as run_module
 
     key, path = jax.random.key(3), tmp_path / "tissue.npz"
     ref = run_tissue(stripe(4, 6, "free"), QUICK, key, 24, chunk=6)
@@ -180,3 +181,17 @@ def test_tissue_command_rejects_bad_values(tmp_path, capsys):
     assert "--t1" in capsys.readouterr().err
     assert main(["tissue", "--t1", "1", "--set", "boundary=round", "--out", str(tmp_path)]) == 2
     assert "boundary" in capsys.readouterr().err
+
+
+def test_new_float_parameter_values_do_not_recompile_the_chunk(monkeypatch):
+    # The scan body is traced once per compilation; a second trace means a recompile.
+    monkeypatch.setattr(run_module, "step",
+                        eqx.debug.assert_max_traces(run_module.step, max_traces=1))
+    mesh = stripe(3, 7, "free")
+    state = init_state(mesh, QUICK)
+    runs = [run_chunk(state, QUICK.replace(**change), jax.random.key(0), 3)[0]
+            for change in ({}, {"noise": 0.5}, {"kappa": 1.3, "dt": 0.04},
+                           {"step_guard": False, "t1_threshold": 0.05, "growth_rate": 0.7})]
+    # The values did reach the compiled chunk.
+    assert not np.array_equal(runs[0].mesh.vertices, runs[1].mesh.vertices)
+    assert not np.array_equal(runs[1].mesh.vertices, runs[2].mesh.vertices)

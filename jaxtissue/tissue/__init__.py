@@ -3,8 +3,8 @@
 from .geometry import (CellShape, areas_and_perimeters, cell_areas, cell_centroids,
                        cell_perimeters, cell_polygons, cell_shape, edge_lengths, edge_vectors,
                        neighbour_table, self_intersecting)
-from .mechanics import (StepInfo, energy, forces, guard_displacements, invalid_cells,
-                        mechanics_step, run_steps, shortest_incident_edges, tissue_step)
+from .mechanics import (energy, forces, guard_displacements, invalid_cells, mechanics_step,
+                        shortest_incident_edges, tissue_step)
 from .mesh import BOUNDARIES, Mesh, grow_mesh, stripe
 from .topology import (MergeResult, T1Result, TopologyReport, boundary_merge_pass, check_topology,
                        expected_euler, shared_edge_slots, t1_pass, validate_mesh)
@@ -19,7 +19,6 @@ __all__ = [
     "CellShape",
     "Mesh",
     "MergeResult",
-    "StepInfo",
     "T1Result",
     "TopologyReport",
     "areas_and_perimeters",
@@ -40,7 +39,6 @@ __all__ = [
     "invalid_cells",
     "mechanics_step",
     "neighbour_table",
-    "run_steps",
     "self_intersecting",
     "shared_edge_slots",
     "shortest_incident_edges",

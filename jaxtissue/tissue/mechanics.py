@@ -9,9 +9,7 @@ global step index so that a run does not depend on how it is cut into chunks.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, Scalar
@@ -20,7 +18,7 @@ from ..params import TissueParams
 from .geometry import (_local_rings, areas_and_perimeters, cell_areas, edge_lengths,
                        self_intersecting)
 from .mesh import Mesh
-from .topology import t1_pass
+from .topology import T1Result, t1_pass
 
 
 def energy(mesh: Mesh, params: TissueParams,
@@ -183,48 +181,15 @@ def _exact_guard(mesh, d, size, limit):
     return moved(scale), jnp.sum((scale < 1) & (size > 0), dtype=jnp.int32)
 
 
-class StepInfo(NamedTuple):
-    """Per-step record of :func:`tissue_step` (stacked over steps by :func:`run_steps`).
-
-    Attributes:
-        t1: () int32, T1 transitions performed in the step.
-        overflow: () int32, a cell that needed more than K_max sides, or -1.
-        guarded: () int32, vertices whose displacement the step guard reduced
-            (:func:`guard_displacements`; 0 with ``params.step_guard`` off).
-        merged: () int32, short boundary edges removed by merging their vertices
-            (:func:`jaxtissue.tissue.boundary_merge_pass`).
-    """
-
-    t1: Int[Array, ""]
-    overflow: Int[Array, ""]
-    guarded: Int[Array, ""] = 0
-    merged: Int[Array, ""] = 0
-
-
 def tissue_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
-                target_area: Float[Array, " C"] | None = None) -> tuple[Mesh, StepInfo]:
-    """One mechanics step followed by one T1 pass (with its merges at the open boundary)."""
-    mesh, guarded = _guarded_step(mesh, params, key, target_area)
-    out = t1_pass(mesh, params.t1_threshold, params.t1_new_length)
-    return out.mesh, StepInfo(out.count, out.overflow, guarded, out.merged)
+                target_area: Float[Array, " C"] | None = None
+                ) -> tuple[T1Result, Int[Array, ""]]:
+    """One mechanics step followed by one T1 pass (with its merges at the open boundary).
 
-
-def run_steps(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, start: Int[Array, ""],
-              n_steps: int, target_area: Float[Array, " C"] | None = None
-              ) -> tuple[Mesh, StepInfo]:
-    """``n_steps`` (static) tissue steps in one jitted ``lax.scan``, steps ``start .. start+n-1``.
-
-    Step t draws its noise from ``fold_in(key, t)``. Returns the final mesh and the stacked
-    :class:`StepInfo` (each field of shape (n_steps,)). Batch over meshes or keys with vmap.
+    Returns the T1 pass's :class:`~jaxtissue.tissue.T1Result` (the new mesh, the T1 count,
+    the overflow flag, the boundary merges) and the number of vertices whose displacement the
+    step guard reduced. The scan over steps, with proliferation, is
+    :func:`jaxtissue.tissue.run_chunk`.
     """
-    # Numbers as arrays: a new parameter value must not trigger a new compilation.
-    params = jax.tree.map(jnp.asarray, params)
-    return _run_steps(mesh, params, key, jnp.asarray(start), n_steps, target_area)
-
-
-@eqx.filter_jit
-def _run_steps(mesh, params, key, start, n_steps, target_area):
-    def body(m, t):
-        return tissue_step(m, params, jax.random.fold_in(key, t), target_area)
-
-    return jax.lax.scan(body, mesh, start + jnp.arange(n_steps))
+    mesh, guarded = _guarded_step(mesh, params, key, target_area)
+    return t1_pass(mesh, params.t1_threshold, params.t1_new_length), guarded

@@ -108,26 +108,35 @@ def step(state: TissueState, params: TissueParams, key: PRNGKeyArray,
          max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
     """One step of duration ``params.dt``: mechanics, a T1 pass, then (when ``params.division``
     is on) growth and division, at most ``max_divisions`` (static) of them (jittable)."""
-    mesh, info = tissue_step(state.mesh, params, jax.random.fold_in(key, state.step),
-                             state.target_area)
+    moved, guarded = tissue_step(state.mesh, params, jax.random.fold_in(key, state.step),
+                                 state.target_area)
+    mesh = moved.mesh
     if params.division:
         mesh, target, div = proliferate(mesh, state.target_area, params, max_divisions)
     else:
         target, div = state.target_area, no_divisions(max_divisions)
-    new = TissueState(mesh, target, state.step + 1, state.t1_events + info.t1,
-                      state.divisions + div.count, state.guarded + info.guarded,
-                      state.edge_merges + info.merged)
-    return new, StepRecord(info.t1, info.overflow, div, info.guarded, info.merged)
+    new = TissueState(mesh, target, state.step + 1, state.t1_events + moved.count,
+                      state.divisions + div.count, state.guarded + guarded,
+                      state.edge_merges + moved.merged)
+    return new, StepRecord(moved.count, moved.overflow, div, guarded, moved.merged)
+
+
+def run_chunk(state: TissueState, params: TissueParams, key: PRNGKeyArray, n_steps: int,
+              max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
+    """``n_steps`` (static) steps in one jitted ``lax.scan``; the records stacked, shape
+    (n_steps, ...).
+
+    Same key, same result, however a run is cut into chunks (step t uses fold_in(key, t)).
+    Batch over states or keys with ``vmap``. The numeric fields of ``params`` enter as
+    arrays, so a new value of one (``noise``, ``kappa``, ...) runs the compiled chunk again;
+    only the static fields (``boundary``, ``division``, ``division_trigger``), the shapes
+    and ``n_steps`` compile anew.
+    """
+    return _run_chunk(state, jax.tree.map(jnp.asarray, params), key, n_steps, max_divisions)
 
 
 @eqx.filter_jit
-def run_chunk(state: TissueState, params: TissueParams, key: PRNGKeyArray, n_steps: int,
-              max_divisions: int = 8) -> tuple[TissueState, StepRecord]:
-    """``n_steps`` (static) steps in one ``lax.scan``; the records stacked, shape (n_steps,...).
-
-    Same key, same result, however a run is cut into chunks (step t uses fold_in(key, t)).
-    Batch over states or keys with ``vmap``.
-    """
+def _run_chunk(state, params, key, n_steps, max_divisions):
     return jax.lax.scan(lambda s, _: step(s, params, key, max_divisions), state, None,
                         length=n_steps)
 
