@@ -10,19 +10,27 @@ column of cells that straddles its seam. Vertices are jittered so that every for
 1. Equality, in float64: energy and forces of both tools, relative differences.
 2. Timing at 1560 cells: one force evaluation, and one Euler step of Eq. 2 (threshold F0, Gaussian
    random force; tyssue: a hand-written step from its gradient, then its geometry update).
-   jaxtissue: one jitted call (with its dispatch), and the cost per step inside a jitted scan.
+   jaxtissue: one jitted call (with its dispatch), and the cost per step inside a jitted scan,
+   with its step guard on (the default; tyssue's step has none) and off. The headline ratios
+   compare float64 with float64 (tyssue computes in float64); jaxtissue's float32 is shown
+   beside them. Compile times (first call minus a warm call) are printed apart.
 3. Scaling: jaxtissue's step for 1560, 15600 and 156000 cells (more rows), time per step and
    peak memory (XLA's buffer sizes of the compiled step; peak RSS of a fresh process per size),
    and tyssue's where it is affordable.
 
+The first line says the CPUs the process may use and XLA_FLAGS: XLA's intra-op threads follow
+the CPUs visible, so ``taskset -c 1`` gives one core and one thread to both tools.
+
     bash benchmarks/setup_mechanics.sh
     benchmarks/.bench-env-mech/bin/python benchmarks/mechanics_bench.py
+    taskset -c 1 benchmarks/.bench-env-mech/bin/python benchmarks/mechanics_bench.py
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -98,27 +106,42 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
     return float(np.median(out))
 
 
-def jax_timings(mesh: Mesh, params: TissueParams, repeats: int, scan_steps: int):
-    """(force call, step call, step inside a scan) in seconds, and XLA's bytes of the step."""
+def jax_timings(mesh: Mesh, params: TissueParams, repeats: int, scan_steps: int,
+                guard_off: bool = False) -> dict:
+    """Seconds of a force call, a step call, a step inside a scan (and, with ``guard_off``,
+    inside a scan of steps with the guard off), the scan's compile time, XLA's bytes."""
     key = jax.random.key(0)
     force = jax.jit(forces)
     step = jax.jit(mechanics_step)
 
-    @jax.jit
-    def scan(m):
-        def body(c, t):
-            return mechanics_step(c, params, jax.random.fold_in(key, t)), None
-        return jax.lax.scan(body, m, jnp.arange(scan_steps))[0].vertices
+    def scan_of(p):
+        @jax.jit
+        def scan(m):
+            def body(c, t):
+                return mechanics_step(c, p, jax.random.fold_in(key, t)), None
+            return jax.lax.scan(body, m, jnp.arange(scan_steps))[0].vertices
+        return scan
 
-    t_force = median_time(lambda: force(mesh, params).block_until_ready(), repeats)
-    t_step = median_time(lambda: step(mesh, params, key).vertices.block_until_ready(), repeats)
-    t_scan = median_time(lambda: scan(mesh).block_until_ready(), max(3, repeats // 10))
+    scan = scan_of(params)
+    t0 = time.perf_counter()
+    scan(mesh).block_until_ready()
+    first = time.perf_counter() - t0
+    out = dict(force=median_time(lambda: force(mesh, params).block_until_ready(), repeats),
+               step=median_time(lambda: step(mesh, params, key).vertices.block_until_ready(),
+                                repeats))
+    t_scan = median_time(lambda: scan(mesh).block_until_ready(), max(3, repeats // 10), 0)
+    out["scan_step"] = t_scan / scan_steps
+    out["compile"] = first - t_scan
+    if guard_off:
+        off = scan_of(params.replace(step_guard=False))
+        out["scan_step_off"] = median_time(lambda: off(mesh).block_until_ready(),
+                                           max(3, repeats // 10)) / scan_steps
     mem = step.lower(mesh, params, key).compile().memory_analysis()
-    nbytes = None
+    out["bytes"] = None
     if mem is not None:
-        nbytes = (mem.argument_size_in_bytes + mem.output_size_in_bytes
-                  + mem.temp_size_in_bytes - mem.alias_size_in_bytes)
-    return t_force, t_step, t_scan / scan_steps, nbytes
+        out["bytes"] = (mem.argument_size_in_bytes + mem.output_size_in_bytes
+                        + mem.temp_size_in_bytes - mem.alias_size_in_bytes)
+    return out
 
 
 def equality(rows, cols, params):
@@ -136,13 +159,16 @@ def equality(rows, cols, params):
 
 
 def worker(rows: int, cols: int, repeats: int, scan_steps: int, with_tyssue: bool) -> dict:
-    """One size in a fresh process: timings and peak memory."""
+    """One size in a fresh process: timings in float32 and float64, and peak memory."""
     params = TissueParams()
     verts, rings = open_patch(rows, cols, jitter=0.05)
-    mesh = jax_mesh(verts.astype(np.float32), rings)
     out = dict(cells=len(rings))
-    out["jax_force"], out["jax_step"], out["jax_scan_step"], out["xla_bytes"] = jax_timings(
-        mesh, params, repeats, scan_steps)
+    first = rows * cols <= 2000
+    out["f32"] = jax_timings(jax_mesh(verts.astype(np.float32), rings), params, repeats,
+                             scan_steps, guard_off=first)
+    with jax.enable_x64(True):
+        out["f64"] = jax_timings(jax_mesh(verts, rings), params, repeats, scan_steps,
+                                 guard_off=first)
     out["jax_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if with_tyssue:
         sheet, model, geom = tyssue_sheet(verts, rings, params)
@@ -172,8 +198,10 @@ def main():
         print(json.dumps(worker(args.worker, args.cols, args.repeats, args.scan_steps, with_ty)))
         return
 
-    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; "
-          f"threads: {len(__import__('os').sched_getaffinity(0))} CPUs visible")
+    cpus = sorted(os.sched_getaffinity(0))
+    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; CPUs usable: {cpus} "
+          f"(XLA's intra-op threads follow them); XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; "
+          f"load average {os.getloadavg()[0]:.1f}")
     params = TissueParams()
     n, e_j, e_t, rel_e, rel_f = equality(args.rows[0], args.cols, params)
     print(f"\nequality ({n} cells, float64, jittered): energy jaxtissue {e_j:.12g}, "
@@ -190,26 +218,36 @@ def main():
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
 
     first = rows[0]
-    print(f"\nat {first['cells']} cells (float32 jaxtissue, float64 tyssue; median times):")
-    print(f"  force evaluation: jaxtissue {1e3 * first['jax_force']:.3f} ms, "
-          f"tyssue {1e3 * first['ty_force']:.2f} ms, ratio {first['ty_force'] / first['jax_force']:.0f}x")
-    print(f"  Euler step (one call): jaxtissue {1e3 * first['jax_step']:.3f} ms, "
-          f"tyssue {1e3 * first['ty_step']:.2f} ms, ratio {first['ty_step'] / first['jax_step']:.0f}x")
-    print(f"  Euler step (in a jitted scan): jaxtissue {1e3 * first['jax_scan_step']:.3f} ms, "
-          f"ratio {first['ty_step'] / first['jax_scan_step']:.0f}x")
+    ty_f, ty_s = first["ty_force"], first["ty_step"]
 
-    print("\nscaling (time per Euler step, ms; memory: XLA buffers of the step, peak RSS of "
-          "the process):")
-    print(f"{'cells':>8} {'jax call':>9} {'jax scan':>9} {'us/cell':>8} {'XLA MB':>7} "
-          f"{'RSS MB':>7} {'tyssue':>9} {'ratio':>6}")
+    def line(what, ty, key):
+        a, b = first["f64"][key], first["f32"][key]
+        return (f"  {what}: tyssue {1e3 * ty:.2f} ms; jaxtissue float64 {1e3 * a:.3f} ms, "
+                f"ratio {ty / a:.0f}x (float32 {1e3 * b:.3f} ms, {ty / b:.0f}x)")
+
+    print(f"\nat {first['cells']} cells (tyssue float64; median times; headline: float64 "
+          "against float64):")
+    print(line("force evaluation", ty_f, "force"))
+    print(line("Euler step (one call)", ty_s, "step"))
+    print(line("Euler step (in a jitted scan, guard on)", ty_s, "scan_step"))
+    print(line("Euler step (in a jitted scan, guard off)", ty_s, "scan_step_off"))
+    print(f"  compile time of the scan: float64 {first['f64']['compile']:.2f} s, "
+          f"float32 {first['f32']['compile']:.2f} s (not in the times above)")
+
+    print("\nscaling (time per Euler step, ms, float64 / float32; memory: XLA buffers of the "
+          "float64 step, peak RSS of the process):")
+    print(f"{'cells':>8} {'jax call':>15} {'jax scan':>15} {'us/cell f64':>11} {'XLA MB':>7} "
+          f"{'RSS MB':>7} {'tyssue':>9} {'ratio f64 scan':>14}")
     for row in rows:
         ty = row.get("ty_step")
         ty_ms = "" if ty is None else f"{1e3 * ty:.1f}"
-        ratio = "" if ty is None else f"{ty / row['jax_step']:.0f}x"
-        print(f"{row['cells']:>8} {1e3 * row['jax_step']:>9.3f} {1e3 * row['jax_scan_step']:>9.3f} "
-              f"{1e6 * row['jax_scan_step'] / row['cells']:>8.3f} "
-              f"{(row['xla_bytes'] or 0) / 2**20:>7.1f} {row['jax_rss_mb']:>7.0f} "
-              f"{ty_ms:>9} {ratio:>6}")
+        ratio = "" if ty is None else f"{ty / row['f64']['scan_step']:.0f}x"
+        d, f = row["f64"], row["f32"]
+        print(f"{row['cells']:>8} {1e3 * d['step']:>7.3f}/{1e3 * f['step']:<7.3f} "
+              f"{1e3 * d['scan_step']:>7.3f}/{1e3 * f['scan_step']:<7.3f} "
+              f"{1e6 * d['scan_step'] / row['cells']:>11.3f} "
+              f"{(d['bytes'] or 0) / 2**20:>7.1f} {row['jax_rss_mb']:>7.0f} "
+              f"{ty_ms:>9} {ratio:>14}")
 
 
 if __name__ == "__main__":
