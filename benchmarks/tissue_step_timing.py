@@ -1,7 +1,7 @@
 """Time jaxtissue's vertex-model kernels on the default stripe and larger ones (jaxtissue only).
 
 Prints, per size: one force evaluation (jax.grad of Eq. 1), one mechanics step (Eq. 2 with
-noise), one full tissue step (mechanics + T1 pass), all jitted, as the fastest of the repeats of
+noise), one full tissue step (mechanics + T1 pass, the step of ``run_chunk``), all jitted, as the fastest of the repeats of
 a scan of ``--steps`` steps divided by the number of steps (so dispatch is amortised). The
 side-by-side comparison with tyssue is benchmarks/mechanics_bench.py.
 
@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtissue import TissueParams
-from jaxtissue.tissue import forces, mechanics_step, run_steps, stripe
+from jaxtissue.tissue import forces, init_state, mechanics_step, run_chunk, stripe
 
 
 def _time(fn, repeats):
@@ -65,7 +65,8 @@ def main():
 
         t_force = _time(lambda: force_scan(mesh), args.repeats) / args.steps
         t_mech = _time(lambda: mech_scan(mesh), args.repeats) / args.steps
-        t_full = _time(lambda: run_steps(mesh, p, key, 0, args.steps)[0].vertices,
+        state = init_state(mesh, p)
+        t_full = _time(lambda: run_chunk(state, p, key, args.steps)[0].mesh.vertices,
                        args.repeats) / args.steps
         print(f"{n:>8} {1e3 * t_force:>10.3f} {1e3 * t_mech:>13.3f} {1e3 * t_full:>13.3f} "
               f"{1e6 * t_full / n:>13.3f}")
