@@ -9,17 +9,16 @@ global step index so that a run does not depend on how it is cut into chunks.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, Scalar
 
 from ..params import TissueParams
-from .geometry import areas_and_perimeters, cell_areas, edge_lengths, self_intersecting
+from .geometry import (_local_rings, areas_and_perimeters, cell_areas, edge_lengths,
+                       self_intersecting)
 from .mesh import Mesh
-from .topology import t1_pass
+from .topology import T1Result, t1_pass
 
 
 def energy(mesh: Mesh, params: TissueParams,
@@ -86,6 +85,38 @@ def invalid_cells(mesh: Mesh) -> Bool[Array, " C"]:
 # holding a cell still can break a neighbour, which is then held still too, a few rings out.
 _HALVINGS = 4
 _HOLDS = 4
+# Share of the clearance bound a vertex may use in the cheap test: half of it is the exact
+# bound (see _surely_harmless), the rest is a margin for rounding in the moved positions.
+_CLEARANCE_SHARE = 0.45
+
+
+def _surely_harmless(mesh: Mesh, size2: Float[Array, " V"], limit) -> Bool[Array, ""]:
+    """Whether moves of squared lengths ``size2`` (V,) leave the guard nothing to do.
+
+    Two per-cell tests over data gathered along the rings (no scatter, no edge pairs):
+    - the length cap does not bind: every vertex of a cell moves at most ``limit`` times the
+      cell's shortest edge (a vertex's shortest incident edge belongs to one of its cells);
+    - no cell can break: the cell is strictly convex and every vertex moves less than half of
+      h = min_k dist(v_k, line(v_(k-1), v_(k+1))). For a convex ring every edge not incident
+      to v_k lies beyond that line, so h bounds the distance from any vertex to any edge not
+      incident to it; moves below h/2 keep every such distance positive along the whole
+      move, so no edge can cross another and the (continuous, nonzero) area keeps its sign.
+    A False (a concave cell, a long move) only means the exact guard must run.
+    """
+    r = _local_rings(mesh)
+    mask, k = mesh.edge_mask, jnp.arange(mesh.k_max)
+    ex, ey = jnp.roll(r.x, -1, axis=1) - r.x, jnp.roll(r.y, -1, axis=1) - r.y
+    # The edge into slot k; into slot 0 it is the closing edge, v_(n-1) -> v_0 = -x_(n-1)
+    # (rings are relative to their first vertex).
+    last = jnp.maximum(mesh.cell_sides - 1, 0)[:, None]
+    px = jnp.where(k == 0, -jnp.take_along_axis(r.x, last, axis=1), jnp.roll(ex, 1, axis=1))
+    py = jnp.where(k == 0, -jnp.take_along_axis(r.y, last, axis=1), jnp.roll(ey, 1, axis=1))
+    cross = px * ey - py * ex
+    chord2 = (px + ex) ** 2 + (py + ey) ** 2
+    reach2 = jnp.max(jnp.where(mask, size2[mesh.cell_vertices], 0.0), axis=1, keepdims=True)
+    capped = reach2 <= limit ** 2 * (ex * ex + ey * ey)
+    clear = (cross > 0) & (reach2 * chord2 < _CLEARANCE_SHARE ** 2 * cross * cross)
+    return jnp.all(~mask | (capped & clear))
 
 
 def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
@@ -100,14 +131,33 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
     restores the cell; a neighbour this breaks is held in turn, up to 4 cells away). Where
     the guard does nothing the result is ``vertices + d`` exactly.
 
+    A cheap test runs first (per cell: convex, and every move short against the cell's
+    edges and its clearance); the exact guard (scatter of the edge lengths, the check of
+    every pair of edges) runs under ``lax.cond`` only when that test fails somewhere. At the
+    default noise it never fails, so the guard costs a few element-wise passes over the
+    rings. Under ``vmap`` the condition is per batch and both branches run.
+
     ``enabled`` (a bool, traced or not) False: ``vertices + d`` as it is. It is a value, not
     a branch, so that a run with the guard off is the same program as one with it on: where
     the guard does nothing both give the same bits.
 
     Returns the moved mesh and the number of vertices whose displacement was reduced.
     """
-    size = jnp.sqrt(jnp.sum(d * d, axis=-1))
-    cap = jnp.where(enabled, limit * shortest_incident_edges(mesh), jnp.inf)
+    size2 = jnp.sum(d * d, axis=-1)
+
+    def untouched():
+        return dataclasses.replace(mesh, vertices=mesh.vertices + d), jnp.zeros((), jnp.int32)
+
+    def exact():
+        return _exact_guard(mesh, d, jnp.sqrt(size2), limit)
+
+    skip = ~jnp.asarray(enabled) | _surely_harmless(mesh, size2, limit)
+    return jax.lax.cond(skip, untouched, exact)
+
+
+def _exact_guard(mesh, d, size, limit):
+    """:func:`guard_displacements` with the guard on: the cap, then halve and hold."""
+    cap = limit * shortest_incident_edges(mesh)
     scale = jnp.where(size > cap, cap / jnp.where(size > cap, size, 1.0), 1.0)
     n_v = mesh.vertices.shape[0]
 
@@ -124,55 +174,22 @@ def guard_displacements(mesh: Mesh, d: Float[Array, "V 2"], limit, enabled=True
         ring = jnp.where(mesh.edge_mask & bad[:, None], mesh.cell_vertices, n_v)
         hit = jnp.zeros(n_v, bool).at[ring.ravel()].set(True, mode="drop")
         scale = jnp.where(hit, jnp.where(it < _HALVINGS, 0.5 * scale, 0.0), scale)
-        return scale, enabled & invalid_cells(moved(scale)), it + 1
+        return scale, invalid_cells(moved(scale)), it + 1
 
     scale, _, _ = jax.lax.while_loop(
-        cond, body, (scale, enabled & invalid_cells(moved(scale)), jnp.zeros((), jnp.int32)))
+        cond, body, (scale, invalid_cells(moved(scale)), jnp.zeros((), jnp.int32)))
     return moved(scale), jnp.sum((scale < 1) & (size > 0), dtype=jnp.int32)
 
 
-class StepInfo(NamedTuple):
-    """Per-step record of :func:`tissue_step` (stacked over steps by :func:`run_steps`).
-
-    Attributes:
-        t1: () int32, T1 transitions performed in the step.
-        overflow: () int32, a cell that needed more than K_max sides, or -1.
-        guarded: () int32, vertices whose displacement the step guard reduced
-            (:func:`guard_displacements`; 0 with ``params.step_guard`` off).
-        merged: () int32, short boundary edges removed by merging their vertices
-            (:func:`jaxtissue.tissue.boundary_merge_pass`).
-    """
-
-    t1: Int[Array, ""]
-    overflow: Int[Array, ""]
-    guarded: Int[Array, ""] = 0
-    merged: Int[Array, ""] = 0
-
-
 def tissue_step(mesh: Mesh, params: TissueParams, key: PRNGKeyArray,
-                target_area: Float[Array, " C"] | None = None) -> tuple[Mesh, StepInfo]:
-    """One mechanics step followed by one T1 pass (with its merges at the open boundary)."""
-    mesh, guarded = _guarded_step(mesh, params, key, target_area)
-    out = t1_pass(mesh, params.t1_threshold, params.t1_new_length)
-    return out.mesh, StepInfo(out.count, out.overflow, guarded, out.merged)
+                target_area: Float[Array, " C"] | None = None
+                ) -> tuple[T1Result, Int[Array, ""]]:
+    """One mechanics step followed by one T1 pass (with its merges at the open boundary).
 
-
-def run_steps(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, start: Int[Array, ""],
-              n_steps: int, target_area: Float[Array, " C"] | None = None
-              ) -> tuple[Mesh, StepInfo]:
-    """``n_steps`` (static) tissue steps in one jitted ``lax.scan``, steps ``start .. start+n-1``.
-
-    Step t draws its noise from ``fold_in(key, t)``. Returns the final mesh and the stacked
-    :class:`StepInfo` (each field of shape (n_steps,)). Batch over meshes or keys with vmap.
+    Returns the T1 pass's :class:`~jaxtissue.tissue.T1Result` (the new mesh, the T1 count,
+    the overflow flag, the boundary merges) and the number of vertices whose displacement the
+    step guard reduced. The scan over steps, with proliferation, is
+    :func:`jaxtissue.tissue.run_chunk`.
     """
-    # Numbers as arrays: a new parameter value must not trigger a new compilation.
-    params = jax.tree.map(jnp.asarray, params)
-    return _run_steps(mesh, params, key, jnp.asarray(start), n_steps, target_area)
-
-
-@eqx.filter_jit
-def _run_steps(mesh, params, key, start, n_steps, target_area):
-    def body(m, t):
-        return tissue_step(m, params, jax.random.fold_in(key, t), target_area)
-
-    return jax.lax.scan(body, mesh, start + jnp.arange(n_steps))
+    mesh, guarded = _guarded_step(mesh, params, key, target_area)
+    return t1_pass(mesh, params.t1_threshold, params.t1_new_length), guarded
