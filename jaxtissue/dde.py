@@ -41,7 +41,7 @@ from jaxtyping import Array, Float, Int, PyTree
 from .driver import Checkpoint, Overflow, run_chunks
 from .errors import ParameterError, SolverError
 from .io import fingerprint
-from .params import check_option, check_positive
+from .params import check_option, check_positive, check_positive_int
 
 METHODS = ("euler", "rk4")
 
@@ -489,8 +489,7 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
     m = state.m
     if chunk is None:
         chunk = 4 * m
-    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise ParameterError(f"chunk must be a positive integer, got {chunk!r}")
+    check_positive_int("chunk", chunk)
     n_chunks = -(-n_total // chunk)
     owner = np.minimum(steps // chunk, n_chunks - 1)
 

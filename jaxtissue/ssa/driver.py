@@ -29,6 +29,7 @@ from jaxtyping import Array, Float
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
+from ..params import check_positive_int
 from . import queue as q
 from .engine import SSAState, advance_grid, default_tuning
 from .network import Network
@@ -142,8 +143,7 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
     T = grid.size
     if chunk is None:
         chunk = max(1, -(-T // 50))
-    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise ParameterError(f"chunk must be a positive integer, got {chunk!r}")
+    check_positive_int("chunk", chunk)
     n_chunks = -(-T // chunk)
     # Pad the last chunk with the final time (advancing to the current time is a no-op), so
     # every chunk has the same shape and compiles once.

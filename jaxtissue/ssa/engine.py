@@ -64,7 +64,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, UInt32
 
 from ..errors import ParameterError
-from ..params import check_count, check_finite
+from ..params import check_count, check_finite, check_positive_int
 from . import queue as q
 from .network import Network
 from .rng import next_uniform_words, seed_lanes
@@ -169,12 +169,10 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
                              f"{network.n_species} species {network.species}, got shape {arr.shape}")
     if lanes is None:
         lanes = arr.shape[0] if arr.ndim == 2 else 1
-    if not isinstance(lanes, (int, np.integer)) or lanes < 1:
-        raise ParameterError(f"lanes must be a positive integer, got {lanes!r}")
+    check_positive_int("lanes", lanes)
     if arr.ndim == 2 and arr.shape[0] != lanes:
         raise ParameterError(f"counts has {arr.shape[0]} lanes but lanes={lanes}")
-    if not isinstance(capacity, (int, np.integer)) or capacity < 1:
-        raise ParameterError(f"capacity must be a positive integer, got {capacity!r}")
+    check_positive_int("capacity", capacity)
     check_finite("t0", t0)
     dtype = jnp.zeros(()).dtype if dtype is None else jnp.dtype(dtype)
     C = network.n_channels
@@ -445,8 +443,8 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     if _lane_rates(network, 1) is not None:
         network = _with_rates(network, network.rates[0])      # scalars, like every quantity here
     rules = _Rules(network, state.t.dtype, state.capacity)
-    ev, C, S, R, Q, dtype, inf = (rules.ev, rules.C, rules.S, rules.R, rules.Q, rules.dtype,
-                                  rules.inf)
+    ev, C, S, Q, dtype, inf = (rules.ev, rules.C, rules.S, rules.Q, rules.dtype,
+                               rules.inf)
     T = times.shape[0]
     times = times.astype(dtype)
     head0, tail0 = state.head[:, 0], state.tail[:, 0]
@@ -602,8 +600,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     M = tuning["tail"] if tail is None else tail
     inner = tuning["inner"] if inner is None else inner
     for name, value in (("block", W), ("tail", M), ("inner", inner)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ParameterError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_int(name, value)
     dtype = state.t.dtype
     t0 = state.t
     t_end = _check_forward(t0, jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,)), "t_end")
@@ -612,7 +609,6 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     Q = state.capacity
     s_end = jnp.maximum(t_end - t0, 0)
     inf = jnp.asarray(jnp.inf, dtype)
-    delays = network.delays.astype(dtype)
     members = [[r for r in range(R) if network.channel[r] == k] for k in range(C)]
     ev = _Events(network)
     # Integer rows of each channel's queue: window length, pending past the window,

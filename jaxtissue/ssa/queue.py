@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 
 def head_block(times: Float[Array, "L Q1"], head: Int[Array, " L"], tail: Int[Array, " L"],
