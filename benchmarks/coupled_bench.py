@@ -39,16 +39,7 @@ from jaxtissue.tissue import mechanics_step, neighbour_table, proliferate, strip
 from jaxtissue.ssa.slow_scale import default_y_max
 from jaxtissue.workflows.scenarios import event_rate, setup
 
-
-def best(fn, repeats=3):
-    """Fastest of ``repeats`` timed calls after one untimed (compiling) call, seconds."""
-    jax.block_until_ready(fn())
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t)
-    return min(out)
+from _timing import best
 
 
 def scan(body, carry, n):

@@ -33,18 +33,9 @@ import numpy as np
 import jaxtissue as jt
 from jaxtissue import devices as dv
 
+from _timing import best
+
 COLS = 65
-
-
-def best(fn, repeats: int) -> float:
-    """Fastest of ``repeats`` timed calls after one untimed (compiling) call, seconds."""
-    jax.block_until_ready(fn())
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t)
-    return min(out)
 
 
 def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
