@@ -279,9 +279,15 @@ def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
                          not isinstance(v, bool) else json.dumps(v, default=_jsonable))
                      for k, v in (attrs or {}).items()})
     path.parent.mkdir(parents=True, exist_ok=True)
-    encoding = {name: {"zlib": True, "complevel": 4} for name in data}
+    return write_netcdf(path, ds)
+
+
+def write_netcdf(path: str | Path, ds) -> Path:
+    """Write an xarray Dataset as netCDF4 (via h5netcdf), every variable compressed: the one
+    writer of the package's ``.nc`` files."""
+    encoding = {name: {"zlib": True, "complevel": 4} for name in ds.data_vars}
     ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
-    return path
+    return Path(path)
 
 
 def read_fields(path: str | Path):

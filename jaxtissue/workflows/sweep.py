@@ -39,7 +39,7 @@ import numpy as np
 from jaxtyping import Array
 
 from ..errors import ParameterError
-from ..io import fingerprint
+from ..io import fingerprint, write_netcdf
 
 # --- the classification: thresholds fixed before any sweep, the same for every point ---
 
@@ -424,7 +424,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     regime = classify(*(results[k] for k in ("amplitude", "spread", "R1", "R2", "local",
                                              "cores")))
     ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo)
-    write_sweep(out / "sweep.nc", ds)
+    write_netcdf(out / "sweep.nc", ds)
     plot_sweep(ds, out / "sweep.png")
     return ds
 
@@ -452,13 +452,6 @@ def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall,
              "batches_run": len(todo), **{k: json.dumps(v) if not isinstance(v, (str, int, float))
                                           else v for k, v in provenance().items()}}
     return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-def write_sweep(path: Path, ds) -> Path:
-    """``sweep.nc`` (netCDF4 via h5netcdf, compressed, like :func:`jaxtissue.io.write_fields`)."""
-    encoding = {name: {"zlib": True, "complevel": 4} for name in ds.data_vars}
-    ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
-    return path
 
 
 def regime_names(ds) -> list[str]:
