@@ -236,7 +236,6 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     frames = [frame_of(jax.device_get(_frame_arrays(state,
                                                     coupling.kinetics == "deterministic")))]
     events = [0]
-    last = {"events": _lane_events(state, coupling)}
 
     def advance(s, c):
         new, recs, arrays = _frames_chunk(s, kinetic_in, tissue_in, coupling, net["network"],
@@ -252,16 +251,17 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
 
     def record(start, s, out, c):
         arrays = jax.device_get(out[1])
+        before = _lane_events(start, coupling)
         for i in range(per_chunk):
             frame = frame_of({k: v[i] for k, v in arrays.items()})
             now = frame.pop("lane_events", np.zeros(0)).astype(np.int64)
             frames.append(frame)
             if check:
                 check_frame(frame)
-            before = np.pad(last["events"], (0, now.size - last["events"].size))
+            before = np.pad(before, (0, now.size - before.size))
             # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
             events.append(int(((now - before) % 2 ** 32).sum()))
-            last["events"] = now
+            before = now
         done = (c + 1) * per_chunk
         if check and (done // full_check_every > c * per_chunk // full_check_every
                       or done == n_frames):
@@ -280,7 +280,6 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         s, saved, ev = tree
         frames[:] = [dict(f) for f in saved]
         events[:] = [int(e) for e in ev]
-        last["events"] = _lane_events(s, coupling)
         return s
 
     def like(done):
