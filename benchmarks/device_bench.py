@@ -38,12 +38,17 @@ from _timing import best
 COLS = 65
 
 
-def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
-    """(events, seconds, compile seconds, equal to one device) of ``steps`` windows."""
+def ssa_start(lanes: int):
+    """The network and the start of the ssa part: ``lanes`` lanes of fig4 + T from X = 5."""
     p = jt.preset("fig4")
     net = jt.ssa.autorepressor(p, with_T=True)
-    start = jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3),
-                              lanes=lanes, capacity=256)
+    return net, jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3),
+                                  lanes=lanes, capacity=256)
+
+
+def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
+    """(events, seconds, compile seconds, equal to one device) of ``steps`` windows."""
+    net, start = ssa_start(lanes)
     mesh = dv.batch_mesh(devices)
     sharded = dv.shard_lanes(start, mesh)
     windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
@@ -62,6 +67,63 @@ def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
         one = run(start)
         same = bool(np.array_equal(np.asarray(one.counts), np.asarray(end.counts)))
     return events, sec, max(first - sec, 0.0), same
+
+
+def ssa_worker(lanes: int, steps: int, repeats: int, rank: int, size: int, barrier: str):
+    """One of ``size`` processes of the ssa part: its contiguous share of the same lanes (the
+    lanes one process would run, bit for bit), timed ``repeats`` times, each start after every
+    process is ready (a barrier of files in ``barrier``). Prints one JSON line: its events and
+    the (start, end) wall-clock times of each repeat."""
+    import json
+    from pathlib import Path
+
+    net, start = ssa_start(lanes)
+    axes = dv.ssa_lane_axes(start)
+    base, extra = divmod(lanes, size)
+    lo = rank * base + min(rank, extra)
+    mine = dv.take(start, lo, lo + base + (rank < extra), axes)
+    windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
+    run = jax.jit(lambda s: jax.lax.scan(lambda s, t: (jt.ssa.advance(net, s, t), None), s,
+                                         windows)[0])
+    end = jax.block_until_ready(run(mine))
+    spans = []
+    for r in range(repeats):
+        Path(barrier, f"ready_{r}_{rank}").touch()
+        while len(list(Path(barrier).glob(f"ready_{r}_*"))) < size:
+            time.sleep(0.001)
+        t0 = time.time()
+        jax.block_until_ready(run(mine))
+        spans.append((t0, time.time()))
+    events = int(((np.asarray(end.events).astype(np.int64) - np.asarray(mine.events))
+                  % 2 ** 32).sum())
+    print(json.dumps({"events": events, "spans": spans}), flush=True)
+
+
+def ssa_processes(lanes: int, steps: int, repeats: int, size: int):
+    """(events, seconds) of the ssa part split over ``size`` processes, each pinned to its own
+    core: all events over the span from the first start to the last end of the best repeat."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    import warnings
+
+    from jaxtissue import _config
+
+    # The child only sets its affinity between fork and exec: no lock of JAX's threads is taken.
+    warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+
+    with tempfile.TemporaryDirectory() as barrier:
+        cmd = [sys.executable, __file__, "--lanes", str(lanes), "--steps", str(steps),
+               "--repeats", str(repeats), "--processes", str(size), "--barrier", barrier]
+        procs = [subprocess.Popen(cmd + ["--rank", str(i)], stdout=subprocess.PIPE, text=True,
+                                  preexec_fn=lambda c=_config.ALLOWED[i % len(_config.ALLOWED)]:
+                                  os.sched_setaffinity(0, {c})) for i in range(size)]
+        outs = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    events = sum(o["events"] for o in outs)
+    spans = [max(o["spans"][r][1] for o in outs) - min(o["spans"][r][0] for o in outs)
+             for r in range(repeats)]
+    return events, min(spans)
 
 
 def _timed(fn) -> float:
@@ -137,9 +199,16 @@ def main():
     ap.add_argument("--devices", type=int, default=None,
                     help="devices the ssa lanes are split over (default: all)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--processes", type=int, default=1,
+                    help="ssa part: split the lanes over this many processes, one per core")
+    ap.add_argument("--rank", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--barrier", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dde-t340", action="store_true",
                     help="also the 1560-cell DDE run to t = 340 (68000 steps)")
     args = ap.parse_args()
+    if args.rank is not None:
+        return ssa_worker(args.lanes[0], args.steps, args.repeats, args.rank, args.processes,
+                          args.barrier)
     print(header())
     for cells in args.cells:
         if cells % COLS:
@@ -148,6 +217,11 @@ def main():
         print(f"{'ssa lanes':>10} {'devices':>7} {'windows':>7} {'events':>11} {'s':>8} "
               f"{'Mev/s':>8} {'compile s':>9} {'= 1 device':>10}")
         for lanes in args.lanes:
+            if args.processes > 1:
+                ev, sec = ssa_processes(lanes, args.steps, args.repeats, args.processes)
+                print(f"{lanes:>10} {str(args.processes) + ' pr':>7} {args.steps:>7} {ev:>11} "
+                      f"{sec:>8.3f} {ev / sec / 1e6:>8.1f} {'':>9} {'':>10}", flush=True)
+                continue
             n = dv.check_devices(args.devices)
             ev, sec, comp, same = ssa_rate(lanes, args.steps, n, args.repeats)
             print(f"{lanes:>10} {n:>7} {args.steps:>7} {ev:>11} {sec:>8.3f} "

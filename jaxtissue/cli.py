@@ -117,6 +117,9 @@ def add_process_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--process-id", type=int, default=None, metavar="I",
                         help="this process's id in the group, 0 to N-1; process 0 writes the "
                         "files")
+    parser.add_argument("--processes", type=int, default=1, metavar="N",
+                        help="run as N local processes, one per core (default 1; the fastest "
+                        "way to use a multi-core CPU, README 'Running bigger')")
 
 
 def options_record(args: argparse.Namespace) -> dict:
@@ -190,7 +193,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    if getattr(args, "processes", 1) != 1 and args.process_id is None:
+        from .devices import launch_local
+
+        if args.coordinator is not None or args.num_processes is not None:
+            print(f"jaxtissue {args.command}: error: --processes starts its own group; it does "
+                  "not go with --coordinator or --num-processes", file=sys.stderr)
+            return 2
+        try:
+            return launch_local(argv, args.processes)
+        except ParameterError as err:
+            print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
+            return 2
     import matplotlib
 
     matplotlib.use("Agg")

@@ -3,19 +3,25 @@
 A batch of independent problems (SSA lanes = cells x seeds, seed ensembles, sweep points) is
 split along its batch axis over a :class:`jax.sharding.Mesh` of devices with
 :class:`jax.sharding.NamedSharding`; jitted code that takes the sharded batch runs each
-device's share on that device. On a CPU the devices are host devices: jaxtissue asks XLA for
-one per core when it starts (:mod:`jaxtissue._config`; README, "Running bigger"). A batch
+device's share on that device. On a CPU, host devices come from
+``JAXTISSUE_THREADS=N`` (:mod:`jaxtissue._config`); by default a process has one device on one
+core, and the cores of a machine are used by one process each (:func:`launch_local`; README,
+"Running bigger"). A batch
 whose size is not a multiple of the device count is padded with copies of its last member
 (inert: no member reads another) and the copies are dropped afterwards (:func:`unpad`).
 
 Processes (:func:`init_processes`): several processes, on one host or a cluster, each take a
 contiguous share of a batch (:func:`process_share`) and gather their results
-(:func:`gather`).
+(:func:`gather`); :func:`launch_local` starts such a group on this host, one process per core.
 """
 
 from __future__ import annotations
 
 import os
+import socket
+import subprocess
+import sys
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -178,3 +184,37 @@ def gather(local: np.ndarray) -> np.ndarray:
                                                 local.dtype)])
         every = np.asarray(multihost_utils.process_allgather(grown))
     return np.concatenate([every[i, :int(s)] for i, s in enumerate(sizes)])
+
+
+def launch_local(argv: Sequence[str], processes: int) -> int:
+    """Run the command ``jaxtissue ARGV`` as a group of ``processes`` processes on this host,
+    each pinned to its own core of the cores this process was started with (round robin when
+    there are more processes than cores), joined through a coordinator on a free local port.
+    Process 0 prints and writes the files; the others are silent unless they fail. Returns the
+    largest exit code (0 when every process succeeded)."""
+    from . import _config
+
+    if isinstance(processes, bool) or not isinstance(processes, (int, np.integer)) \
+            or processes < 1:
+        raise ParameterError(f"processes must be a positive integer, got {processes!r}")
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    cores = _config.ALLOWED
+    procs = []
+    for i in range(processes):
+        core = cores[i % len(cores)]
+        cmd = [sys.executable, "-m", "jaxtissue", *argv, "--coordinator", f"localhost:{port}",
+               "--num-processes", str(processes), "--process-id", str(i)]
+        quiet = {} if i == 0 else {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+        # Pinned before it starts: the worker sees one core and keeps it (jaxtissue._config).
+        procs.append(subprocess.Popen(
+            cmd, preexec_fn=(lambda c=core: os.sched_setaffinity(0, {c}))
+            if hasattr(os, "sched_setaffinity") else None, text=True, **quiet))
+    codes = []
+    for i, p in enumerate(procs):
+        _, err = p.communicate()
+        codes.append(p.returncode)
+        if p.returncode and err:
+            print(f"process {i}: {err.strip().splitlines()[-1]}", file=sys.stderr)
+    return max(codes)

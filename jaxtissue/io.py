@@ -172,13 +172,20 @@ def provenance() -> dict[str, Any]:
     Returns a dict: ``jaxtissue`` (the package version), ``git_commit`` (the commit of the git
     checkout the package is imported from, or None when it is not in one or git is missing),
     ``jax`` (jax's version), ``device`` (the default device, ``jax.devices()[0]`` as text) and
-    ``precision`` (``"float64"`` when jax's 64-bit mode is on, else ``"float32"``).
+    ``precision`` (``"float64"`` when jax's 64-bit mode is on, else ``"float32"``),
+    ``devices`` (how many this process sees), ``processes`` (of its group), and ``threads``:
+    the thread setting (``JAXTISSUE_THREADS``), the ``XLA_FLAGS`` in force and the core this
+    process was pinned to (None: not pinned; see :mod:`jaxtissue._config`).
     """
-    from . import __version__
+    from . import __version__, _config
 
     x64 = jax.dtypes.canonicalize_dtype(np.float64) == np.float64
+    threads = {"setting": _config.SETTING["threads"], "xla_flags": os.environ.get("XLA_FLAGS"),
+               "pinned_core": _config.SETTING["pinned_core"]}
     return {"jaxtissue": __version__, "git_commit": _git_commit(), "jax": jax.__version__,
-            "device": str(jax.devices()[0]), "precision": "float64" if x64 else "float32"}
+            "device": str(jax.devices()[0]), "precision": "float64" if x64 else "float32",
+            "devices": jax.device_count(), "processes": jax.process_count(),
+            "threads": threads}
 
 
 def _git_commit() -> str | None:
@@ -284,7 +291,11 @@ def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
 
 def write_netcdf(path: str | Path, ds) -> Path:
     """Write an xarray Dataset as netCDF4 (via h5netcdf), every variable compressed: the one
-    writer of the package's ``.nc`` files."""
+    writer of the package's ``.nc`` files. Attributes netCDF cannot hold (None, dicts,
+    lists) are written as JSON text."""
+    ds = ds.copy()
+    ds.attrs = {k: json.dumps(v) if v is None or isinstance(v, (dict, list, tuple)) else v
+                for k, v in ds.attrs.items()}
     encoding = {name: {"zlib": True, "complevel": 4} for name in ds.data_vars}
     ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
     return Path(path)

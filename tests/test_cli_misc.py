@@ -3,6 +3,7 @@ provenance record of io.provenance."""
 
 import dataclasses
 import json
+import os
 import shutil
 import subprocess
 import tomllib
@@ -82,7 +83,13 @@ def _git_head() -> str | None:
 
 def test_provenance_records_versions_device_and_precision(tmp_path):
     record = io.provenance()
-    assert set(record) == {"jaxtissue", "git_commit", "jax", "device", "precision"}
+    assert set(record) == {"jaxtissue", "git_commit", "jax", "device", "precision", "devices",
+                           "processes", "threads"}
+    assert record["devices"] == jax.device_count() and record["processes"] == 1
+    assert record["threads"]["xla_flags"] == os.environ.get("XLA_FLAGS")
+    # The core this process was pinned to is one it may run on.
+    core = record["threads"]["pinned_core"]
+    assert core is None or os.sched_getaffinity(0) == {core}
     assert record["jaxtissue"] == _pyproject_version()
     assert record["jax"] == jax.__version__
     assert record["device"] == str(jax.devices()[0])

@@ -41,20 +41,63 @@ def test_default_flags_follow_the_setting():
     three = _config.default_flags({"JAXTISSUE_THREADS": "3"})
     assert "--xla_force_host_platform_device_count=3" in three
     assert "device_count" not in _config.default_flags({"JAXTISSUE_THREADS": "1"})
-    auto = _config.default_flags({})
-    assert ("device_count" in auto) == (_config.cores() > 1)
+    # The default: one host device (the process takes one core), no intra-op threads.
+    assert _config.default_flags({}) == "--xla_cpu_multi_thread_eigen=false"
     with pytest.raises(ParameterError, match="JAXTISSUE_THREADS must be .* got 'many'"):
         _config.default_flags({"JAXTISSUE_THREADS": "many"})
 
 
 def test_apply_leaves_a_users_flags_alone():
     env = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
-    assert _config.apply(env) is None and env == {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
+    assert _config.apply(env, pin=False) is None
+    assert env == {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
     env = {"JAXTISSUE_THREADS": "2"}
-    assert _config.apply(env) == env["XLA_FLAGS"]
+    assert _config.apply(env, pin=False) == env["XLA_FLAGS"]
     assert "--xla_force_host_platform_device_count=2" in env["XLA_FLAGS"]
     env = {"JAXTISSUE_THREADS": "xla"}
-    assert _config.apply(env) is None and "XLA_FLAGS" not in env
+    assert _config.apply(env, pin=False) is None and "XLA_FLAGS" not in env
+
+
+def fake_proc(root, masks):
+    """A /proc with one process per entry of ``masks`` (its Cpus_allowed_list)."""
+    for pid, mask in enumerate(masks, start=10**7):
+        (root / str(pid)).mkdir()
+        (root / str(pid) / "status").write_text(f"Name:\tx\nCpus_allowed_list:\t{mask}\n")
+    (root / "self").mkdir()     # not a process id: skipped
+    return str(root)
+
+
+def test_the_core_taken_is_the_one_fewest_others_are_pinned_to(tmp_path):
+    proc = fake_proc(tmp_path, ["0", "0", "1", "0-3", "2,3", "7"])
+    assert _config.pinned_elsewhere((0, 1, 2, 3), proc) == {0: 2, 1: 1, 2: 0, 3: 0}
+    # Cores 2 and 3 tie with none: the process id picks among them.
+    assert {_config.choose_core((0, 1, 2, 3), pid, proc) for pid in (4, 5)} == {2, 3}
+    assert _config.choose_core((0, 1), 0, proc) == 1
+    assert _config.choose_core((0, 1), 1, proc) == 1
+
+
+# The cores of the machine: a test worker may itself be pinned (conftest.py), its parent is not.
+MACHINE = sorted(os.sched_getaffinity(os.getppid())) if hasattr(os, "sched_getaffinity") else [0]
+
+
+@pytest.mark.skipif(len(MACHINE) < 2, reason="needs a machine with two cores")
+def test_import_pins_the_process_to_one_core_unless_told_otherwise():
+    code = """
+        import os, jaxtissue, jax
+        print(sorted(os.sched_getaffinity(0)), "|", jax.device_count())
+    """
+    both = set(MACHINE[:2])
+    for threads, pinned in (("auto", True), ("xla", False), ("2", False)):
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
+        env.update(PYTHONPATH=str(ROOT), JAXTISSUE_THREADS=threads)
+        out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=ROOT,
+                             capture_output=True, text=True, timeout=300,
+                             preexec_fn=lambda: os.sched_setaffinity(0, both))
+        assert out.returncode == 0, out.stderr[-2000:]
+        mask, count = out.stdout.rsplit("|", 1)
+        mask = eval(mask)
+        assert (len(mask) == 1 and set(mask) <= both) if pinned else set(mask) == both, threads
+        assert int(count) == (2 if threads == "2" else 1)
 
 
 def test_import_sets_the_flags_only_where_the_user_did_not():
@@ -85,6 +128,17 @@ def test_pad_shard_and_unpad_keep_every_member():
 def test_bad_device_counts_are_named(devices):
     with pytest.raises(ParameterError, match=f"devices must be an integer .* got {devices!r}"):
         dv.batch_mesh(devices)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--processes", "0"], "processes must be a positive integer, got 0"),
+    (["--processes", "2", "--coordinator", "localhost:1"], "does not go with --coordinator")])
+def test_bad_process_options_get_one_line(extra, message, capsys):
+    from jaxtissue.cli import main
+
+    assert main(SPECTRUM + extra + ["--out", "unused"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
 
 
 def test_process_options_go_together():
@@ -124,25 +178,21 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow  # three interpreters compiling side by side: 115 s at a load of 11 on 2 cores
 def test_two_processes_write_one_processes_spectrum(tmp_path):
-    """The ensemble split over 2 local processes (jax.distributed on the CPU), gathered by
-    process 0 into one spectrum.csv, equals the one-process run."""
-    coordinator = f"localhost:{free_port()}"
+    """The ensemble split over 2 local processes (``--processes 2``: jax.distributed on the
+    CPU, one process per core), gathered by process 0 into one spectrum.csv, equals the
+    one-process run."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
-    env.update(PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""),
-               JAXTISSUE_THREADS="1")
+    env.update(PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "jaxtissue", *SPECTRUM]
-    procs = [subprocess.Popen(cmd + ["--coordinator", coordinator, "--num-processes", "2",
-                                     "--process-id", str(i), "--out", str(tmp_path / "two")],
-                              env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for i in range(2)]
-    single = subprocess.run(cmd + ["--out", str(tmp_path / "one")], env=env, cwd=ROOT,
-                            capture_output=True, text=True, timeout=300)
-    for p in procs:
-        _, err = p.communicate(timeout=300)
+    runs = {name: subprocess.Popen(cmd + extra + ["--out", str(tmp_path / name)], env=env,
+                                   cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True)
+            for name, extra in (("two", ["--processes", "2"]), ("one", []))}
+    for p in runs.values():
+        _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-3000:]
-    assert single.returncode == 0, single.stderr[-3000:]
+    assert json.loads((tmp_path / "two" / "run.json").read_text())["provenance"]["processes"] == 2
     assert sorted(x.name for x in (tmp_path / "two").iterdir()) == sorted(
         x.name for x in (tmp_path / "one").iterdir())
     assert ((tmp_path / "two" / "spectrum.csv").read_bytes()
