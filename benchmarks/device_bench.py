@@ -132,29 +132,45 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
-def dde_step(cells: int, steps: int, repeats: int) -> float:
-    """Seconds per Euler step of the Fig. 3 tissue, ``steps`` steps in one jitted solve."""
+def on_cells(tree, devices: int):
+    """``tree`` with the leading (cell or vertex) axis of every array leaf split over
+    ``devices`` devices (1: as it is); XLA's partitioner then splits the work and inserts the
+    exchanges the neighbour gathers need."""
+    if devices == 1:
+        return tree
+    mesh = dv.batch_mesh(devices)
+    return jax.tree.map(lambda a: jax.device_put(a, jax.sharding.NamedSharding(
+        mesh, jax.sharding.PartitionSpec(dv.BATCH))) if getattr(a, "ndim", 0) >= 1 and
+        a.shape[0] % devices == 0 else a, tree)
+
+
+def dde_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:
+    """Seconds per Euler step of the Fig. 3 tissue, ``steps`` steps in one jitted solve (the
+    cell axis split over ``devices``)."""
     from jaxtissue import dde, kinetics, lattice
 
     p = jt.preset("fig3")
     nb = lattice.hex_neighbours(cells // COLS, COLS)
     phase = jnp.asarray(np.random.default_rng(0).uniform(0, 2 * np.pi, nb.idx.shape[0]))
-    n = phase.shape[0]
+    phase, nb = on_cells((phase, nb), devices)
 
-    def history(t):
-        return 10.0 * (1 + 0.5 * jnp.sin(jnp.pi * t / p.tau + phase)), jnp.zeros(n)
+    def history(t, phase):
+        return 10.0 * (1 + 0.5 * jnp.sin(jnp.pi * t / p.tau + phase)), jnp.zeros_like(phase)
 
     dt = 0.005
-    solve = jax.jit(lambda a: dde.solve(kinetics.tissue_rhs, history, steps * dt, dt, p.tau, a,
-                                        method="euler", saveat=np.array([steps * dt])).ys)
-    return best(lambda: solve((p, nb)), repeats) / steps
+    solve = jax.jit(lambda a, ph: dde.solve(kinetics.tissue_rhs, lambda t: history(t, ph),
+                                            steps * dt, dt, p.tau, a, method="euler",
+                                            saveat=np.array([steps * dt])).ys)
+    return best(lambda: solve((p, nb), phase), repeats) / steps
 
 
-def mech_times(cells: int, scan_steps: int, repeats: int) -> tuple[float, float]:
-    """(one force evaluation, one step inside a jitted scan) in seconds."""
+def mech_times(cells: int, scan_steps: int, repeats: int, devices: int = 1
+               ) -> tuple[float, float]:
+    """(one force evaluation, one step inside a jitted scan) in seconds (cell and vertex
+    arrays split over ``devices``)."""
     from jaxtissue.tissue import forces, mechanics_step, stripe
 
-    mesh = stripe(cells // COLS, COLS)
+    mesh = on_cells(stripe(cells // COLS, COLS), devices)
     tp = jt.TissueParams()
     key = jax.random.key(0)
     force = jax.jit(forces)
@@ -201,6 +217,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--processes", type=int, default=1,
                     help="ssa part: split the lanes over this many processes, one per core")
+    ap.add_argument("--shard-cells", action="store_true",
+                    help="dde and mech parts: split the cell (and vertex) axis over --devices")
     ap.add_argument("--rank", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--barrier", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dde-t340", action="store_true",
@@ -226,19 +244,20 @@ def main():
             ev, sec, comp, same = ssa_rate(lanes, args.steps, n, args.repeats)
             print(f"{lanes:>10} {n:>7} {args.steps:>7} {ev:>11} {sec:>8.3f} "
                   f"{ev / sec / 1e6:>8.1f} {comp:>9.1f} {str(same):>10}", flush=True)
+    n_cells = dv.check_devices(args.devices) if args.shard_cells else 1
     if "dde" in args.parts:
         for cells in args.cells:
             steps = max(20, 68000 * 1560 // cells // 10)
-            per = dde_step(cells, steps, args.repeats)
-            print(f"dde {cells} cells: {per * 1e6:.1f} us per Euler step ({steps} steps)",
-                  flush=True)
+            per = dde_step(cells, steps, args.repeats, n_cells)
+            print(f"dde {cells} cells on {n_cells} device(s): {per * 1e6:.1f} us per Euler step "
+                  f"({steps} steps)", flush=True)
         if args.dde_t340:
             print(f"dde 1560 cells to t = 340: {dde_step(1560, 68000, args.repeats) * 68000:.3f} s",
                   flush=True)
     if "mech" in args.parts:
         for cells in args.cells:
-            f, s = mech_times(cells, 50, 10 * args.repeats)
-            print(f"mech {cells} cells: force {f * 1e3:.3f} ms, step in scan {s * 1e3:.3f} ms",
+            f, s = mech_times(cells, 50, 10 * args.repeats, n_cells)
+            print(f"mech {cells} cells on {n_cells} device(s): force {f * 1e3:.3f} ms, step in scan {s * 1e3:.3f} ms",
                   flush=True)
     if "coupled" in args.parts:
         for cells in args.cells:

@@ -160,7 +160,8 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
         pending: optional ``{reaction name: completion times}`` of delayed events initiated
             before t0 (a start consistent with a history, docs/model.md section 6). Times are (n,)
             for every lane or (L, n) per lane, increasing along n, padded at the end with inf,
-            each in [t0, t0 + delay]. The capacity grows to hold them if needed.
+            each in [t0, t0 + delay]. Where they need more than ``capacity`` slots, the
+            capacity becomes twice what they need.
     """
     check_count("counts", counts)
     arr = np.asarray(counts)
@@ -178,7 +179,11 @@ def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | No
     C = network.n_channels
     queued = _pending_times(network, pending, lanes, t0)
     filled = [np.isfinite(q).sum(axis=1) for q in queued]
-    capacity = max([capacity] + [int(f.max(initial=0)) for f in filled])
+    needed = max([0] + [int(f.max(initial=0)) for f in filled])
+    if needed > capacity:
+        # Room for the count in flight to rise as the driver's growth would give it (doubling):
+        # a queue filled to the brim by its start overflows at its first initiation.
+        capacity = max(2 * capacity, 2 * needed)
     queue = np.full((C, lanes, capacity + 1), np.inf)
     for c, q in enumerate(queued):
         queue[c, :, :q.shape[1]] = q

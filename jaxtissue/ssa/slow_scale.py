@@ -206,6 +206,9 @@ class FastState(NamedTuple):
     D1T: Int[Array, "..."]
 
 
+# Jitted: called eagerly (a frame of a run, a record), its bisection loops would otherwise be
+# compiled anew at every call (~0.2 s each).
+@eqx.filter_jit
 def sample_fast_state(law: FastLaw, Y: Int[Array, "..."], key: PRNGKeyArray) -> FastState:
     """Draw (X, XD, D1, D1T) from pi(. | Y), independently for each entry of ``Y``.
 
