@@ -14,7 +14,7 @@ HELP = ("map a scenario's regimes over one to three parameters on the static lat
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ..workflows.sweep import SWEEPABLE
+    from ..workflows.sweep import EXACT_EVENTS, SWEEPABLE
 
     parser.add_argument("scenario", help="the scenario whose kinetics is the base "
                         "(jaxtissue run --list)")
@@ -35,6 +35,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default 200)")
     parser.add_argument("--dt", type=float, default=0.05,
                         help="RK4 step; tau/dt an integer (default 0.05)")
+    parser.add_argument("--stochastic-seeds", type=int, default=0, metavar="S",
+                        help="also run S seeds of the stochastic tissue per point on the same "
+                        "static stripe, measured over the same window (stoch_* variables: "
+                        "mean and standard deviation over the seeds; default 0: none)")
+    parser.add_argument("--ssa", default=None, metavar="{exact,slow-scale}",
+                        help="the stochastic kinetics (default: exact while a point's "
+                        f"estimated events stay below {EXACT_EVENTS:g}, else slow-scale)")
     parser.add_argument("--batch", type=int, default=None,
                         help="points per vmapped batch (default: what fits in about 1 GB, <= 64)")
     add_set_option(parser, "kinetic parameter of the base (not swept)")
@@ -59,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError(f"--batch must be a positive integer, got {args.batch}")
     ds = sweep(args.scenario, params, args.out, points=args.points, log=args.log,
                seeds=args.seeds, rows=args.rows, cols=args.cols, t1=args.t1, dt=args.dt,
-               batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress)
+               batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress,
+               stochastic_seeds=args.stochastic_seeds, ssa=args.ssa)
     from ..io import write_run_json
 
     write_run_json(args.out / "run.json", {"command": NAME, **options_record(args),

@@ -31,8 +31,9 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,6 +41,7 @@ from jaxtyping import Array
 
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
+from ..params import check_option
 
 # --- the classification: thresholds fixed before any sweep, the same for every point ---
 
@@ -266,7 +268,8 @@ def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
     (C, 2), periodic ``box`` (:mod:`jaxtissue.patterns`) and the lattice's ``mesh`` (for the
     windings). Pure JAX (vmapped over points in a sweep)."""
     from ..analysis import order_parameters, phases
-    from ..patterns import count_cores, dominant_wavelength, winding_numbers
+    from ..patterns import (correlation_length, count_cores, dominant_wavelength,
+                            spatial_correlation, winding_numbers)
 
     dt = ts[1] - ts[0]
     mean = jnp.mean(x)
@@ -291,13 +294,164 @@ def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
     local = jnp.mean(jnp.sum(w * jnp.cos(d), axis=-1) / jnp.sum(w, axis=-1))
     sample = np.unique(np.linspace(s // 4, s - s // 4 - 1, 8).round().astype(int))
     wavelength = dominant_wavelength(x[sample], centres, box=box)
+    xi = correlation_length(*spatial_correlation(x[sample], centres, box=box))
     n_plus, n_minus = count_cores(winding_numbers(phi[sample], mesh))
     return {"amplitude": amplitude, "spread": spread, "period_over_tau": period,
             "R1": R1.mean(), "R2": R2.mean(), "local": local, "wavelength": wavelength,
-            "cores": jnp.min(n_plus + n_minus)}
+            "correlation_length": xi, "cores": jnp.min(n_plus + n_minus)}
 
 
-METRICS = ("amplitude", "spread", "period_over_tau", "R1", "R2", "local", "wavelength", "cores")
+METRICS = ("amplitude", "spread", "period_over_tau", "R1", "R2", "local", "wavelength",
+           "correlation_length", "cores")
+
+
+# --- the stochastic tissue on the same stripe ---
+
+SSA_METHODS = ("exact", "slow-scale")
+# The exact SSA is chosen by default only while a point's estimated events (seeds x cells x t1
+# x the steady-state event rate of the exact network) stay below this: ~10 s at the ~2e7
+# events per second that one core gives at 240 cells; beyond it the slow-scale SSA, whose
+# events are only the slow reactions (~400 times fewer at the Fig. 3 numbers).
+EXACT_EVENTS = 2e8
+# Frames of the stochastic runs per jitted call (speed only: the runs do not depend on it).
+STOCH_FRAMES_PER_CHUNK = 20
+STOCH_METRICS = ("R1", "R2", "peak_over_pi_tau", "wavelength", "correlation_length")
+
+
+def choose_ssa(kinetics: Sequence, cells: int, seeds: int, t1: float) -> str:
+    """The default SSA of a stochastic sweep: ``"exact"`` when every point's estimated events
+    (``seeds * cells * t1 * event_rate``) are at most :data:`EXACT_EVENTS`, else
+    ``"slow-scale"``."""
+    from .scenarios import event_rate
+
+    most = max(event_rate(k) for k in kinetics)
+    return "exact" if seeds * cells * t1 * most <= EXACT_EVENTS else "slow-scale"
+
+
+class _Seeds(NamedTuple):
+    """What stays fixed while the seeds of one point run: the kinetics as arrays, the network
+    and the keys of the lanes' runs."""
+
+    kinetic: Any
+    network: Any
+    keys: Any
+
+
+def stochastic_frames(setup, kinetic, mesh, seeds: Sequence[int], t1: float, save_dt: float,
+                      keep: int) -> np.ndarray:
+    """x = X / omega (S, keep, C) of the last ``keep`` frames, spaced ``save_dt``, of the
+    stochastic tissue (``setup.coupling``, static mesh) to ``t1``, one run per seed, all seeds
+    in one vmapped call per chunk of frames. Seed s is the run of
+    :func:`jaxtissue.coupled.run_coupled` with ``key(s)``: the same random-phase start and
+    lanes, whatever the other seeds. For the slow-scale SSA x is the mean of X given the slow
+    variable Y, ``<X|Y> / omega`` (the value its degradation propensity uses); for the exact
+    SSA the X count. Full queues and tables grow and the chunk is repeated, as in
+    ``run_coupled``."""
+    from .. import ssa
+    from ..coupled import init_state, lone_cycle, network_of
+    from ..ssa.slow_scale import default_y_max
+
+    coupling, tissue = setup.coupling, setup.tissue
+    per_frame = int(round(save_dt / float(tissue.dt)))
+    n_frames = int(round(t1 / save_dt))
+    if per_frame < 1 or abs(per_frame * float(tissue.dt) - save_dt) > 1e-9 * save_dt:
+        raise ParameterError(f"save_dt must be a multiple of the mechanics step "
+                             f"{float(tissue.dt):g}, got {save_dt!r}")
+    keys = [jax.random.split(jax.random.key(int(seed))) for seed in seeds]
+    cycle = lone_cycle(kinetic)
+    states = [init_state(mesh, kinetic, tissue, coupling, k[0], cycle=cycle) for k in keys]
+    capacity = max(st.kinetics.capacity for st in states)
+    states = [eqx.tree_at(lambda st: st.kinetics, st, ssa.grow_capacity(st.kinetics, capacity))
+              for st in states]
+    y_max = max(default_y_max(kinetic, np.asarray(st.kinetics.counts[:, 0])) for st in states) \
+        if coupling.slow_scale else None
+    fixed = _Seeds(jax.tree.map(jnp.asarray, kinetic), network_of(kinetic, coupling, y_max),
+                   jnp.stack([k[1] for k in keys]))
+    state = jax.tree.map(lambda *a: jnp.stack(a), *states)
+    per_chunk = STOCH_FRAMES_PER_CHUNK
+    out, done = [], 0
+    while done < n_frames:
+        length = min(per_chunk, n_frames - done)
+        new, counts = _seed_chunk(state, fixed.kinetic, tissue, coupling, fixed.network,
+                                  fixed.keys, length, per_frame)
+        lanes = new.kinetics
+        if coupling.slow_scale and bool(np.asarray(lanes.counts[..., 2]).any()):
+            y_max = max(2 * y_max, int(np.asarray(lanes.counts[..., 0]).max()) + 1)
+            fixed = fixed._replace(network=network_of(kinetic, coupling, y_max))
+            continue
+        need = int(np.asarray(lanes.overflow).max(initial=0))
+        if need:
+            capacity = max(2 * capacity, need)
+            state = eqx.tree_at(lambda st: st.kinetics, state,
+                                _grow_queues(state.kinetics, capacity))
+            continue
+        if bool(np.asarray(new.negative).any()) or bool(np.asarray(lanes.negative).any()):
+            raise ParameterError(f"a count went negative before t = {(done + length) * save_dt:g}"
+                                 ": the transport step dt * alpha * L is too large; lower alpha")
+        state, done = new, done + length
+        out.append(np.asarray(counts)[:, :, :, 0])
+    frames = np.concatenate(out, axis=1)[:, n_frames - keep:]
+    if coupling.slow_scale:
+        from ..ssa.slow_scale import fast_law, law_params
+
+        mean_x = np.asarray(fast_law(law_params(kinetic, True), y_max).mean_X)
+        return mean_x[frames] / float(kinetic.omega)
+    return frames / float(kinetic.omega)
+
+
+def stochastic_point(setup, kinetic, lattice, seeds: Sequence[int], *, t1: float,
+                     window: float, save_dt: float) -> dict[str, np.ndarray]:
+    """The :data:`STOCH_METRICS` of each seed's stochastic run at one point, (S,) each: the
+    frames of :func:`stochastic_frames` over the last ``window`` time units measured by
+    :func:`measure` (the same numbers and frames as the deterministic runs), and
+    ``peak_over_pi_tau``, the angular frequency of the largest bin of the cells' mean
+    periodogram of x over the window, over pi/tau (resolution 2 tau / window)."""
+    nbrs, centres, box, mesh = lattice
+    keep = int(round(window / save_dt))
+    x = stochastic_frames(setup, kinetic, mesh, seeds, t1, save_dt, keep)
+    ts = t1 - window + save_dt * np.arange(1, keep + 1)
+    tau = float(kinetic.tau)
+    key = fingerprint(nbrs, box, ts, tau)
+    if key not in _SEED_MEASURES:
+        from ..analysis import _dominant
+
+        def one(xs):
+            m = measure(ts, xs, tau, nbrs, centres, box, mesh)
+            m["peak_over_pi_tau"] = _dominant(xs.T, save_dt) / (np.pi / tau)
+            return {k: m[k] for k in STOCH_METRICS}
+
+        _SEED_MEASURES[key] = jax.jit(jax.vmap(one))
+    out = _SEED_MEASURES[key](jnp.asarray(x, jnp.float32))
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
+# The vmapped measures of the seeds, by lattice and frame times.
+_SEED_MEASURES: dict[str, Any] = {}
+
+
+def _grow_queues(lanes, capacity: int):
+    """Seed-stacked SSA states with queues of ``capacity`` slots (host)."""
+    from .. import ssa
+
+    one = [ssa.grow_capacity(jax.tree.map(lambda a: a[i], lanes), capacity)
+           for i in range(lanes.t.shape[0])]
+    return jax.tree.map(lambda *a: jnp.stack(a), *one)
+
+
+@eqx.filter_jit
+def _seed_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int, per_frame: int):
+    """``n_frames`` frames of ``per_frame`` coupled steps for every seed (vmapped): the final
+    states and the counts (S, n_frames, C, species) at the frames."""
+    from ..coupled import run_chunk
+
+    def one(st, key):
+        def frame(s, _):
+            s, _ = run_chunk(s, kinetic, tissue, coupling, network, key, per_frame)
+            return s, s.kinetics.counts
+
+        return jax.lax.scan(frame, st, None, length=n_frames)
+
+    return jax.vmap(one)(state, keys)
 
 
 # --- the sweep ---
@@ -307,7 +461,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
           points: int = 8, log: bool = False, seeds: int = 1, rows: int | None = None,
           cols: int | None = None, t1: float = 200.0, dt: float = 0.05,
           window: float | None = None, save_dt: float = 0.5, batch: int | None = None,
-          overrides: dict[str, Any] | None = None, progress: bool | None = None):
+          overrides: dict[str, Any] | None = None, progress: bool | None = None,
+          stochastic_seeds: int = 0, ssa: str | None = None):
     """Sweep ``scenario``'s kinetics over ``params`` and write ``out/sweep.nc`` and
     ``out/sweep.png``; returns the xarray Dataset.
 
@@ -321,6 +476,12 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         t1, dt: end time and RK4 step (tau/dt an integer); ``save_dt`` the frame spacing.
         window: the measured time at the end of the run (default min(t1/2, 10 tau)).
         batch: points per vmapped batch (default: as many as fit in ~1 GB, at most 64).
+        stochastic_seeds: S > 0 also runs, per point, S seeds (0..S-1) of the stochastic
+            tissue on the same static stripe to ``t1``, measured over the same window
+            (:func:`stochastic_point`; ``stoch_*`` and ``stoch_*_std``: mean and sample
+            standard deviation over the seeds, no seed dimension); 0 (default): none.
+        ssa: the stochastic kinetics, ``"exact"`` or ``"slow-scale"``; default
+            :func:`choose_ssa`'s choice.
     """
     from ..driver import progress as progress_bar
     from ..io import prepare_out_dir
@@ -334,6 +495,12 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             base.replace(**{a.name: end.item()})
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ParameterError(f"--seeds must be a positive integer, got {seeds!r}")
+    if isinstance(stochastic_seeds, bool) or not isinstance(stochastic_seeds, (int, np.integer)) \
+            or stochastic_seeds < 0:
+        raise ParameterError(f"--stochastic-seeds must be a non-negative integer, got "
+                             f"{stochastic_seeds!r}")
+    if ssa is not None:
+        check_option("--ssa", ssa, SSA_METHODS)
     tau = float(base.tau)
     from ..dde import steps_per_delay
 
@@ -420,16 +587,63 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             results[k][idx] = record[k][:idx.size]
         np.savez(folder / f"batch_{j:04d}.npz", run=run_id,
                  **{k: record[k][:idx.size] for k in results})
+    stoch, method, stoch_run = {}, None, 0
+    if stochastic_seeds:
+        stoch, method, stoch_run = _stochastic(scenario, overrides, s, base, axes, lattice,
+                                               stochastic_seeds, ssa, run_id, folder, t1=t1,
+                                               window=window, save_dt=save_dt,
+                                               progress=progress)
     wall = time.monotonic() - clock
     regime = classify(*(results[k] for k in ("amplitude", "spread", "R1", "R2", "local",
                                              "cores")))
-    ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo)
+    ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
+                  stoch, method, stochastic_seeds, stoch_run)
     write_netcdf(out / "sweep.nc", ds)
     plot_sweep(ds, out / "sweep.png")
     return ds
 
 
-def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo):
+def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_id, folder, *,
+                t1, window, save_dt, progress):
+    """The stochastic seeds of every point (see :func:`sweep`), each point's per-seed numbers
+    saved in ``folder`` as it finishes and read back on a rerun: ({name: (points..., S)},
+    the SSA method, the number of points run)."""
+    from ..driver import progress as progress_bar
+    from .scenarios import setup
+
+    grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
+    flat = [{a.name: g.ravel()[i].item() for a, g in zip(axes, grids)}
+            for i in range(grids[0].size)]
+    kinetics = [base.replace(**v) for v in flat]
+    method = ssa or choose_ssa(kinetics, s.rows * s.cols, n_seeds, t1)
+    st = setup(scenario, overrides={**(overrides or {}), "mechanics": False, "ssa": method},
+               rows=s.rows, cols=s.cols, kinetics="stochastic")
+    stoch_id = fingerprint(run_id, n_seeds, method, st.coupling, st.tissue)
+    results = {k: np.full((len(flat), n_seeds), np.nan) for k in STOCH_METRICS}
+    todo = []
+    for i in range(len(flat)):
+        path = folder / f"stoch_{i:04d}.npz"
+        if path.exists():
+            with np.load(path) as f:
+                if str(f["run"]) != stoch_id:
+                    raise ParameterError(f"{path} belongs to another sweep; remove {folder} or "
+                                         "choose another --out")
+                for k in results:
+                    results[k][i] = f[k]
+        else:
+            todo.append(i)
+    for i in progress_bar(todo, total=len(todo), desc="stochastic", enabled=progress):
+        record = stochastic_point(st, kinetics[i], lattice, range(n_seeds), t1=t1,
+                                  window=window, save_dt=save_dt)
+        for k in results:
+            results[k][i] = record[k]
+        np.savez(folder / f"stoch_{i:04d}.npz", run=stoch_id, **record)
+    shape = tuple(a.values.size for a in axes) + (n_seeds,)
+    return {k: v.reshape(shape) for k, v in results.items()}, method, len(todo)
+
+
+def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
+             stoch, method, n_stoch, stoch_run):
     import xarray as xr
 
     from ..io import provenance
@@ -441,6 +655,11 @@ def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall,
         coords["seed"] = np.arange(seeds)
     data = {k: (dims, v.reshape(shape)) for k, v in results.items()}
     data["regime"] = (dims, regime.reshape(shape).astype(np.int8))
+    with np.errstate(invalid="ignore"):   # an infinite correlation length has no spread
+        for k, v in stoch.items():
+            data[f"stoch_{k}"] = (dims[:len(axes)], v.mean(axis=-1))
+            data[f"stoch_{k}_std"] = (dims[:len(axes)], v.std(axis=-1, ddof=1) if n_stoch > 1
+                                      else np.full(v.shape[:-1], np.nan))
     attrs = {"scenario": s.name, "regime_names": json.dumps(list(REGIMES)),
              "thresholds": json.dumps({
                  "AMPLITUDE_REST": AMPLITUDE_REST, "SPREAD_DEATH": SPREAD_DEATH,
@@ -449,7 +668,9 @@ def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall,
              "rows": s.rows, "cols": s.cols, "boundary": s.tissue.boundary, "t1": t1,
              "dt": dt, "window": window, "method": "rk4", "lattice": "static",
              "base": json.dumps(_fields(base)), "wall_time_s": wall,
-             "batches_run": len(todo), **{k: json.dumps(v) if not isinstance(v, (str, int, float))
+             "batches_run": len(todo), "stochastic_seeds": n_stoch,
+             "stochastic_points_run": stoch_run, "ssa": method or "",
+             **{k: json.dumps(v) if not isinstance(v, (str, int, float))
                                           else v for k, v in provenance().items()}}
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
