@@ -125,7 +125,8 @@ def test_tiny_sweep_max_real_is_tissue_stability(tiny):
     # Above the curve (every max_real > 0 here) the runs keep oscillating.
     assert np.all(ds.max_real.values > 0) and np.all(ds.amplitude.values > 0.1)
     assert sw.regime_names(ds) == list(sw.REGIMES)
-    for name in ("amplitude", "period_over_tau", "R1", "R2", "wavelength", "cores", "regime"):
+    for name in ("amplitude", "period_over_tau", "R1", "R2", "wavelength", "correlation_length",
+                 "cores", "regime"):
         assert ds[name].shape == (3, 2)
     with pytest.raises(ParameterError, match="another sweep"):
         sw.sweep("fig3a", GRID, out, overrides={"A_T": 3.0}, **TINY)
@@ -227,3 +228,123 @@ def test_the_command_writes_the_map_and_its_run_json(tiny, tmp_path, capsys):
     assert (tmp_path / "sweep.png").stat().st_size > 0
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["command"] == "sweep" and run["param"] == [["B_T", "0.2", "5"], ["N", "1", "2"]]
+
+
+def test_correlation_length_of_a_planted_field():
+    # Gaussian frames with covariance exp(-r / xi) (minimum images along the periodic rows) on
+    # a 24 x 24 stripe: the 8 frames that measure samples give xi within ~4 % (sd over seeds
+    # 0-7) and ~2 % low (the per-frame mean removal); 15 % is > 3 sd.
+    rows, cols, xi = 24, 24, 2.0
+    nbrs, centres, box, mesh = sw.static_lattice(rows, cols)
+    c = np.asarray(centres)
+    d = c[:, None] - c[None]
+    d[..., 0] -= box[0] * np.round(d[..., 0] / box[0])
+    chol = np.linalg.cholesky(np.exp(-np.hypot(d[..., 0], d[..., 1]) / xi)
+                              + 1e-9 * np.eye(len(c)))
+    x = 10.0 + (chol @ np.random.default_rng(0).normal(size=(len(c), TIMES.size))).T
+    m = jax.jit(lambda f: sw.measure(TIMES, f, TAU, nbrs, centres, box, mesh))(
+        np.asarray(x, np.float32))
+    assert abs(float(m["correlation_length"]) / xi - 1.0) < 0.15
+
+
+def test_choose_ssa_follows_the_event_budget():
+    from jaxtissue.workflows.scenarios import event_rate
+
+    k = preset("fig3", A_T=4.0)
+    rate = event_rate(k)
+    cells = int(sw.EXACT_EVENTS // rate)          # one seed to t1 = 1 just inside the budget
+    assert sw.choose_ssa([k], cells, 1, 1.0) == "exact"
+    assert sw.choose_ssa([k], cells + 1, 1, 1.0) == "slow-scale"
+    # The most expensive point decides for the whole map (fig4's A = 20 makes fewer events).
+    cheap = preset("fig4", A_T=4.0)
+    assert sw.choose_ssa([cheap], cells + 1, 1, 1.0) == "exact"
+    assert sw.choose_ssa([cheap, k], cells + 1, 1, 1.0) == "slow-scale"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--stochastic-seeds", "-1"], "--stochastic-seeds must be a non-negative integer, got -1"),
+    (["--ssa", "fast"], "--ssa must be one of 'exact', 'slow-scale', got 'fast'"),
+])
+def test_bad_stochastic_option_is_one_line_exit_2(argv, message, tmp_path, capsys):
+    assert main(["sweep", "fig3a", "--param", "A_T", "1", "2", *argv,
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and err.startswith("jaxtissue sweep:")
+
+
+STOCH = dict(points=2, rows=6, cols=8, t1=120.0, stochastic_seeds=4, progress=False)
+STOCH_GRID = [("alpha", 0.0, 0.05)]
+
+
+@pytest.fixture(scope="module")
+def stochastic(tmp_path_factory):
+    """fig3a-audited at alpha = 0 and 0.05 on a 6 x 8 stripe to t = 120, four stochastic
+    seeds per point (the default SSA rule picks the slow-scale one here)."""
+    out = tmp_path_factory.mktemp("stoch")
+    return out, sw.sweep("fig3a-audited", STOCH_GRID, out, **STOCH)
+
+
+@pytest.mark.slow
+def test_uncoupled_stochastic_seeds_are_incoherent_at_the_deterministic_period(stochastic):
+    _, ds = stochastic
+    assert ds.attrs["ssa"] == "slow-scale" and ds.attrs["stochastic_seeds"] == 4
+    for name in sw.STOCH_METRICS:
+        assert ds[f"stoch_{name}"].dims == ("alpha",)
+        assert ds[f"stoch_{name}_std"].dims == ("alpha",)
+    free = ds.sel(alpha=0.0)
+    # alpha = 0: the cells are independent, with independent random-phase starts, so each
+    # frame's R1 is the modulus of the mean of C = 48 independent unit phasors, a Rayleigh
+    # variable with mean sqrt(pi / 4C) = 0.128 and sd sqrt((1 - pi/4) / C) = 0.067 (averaging
+    # over frames only narrows it). The mean of 4 seeds within 4 sd / sqrt(4) of 0.128:
+    # false alarm < 1e-4 (a synchronised tissue would give ~1).
+    C, S = 48, 4
+    mean, sd = np.sqrt(np.pi / (4 * C)), np.sqrt((1 - np.pi / 4) / C)
+    assert abs(float(free.stoch_R1) - mean) < 4 * sd / np.sqrt(S)
+    assert float(free.stoch_R1_std) > 0                     # the seeds are different runs
+    # The stochastic cells (above Hopf, omega = 1) beat at the deterministic period: the peak
+    # within one bin (2 tau / window = 0.2) of 2 / period_over_tau of the RK4 run.
+    assert abs(float(free.stoch_peak_over_pi_tau) - 2 / float(free.period_over_tau)) <= 0.2 + 1e-6
+    assert 2.0 < float(free.stoch_wavelength) < 2 * np.sqrt(3) * 8
+    assert 0 < float(free.stoch_correlation_length) < np.inf
+
+
+@pytest.mark.slow
+def test_stochastic_points_resume_and_a_seed_does_not_depend_on_its_slot(stochastic):
+    out, first = stochastic
+    (out / "batches" / "stoch_0001.npz").unlink()
+    again = sw.sweep("fig3a-audited", STOCH_GRID, out, **STOCH)
+    assert again.attrs["stochastic_points_run"] == 1 and again.attrs["batches_run"] == 0
+    for name in first.data_vars:
+        np.testing.assert_array_equal(again[name].values, first[name].values)
+    # Seeds 3..0 in one batch: each seed's numbers are those it had in the slots 0..3.
+    from jaxtissue.workflows.scenarios import setup
+
+    st = setup("fig3a-audited", rows=6, cols=8, kinetics="stochastic",
+               overrides={"mechanics": False, "ssa": "slow-scale"})
+    reversed_ = sw.stochastic_point(st, st.kinetic.replace(alpha=0.0), sw.static_lattice(6, 8),
+                                    [3, 2, 1, 0], t1=120.0, window=60.0, save_dt=0.5)
+    with np.load(out / "batches" / "stoch_0000.npz") as saved:
+        for name in sw.STOCH_METRICS:
+            np.testing.assert_array_equal(reversed_[name], saved[name][::-1])
+
+
+@pytest.mark.slow
+def test_stochastic_frames_are_run_coupled_s_frames():
+    # The vmapped seeds against the package's driver, one seed at a time: the same start, lanes
+    # and transport, so the same slow variable Y at every frame (x = <X|Y> / omega; the two
+    # table sizes round <X|Y> differently in the last float32 bits).
+    from jaxtissue import coupled
+    from jaxtissue.ssa.slow_scale import fast_law
+    from jaxtissue.tissue import stripe
+    from jaxtissue.workflows.scenarios import setup
+
+    st = setup("fig3a-audited", rows=6, cols=8, kinetics="stochastic",
+               overrides={"mechanics": False, "ssa": "slow-scale"})
+    mesh = stripe(6, 8, st.tissue.boundary)
+    x = sw.stochastic_frames(st, st.kinetic, mesh, [0, 1], 10.0, 0.5, 20)
+    for seed in (0, 1):
+        run = coupled.run_coupled(mesh, st.kinetic, st.tissue, st.coupling,
+                                  jax.random.key(seed), 10.0, frame_every=0.5, progress=False)
+        Y = np.stack([f["Y"] for f in run.frames[1:]])
+        mean_x = np.asarray(fast_law(st.kinetic, int(Y.max()) + 1).mean_X)
+        np.testing.assert_allclose(x[seed], mean_x[Y] / float(st.kinetic.omega), rtol=1e-5)

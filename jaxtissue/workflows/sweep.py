@@ -13,15 +13,26 @@ Every point of the grid gets numbers, then a class:
   ``R1``, ``R2`` (Kuramoto order parameters of the band-passed phases, docs/model.md 6, averaged
   over the middle half of the window, where the FFT filter has no edge effects), ``local``
   (mean cosine of the phase difference of neighbouring cells, same frames), ``wavelength``
-  (:func:`jaxtissue.patterns.dominant_wavelength` of x, in cell sides) and ``cores`` (the
-  smallest number, over the sampled frames, of vertices of non-zero winding: spiral cores that
-  persist through the middle of the window);
-- ``regime``: an integer code, names in :data:`REGIMES`, from :func:`classify`.
+  (:func:`jaxtissue.patterns.dominant_wavelength` of x, in cell sides), ``correlation_length``
+  (:func:`jaxtissue.patterns.correlation_length` of the pair correlation of x,
+  :func:`jaxtissue.patterns.spatial_correlation`, over the same eight frames as
+  ``wavelength``; inf where it never drops below 1/e, as for a uniform field) and ``cores``
+  (the smallest number, over the sampled frames, of vertices of non-zero winding: spiral cores
+  that persist through the middle of the window);
+- ``regime``: an integer code, names in :data:`REGIMES`, from :func:`classify`;
+- with ``stochastic_seeds`` S > 0, S runs of the stochastic tissue (exact or slow-scale SSA,
+  Eq. 12 transport, no mechanics) on the same stripe from the random-phase start to t1,
+  measured over the same window (:func:`stochastic_point`): ``stoch_R1``, ``stoch_R2``,
+  ``stoch_peak_over_pi_tau``, ``stoch_wavelength``, ``stoch_correlation_length``, the mean
+  over the seeds, and ``stoch_*_std``, their sample standard deviation.
 
 Points are run in batches under ``jax.vmap``; the float parameters are traced, so one compiled
 function serves a whole map (N, which sets no shape but is an integer count, is grouped: each
-value has its batches). Each finished batch is saved in ``DIR/batches/``; a rerun of the same
-sweep skips them, so an interrupted map resumes where it stopped.
+value has its batches). The stochastic seeds of a point run together under ``jax.vmap``; the
+points run one after another, since the slow-scale tables are closed over by the network's
+propensities (a point whose tables differ compiles anew). Each finished batch and stochastic
+point is saved in ``DIR/batches/``; a rerun of the same sweep skips them, so an interrupted map
+resumes where it stopped.
 """
 
 from __future__ import annotations
