@@ -279,7 +279,8 @@ STOCH_GRID = [("alpha", 0.0, 0.05)]
 @pytest.fixture(scope="module")
 def stochastic(tmp_path_factory):
     """fig3a-audited at alpha = 0 and 0.05 on a 6 x 8 stripe to t = 120, four stochastic
-    seeds per point (the default SSA rule picks the slow-scale one here)."""
+    seeds per point, the eight runs in one batch (the default SSA rule picks the slow-scale
+    one here)."""
     out = tmp_path_factory.mktemp("stoch")
     return out, sw.sweep("fig3a-audited", STOCH_GRID, out, **STOCH)
 
@@ -321,11 +322,13 @@ def test_stochastic_points_resume_and_a_seed_does_not_depend_on_its_slot(stochas
 
     st = setup("fig3a-audited", rows=6, cols=8, kinetics="stochastic",
                overrides={"mechanics": False, "ssa": "slow-scale"})
-    reversed_ = sw.stochastic_point(st, st.kinetic.replace(alpha=0.0), sw.static_lattice(6, 8),
-                                    [3, 2, 1, 0], t1=120.0, window=60.0, save_dt=0.5)
-    with np.load(out / "batches" / "stoch_0000.npz") as saved:
-        for name in sw.STOCH_METRICS:
-            np.testing.assert_array_equal(reversed_[name], saved[name][::-1])
+    reversed_ = sw.stochastic_points(st, [st.kinetic.replace(alpha=a) for a in (0.05, 0.0)],
+                                     sw.static_lattice(6, 8), [3, 2, 1, 0], t1=120.0,
+                                     window=60.0, save_dt=0.5)
+    for j, point in enumerate((1, 0)):
+        with np.load(out / "batches" / f"stoch_{point:04d}.npz") as saved:
+            for name in sw.STOCH_METRICS:
+                np.testing.assert_array_equal(reversed_[name][j], saved[name][::-1])
 
 
 @pytest.mark.slow
@@ -341,7 +344,7 @@ def test_stochastic_frames_are_run_coupled_s_frames():
     st = setup("fig3a-audited", rows=6, cols=8, kinetics="stochastic",
                overrides={"mechanics": False, "ssa": "slow-scale"})
     mesh = stripe(6, 8, st.tissue.boundary)
-    x = sw.stochastic_frames(st, st.kinetic, mesh, [0, 1], 10.0, 0.5, 20)
+    x = sw.stochastic_frames(st, [st.kinetic], mesh, [0, 1], 10.0, 0.5, 20)[0]
     for seed in (0, 1):
         run = coupled.run_coupled(mesh, st.kinetic, st.tissue, st.coupling,
                                   jax.random.key(seed), 10.0, frame_every=0.5, progress=False)

@@ -22,15 +22,16 @@ Every point of the grid gets numbers, then a class:
 - ``regime``: an integer code, names in :data:`REGIMES`, from :func:`classify`;
 - with ``stochastic_seeds`` S > 0, S runs of the stochastic tissue (exact or slow-scale SSA,
   Eq. 12 transport, no mechanics) on the same stripe from the random-phase start to t1,
-  measured over the same window (:func:`stochastic_point`): ``stoch_R1``, ``stoch_R2``,
+  measured over the same window (:func:`stochastic_points`): ``stoch_R1``, ``stoch_R2``,
   ``stoch_peak_over_pi_tau``, ``stoch_wavelength``, ``stoch_correlation_length``, the mean
   over the seeds, and ``stoch_*_std``, their sample standard deviation.
 
 Points are run in batches under ``jax.vmap``; the float parameters are traced, so one compiled
 function serves a whole map (N, which sets no shape but is an integer count, is grouped: each
-value has its batches). The stochastic seeds of a point run together under ``jax.vmap``; the
-points run one after another, since the slow-scale tables are closed over by the network's
-propensities (a point whose tables differ compiles anew). Each finished batch and stochastic
+value has its batches). The stochastic runs (points x seeds) run together under ``jax.vmap``,
+up to :data:`STOCH_LANES` per batch, where the points share their network's structure
+(:func:`network_shape`): the slow-scale tables are closed over by the propensities, so points
+of another N, omega or fast rate form their own batches, each compiled anew. Each finished batch and stochastic
 point is saved in ``DIR/batches/``; a rerun of the same sweep skips them, so an interrupted map
 resumes where it stopped.
 """
@@ -42,7 +43,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Sequence
 
 import equinox as eqx
 import jax
@@ -326,6 +327,9 @@ SSA_METHODS = ("exact", "slow-scale")
 EXACT_EVENTS = 2e8
 # Frames of the stochastic runs per jitted call (speed only: the runs do not depend on it).
 STOCH_FRAMES_PER_CHUNK = 20
+# Runs (points x seeds) per vmapped stochastic batch, at most: a batch's while loops run until
+# its slowest lane is done, so very wide batches wait on their busiest run.
+STOCH_LANES = 32
 STOCH_METRICS = ("R1", "R2", "peak_over_pi_tau", "wavelength", "correlation_length")
 
 
@@ -339,25 +343,25 @@ def choose_ssa(kinetics: Sequence, cells: int, seeds: int, t1: float) -> str:
     return "exact" if seeds * cells * t1 * most <= EXACT_EVENTS else "slow-scale"
 
 
-class _Seeds(NamedTuple):
-    """What stays fixed while the seeds of one point run: the kinetics as arrays, the network
-    and the keys of the lanes' runs."""
+def network_shape(kinetic, coupling):
+    """What must agree between points that share one compiled stochastic run: the structure
+    of their SSA networks (static fields, the slow-scale tables among them) at a common table
+    size; points that differ only in rates (A, B, A_T, B_T, alpha) agree."""
+    from ..coupled import network_of
 
-    kinetic: Any
-    network: Any
-    keys: Any
+    return jax.tree.structure(network_of(kinetic, coupling, 64 if coupling.slow_scale else None))
 
 
-def stochastic_frames(setup, kinetic, mesh, seeds: Sequence[int], t1: float, save_dt: float,
-                      keep: int) -> np.ndarray:
-    """x = X / omega (S, keep, C) of the last ``keep`` frames, spaced ``save_dt``, of the
-    stochastic tissue (``setup.coupling``, static mesh) to ``t1``, one run per seed, all seeds
-    in one vmapped call per chunk of frames. Seed s is the run of
-    :func:`jaxtissue.coupled.run_coupled` with ``key(s)``: the same random-phase start and
-    lanes, whatever the other seeds. For the slow-scale SSA x is the mean of X given the slow
-    variable Y, ``<X|Y> / omega`` (the value its degradation propensity uses); for the exact
-    SSA the X count. Full queues and tables grow and the chunk is repeated, as in
-    ``run_coupled``."""
+def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1: float,
+                      save_dt: float, keep: int) -> np.ndarray:
+    """x = X / omega (P, S, keep, C) of the last ``keep`` frames, spaced ``save_dt``, of the
+    stochastic tissue (``setup.coupling``, static mesh) to ``t1``: one run per point (kinetic
+    parameters ``kinetics``, of one :func:`network_shape`) and seed, all in one vmapped call
+    per chunk of frames. Seed s is the run of :func:`jaxtissue.coupled.run_coupled` with
+    ``key(s)``: the same random-phase start and lanes, whatever the other runs of the batch.
+    For the slow-scale SSA x is the mean of X given the slow variable Y, ``<X|Y> / omega``
+    (the value its degradation propensity uses); for the exact SSA the X count. Full queues
+    and tables grow and the chunk is repeated, as in ``run_coupled``."""
     from .. import ssa
     from ..coupled import init_state, lone_cycle, network_of
     from ..ssa.slow_scale import default_y_max
@@ -368,60 +372,90 @@ def stochastic_frames(setup, kinetic, mesh, seeds: Sequence[int], t1: float, sav
     if per_frame < 1 or abs(per_frame * float(tissue.dt) - save_dt) > 1e-9 * save_dt:
         raise ParameterError(f"save_dt must be a multiple of the mechanics step "
                              f"{float(tissue.dt):g}, got {save_dt!r}")
-    keys = [jax.random.split(jax.random.key(int(seed))) for seed in seeds]
-    cycle = lone_cycle(kinetic)
-    states = [init_state(mesh, kinetic, tissue, coupling, k[0], cycle=cycle) for k in keys]
+    if len({network_shape(k, coupling) for k in kinetics}) > 1:
+        raise ParameterError("the points of one stochastic batch must share their network's "
+                             "structure (see network_shape)")
+    runs = [(k, seed) for k in kinetics for seed in seeds]
+    keys = [jax.random.split(jax.random.key(int(seed))) for _, seed in runs]
+    cycles = [lone_cycle(k) for k in kinetics]
+    states = [init_state(mesh, k, tissue, coupling, key[0], cycle=cycles[i // len(seeds)])
+              for i, ((k, _), key) in enumerate(zip(runs, keys))]
     capacity = max(st.kinetics.capacity for st in states)
     states = [eqx.tree_at(lambda st: st.kinetics, st, ssa.grow_capacity(st.kinetics, capacity))
               for st in states]
-    y_max = max(default_y_max(kinetic, np.asarray(st.kinetics.counts[:, 0])) for st in states) \
-        if coupling.slow_scale else None
-    fixed = _Seeds(jax.tree.map(jnp.asarray, kinetic), network_of(kinetic, coupling, y_max),
-                   jnp.stack([k[1] for k in keys]))
-    state = jax.tree.map(lambda *a: jnp.stack(a), *states)
-    per_chunk = STOCH_FRAMES_PER_CHUNK
+    y_max = max(default_y_max(k, np.asarray(st.kinetics.counts[:, 0]))
+                for (k, _), st in zip(runs, states)) if coupling.slow_scale else None
+
+    def stack(trees):
+        return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+    def networks():
+        return stack([network_of(k, coupling, y_max) for k, _ in runs])
+
+    kinetic = stack([jax.tree.map(jnp.asarray, k) for k, _ in runs])
+    network, lane_keys, state = networks(), jnp.stack([k[1] for k in keys]), stack(states)
     out, done = [], 0
     while done < n_frames:
-        length = min(per_chunk, n_frames - done)
-        new, counts = _seed_chunk(state, fixed.kinetic, tissue, coupling, fixed.network,
-                                  fixed.keys, length, per_frame)
+        length = min(STOCH_FRAMES_PER_CHUNK, n_frames - done)
+        new, counts = _runs_chunk(state, kinetic, tissue, coupling, network, lane_keys, length,
+                                  per_frame)
         lanes = new.kinetics
         if coupling.slow_scale and bool(np.asarray(lanes.counts[..., 2]).any()):
             y_max = max(2 * y_max, int(np.asarray(lanes.counts[..., 0]).max()) + 1)
-            fixed = fixed._replace(network=network_of(kinetic, coupling, y_max))
+            network = networks()
             continue
         need = int(np.asarray(lanes.overflow).max(initial=0))
         if need:
             capacity = max(2 * capacity, need)
-            state = eqx.tree_at(lambda st: st.kinetics, state,
-                                _grow_queues(state.kinetics, capacity))
+            state = eqx.tree_at(lambda st: st.kinetics, state, stack(
+                [ssa.grow_capacity(jax.tree.map(lambda a: a[i], state.kinetics), capacity)
+                 for i in range(len(runs))]))
             continue
         if bool(np.asarray(new.negative).any()) or bool(np.asarray(lanes.negative).any()):
             raise ParameterError(f"a count went negative before t = {(done + length) * save_dt:g}"
                                  ": the transport step dt * alpha * L is too large; lower alpha")
         state, done = new, done + length
-        out.append(np.asarray(counts)[:, :, :, 0])
+        out.append(np.asarray(counts[..., 0]))
     frames = np.concatenate(out, axis=1)[:, n_frames - keep:]
-    if coupling.slow_scale:
-        from ..ssa.slow_scale import fast_law, law_params
+    frames = frames.reshape(len(kinetics), len(seeds), *frames.shape[1:])
+    if not coupling.slow_scale:
+        return frames / np.array([float(k.omega) for k in kinetics])[:, None, None, None]
+    from ..ssa.slow_scale import fast_law, law_params
 
-        mean_x = np.asarray(fast_law(law_params(kinetic, True), y_max).mean_X)
-        return mean_x[frames] / float(kinetic.omega)
-    return frames / float(kinetic.omega)
+    return np.stack([np.asarray(fast_law(law_params(k, True), y_max).mean_X)[f] / float(k.omega)
+                     for k, f in zip(kinetics, frames)])
 
 
-def stochastic_point(setup, kinetic, lattice, seeds: Sequence[int], *, t1: float,
-                     window: float, save_dt: float) -> dict[str, np.ndarray]:
-    """The :data:`STOCH_METRICS` of each seed's stochastic run at one point, (S,) each: the
-    frames of :func:`stochastic_frames` over the last ``window`` time units measured by
+@eqx.filter_jit
+def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
+                per_frame: int):
+    """``n_frames`` frames of ``per_frame`` coupled steps for every run (vmapped over the
+    state, the kinetics, the network's rates and the key): the final states and the counts
+    (runs, n_frames, C, species) at the frames."""
+    from ..coupled import run_chunk
+
+    def one(st, kin, net, key):
+        def frame(s, _):
+            s, _ = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
+            return s, s.kinetics.counts
+
+        return jax.lax.scan(frame, st, None, length=n_frames)
+
+    return jax.vmap(one)(state, kinetic, network, keys)
+
+
+def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], *, t1: float,
+                      window: float, save_dt: float) -> dict[str, np.ndarray]:
+    """The :data:`STOCH_METRICS` of each seed's stochastic run at each point, (P, S) each, from
+    one batch of :func:`stochastic_frames` over the last ``window`` time units, measured by
     :func:`measure` (the same numbers and frames as the deterministic runs), and
     ``peak_over_pi_tau``, the angular frequency of the largest bin of the cells' mean
     periodogram of x over the window, over pi/tau (resolution 2 tau / window)."""
     nbrs, centres, box, mesh = lattice
     keep = int(round(window / save_dt))
-    x = stochastic_frames(setup, kinetic, mesh, seeds, t1, save_dt, keep)
+    x = stochastic_frames(setup, kinetics, mesh, seeds, t1, save_dt, keep)
     ts = t1 - window + save_dt * np.arange(1, keep + 1)
-    tau = float(kinetic.tau)
+    tau = float(kinetics[0].tau)
     key = fingerprint(nbrs, box, ts, tau)
     if key not in _SEED_MEASURES:
         from ..analysis import _dominant
@@ -432,37 +466,12 @@ def stochastic_point(setup, kinetic, lattice, seeds: Sequence[int], *, t1: float
             return {k: m[k] for k in STOCH_METRICS}
 
         _SEED_MEASURES[key] = jax.jit(jax.vmap(one))
-    out = _SEED_MEASURES[key](jnp.asarray(x, jnp.float32))
-    return {k: np.asarray(v, float) for k, v in out.items()}
+    out = _SEED_MEASURES[key](jnp.asarray(x.reshape(-1, *x.shape[2:]), jnp.float32))
+    return {k: np.asarray(v, float).reshape(x.shape[:2]) for k, v in out.items()}
 
 
 # The vmapped measures of the seeds, by lattice and frame times.
 _SEED_MEASURES: dict[str, Any] = {}
-
-
-def _grow_queues(lanes, capacity: int):
-    """Seed-stacked SSA states with queues of ``capacity`` slots (host)."""
-    from .. import ssa
-
-    one = [ssa.grow_capacity(jax.tree.map(lambda a: a[i], lanes), capacity)
-           for i in range(lanes.t.shape[0])]
-    return jax.tree.map(lambda *a: jnp.stack(a), *one)
-
-
-@eqx.filter_jit
-def _seed_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int, per_frame: int):
-    """``n_frames`` frames of ``per_frame`` coupled steps for every seed (vmapped): the final
-    states and the counts (S, n_frames, C, species) at the frames."""
-    from ..coupled import run_chunk
-
-    def one(st, key):
-        def frame(s, _):
-            s, _ = run_chunk(s, kinetic, tissue, coupling, network, key, per_frame)
-            return s, s.kinetics.counts
-
-        return jax.lax.scan(frame, st, None, length=n_frames)
-
-    return jax.vmap(one)(state, keys)
 
 
 # --- the sweep ---
@@ -489,7 +498,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         batch: points per vmapped batch (default: as many as fit in ~1 GB, at most 64).
         stochastic_seeds: S > 0 also runs, per point, S seeds (0..S-1) of the stochastic
             tissue on the same static stripe to ``t1``, measured over the same window
-            (:func:`stochastic_point`; ``stoch_*`` and ``stoch_*_std``: mean and sample
+            (:func:`stochastic_points`; ``stoch_*`` and ``stoch_*_std``: mean and sample
             standard deviation over the seeds, no seed dimension); 0 (default): none.
         ssa: the stochastic kinetics, ``"exact"`` or ``"slow-scale"``; default
             :func:`choose_ssa`'s choice.
@@ -643,12 +652,21 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
                     results[k][i] = f[k]
         else:
             todo.append(i)
-    for i in progress_bar(todo, total=len(todo), desc="stochastic", enabled=progress):
-        record = stochastic_point(st, kinetics[i], lattice, range(n_seeds), t1=t1,
-                                  window=window, save_dt=save_dt)
-        for k in results:
-            results[k][i] = record[k]
-        np.savez(folder / f"stoch_{i:04d}.npz", run=stoch_id, **record)
+    # Points of one network structure run together, at most STOCH_LANES runs per batch.
+    shapes = [network_shape(kinetics[i], st.coupling) for i in todo]
+    per_batch = max(1, STOCH_LANES // n_seeds)
+    batches = []
+    for shape in dict.fromkeys(shapes):
+        same = [i for i, sh in zip(todo, shapes) if sh == shape]
+        batches += [same[k:k + per_batch] for k in range(0, len(same), per_batch)]
+    for idx in progress_bar(batches, total=len(batches), desc="stochastic", enabled=progress):
+        record = stochastic_points(st, [kinetics[i] for i in idx], lattice, range(n_seeds),
+                                   t1=t1, window=window, save_dt=save_dt)
+        for j, i in enumerate(idx):
+            for k in results:
+                results[k][i] = record[k][j]
+            np.savez(folder / f"stoch_{i:04d}.npz", run=stoch_id,
+                     **{k: v[j] for k, v in record.items()})
     shape = tuple(a.values.size for a in axes) + (n_seeds,)
     return {k: v.reshape(shape) for k, v in results.items()}, method, len(todo)
 
