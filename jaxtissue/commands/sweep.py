@@ -72,7 +72,9 @@ def run(args: argparse.Namespace) -> int:
 
     write_run_json(args.out / "run.json", {"command": NAME, **options_record(args),
                                            "wall_time_s": ds.attrs["wall_time_s"]})
-    print(f"{NAME} {args.scenario}: {int(ds.regime.size)} points on the static "
+    stoch = (f" with {args.stochastic_seeds} stochastic seeds each ({ds.attrs['ssa']} SSA)"
+             if args.stochastic_seeds else "")
+    print(f"{NAME} {args.scenario}: {int(ds.regime.size)} points{stoch} on the static "
           f"{ds.attrs['rows']} x {ds.attrs['cols']} lattice in {ds.attrs['wall_time_s']:.1f} s "
           f"({ds.attrs['batches_run']} batches run); wrote {args.out}/sweep.nc, "
           f"{args.out}/sweep.png, {args.out}/run.json")

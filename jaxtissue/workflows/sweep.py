@@ -31,9 +31,9 @@ function serves a whole map (N, which sets no shape but is an integer count, is 
 value has its batches). The stochastic runs (points x seeds) run together under ``jax.vmap``,
 up to :data:`STOCH_LANES` per batch, where the points share their network's structure
 (:func:`network_shape`): the slow-scale tables are closed over by the propensities, so points
-of another N, omega or fast rate form their own batches, each compiled anew. Each finished batch and stochastic
-point is saved in ``DIR/batches/``; a rerun of the same sweep skips them, so an interrupted map
-resumes where it stopped.
+of another N, omega or fast rate form their own batches, each compiled anew. Each finished
+batch and stochastic point is saved in ``DIR/batches/``; a rerun of the same sweep skips them,
+so an interrupted map resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -319,7 +319,6 @@ METRICS = ("amplitude", "spread", "period_over_tau", "R1", "R2", "local", "wavel
 
 # --- the stochastic tissue on the same stripe ---
 
-SSA_METHODS = ("exact", "slow-scale")
 # The exact SSA is chosen by default only while a point's estimated events (seeds x cells x t1
 # x the steady-state event rate of the exact network) stay below this: ~10 s at the ~2e7
 # events per second that one core gives at 240 cells; beyond it the slow-scale SSA, whose
@@ -520,6 +519,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         raise ParameterError(f"--stochastic-seeds must be a non-negative integer, got "
                              f"{stochastic_seeds!r}")
     if ssa is not None:
+        from ..coupled.step import SSA_METHODS
+
         check_option("--ssa", ssa, SSA_METHODS)
     tau = float(base.tau)
     from ..dde import steps_per_delay
