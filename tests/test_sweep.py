@@ -332,22 +332,30 @@ def test_stochastic_points_resume_and_a_seed_does_not_depend_on_its_slot(stochas
 
 
 @pytest.mark.slow
-def test_stochastic_frames_are_run_coupled_s_frames():
-    # The vmapped seeds against the package's driver, one seed at a time: the same start, lanes
-    # and transport, so the same slow variable Y at every frame (x = <X|Y> / omega; the two
-    # table sizes round <X|Y> differently in the last float32 bits).
+@pytest.mark.parametrize("scenario, ssa, t1", [("fig3a-audited", "slow-scale", 10.0),
+                                               ("fig4-audited", "exact", 2.0)])
+def test_stochastic_frames_are_run_coupled_s_frames(scenario, ssa, t1):
+    # The vmapped runs against the package's driver, one seed at a time: the same start, lanes
+    # and transport, so the same counts at every frame (slow-scale: x = <X|Y> / omega, which
+    # the two table sizes round differently in the last float32 bits).
     from jaxtissue import coupled
     from jaxtissue.ssa.slow_scale import fast_law
     from jaxtissue.tissue import stripe
     from jaxtissue.workflows.scenarios import setup
 
-    st = setup("fig3a-audited", rows=6, cols=8, kinetics="stochastic",
-               overrides={"mechanics": False, "ssa": "slow-scale"})
+    st = setup(scenario, rows=6, cols=8, kinetics="stochastic",
+               overrides={"mechanics": False, "ssa": ssa})
     mesh = stripe(6, 8, st.tissue.boundary)
-    x = sw.stochastic_frames(st, [st.kinetic], mesh, [0, 1], 10.0, 0.5, 20)[0]
+    n = int(round(t1 / 0.5))
+    x = sw.stochastic_frames(st, [st.kinetic], mesh, [0, 1], t1, 0.5, n)[0]
+    omega = float(st.kinetic.omega)
     for seed in (0, 1):
         run = coupled.run_coupled(mesh, st.kinetic, st.tissue, st.coupling,
-                                  jax.random.key(seed), 10.0, frame_every=0.5, progress=False)
-        Y = np.stack([f["Y"] for f in run.frames[1:]])
-        mean_x = np.asarray(fast_law(st.kinetic, int(Y.max()) + 1).mean_X)
-        np.testing.assert_allclose(x[seed], mean_x[Y] / float(st.kinetic.omega), rtol=1e-5)
+                                  jax.random.key(seed), t1, frame_every=0.5, progress=False)
+        if ssa == "exact":
+            X = np.stack([f["counts"][:, 0] for f in run.frames[1:]])
+            np.testing.assert_array_equal(x[seed], X / omega)
+        else:
+            Y = np.stack([f["Y"] for f in run.frames[1:]])
+            mean_x = np.asarray(fast_law(st.kinetic, int(Y.max()) + 1).mean_X)
+            np.testing.assert_allclose(x[seed], mean_x[Y] / omega, rtol=1e-5)
