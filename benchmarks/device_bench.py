@@ -13,9 +13,11 @@ JAX's thread flags, the processor affinity and the precision):
   coupled  the deterministic coupled step (fig3 kinetics, Euler dt = 0.005, mechanics, T1)
            per dt_mech = 0.05, inside one jitted chunk.
 Compile time is excluded everywhere and printed for the ssa part. Run it under the thread
-setting to state, e.g. ``taskset -c 1 python benchmarks/device_bench.py`` (one core) or
-``XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/device_bench.py
---devices 2`` (two host devices).
+setting to state: the package's default (one pinned core), ``JAXTISSUE_THREADS=2 python
+benchmarks/device_bench.py --devices 2 [--shard-cells]`` (two host devices: the SSA lanes and,
+with ``--shard-cells``, the cell axis of the dde and mech parts split over them),
+``JAXTISSUE_THREADS=xla`` (XLA's defaults), or ``--processes N`` (the ssa part's lanes split
+over N processes, one per core, started together after each has compiled).
 
     python benchmarks/device_bench.py [--parts ssa dde mech coupled] [--lanes 1560 15600 156000]
 """

@@ -27,9 +27,9 @@ the ratios printed side by side. Like for like: case (i) is also run with jaxtis
 on bioscrape's tau/200 grid (the step bioscrape needs), and that ratio is the headline; both
 tools compute in their default precision (jaxtissue float32 clocks, bioscrape float64), which
 the table states; jaxtissue's compile time is excluded from its rate and printed beside it.
-The first line states the devices, XLA_FLAGS and the processors the run may use (under
-``taskset -c 1`` one core; jaxtissue's default, one host device per core, shards case (iii)'s
-lanes over them).
+The first line states the devices, XLA_FLAGS and the processors the run may use (jaxtissue's
+default: one core, one device; ``JAXTISSUE_THREADS=2`` gives two host devices, over which case
+(iii)'s lanes are sharded).
 """
 
 from __future__ import annotations

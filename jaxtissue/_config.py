@@ -13,8 +13,8 @@ as they become ready; where those threads sit on different cores every hand-off 
 on another core, which on the 2-core machine of the README's tables costs more than the
 kernels themselves: the coupled step, the SSA and the mechanics ran 1.7-2.6x faster pinned to
 one core than spread over two (README, "Running bigger"). More cores are used by more
-processes, one per core (``jaxtissue spectrum --processes N``, or ``--num-processes`` over
-hosts), each pinned to its own core.
+processes, one per core (``jaxtissue spectrum|sweep --processes N``, or ``--num-processes``
+over hosts), each pinned to its own core.
 
 The core is the one of the mask that the fewest other single-core processes are pinned to (ties
 by process id), so that runs started side by side (test workers, a sweep split over processes)

@@ -103,7 +103,7 @@ def add_devices_option(parser: argparse.ArgumentParser) -> None:
     """``--devices N``: split the batch over the first N devices JAX sees (jaxtissue.devices)."""
     parser.add_argument("--devices", type=int, default=None, metavar="N",
                         help="split the lanes over the first N devices JAX sees (default: all; "
-                        "on a CPU, one host device per core)")
+                        "on a CPU one, unless JAXTISSUE_THREADS asks for more)")
 
 
 def add_process_options(parser: argparse.ArgumentParser) -> None:

@@ -65,7 +65,7 @@ def prepare_out_dir(out: str | Path) -> Path:
         raise ParameterError(f"--out {out} is a file, not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".jaxtissue-write-test"
+        probe = out / f".jaxtissue-write-test-{os.getpid()}"  # processes of a group share out
         probe.write_text("")
         probe.unlink()
     except OSError as err:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_out_option, add_progress_option, add_set_option, options_record,
-                   parse_assignments)
+from ..cli import (add_out_option, add_process_options, add_progress_option, add_set_option,
+                   options_record, parse_assignments)
 
 NAME = "sweep"
 HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
@@ -46,13 +46,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="points per vmapped batch (default: what fits in about 1 GB, <= 64)")
     add_set_option(parser, "kinetic parameter of the base (not swept)")
     add_progress_option(parser)
+    add_process_options(parser)
     add_out_option(parser, "sweep")
 
 
 def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from ..devices import init_processes
     from ..errors import ParameterError
     from ..workflows.sweep import sweep
 
+    # Before any array: a group of processes must be joined before JAX starts its backend.
+    # Each process runs its share of the batches; process 0 writes the files.
+    init_processes(args.coordinator, args.num_processes, args.process_id)
     if not args.param:
         raise ParameterError("give at least one --param NAME LO HI")
     params = []
@@ -68,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
                seeds=args.seeds, rows=args.rows, cols=args.cols, t1=args.t1, dt=args.dt,
                batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress,
                stochastic_seeds=args.stochastic_seeds, ssa=args.ssa)
+    if jax.process_index() != 0:
+        return 0
     from ..io import write_run_json
 
     write_run_json(args.out / "run.json", {"command": NAME, **options_record(args),

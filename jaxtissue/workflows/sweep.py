@@ -570,21 +570,12 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             jobs.append((n_value, idx[k:k + batch]))
     results = {k: np.full(n_points, np.nan) for k in ("max_real", "lone_real") + METRICS}
     clock = time.monotonic()
-    todo = []
-    for j, (n_value, idx) in enumerate(jobs):
-        path = folder / f"batch_{j:04d}.npz"
-        if path.exists():
-            with np.load(path) as f:
-                if str(f["run"]) != run_id:
-                    raise ParameterError(f"{path} belongs to another sweep; remove {folder} or "
-                                         "choose another --out")
-                for k in results:
-                    results[k][idx] = f[k]
-        else:
-            todo.append((j, n_value, idx))
+    todo = [(j, n_value, idx) for j, (n_value, idx) in enumerate(jobs)
+            if not _load(folder / f"batch_{j:04d}.npz", run_id, results, idx)]
     from ..params import stable_step_bound
 
-    for j, n_value, idx in progress_bar(todo, total=len(todo), desc="sweep", enabled=progress):
+    for j, n_value, idx in progress_bar(_share(todo), total=len(_share(todo)), desc="sweep",
+                                        enabled=progress):
         kin = base if n_value is None else base.replace(N=int(n_value))
         key = fingerprint(kin, s.rows, s.cols, s.tissue.boundary, t1, dt, window, save_dt)
         if key not in _COMPILED:
@@ -608,6 +599,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             results[k][idx] = record[k][:idx.size]
         np.savez(folder / f"batch_{j:04d}.npz", run=run_id,
                  **{k: record[k][:idx.size] for k in results})
+    _gather("jaxtissue sweep points", [(folder / f"batch_{j:04d}.npz", idx)
+                                       for j, _, idx in todo], run_id, results)
     stoch, method, stoch_run = {}, None, 0
     if stochastic_seeds:
         stoch, method, stoch_run = _stochastic(scenario, overrides, s, base, axes, lattice,
@@ -619,9 +612,44 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
                                              "cores")))
     ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
                   stoch, method, stochastic_seeds, stoch_run)
-    write_netcdf(out / "sweep.nc", ds)
-    plot_sweep(ds, out / "sweep.png")
+    if jax.process_index() == 0:
+        write_netcdf(out / "sweep.nc", ds)
+        plot_sweep(ds, out / "sweep.png")
     return ds
+
+
+def _load(path: Path, run_id: str, results: dict, idx) -> bool:
+    """Read a finished batch (or point) file into ``results[k][idx]``; False if there is none
+    yet. A file of another sweep is an error."""
+    if not path.exists():
+        return False
+    with np.load(path) as f:
+        if str(f["run"]) != run_id:
+            raise ParameterError(f"{path} belongs to another sweep; remove {path.parent} or "
+                                 "choose another --out")
+        for k in results:
+            results[k][idx] = f[k]
+    return True
+
+
+def _share(items: list) -> list:
+    """This process's share of the work items of a group of processes (every n-th, so that
+    batches of different cost spread evenly); all of them in a single process."""
+    n = jax.process_count()
+    return items if n == 1 else items[jax.process_index()::n]
+
+
+def _gather(tag: str, files, run_id: str, results: dict) -> None:
+    """In a group of processes: wait for every process, then read the files the others
+    wrote (``files``: (path, index) pairs) into ``results``. One process: nothing to do."""
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    multihost_utils.sync_global_devices(tag)
+    for path, idx in files:
+        if not _load(path, run_id, results, idx):
+            raise ParameterError(f"{path} was not written by the process that ran it")
 
 
 def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_id, folder, *,
@@ -641,18 +669,8 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
                rows=s.rows, cols=s.cols, kinetics="stochastic")
     stoch_id = fingerprint(run_id, n_seeds, method, st.coupling, st.tissue)
     results = {k: np.full((len(flat), n_seeds), np.nan) for k in STOCH_METRICS}
-    todo = []
-    for i in range(len(flat)):
-        path = folder / f"stoch_{i:04d}.npz"
-        if path.exists():
-            with np.load(path) as f:
-                if str(f["run"]) != stoch_id:
-                    raise ParameterError(f"{path} belongs to another sweep; remove {folder} or "
-                                         "choose another --out")
-                for k in results:
-                    results[k][i] = f[k]
-        else:
-            todo.append(i)
+    todo = [i for i in range(len(flat))
+            if not _load(folder / f"stoch_{i:04d}.npz", stoch_id, results, i)]
     # Points of one network structure run together, at most STOCH_LANES runs per batch.
     shapes = [network_shape(kinetics[i], st.coupling) for i in todo]
     per_batch = max(1, STOCH_LANES // n_seeds)
@@ -660,7 +678,8 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
     for shape in dict.fromkeys(shapes):
         same = [i for i, sh in zip(todo, shapes) if sh == shape]
         batches += [same[k:k + per_batch] for k in range(0, len(same), per_batch)]
-    for idx in progress_bar(batches, total=len(batches), desc="stochastic", enabled=progress):
+    for idx in progress_bar(_share(batches), total=len(_share(batches)), desc="stochastic",
+                            enabled=progress):
         record = stochastic_points(st, [kinetics[i] for i in idx], lattice, range(n_seeds),
                                    t1=t1, window=window, save_dt=save_dt)
         for j, i in enumerate(idx):
@@ -668,6 +687,8 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
                 results[k][i] = record[k][j]
             np.savez(folder / f"stoch_{i:04d}.npz", run=stoch_id,
                      **{k: v[j] for k, v in record.items()})
+    _gather("jaxtissue sweep stochastic", [(folder / f"stoch_{i:04d}.npz", i) for i in todo],
+            stoch_id, results)
     shape = tuple(a.values.size for a in axes) + (n_seeds,)
     return {k: v.reshape(shape) for k, v in results.items()}, method, len(todo)
 
