@@ -167,6 +167,25 @@ def process_share(size: int) -> slice:
     return slice(start, start + base + (i < extra))
 
 
+# How long a process waits for the others at a barrier: long enough for any share of work. A
+# process that dies is noticed sooner, by the coordination service's heartbeats (~100 s).
+BARRIER_TIMEOUT_MS = 7 * 24 * 3600 * 1000
+
+
+def barrier(tag: str) -> None:
+    """Wait until every process of the group has reached the barrier ``tag`` (one process:
+    return at once). It waits on the coordination service, not on a collective: processes
+    whose shares of work end minutes apart would time out a collective's transport."""
+    if jax.process_count() == 1:
+        return
+    from jax._src import distributed
+
+    distributed.global_state.client.wait_at_barrier(tag, BARRIER_TIMEOUT_MS)
+
+
+_gathers = [0]     # barrier names must be unique within a group's life
+
+
 def gather(local: np.ndarray) -> np.ndarray:
     """Every process's share of a batch (axis 0), in process order: the whole batch, on every
     process. One process: ``local`` itself."""
@@ -174,6 +193,9 @@ def gather(local: np.ndarray) -> np.ndarray:
     if jax.process_count() == 1:
         return local
     from jax.experimental import multihost_utils
+
+    _gathers[0] += 1
+    barrier(f"jaxtissue gather {_gathers[0]}")      # every process ready before the exchange
 
     # Shares may differ by one member: pad to the largest, gather, then cut each back.
     # 64-bit on: int64 event totals and float64 values must not pass through 32 bits.
@@ -216,5 +238,8 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
         _, err = p.communicate()
         codes.append(p.returncode)
         if p.returncode and err:
-            print(f"process {i}: {err.strip().splitlines()[-1]}", file=sys.stderr)
+            # The error's own lines: the last ones that are not JAX's traceback notes.
+            lines = [ln for ln in err.strip().splitlines() if ln.strip()
+                     and "JAX_TRACEBACK_FILTERING" not in ln and not ln.startswith("W1")]
+            print(f"process {i} failed: " + " | ".join(lines[-3:]), file=sys.stderr)
     return max(codes)

@@ -644,9 +644,9 @@ def _gather(tag: str, files, run_id: str, results: dict) -> None:
     wrote (``files``: (path, index) pairs) into ``results``. One process: nothing to do."""
     if jax.process_count() == 1:
         return
-    from jax.experimental import multihost_utils
+    from ..devices import barrier
 
-    multihost_utils.sync_global_devices(tag)
+    barrier(tag)
     for path, idx in files:
         if not _load(path, run_id, results, idx):
             raise ParameterError(f"{path} was not written by the process that ran it")
