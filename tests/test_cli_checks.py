@@ -97,8 +97,10 @@ def test_every_command_records_options_and_provenance(tmp_path, command):
     assert main(SMALL[command] + ["--out", str(tmp_path)]) == 0
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["command"] == command and run["x64"] is False and run["out"] == str(tmp_path)
-    assert set(run["provenance"]) == {"jaxtissue", "git_commit", "jax", "device", "precision"}
+    assert set(run["provenance"]) == {"jaxtissue", "git_commit", "jax", "device", "precision",
+                                      "devices", "processes", "threads"}
     assert run["provenance"]["precision"] == "float32"
+    assert run["provenance"]["processes"] == 1 and run["provenance"]["devices"] >= 1
 
 
 def test_parse_assignments():
