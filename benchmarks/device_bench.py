@@ -80,10 +80,8 @@ def ssa_worker(lanes: int, steps: int, repeats: int, rank: int, size: int, barri
     from pathlib import Path
 
     net, start = ssa_start(lanes)
-    axes = dv.ssa_lane_axes(start)
-    base, extra = divmod(lanes, size)
-    lo = rank * base + min(rank, extra)
-    mine = dv.take(start, lo, lo + base + (rank < extra), axes)
+    share = dv.process_share(lanes, size, rank)
+    mine = dv.take(start, share.start, share.stop, dv.ssa_lane_axes(start))
     windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
     run = jax.jit(lambda s: jax.lax.scan(lambda s, t: (jt.ssa.advance(net, s, t), None), s,
                                          windows)[0])

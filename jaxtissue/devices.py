@@ -156,10 +156,12 @@ def init_processes(coordinator: str | None = None, num_processes: int | None = N
     return num_processes
 
 
-def process_share(size: int) -> slice:
+def process_share(size: int, count: int | None = None, index: int | None = None) -> slice:
     """This process's contiguous share of a batch of ``size`` members (shares differ by at
-    most one member; the first processes take the larger)."""
-    n, i = jax.process_count(), jax.process_index()
+    most one member; the first processes take the larger). ``count``, ``index``: the group's
+    size and this member's place, if not JAX's process count and index."""
+    n = jax.process_count() if count is None else count
+    i = jax.process_index() if index is None else index
     if size < n:
         raise ParameterError(f"a batch of {size} cannot be shared by {n} processes")
     base, extra = divmod(size, n)
@@ -208,6 +210,13 @@ def gather(local: np.ndarray) -> np.ndarray:
     return np.concatenate([every[i, :int(s)] for i, s in enumerate(sizes)])
 
 
+def free_port() -> int:
+    """A TCP port of this host free now (for a local group's coordinator)."""
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
 def launch_local(argv: Sequence[str], processes: int) -> int:
     """Run the command ``jaxtissue ARGV`` as a group of ``processes`` processes on this host,
     each pinned to its own core of the cores this process was started with (round robin when
@@ -215,13 +224,10 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
     Process 0 prints and writes the files; the others are silent unless they fail. Returns the
     largest exit code (0 when every process succeeded)."""
     from . import _config
+    from .params import check_positive_int
 
-    if isinstance(processes, bool) or not isinstance(processes, (int, np.integer)) \
-            or processes < 1:
-        raise ParameterError(f"processes must be a positive integer, got {processes!r}")
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        port = s.getsockname()[1]
+    check_positive_int("processes", processes)
+    port = free_port()
     cores = _config.ALLOWED
     procs = []
     for i in range(processes):

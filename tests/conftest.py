@@ -2,6 +2,9 @@
 worker runs on its own core."""
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -25,3 +28,25 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def one_and_two_processes(tmp_path):
+    """Run ``jaxtissue ARGS`` side by side as one process and with ``--processes 2``, in fresh
+    interpreters under the package's default threads; returns the two output folders."""
+    root = Path(__file__).resolve().parents[1]
+
+    def run(args):
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
+        env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+        cmd = [sys.executable, "-m", "jaxtissue", *args]
+        runs = {name: subprocess.Popen(cmd + extra + ["--out", str(tmp_path / name)], env=env,
+                                       cwd=root, stdout=subprocess.PIPE,
+                                       stderr=subprocess.PIPE, text=True)
+                for name, extra in (("two", ["--processes", "2"]), ("one", []))}
+        for p in runs.values():
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err[-3000:]
+        return tmp_path / "one", tmp_path / "two"
+
+    return run

@@ -6,13 +6,11 @@ them (a backend, once started, keeps its device count).
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -172,28 +170,11 @@ def test_two_devices_give_one_devices_spectrum_bit_for_bit(tmp_path):
     assert json.loads(one)["events"] > 0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        return s.getsockname()[1]
-
-
-def test_two_processes_write_one_processes_spectrum(tmp_path):
+def test_two_processes_write_one_processes_spectrum(one_and_two_processes):
     """The ensemble split over 2 local processes (``--processes 2``: jax.distributed on the
     CPU, one process per core), gathered by process 0 into one spectrum.csv, equals the
     one-process run."""
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
-    env.update(PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "jaxtissue", *SPECTRUM]
-    runs = {name: subprocess.Popen(cmd + extra + ["--out", str(tmp_path / name)], env=env,
-                                   cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
-            for name, extra in (("two", ["--processes", "2"]), ("one", []))}
-    for p in runs.values():
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err[-3000:]
-    assert json.loads((tmp_path / "two" / "run.json").read_text())["provenance"]["processes"] == 2
-    assert sorted(x.name for x in (tmp_path / "two").iterdir()) == sorted(
-        x.name for x in (tmp_path / "one").iterdir())
-    assert ((tmp_path / "two" / "spectrum.csv").read_bytes()
-            == (tmp_path / "one" / "spectrum.csv").read_bytes())
+    one, two = one_and_two_processes(SPECTRUM)
+    assert json.loads((two / "run.json").read_text())["provenance"]["processes"] == 2
+    assert sorted(x.name for x in two.iterdir()) == sorted(x.name for x in one.iterdir())
+    assert (two / "spectrum.csv").read_bytes() == (one / "spectrum.csv").read_bytes()

@@ -361,31 +361,16 @@ def test_stochastic_frames_are_run_coupled_s_frames(scenario, ssa, t1):
             np.testing.assert_allclose(x[seed], mean_x[Y] / omega, rtol=1e-5)
 
 
-def test_a_sweep_split_over_two_processes_equals_one_process(tmp_path):
+def test_a_sweep_split_over_two_processes_equals_one_process(one_and_two_processes):
     """``--processes 2``: each process runs every other batch, process 0 gathers the batch
     files and writes sweep.nc; every variable equals the one-process map bit for bit."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     import xarray as xr
 
-    root = Path(__file__).resolve().parents[1]
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
-    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [sys.executable, "-m", "jaxtissue", "sweep", "fig3a", "--param", "A_T", "1", "20",
-           "--param", "alpha", "0.01", "1", "--points", "3", "--rows", "6", "--cols", "8",
-           "--t1", "60", "--batch", "2", "--no-progress"]
-    runs = {name: subprocess.Popen(cmd + extra + ["--out", str(tmp_path / name)], env=env,
-                                   cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
-            for name, extra in (("two", ["--processes", "2"]), ("one", []))}
-    for p in runs.values():
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err[-3000:]
-    with xr.open_dataset(tmp_path / "one" / "sweep.nc") as one, \
-            xr.open_dataset(tmp_path / "two" / "sweep.nc") as two:
+    one, two = one_and_two_processes(
+        ["sweep", "fig3a", "--param", "A_T", "1", "20", "--param", "alpha", "0.01", "1",
+         "--points", "3", "--rows", "6", "--cols", "8", "--t1", "60", "--batch", "2",
+         "--no-progress"])
+    with xr.open_dataset(one / "sweep.nc") as one, xr.open_dataset(two / "sweep.nc") as two:
         assert two.attrs["processes"] == 2 and one.attrs["processes"] == 1
         assert set(one.data_vars) == set(two.data_vars)
         for name in one.data_vars:
