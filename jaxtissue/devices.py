@@ -128,6 +128,36 @@ def shard_lanes(state, mesh: Mesh):
     return shard(pad(state, padded_size(state.n_lanes, mesh), axes), mesh, axes)
 
 
+def cell_mesh(devices: int | None = None) -> Mesh | None:
+    """The mesh a driver splits its cell axis over: :func:`batch_mesh` of ``devices`` (None:
+    every local device), or None where that is one device (nothing to split)."""
+    mesh = batch_mesh(devices)
+    return None if mesh.devices.size == 1 else mesh
+
+
+def shard_cells(tree, mesh: Mesh | None, sizes: Sequence[int]):
+    """``tree`` with every array leaf split over ``mesh`` along its first axis whose size is
+    one of ``sizes`` (the cell and vertex slot counts) and a multiple of the device count; the
+    other array leaves are copied to every device of the mesh (so that one jitted call takes
+    them all). XLA's partitioner then splits the per-cell work and inserts the exchanges that
+    the neighbour gathers and the scatter-adds onto vertices need. The result is the same
+    computation (to rounding: sums over cells may be added in another order). ``mesh`` None:
+    ``tree`` as it is."""
+    if mesh is None:
+        return tree
+    d = mesh.devices.size
+    sizes = {int(n) for n in sizes if n % d == 0}
+
+    def put(a):
+        if not isinstance(a, jax.Array) and not isinstance(a, np.ndarray):
+            return a
+        axis = next((k for k, n in enumerate(a.shape) if n in sizes), None)
+        spec = P() if axis is None else P(*([None] * axis), BATCH)
+        return jax.device_put(a, NamedSharding(mesh, spec))
+
+    return jax.tree.map(put, tree)
+
+
 def init_processes(coordinator: str | None = None, num_processes: int | None = None,
                    process_id: int | None = None) -> int:
     """Join a group of processes (:func:`jax.distributed.initialize`) and return their number.

@@ -136,6 +136,7 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
                snapshot: Callable[[T], Any] | None = None,
                restore: Callable[[Any], T] | None = None,
                like: Any = None,
+               place: Callable[[T], T] | None = None,
                desc: str = "run", progress: bool | None = None) -> T:
     """The chunk loop of every driver: returns the state after ``n_chunks`` chunks.
 
@@ -154,14 +155,19 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
     - ``checkpoint``: saved when due with ``snapshot(state)`` (the carry and everything
       recorded so far); a saved run is resumed with ``restore(tree) -> state``, its structure
       given by ``like`` (a tree, or a function of the chunks done).
+    - ``place(state)`` puts a state where the chunks run (e.g. split over devices,
+      :func:`jaxtissue.devices.shard_cells`): the start, a restored and a grown state pass
+      through it, since growth and loading build new arrays on the default device.
     - Progress: :func:`progress` (a bar on a terminal; elsewhere a start line and the expected
       time; ``progress=False``: silent).
     """
+    place = (lambda s: s) if place is None else place
     done = 0
     if checkpoint is not None:
         saved, done = checkpoint.load(like)
         if saved is not None:
             state = restore(saved)
+    state = place(state)
     for c in _bar(range(done, n_chunks), total=n_chunks - done, desc=desc, enabled=progress):
         while True:
             new, out = advance(state, c)
@@ -170,7 +176,7 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[[T, int], tuple[T, Any
                 break
             if grow is None:
                 raise CapacityError(f"{full}; use grow=True")
-            state = grow(state, full)
+            state = place(grow(state, full))
         if record is not None and record(state, new, out, c):
             return new
         state = new
