@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_out_option, add_process_options, add_progress_option, add_set_option,
-                   options_record, parse_assignments)
+from ..cli import (add_devices_option, add_out_option, add_process_options, add_progress_option,
+                   add_set_option, options_record, parse_assignments)
 
 NAME = "sweep"
 HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="points per vmapped batch (default: what fits in about 1 GB, <= 64)")
     add_set_option(parser, "kinetic parameter of the base (not swept)")
     add_progress_option(parser)
+    add_devices_option(parser)
     add_process_options(parser)
     add_out_option(parser, "sweep")
 
@@ -74,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     ds = sweep(args.scenario, params, args.out, points=args.points, log=args.log,
                seeds=args.seeds, rows=args.rows, cols=args.cols, t1=args.t1, dt=args.dt,
                batch=args.batch, overrides=parse_assignments(args.set), progress=args.progress,
-               stochastic_seeds=args.stochastic_seeds, ssa=args.ssa)
+               stochastic_seeds=args.stochastic_seeds, ssa=args.ssa, devices=args.devices)
     if jax.process_index() != 0:
         return 0
     from ..io import write_run_json

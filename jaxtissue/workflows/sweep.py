@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from .. import devices as dv
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
 from ..params import check_option
@@ -236,19 +237,23 @@ class _Group:
         self._lone = jax.jit(jax.vmap(lone))
         self._run = jax.jit(jax.vmap(run))
 
-    def stability(self, values):
+    # Each method takes a batch of points (P, a multiple of the devices of ``mesh``) and
+    # splits it over them (:func:`_split`).
+
+    def stability(self, values, mesh):
         """(max_real, lone_real, step rates) per point, in float64; the step rates are the
         eigenvalues of the instantaneous Jacobian at the steady state for the extreme modes."""
         with jax.enable_x64(True):
-            out = self._stability({k: jnp.asarray(a, jnp.float64) for k, a in values.items()})
+            out = self._stability(_split({k: jnp.asarray(a, jnp.float64)
+                                          for k, a in values.items()}, mesh))
             return tuple(np.asarray(a) for a in out)
 
-    def histories(self, values, seeds):
+    def histories(self, values, seeds, mesh):
         """Random-phase starts (x table (P, M+1, C), theta0 (P, C)) of the points, seed
         ``seeds[i]`` for point i: the lone cells solved together, each cycle on the host."""
         from ..coupled.start import history_table, settled_cycle
 
-        x_star, xs = (np.asarray(a) for a in self._lone(_device(values)))
+        x_star, xs = (np.asarray(a) for a in self._lone(_split(_device(values), mesh)))
         alive = np.ones(self.n_cells, bool)
         tables, thetas = [], []
         for i in range(x_star.size):
@@ -259,9 +264,10 @@ class _Group:
             thetas.append(theta)
         return np.stack(tables), np.stack(thetas)
 
-    def run(self, values, table, theta0):
+    def run(self, values, table, theta0, mesh):
         """The metrics of the points' deterministic runs (one vmapped call)."""
-        out = self._run(_device(values), jnp.asarray(table), jnp.asarray(theta0))
+        out = self._run(*_split((_device(values), jnp.asarray(table), jnp.asarray(theta0)),
+                                mesh))
         return {k: np.asarray(v, float) for k, v in out.items()}
 
 
@@ -352,17 +358,26 @@ def network_shape(kinetic, coupling):
 
 
 def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1: float,
-                      save_dt: float, keep: int) -> np.ndarray:
+                      save_dt: float, keep: int, *, queue_capacity: int = 64,
+                      y_max: int | None = None, devices: int | None = None) -> np.ndarray:
     """x = X / omega (P, S, keep, C) of the last ``keep`` frames, spaced ``save_dt``, of the
     stochastic tissue (``setup.coupling``, static mesh) to ``t1``: one run per point (kinetic
     parameters ``kinetics``, of one :func:`network_shape`) and seed, all in one vmapped call
     per chunk of frames. Seed s is the run of :func:`jaxtissue.coupled.run_coupled` with
     ``key(s)``: the same random-phase start and lanes, whatever the other runs of the batch.
     For the slow-scale SSA x is the mean of X given the slow variable Y, ``<X|Y> / omega``
-    (the value its degradation propensity uses); for the exact SSA the X count. Full queues
-    and tables grow and the chunk is repeated, as in ``run_coupled``."""
+    (the value its degradation propensity uses); for the exact SSA the X count.
+
+    The chunks run in :func:`jaxtissue.driver.run_chunks`: full queues and tables grow and
+    the chunk is repeated, as in ``run_coupled``; ``queue_capacity`` and ``y_max`` are their
+    start sizes (default: what the start needs, and ``default_y_max``), which do not change
+    the frames. ``devices``: the runs are split over that many local devices (None: all;
+    :mod:`jaxtissue.devices`), which does not change them either.
+    """
     from .. import ssa
     from ..coupled import init_state, lone_cycle, network_of
+    from ..coupled.run import _grow, _overflow
+    from ..driver import run_chunks
     from ..ssa.slow_scale import default_y_max
 
     coupling, tissue = setup.coupling, setup.tissue
@@ -374,85 +389,135 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     if len({network_shape(k, coupling) for k in kinetics}) > 1:
         raise ParameterError("the points of one stochastic batch must share their network's "
                              "structure (see network_shape)")
+    spread = dv.batch_mesh(devices)
     runs = [(k, seed) for k in kinetics for seed in seeds]
     keys = [jax.random.split(jax.random.key(int(seed))) for _, seed in runs]
     cycles = [lone_cycle(k) for k in kinetics]
-    states = [init_state(mesh, k, tissue, coupling, key[0], cycle=cycles[i // len(seeds)])
+    states = [init_state(mesh, k, tissue, coupling, key[0], cycle=cycles[i // len(seeds)],
+                         queue_capacity=queue_capacity)
               for i, ((k, _), key) in enumerate(zip(runs, keys))]
+    # One queue capacity and one table size for all: the runs are stacked.
     capacity = max(st.kinetics.capacity for st in states)
     states = [eqx.tree_at(lambda st: st.kinetics, st, ssa.grow_capacity(st.kinetics, capacity))
               for st in states]
-    y_max = max(default_y_max(k, np.asarray(st.kinetics.counts[:, 0]))
-                for (k, _), st in zip(runs, states)) if coupling.slow_scale else None
-
-    def stack(trees):
-        return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+    slow = {}
+    if coupling.slow_scale:
+        slow["y_max"] = y_max if y_max is not None else max(
+            default_y_max(k, np.asarray(st.kinetics.counts[:, 0]))
+            for (k, _), st in zip(runs, states))
 
     def networks():
-        return stack([network_of(k, coupling, y_max) for k, _ in runs])
+        return _split(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
+                      spread)
 
-    kinetic = stack([jax.tree.map(jnp.asarray, k) for k, _ in runs])
-    network, lane_keys, state = networks(), jnp.stack([k[1] for k in keys]), stack(states)
-    out, done = [], 0
-    while done < n_frames:
-        length = min(STOCH_FRAMES_PER_CHUNK, n_frames - done)
-        new, counts = _runs_chunk(state, kinetic, tissue, coupling, network, lane_keys, length,
-                                  per_frame)
-        lanes = new.kinetics
-        if coupling.slow_scale and bool(np.asarray(lanes.counts[..., 2]).any()):
-            y_max = max(2 * y_max, int(np.asarray(lanes.counts[..., 0]).max()) + 1)
-            network = networks()
-            continue
-        need = int(np.asarray(lanes.overflow).max(initial=0))
-        if need:
-            capacity = max(2 * capacity, need)
-            state = eqx.tree_at(lambda st: st.kinetics, state, stack(
-                [ssa.grow_capacity(jax.tree.map(lambda a: a[i], state.kinetics), capacity)
-                 for i in range(len(runs))]))
-            continue
-        if bool(np.asarray(new.negative).any()) or bool(np.asarray(lanes.negative).any()):
-            raise ParameterError(f"a count went negative before t = {(done + length) * save_dt:g}"
-                                 ": the transport step dt * alpha * L is too large; lower alpha")
-        state, done = new, done + length
-        out.append(np.asarray(counts[..., 0]))
-    frames = np.concatenate(out, axis=1)[:, n_frames - keep:]
-    frames = frames.reshape(len(kinetics), len(seeds), *frames.shape[1:])
+    kinetic = _split(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
+    lane_keys = _split(jnp.stack([k[1] for k in keys]), spread)
+    net = {"network": networks()}
+    n_chunks = -(-n_frames // STOCH_FRAMES_PER_CHUNK)
+
+    def length(c):          # frames of chunk c: the last one may be shorter
+        return min(STOCH_FRAMES_PER_CHUNK, n_frames - c * STOCH_FRAMES_PER_CHUNK)
+
+    def advance(s, c):
+        new, recs, counts = _runs_chunk(s, kinetic, tissue, coupling, net["network"], lane_keys,
+                                        length(c), per_frame)
+        return new, (recs, counts)
+
+    def overflow(new, out):
+        # Run by run, as run_coupled checks its one run, on one host copy of the batch.
+        host, recs, network = jax.device_get((new, out[0], net["network"]))
+        for r in range(len(runs)):
+            full = _overflow(_member(host, r), _member(recs, r), coupling, _member(network, r))
+            if full is not None:
+                return dataclasses.replace(full, where=f"run {r} (point {r // len(seeds)}, "
+                                           f"seed {runs[r][1]}): {full.where}")
+        return None
+
+    def grow(s, full):
+        if full.buffer == "table":
+            slow["y_max"] = max(2 * slow["y_max"], full.needed)
+            net["network"] = networks()
+        # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
+        return _stack([_grow(_member(s, r), full, coupling, None)
+                       for r in range(_batch_size(s))])
+
+    frames = []
+
+    def record(start, new, out, c):
+        if bool(np.asarray(new.negative).any()) or bool(np.asarray(new.kinetics.negative).any()):
+            t = (c * STOCH_FRAMES_PER_CHUNK + length(c)) * save_dt
+            raise ParameterError(f"a count went negative before t = {t:g}: the transport step "
+                                 "dt * alpha * L is too large; lower alpha")
+        frames.append(np.asarray(out[1][..., 0])[:len(runs)])
+
+    run_chunks(_stack(states), n_chunks, advance, overflow=overflow, grow=grow, record=record,
+               place=lambda s: _split(s, spread), progress=False)
+    x = np.concatenate(frames, axis=1)[:, n_frames - keep:]
+    x = x.reshape(len(kinetics), len(seeds), *x.shape[1:])
     if not coupling.slow_scale:
-        return frames / np.array([float(k.omega) for k in kinetics])[:, None, None, None]
+        return x / np.array([float(k.omega) for k in kinetics])[:, None, None, None]
     from ..ssa.slow_scale import fast_law, law_params
 
-    return np.stack([np.asarray(fast_law(law_params(k, True), y_max).mean_X)[f] / float(k.omega)
-                     for k, f in zip(kinetics, frames)])
+    return np.stack([np.asarray(fast_law(law_params(k, True), slow["y_max"]).mean_X)[f]
+                     / float(k.omega) for k, f in zip(kinetics, x)])
+
+
+def _stack(trees):
+    """One tree with a leading run axis from a list of trees of one structure."""
+    return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+
+def _member(tree, r: int):
+    """Member ``r`` of a tree with a leading run axis."""
+    return jax.tree.map(lambda a: a[r], tree)
+
+
+def _batch_size(tree) -> int:
+    return jax.tree.leaves(tree)[0].shape[0]
+
+
+def _split(tree, mesh):
+    """``tree`` (every leaf with a leading batch axis) padded with copies of its last member
+    to a multiple of the devices of ``mesh`` and split over them along that axis; unchanged
+    where ``mesh`` has one device. Members are independent, so each gives what one device
+    gives; the caller drops the padding."""
+    if mesh.devices.size == 1:
+        return tree
+    return dv.shard(dv.pad(tree, dv.padded_size(_batch_size(tree), mesh)), mesh)
 
 
 @eqx.filter_jit
 def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
                 per_frame: int):
     """``n_frames`` frames of ``per_frame`` coupled steps for every run (vmapped over the
-    state, the kinetics, the network's rates and the key): the final states and the counts
-    (runs, n_frames, C, species) at the frames."""
+    state, the kinetics, the network's rates and the key): the final states, the step records
+    (runs, n_frames, per_frame, ...) and the counts (runs, n_frames, C, species) at the
+    frames."""
     from ..coupled import run_chunk
 
     def one(st, kin, net, key):
         def frame(s, _):
-            s, _ = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
-            return s, s.kinetics.counts
+            s, rec = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
+            return s, (rec, s.kinetics.counts)
 
-        return jax.lax.scan(frame, st, None, length=n_frames)
+        st, (recs, counts) = jax.lax.scan(frame, st, None, length=n_frames)
+        return st, recs, counts
 
     return jax.vmap(one)(state, kinetic, network, keys)
 
 
 def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], *, t1: float,
-                      window: float, save_dt: float) -> dict[str, np.ndarray]:
+                      window: float, save_dt: float, devices: int | None = None
+                      ) -> dict[str, np.ndarray]:
     """The :data:`STOCH_METRICS` of each seed's stochastic run at each point, (P, S) each, from
     one batch of :func:`stochastic_frames` over the last ``window`` time units, measured by
     :func:`measure` (the same numbers and frames as the deterministic runs), and
     ``peak_over_pi_tau``, the angular frequency of the largest bin of the cells' mean
-    periodogram of x over the window, over pi/tau (resolution 2 tau / window)."""
+    periodogram of x over the window, over pi/tau (resolution 2 tau / window). ``devices``:
+    see :func:`stochastic_frames`."""
     nbrs, centres, box, mesh = lattice
     keep = int(round(window / save_dt))
-    x = stochastic_frames(setup, kinetics, mesh, seeds, t1, save_dt, keep)
+    x = stochastic_frames(setup, kinetics, mesh, seeds, t1, save_dt, keep, devices=devices)
     ts = t1 - window + save_dt * np.arange(1, keep + 1)
     tau = float(kinetics[0].tau)
     key = fingerprint(nbrs, box, ts, tau)
@@ -481,7 +546,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
           cols: int | None = None, t1: float = 200.0, dt: float = 0.05,
           window: float | None = None, save_dt: float = 0.5, batch: int | None = None,
           overrides: dict[str, Any] | None = None, progress: bool | None = None,
-          stochastic_seeds: int = 0, ssa: str | None = None):
+          stochastic_seeds: int = 0, ssa: str | None = None, devices: int | None = None):
     """Sweep ``scenario``'s kinetics over ``params`` and write ``out/sweep.nc`` and
     ``out/sweep.png``; returns the xarray Dataset.
 
@@ -501,6 +566,9 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             standard deviation over the seeds, no seed dimension); 0 (default): none.
         ssa: the stochastic kinetics, ``"exact"`` or ``"slow-scale"``; default
             :func:`choose_ssa`'s choice.
+        devices: each batch (points; for the stochastic part points x seeds) is split over
+            this many local devices (None: all; :mod:`jaxtissue.devices`), padded to a
+            multiple of them with copies of its last point; the map does not depend on it.
     """
     from ..driver import progress as progress_bar
     from ..io import prepare_out_dir
@@ -522,6 +590,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         from ..coupled.step import SSA_METHODS
 
         check_option("--ssa", ssa, SSA_METHODS)
+    mesh = dv.batch_mesh(devices)
     tau = float(base.tau)
     from ..dde import steps_per_delay
 
@@ -545,10 +614,11 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     # of it, and the window's frames with their phases.
     per_point = n_cells * 8 * (2 * 2 * m * 3 + 4 * n_window)
     batch = batch or max(1, min(64, int(1e9 // per_point)))
+    width = dv.padded_size(batch, mesh)     # the points of a call: a multiple of the devices
     from ..cli import check_memory
 
-    check_memory(f"a sweep batch of {batch} points on {s.rows} x {s.cols} cells",
-                 batch * per_point)
+    check_memory(f"a sweep batch of {width} points on {s.rows} x {s.cols} cells",
+                 width * per_point)
 
     shape = tuple(a.values.size for a in axes) + ((seeds,) if seeds > 1 else ())
     grids = np.meshgrid(*[a.values for a in axes], np.arange(seeds), indexing="ij")
@@ -582,19 +652,19 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             _COMPILED[key] = _Group(kin, mu, lattice, t1=t1, dt=dt, window=window,
                                     save_dt=save_dt)
         group = _COMPILED[key]
-        full = np.concatenate([idx, np.full(batch - idx.size, idx[-1])])  # one compiled shape
+        full = np.concatenate([idx, np.full(width - idx.size, idx[-1])])  # one compiled shape
         values = {k: flat[k][full].astype(float) for k in names}
         values[_POINT] = full.astype(float)
-        max_real, lone_real, rates = group.stability(values)
+        max_real, lone_real, rates = group.stability(values, mesh)
         for i in range(idx.size):
             bound = stable_step_bound(rates[i], "rk4")
             if dt > bound:
                 where = ", ".join(f"{k}={flat[k][full[i]]:g}" for k in flat)
                 raise ParameterError(f"--dt {dt:g} exceeds RK4's stability bound {bound:.3g} at "
                                      f"the point {where}; use a smaller --dt")
-        table, theta0 = group.histories(values, seed_of[full])
+        table, theta0 = group.histories(values, seed_of[full], mesh)
         record = {"max_real": max_real, "lone_real": lone_real,
-                  **group.run(values, table, theta0)}
+                  **group.run(values, table, theta0, mesh)}
         for k in results:
             results[k][idx] = record[k][:idx.size]
         np.savez(folder / f"batch_{j:04d}.npz", run=run_id,
@@ -606,7 +676,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         stoch, method, stoch_run = _stochastic(scenario, overrides, s, base, axes, lattice,
                                                stochastic_seeds, ssa, run_id, folder, t1=t1,
                                                window=window, save_dt=save_dt,
-                                               progress=progress)
+                                               progress=progress, devices=devices)
     wall = time.monotonic() - clock
     regime = classify(*(results[k] for k in ("amplitude", "spread", "R1", "R2", "local",
                                              "cores")))
@@ -653,7 +723,7 @@ def _gather(tag: str, files, run_id: str, results: dict) -> None:
 
 
 def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_id, folder, *,
-                t1, window, save_dt, progress):
+                t1, window, save_dt, progress, devices):
     """The stochastic seeds of every point (see :func:`sweep`), each point's per-seed numbers
     saved in ``folder`` as it finishes and read back on a rerun: ({name: (points..., S)},
     the SSA method, the number of points run)."""
@@ -681,7 +751,7 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
     for idx in progress_bar(_share(batches), total=len(_share(batches)), desc="stochastic",
                             enabled=progress):
         record = stochastic_points(st, [kinetics[i] for i in idx], lattice, range(n_seeds),
-                                   t1=t1, window=window, save_dt=save_dt)
+                                   t1=t1, window=window, save_dt=save_dt, devices=devices)
         for j, i in enumerate(idx):
             for k in results:
                 results[k][i] = record[k][j]
