@@ -237,15 +237,15 @@ class _Group:
         self._lone = jax.jit(jax.vmap(lone))
         self._run = jax.jit(jax.vmap(run))
 
-    # Each method takes a batch of points (P, a multiple of the devices of ``mesh``) and
-    # splits it over them (:func:`_split`).
+    # Each method takes a batch of points and splits it over the devices of ``mesh``
+    # (:func:`_on_devices`).
 
     def stability(self, values, mesh):
         """(max_real, lone_real, step rates) per point, in float64; the step rates are the
         eigenvalues of the instantaneous Jacobian at the steady state for the extreme modes."""
         with jax.enable_x64(True):
-            out = self._stability(_split({k: jnp.asarray(a, jnp.float64)
-                                          for k, a in values.items()}, mesh))
+            out = _on_devices(self._stability, mesh,
+                              {k: jnp.asarray(a, jnp.float64) for k, a in values.items()})
             return tuple(np.asarray(a) for a in out)
 
     def histories(self, values, seeds, mesh):
@@ -253,7 +253,7 @@ class _Group:
         ``seeds[i]`` for point i: the lone cells solved together, each cycle on the host."""
         from ..coupled.start import history_table, settled_cycle
 
-        x_star, xs = (np.asarray(a) for a in self._lone(_split(_device(values), mesh)))
+        x_star, xs = (np.asarray(a) for a in _on_devices(self._lone, mesh, _device(values)))
         alive = np.ones(self.n_cells, bool)
         tables, thetas = [], []
         for i in range(x_star.size):
@@ -266,8 +266,8 @@ class _Group:
 
     def run(self, values, table, theta0, mesh):
         """The metrics of the points' deterministic runs (one vmapped call)."""
-        out = self._run(*_split((_device(values), jnp.asarray(table), jnp.asarray(theta0)),
-                                mesh))
+        out = _on_devices(self._run, mesh, _device(values), jnp.asarray(table),
+                          jnp.asarray(theta0))
         return {k: np.asarray(v, float) for k, v in out.items()}
 
 
@@ -406,26 +406,29 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
             default_y_max(k, np.asarray(st.kinetics.counts[:, 0]))
             for (k, _), st in zip(runs, states))
 
+    # Each device runs its share of the runs (state, kinetics, networks and keys alike).
     def networks():
-        return _split(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
-                      spread)
+        return _shares(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
+                       spread)
 
-    kinetic = _split(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
-    lane_keys = _split(jnp.stack([k[1] for k in keys]), spread)
+    kinetic = _shares(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
+    lane_keys = _shares(jnp.stack([k[1] for k in keys]), spread)
     net = {"network": networks()}
     n_chunks = -(-n_frames // STOCH_FRAMES_PER_CHUNK)
 
     def length(c):          # frames of chunk c: the last one may be shorter
         return min(STOCH_FRAMES_PER_CHUNK, n_frames - c * STOCH_FRAMES_PER_CHUNK)
 
-    def advance(s, c):
-        new, recs, counts = _runs_chunk(s, kinetic, tissue, coupling, net["network"], lane_keys,
-                                        length(c), per_frame)
-        return new, (recs, counts)
+    def advance(shares, c):
+        # Every share is dispatched before any result is read: the devices run at once.
+        out = [_runs_chunk(s, k, tissue, coupling, n, key, length(c), per_frame)
+               for s, k, n, key in zip(shares, kinetic, net["network"], lane_keys)]
+        return [o[0] for o in out], [o[1:] for o in out]
 
     def overflow(new, out):
         # Run by run, as run_coupled checks its one run, on one host copy of the batch.
-        host, recs, network = jax.device_get((new, out[0], net["network"]))
+        host, recs, network = (_joined(jax.device_get(t)) for t in
+                               (new, [o[0] for o in out], net["network"]))
         for r in range(len(runs)):
             full = _overflow(_member(host, r), _member(recs, r), coupling, _member(network, r))
             if full is not None:
@@ -433,25 +436,26 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
                                            f"seed {runs[r][1]}): {full.where}")
         return None
 
-    def grow(s, full):
+    def grow(shares, full):
         if full.buffer == "table":
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = networks()
         # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
-        return _stack([_grow(_member(s, r), full, coupling, None)
-                       for r in range(_batch_size(s))])
+        return [_stack([_grow(_member(s, r), full, coupling, None)
+                        for r in range(_batch_size(s))]) for s in shares]
 
     frames = []
 
     def record(start, new, out, c):
-        if bool(np.asarray(new.negative).any()) or bool(np.asarray(new.kinetics.negative).any()):
+        if any(bool(np.asarray(s.negative).any()) or bool(np.asarray(s.kinetics.negative).any())
+               for s in new):
             t = (c * STOCH_FRAMES_PER_CHUNK + length(c)) * save_dt
             raise ParameterError(f"a count went negative before t = {t:g}: the transport step "
                                  "dt * alpha * L is too large; lower alpha")
-        frames.append(np.asarray(out[1][..., 0])[:len(runs)])
+        frames.append(np.concatenate([np.asarray(o[1][..., 0]) for o in out])[:len(runs)])
 
-    run_chunks(_stack(states), n_chunks, advance, overflow=overflow, grow=grow, record=record,
-               place=lambda s: _split(s, spread), progress=False)
+    run_chunks(_shares(_stack(states), spread), n_chunks, advance, overflow=overflow, grow=grow,
+               record=record, place=lambda shares: _placed(shares, spread), progress=False)
     x = np.concatenate(frames, axis=1)[:, n_frames - keep:]
     x = x.reshape(len(kinetics), len(seeds), *x.shape[1:])
     if not coupling.slow_scale:
@@ -476,14 +480,41 @@ def _batch_size(tree) -> int:
     return jax.tree.leaves(tree)[0].shape[0]
 
 
-def _split(tree, mesh):
-    """``tree`` (every leaf with a leading batch axis) padded with copies of its last member
-    to a multiple of the devices of ``mesh`` and split over them along that axis; unchanged
-    where ``mesh`` has one device. Members are independent, so each gives what one device
-    gives; the caller drops the padding."""
+def _shares(tree, mesh) -> list:
+    """A batch ``tree`` (every leaf with a leading batch axis) as one share per device of
+    ``mesh``: padded with copies of its last member to a multiple of the device count, cut
+    into contiguous shares, each put on its device; ``[tree]`` itself on one device. Members
+    are independent, so each gives what it gives on one device; the caller drops the
+    padding. Each device runs its own share as its own call: no program spans devices (on
+    a CPU, a program over several host devices with more than one loop can wait forever
+    when they share one core)."""
     if mesh.devices.size == 1:
-        return tree
-    return dv.shard(dv.pad(tree, dv.padded_size(_batch_size(tree), mesh)), mesh)
+        return [tree]
+    tree = dv.pad(tree, dv.padded_size(_batch_size(tree), mesh))
+    k = _batch_size(tree) // mesh.devices.size
+    return _placed([dv.take(tree, i * k, (i + 1) * k) for i in range(mesh.devices.size)], mesh)
+
+
+def _placed(shares: list, mesh) -> list:
+    """Share i on device i of ``mesh`` (where growth built it anew elsewhere)."""
+    if mesh.devices.size == 1:
+        return shares
+    return [jax.device_put(s, d) for s, d in zip(shares, mesh.devices.flat)]
+
+
+def _joined(shares: list):
+    """One host batch from per-device shares (see :func:`_shares`)."""
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *shares)
+
+
+def _on_devices(fn, mesh, *args):
+    """``fn(*args)`` for a batch (the leading axis of every leaf of ``args``), each device of
+    ``mesh`` running ``fn`` on its share (:func:`_shares`; dispatched one after the other,
+    they run at once): host arrays, the padding dropped. On one device, ``fn(*args)``."""
+    if mesh.devices.size == 1:
+        return fn(*args)
+    out = [fn(*share) for share in _shares(args, mesh)]
+    return dv.unpad(_joined(out), _batch_size(args))
 
 
 @eqx.filter_jit
