@@ -264,6 +264,8 @@ def test_choose_ssa_follows_the_event_budget():
 @pytest.mark.parametrize("argv, message", [
     (["--stochastic-seeds", "-1"], "--stochastic-seeds must be a non-negative integer, got -1"),
     (["--ssa", "fast"], "--ssa must be one of 'exact', 'slow-scale', got 'fast'"),
+    (["--devices", "0"], "devices must be an integer from 1 to the"),
+    (["--devices", "1000000"], "got 1000000"),
 ])
 def test_bad_stochastic_option_is_one_line_exit_2(argv, message, tmp_path, capsys):
     assert main(["sweep", "fig3a", "--param", "A_T", "1", "2", *argv,
@@ -434,3 +436,29 @@ def test_stochastic_frames_that_grow_equal_those_with_room_from_the_start(scenar
     roomy = sw.stochastic_frames(st, kinetics, mesh, [0], 1.0, 0.5, 2,
                                  queue_capacity=capacity, y_max=y_max)
     np.testing.assert_array_equal(tight, roomy)
+
+
+def test_a_sweep_on_two_devices_equals_one_device(tmp_path):
+    """``--devices 2`` on two host devices: 3 points (one batch, padded to 4) and 3 x 3
+    stochastic runs (padded to 10), each device running its share; every variable of
+    sweep.nc equals the one-device map bit for bit."""
+    import xarray as xr
+    from test_devices import run_python
+
+    argv = ["sweep", "fig3a-audited", "--param", "A_T", "1", "3", "--points", "3", "--rows",
+            "3", "--cols", "4", "--t1", "8", "--batch", "3", "--stochastic-seeds", "3",
+            "--ssa", "slow-scale", "--no-progress"]
+    code = f"""
+        import jax
+        from jaxtissue.cli import main
+        assert jax.device_count() == 2
+        for n in (1, 2):
+            assert main({argv!r} + ["--devices", str(n), "--out", r"{tmp_path}/d" + str(n)]) == 0
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    with xr.open_dataset(tmp_path / "d1" / "sweep.nc") as one, \
+            xr.open_dataset(tmp_path / "d2" / "sweep.nc") as two:
+        assert set(one.data_vars) == set(two.data_vars) and "stoch_R1" in one.data_vars
+        for name in one.data_vars:
+            assert np.array_equal(one[name].values, two[name].values, equal_nan=True), name
+        assert np.ptp(one.stoch_R1.values) > 0           # the points are different runs
