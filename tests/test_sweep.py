@@ -386,10 +386,11 @@ def test_a_sweep_split_over_two_processes_equals_one_process(one_and_two_process
     pytest.param("fig3a-audited", "slow-scale", marks=pytest.mark.slow)])
 def test_stochastic_frames_that_grow_equal_those_with_room_from_the_start(scenario, ssa,
                                                                           monkeypatch):
-    # Two points, seed 0: every queue starts exactly full (its capacity the most productions
-    # pending at the start) and the slow-scale tables end one above the start's largest Y.
-    # The first chunk fills them; they grow and the chunk is repeated. The same starts given
-    # the grown sizes from the start (so the same tables) give the same frames.
+    # Every queue starts exactly full (its capacity the most productions pending at the
+    # start) and the slow-scale tables end one above the start's largest Y (seed 0, two
+    # points: its Y is the lowest of the first seeds, so they fill soon; exact: one point,
+    # two seeds). The first chunk fills them; they grow and the chunk is repeated. The same
+    # starts given the grown sizes from the start (so the same tables) give the same frames.
     import equinox as eqx
 
     import jaxtissue.coupled.run as coupled_run
@@ -401,7 +402,9 @@ def test_stochastic_frames_that_grow_equal_those_with_room_from_the_start(scenar
     st = setup(scenario, rows=3, cols=4, kinetics="stochastic",
                overrides={"mechanics": False, "ssa": ssa})
     mesh = stripe(3, 4, st.tissue.boundary)
-    kinetics = [st.kinetic, st.kinetic.replace(alpha=0.5 * float(st.kinetic.alpha))]
+    slow = ssa == "slow-scale"
+    kinetics = [st.kinetic] + [st.kinetic.replace(alpha=0.5 * float(st.kinetic.alpha))] * slow
+    seeds = [0] if slow else [0, 1]
     real_start, real_grow, real_network = (coupled.init_state, coupled_run._grow,
                                            coupled.network_of)
     grown, tables = [], []
@@ -426,14 +429,13 @@ def test_stochastic_frames_that_grow_equal_those_with_room_from_the_start(scenar
     monkeypatch.setattr(coupled, "network_of", network_of)
     start = full_queues(mesh, st.kinetic, st.tissue, st.coupling,
                         jax.random.split(jax.random.key(0))[0])
-    slow = ssa == "slow-scale"
     y0 = int(np.asarray(start.kinetics.counts[:, 0]).max()) + 1 if slow else None
-    tight = sw.stochastic_frames(st, kinetics, mesh, [0], 1.0, 0.5, 2, y_max=y0)
+    tight = sw.stochastic_frames(st, kinetics, mesh, seeds, 1.0, 0.5, 2, y_max=y0)
     capacity, y_max = grown[-1][1], tables[-1]
     assert {b for b, _ in grown} == ({"queue", "table"} if slow else {"queue"})
     assert capacity > start.kinetics.capacity and (not slow or y_max > y0)
     monkeypatch.undo()
-    roomy = sw.stochastic_frames(st, kinetics, mesh, [0], 1.0, 0.5, 2,
+    roomy = sw.stochastic_frames(st, kinetics, mesh, seeds, 1.0, 0.5, 2,
                                  queue_capacity=capacity, y_max=y_max)
     np.testing.assert_array_equal(tight, roomy)
 
