@@ -15,7 +15,7 @@ JAX's thread flags, the processor affinity and the precision):
 Compile time is excluded everywhere and printed for the ssa part. Run it under the thread
 setting to state: the package's default (one pinned core), ``JAXTISSUE_THREADS=2 python
 benchmarks/device_bench.py --devices 2 [--shard-cells]`` (two host devices: the SSA lanes and,
-with ``--shard-cells``, the cell axis of the dde and mech parts split over them),
+with ``--shard-cells``, the cell axes of the dde, mech and coupled parts split over them),
 ``JAXTISSUE_THREADS=xla`` (XLA's defaults), or ``--processes N`` (the ssa part's lanes split
 over N processes, one per core, started together after each has compiled).
 
@@ -132,16 +132,10 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
-def on_cells(tree, devices: int):
-    """``tree`` with the leading (cell or vertex) axis of every array leaf split over
-    ``devices`` devices (1: as it is); XLA's partitioner then splits the work and inserts the
-    exchanges the neighbour gathers need."""
-    if devices == 1:
-        return tree
-    mesh = dv.batch_mesh(devices)
-    return jax.tree.map(lambda a: jax.device_put(a, jax.sharding.NamedSharding(
-        mesh, jax.sharding.PartitionSpec(dv.BATCH))) if getattr(a, "ndim", 0) >= 1 and
-        a.shape[0] % devices == 0 else a, tree)
+def on_cells(tree, devices: int, *sizes: int):
+    """``tree`` with its cell (and vertex) axes, of sizes ``sizes``, split over ``devices``
+    devices as the drivers split them (:func:`jaxtissue.devices.shard_cells`; 1: as it is)."""
+    return dv.shard_cells(tree, dv.cell_mesh(devices), sizes)
 
 
 def dde_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:
@@ -152,7 +146,7 @@ def dde_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:
     p = jt.preset("fig3")
     nb = lattice.hex_neighbours(cells // COLS, COLS)
     phase = jnp.asarray(np.random.default_rng(0).uniform(0, 2 * np.pi, nb.idx.shape[0]))
-    phase, nb = on_cells((phase, nb), devices)
+    phase, nb = on_cells((phase, nb), devices, cells)
 
     def history(t, phase):
         return 10.0 * (1 + 0.5 * jnp.sin(jnp.pi * t / p.tau + phase)), jnp.zeros_like(phase)
@@ -170,7 +164,8 @@ def mech_times(cells: int, scan_steps: int, repeats: int, devices: int = 1
     arrays split over ``devices``)."""
     from jaxtissue.tissue import forces, mechanics_step, stripe
 
-    mesh = on_cells(stripe(cells // COLS, COLS), devices)
+    mesh = stripe(cells // COLS, COLS)
+    mesh = on_cells(mesh, devices, mesh.cell_alive.shape[0], mesh.vertices.shape[0])
     tp = jt.TissueParams()
     key = jax.random.key(0)
     force = jax.jit(forces)
@@ -181,14 +176,16 @@ def mech_times(cells: int, scan_steps: int, repeats: int, devices: int = 1
             best(lambda: scan(mesh), max(1, repeats // 10)) / scan_steps)
 
 
-def coupled_step(cells: int, steps: int, repeats: int) -> float:
-    """Seconds per dt_mech of the deterministic coupled step, ``steps`` in one chunk."""
+def coupled_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:
+    """Seconds per dt_mech of the deterministic coupled step, ``steps`` in one chunk (cell and
+    vertex axes split over ``devices``)."""
     from jaxtissue import coupled as cp
     from jaxtissue.tissue import stripe
 
     mesh = stripe(cells // COLS, COLS)
     kp, tp, det = jt.preset("fig3"), jt.TissueParams(), cp.Coupling()
-    st = cp.init_state(mesh, kp, tp, det, jax.random.key(0))
+    st = on_cells(cp.init_state(mesh, kp, tp, det, jax.random.key(0)), devices,
+                  mesh.cell_alive.shape[0], mesh.vertices.shape[0])
     key = jax.random.key(1)
     return best(lambda: cp.run_chunk(st, kp, tp, det, None, key, steps)[0], repeats) / steps
 
@@ -218,7 +215,8 @@ def main():
     ap.add_argument("--processes", type=int, default=1,
                     help="ssa part: split the lanes over this many processes, one per core")
     ap.add_argument("--shard-cells", action="store_true",
-                    help="dde and mech parts: split the cell (and vertex) axis over --devices")
+                    help="dde, mech and coupled parts: split the cell (and vertex) axes over "
+                    "--devices")
     ap.add_argument("--rank", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--barrier", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dde-t340", action="store_true",
@@ -261,8 +259,9 @@ def main():
                   flush=True)
     if "coupled" in args.parts:
         for cells in args.cells:
-            per = coupled_step(cells, 20, args.repeats)
-            print(f"coupled {cells} cells: {per * 1e3:.2f} ms per dt_mech step", flush=True)
+            per = coupled_step(cells, 20, args.repeats, n_cells)
+            print(f"coupled {cells} cells on {n_cells} device(s): {per * 1e3:.2f} ms per dt_mech "
+                  "step", flush=True)
 
 
 if __name__ == "__main__":

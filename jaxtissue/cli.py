@@ -99,10 +99,10 @@ def add_precision_option(parser: argparse.ArgumentParser) -> None:
                         "steps, long runs and extreme parameters; recorded in run.json)")
 
 
-def add_devices_option(parser: argparse.ArgumentParser) -> None:
-    """``--devices N``: split the batch over the first N devices JAX sees (jaxtissue.devices)."""
+def add_devices_option(parser: argparse.ArgumentParser, what: str = "the lanes") -> None:
+    """``--devices N``: split ``what`` over the first N devices JAX sees (jaxtissue.devices)."""
     parser.add_argument("--devices", type=int, default=None, metavar="N",
-                        help="split the lanes over the first N devices JAX sees (default: all; "
+                        help=f"split {what} over the first N devices JAX sees (default: all; "
                         "on a CPU one, unless JAXTISSUE_THREADS asks for more)")
 
 

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PyTree
 
+from . import devices as dv
 from .driver import Checkpoint, Overflow, run_chunks
 from .errors import ParameterError, SolverError
 from .io import fingerprint
@@ -464,7 +465,7 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
                   args: Any = None, *, t0: float = 0.0, method: str = "rk4", saveat: Any = None,
                   chunk: int | None = None, progress: bool | None = None,
                   checkpoint: Any = None, checkpoint_every: float = 60.0,
-                  throw: bool = True) -> Solution:
+                  throw: bool = True, devices: int | None = None) -> Solution:
     """:func:`solve` driven from the host (:func:`jaxtissue.driver.run_chunks`) in jitted
     chunks of ``chunk`` steps of ``dt`` (default 4 tau/dt, four delay intervals).
 
@@ -482,6 +483,10 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
     seconds of wall clock and after the last chunk (:class:`jaxtissue.driver.Checkpoint`). A
     call that finds the checkpoint of the same run (field by its name, start state, args, grid,
     saves and chunking) resumes from it and returns exactly the uninterrupted result.
+
+    ``devices``: the cell axis (the leading axis of y's arrays) of the state and of ``args``
+    is split over this many of the local devices (None: all of them;
+    :func:`jaxtissue.devices.shard_cells`); the same solution to rounding.
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
@@ -529,8 +534,12 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
         ckpt = Checkpoint(checkpoint, "jaxtissue.dde.solve_chunked", fingerprint(
             f, state, args, steps, n_total, chunk), checkpoint_every)
     like = (state, tmap(lambda y: np.zeros((0,) + y.shape, y.dtype), state.y))
+    split = dv.cell_mesh(devices)
+    cells = {np.shape(y)[0] for y in jax.tree.leaves(state.y) if np.ndim(y)}
+    args = dv.shard_cells(args, split, cells)
     state = run_chunks(state, n_chunks, advance_chunk, record=record, checkpoint=ckpt,
-                       snapshot=snapshot, restore=restore, like=like, desc="dde",
+                       snapshot=snapshot, restore=restore, like=like,
+                       place=lambda st: dv.shard_cells(st, split, cells), desc="dde",
                        progress=progress)
     status = failure[0] if failure else _no_failure()
     if failure and throw:

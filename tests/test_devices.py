@@ -18,6 +18,7 @@ import pytest
 from jaxtissue import _config
 from jaxtissue import devices as dv
 from jaxtissue.errors import ParameterError
+from jaxtissue.tissue import stripe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -178,3 +179,50 @@ def test_two_processes_write_one_processes_spectrum(one_and_two_processes):
     assert json.loads((two / "run.json").read_text())["provenance"]["processes"] == 2
     assert sorted(x.name for x in two.iterdir()) == sorted(x.name for x in one.iterdir())
     assert (two / "spectrum.csv").read_bytes() == (one / "spectrum.csv").read_bytes()
+
+
+def test_cell_axes_split_over_two_devices_give_one_devices_runs(tmp_path):
+    """The drivers' cell-axis split (``devices=2``, two host devices) against one device: the
+    tissue DDE through the ``dde`` command (trajectory.csv), a tissue run and a deterministic
+    coupled run of a 6 x 10 stripe. The threshold of the motion law (F0) turns a rounding
+    difference into a step or none, so the mechanics are compared with F0 = 0, where the law
+    is continuous and the runs must agree to float32 rounding. Each run's final state must
+    really lie on two devices."""
+    code = f"""
+        import jax, numpy as np
+        import jaxtissue as jt
+        from jaxtissue import coupled as cp
+        from jaxtissue.cli import main
+        from jaxtissue.tissue import stripe, run_tissue
+        assert jax.device_count() == 2
+        for n in (1, 2):
+            assert main(["dde", "--cells", "lattice", "--rows", "6", "--cols", "10", "--t1", "30",
+                         "--history", "random", "--x0", "10", "--no-progress", "--devices",
+                         str(n), "--out", r"{tmp_path}/dde" + str(n)]) == 0
+        tp = jt.TissueParams(F0=0.0)
+        mesh = stripe(6, 10)
+        out = {{}}
+        for n in (1, 2):
+            t = run_tissue(mesh, tp, jax.random.key(1), 100, chunk=50, devices=n, progress=False)
+            c = cp.run_coupled(mesh, jt.preset("fig3"), tp, cp.Coupling(), jax.random.key(0),
+                               3.0, devices=n, progress=False)
+            for name, s in (("tissue", t.state.mesh), ("coupled", c.state.tissue.mesh)):
+                assert len(s.vertices.sharding.device_set) == n, (name, n)
+            out[n] = dict(tissue=np.asarray(t.state.mesh.vertices),
+                          coupled=np.asarray(c.state.tissue.mesh.vertices),
+                          x=np.stack([f["x"] for f in c.frames]))
+        np.savez(r"{tmp_path}/runs.npz", **{{k + str(n): v for n, d in out.items()
+                                             for k, v in d.items()}})
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    one, two = (np.genfromtxt(tmp_path / f"dde{n}" / "trajectory.csv", delimiter=",",
+                              names=True) for n in (1, 2))
+    for name in one.dtype.names:
+        np.testing.assert_allclose(two[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
+    assert one["x_std"][-1] > 0.1            # the cells differ: the neighbour sums matter
+    runs = np.load(tmp_path / "runs.npz")
+    start = np.asarray(stripe(6, 10).vertices)
+    for name in ("tissue", "coupled"):
+        assert np.abs(runs[name + "1"] - start).max() > 1e-3, name      # the vertices moved
+        np.testing.assert_allclose(runs[name + "2"], runs[name + "1"], atol=2e-5, err_msg=name)
+    np.testing.assert_allclose(runs["x2"], runs["x1"], rtol=1e-5)

@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dde, kinetics, lattice
-from ..cli import (add_checkpoint_option, add_out_option, add_preset_option, add_progress_option,
-                   add_set_option, check_memory, options_record,
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
+                   add_progress_option, add_set_option, check_memory, options_record,
                    parse_assignments)
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
@@ -53,6 +53,7 @@ def add_arguments(parser):
     parser.add_argument("--save-dt", type=float, default=None,
                         help="time between saved rows, a multiple of --dt "
                         f"(default: about {AUTO_ROWS} rows)")
+    add_devices_option(parser, "the cell axis")
     add_checkpoint_option(parser)
     add_progress_option(parser)
     add_out_option(parser)
@@ -135,7 +136,8 @@ def run(args):
                     scale=[np.maximum(np.abs(a).max(), abs(float(s))) for a, s in zip(y0s, star)],
                     rates=_step_rates(p, lone))
     sol = dde.solve_chunked(f, history, args.t1, args.dt, tau, fargs, method=args.method,
-                            saveat=ts, progress=args.progress, checkpoint=args.checkpoint)
+                            saveat=ts, progress=args.progress, checkpoint=args.checkpoint,
+                            devices=args.devices)
     if lone:
         columns = {"t": ts, "x": np.asarray(sol.ys)}
     else:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
-                   parse_assignments)
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
+                   add_set_option, parse_assignments)
 
 NAME = "run"
 HELP = ("run a coupled-tissue scenario (fig3a, fig3b, fig4, fig5, demo; --list); write "
@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="recorded frames after t = 0 (default one per time unit)")
     parser.add_argument("--kinetics", choices=("deterministic", "stochastic"), default=None,
                         help="override the scenario's kinetics")
+    add_devices_option(parser, "the cell and vertex axes")
     add_checkpoint_option(parser)
     add_out_option(parser)
     add_progress_option(parser)
@@ -62,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     record = run_scenario(args.scenario, args.out, seed=args.seed,
                           overrides=parse_assignments(args.set), t1=args.t1, rows=args.rows,
                           cols=args.cols, frames=args.frames, kinetics=args.kinetics,
-                          checkpoint=args.checkpoint, progress=args.progress)
+                          checkpoint=args.checkpoint, progress=args.progress,
+                          devices=args.devices)
     final = record["final"]
     print(f"{NAME} {args.scenario}: t = {final['t']:g}, {int(final['cells'])} cells, "
           f"x_mean = {final['x_mean']:.4g}, R1 = {final['R1']:.3f}, R2 = {final['R2']:.3f}, "

@@ -6,8 +6,8 @@ import argparse
 
 import numpy as np
 
-from ..cli import (add_checkpoint_option, add_out_option, add_progress_option, add_set_option,
-                   check_memory, options_record, parse_assignments)
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
+                   add_set_option, check_memory, options_record, parse_assignments)
 from ..errors import ParameterError
 from ..params import TissueParams, check_positive, check_positive_int
 
@@ -33,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random force (default 0)")
     parser.add_argument("--color", choices=("area", "sides"), default="area",
                         help="per-cell field the cells are coloured by (default area)")
+    add_devices_option(parser, "the cell and vertex axes")
     add_checkpoint_option(parser)
     add_out_option(parser)
     add_progress_option(parser)
@@ -68,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
                   vertex_capacity=2 * args.cols * (args.rows + 1) + 2 * spare)
     chunk = max(1, -(-n_steps // args.frames))
     result = run_tissue(mesh, params, jax.random.key(args.seed), n_steps, chunk=chunk,
-                        progress=args.progress, checkpoint=args.checkpoint)
+                        progress=args.progress, checkpoint=args.checkpoint,
+                        devices=args.devices)
     frames = result.frames
     for f in frames:
         if not np.all(np.isfinite(np.asarray(f.mesh.vertices)[np.asarray(f.mesh.vertex_alive)])):

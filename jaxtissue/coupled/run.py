@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dde, ssa
+from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import ParameterError, SolverError, TissueError
 from ..io import fingerprint
@@ -186,7 +187,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                 progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
                 check: bool = True, full_check_every: int = 10,
-                max_frames_per_chunk: int = 10) -> CoupledRun:
+                max_frames_per_chunk: int = 10, devices: int | None = None) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
     ``frame_every`` time units (a multiple of the mechanics step ``tissue.dt``).
 
@@ -202,7 +203,9 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     stochastic kinetics' network of one cell (default the auto-repressor of ``kinetic``, or
     its slow-scale network; another one must keep the species and their order, e.g. the same
     reactions with other rates). ``queue_capacity``: the SSA queues' start size (at least what
-    the start's pending productions need; full queues grow).
+    the start's pending productions need; full queues grow). ``devices``: the cell and vertex
+    axes are split over this many of the local devices (None: all of them;
+    :func:`jaxtissue.devices.shard_cells`); the same run to rounding.
     """
     dt = float(tissue.dt)
     per_frame = int(round(frame_every / dt))
@@ -286,11 +289,17 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         return (state, [frames[0]] * (done * per_chunk + 1),
                 np.zeros(done * per_chunk + 1, np.int64))
 
+    split = dv.cell_mesh(devices)
+
+    def place(s):
+        m = s.tissue.mesh
+        return dv.shard_cells(s, split, (m.cell_alive.shape[0], m.vertices.shape[0]))
+
     state = run_chunks(state, n_frames // per_chunk, advance,
                        overflow=lambda s, out: _overflow(s, out[0], coupling, net["network"]),
                        grow=grow_run if grow else None,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
-                       like=like, desc="run", progress=progress)
+                       like=like, place=place, desc="run", progress=progress)
     species = () if network is None else (
         AUTOREPRESSOR_SPECIES if coupling.slow_scale else tuple(network.species))
     return CoupledRun(state, frames, species, np.array(events, np.int64))

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
+from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
@@ -183,7 +184,8 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
                target_area: Float[Array, " C"] | None = None,
                on_chunk: Callable[[TissueState], None] | None = None,
                progress: bool | None = None, checkpoint: Any = None,
-               checkpoint_every: float = 60.0, check: bool = True) -> TissueRun:
+               checkpoint_every: float = 60.0, check: bool = True,
+               devices: int | None = None) -> TissueRun:
     """Run ``n_steps`` steps of duration ``params.dt`` in jitted chunks of ``chunk`` steps.
 
     Between chunks the host checks the overflow flags. A T1 or a division that needs a
@@ -207,6 +209,9 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     chunk (:class:`jaxtissue.driver.Checkpoint`). A call that finds the checkpoint of the same
     run (mesh, parameters, key, steps, chunk and limits) resumes from it and returns exactly
     the uninterrupted result; ``on_chunk`` is then called for the remaining chunks only.
+
+    ``devices``: the cell and vertex axes are split over this many of the local devices (None:
+    all of them; :func:`jaxtissue.devices.shard_cells`); the same run to rounding.
     """
     from .geometry import cell_areas
 
@@ -258,6 +263,11 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
             mesh, params, key, n_steps, chunk, max_divisions, grow, k_limit, cell_limit,
             target_area), checkpoint_every)
     record_frame(state)         # t = 0; a resumed run restores its own
+    split = dv.cell_mesh(devices)
+
+    def place(s):
+        return dv.shard_cells(s, split, (s.mesh.cell_alive.shape[0], s.mesh.vertices.shape[0]))
+
     state = run_chunks(
         state, -(-n_steps // chunk), advance,
         overflow=lambda s, rec: overflow(s, rec, max_divisions),
@@ -265,7 +275,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
         if grow else None,
         record=record, checkpoint=ckpt,
         snapshot=lambda s: _records_tree(s, frames, rows, divisions, t1), restore=restore,
-        like=lambda n: _records_like(state, n), desc="tissue", progress=progress)
+        like=lambda n: _records_like(state, n), place=place, desc="tissue", progress=progress)
     topology = {name: np.array([r[name] for r in rows]) for name in _ROW_COLUMNS}
     return TissueRun(state, frames, topology, *_event_arrays(divisions, t1))
 

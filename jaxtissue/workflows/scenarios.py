@@ -244,10 +244,12 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                  overrides: Mapping[str, Any] | None = None, t1: float | None = None,
                  rows: int | None = None, cols: int | None = None, frames: int | None = None,
                  kinetics: str | None = None, checkpoint: str | Path | None = None,
-                 progress: bool | None = None, gif_frames: int = 80) -> dict[str, Any]:
+                 progress: bool | None = None, gif_frames: int = 80,
+                 devices: int | None = None) -> dict[str, Any]:
     """Run a scenario and write its files into ``out`` (see the module docstring); returns
     the run.json record. ``frames``: frames after t = 0 (default one per time unit; the
-    frame interval is rounded to a multiple of the mechanics step)."""
+    frame interval is rounded to a multiple of the mechanics step). ``devices``: see
+    :func:`jaxtissue.coupled.run_coupled`."""
     from .. import coupled
     from ..io import provenance, write_csv, write_fields, write_json
     from ..tissue import stripe
@@ -284,7 +286,8 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                   vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
     clock = time.monotonic()
     run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t_end,
-                              frame_every=frame_every, progress=progress, checkpoint=checkpoint)
+                              frame_every=frame_every, progress=progress, checkpoint=checkpoint,
+                              devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
     summary = pattern_summary(run.frames)
