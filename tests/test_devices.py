@@ -226,3 +226,29 @@ def test_cell_axes_split_over_two_devices_give_one_devices_runs(tmp_path):
         assert np.abs(runs[name + "1"] - start).max() > 1e-3, name      # the vertices moved
         np.testing.assert_allclose(runs[name + "2"], runs[name + "1"], atol=2e-5, err_msg=name)
     np.testing.assert_allclose(runs["x2"], runs["x1"], rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_stochastic_coupled_run_on_two_devices_is_one_devices_bit_for_bit(tmp_path):
+    """The exact SSA's lanes are the cells: split over two host devices with the moving mesh
+    (fig3a, 4 x 10 cells, to t = 2), every frame's counts and the event total equal one
+    device's bit for bit (the lanes' streams are their own; the mechanics agreed to the bit
+    over this span)."""
+    code = f"""
+        import jax, numpy as np
+        from jaxtissue import coupled as cp
+        from jaxtissue.tissue import stripe
+        from jaxtissue.workflows.scenarios import setup
+        s = setup("fig3a", rows=4, cols=10, kinetics="stochastic")
+        for n in (1, 2):
+            r = cp.run_coupled(stripe(4, 10), s.kinetic, s.tissue, s.coupling,
+                               jax.random.key(3), 2.0, devices=n, progress=False)
+            assert len(r.state.kinetics.counts.sharding.device_set) == n
+            np.savez(r"{tmp_path}/d" + str(n), counts=np.stack([f["counts"] for f in r.frames]),
+                     events=r.events)
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}, timeout=900)
+    one, two = (np.load(tmp_path / f"d{n}.npz") for n in (1, 2))
+    assert one["events"].sum() > 0
+    for name in ("counts", "events"):
+        np.testing.assert_array_equal(two[name], one[name], err_msg=name)
