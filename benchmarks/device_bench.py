@@ -135,7 +135,7 @@ def _timed(fn) -> float:
 def on_cells(tree, devices: int, *sizes: int):
     """``tree`` with its cell (and vertex) axes, of sizes ``sizes``, split over ``devices``
     devices as the drivers split them (:func:`jaxtissue.devices.shard_cells`; 1: as it is)."""
-    return dv.shard_cells(tree, dv.cell_mesh(devices), sizes)
+    return dv.shard_cells(tree, dv.split_mesh(devices), sizes)
 
 
 def dde_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:

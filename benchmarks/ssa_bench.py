@@ -23,10 +23,11 @@ Cases:
         second half, and the queue bytes per lane.
 Events of the other tools are counted as the same expected number of events (same model,
 same time span), measured by jaxtissue. Timings are wall-clock on a shared machine: compare
-the ratios printed side by side. Like for like: case (i) is also run with jaxtissue recording
-on bioscrape's tau/200 grid (the step bioscrape needs), and that ratio is the headline; both
-tools compute in their default precision (jaxtissue float32 clocks, bioscrape float64), which
-the table states; jaxtissue's compile time is excluded from its rate and printed beside it.
+the ratios printed side by side. Like for like: cases (i) and (i') are also run with jaxtissue
+recording on bioscrape's tau/200 grid (the step bioscrape needs), and those ratios are the
+headlines; both tools compute in their default precision (jaxtissue float32 clocks,
+bioscrape float64), which the table states; jaxtissue's compile time is excluded from its
+rate and printed beside it.
 The first line states the devices, XLA_FLAGS and the processors the run may use (jaxtissue's
 default: one core, one device; ``JAXTISSUE_THREADS=2`` gives two host devices, over which case
 (iii)'s lanes are sharded).
@@ -122,12 +123,12 @@ def case_delayed(t1: float, rows: list, lanes: int = 1):
     tool = "jaxtissue (exact delays, 100 outputs, f32)"
     rows.append((label, tool, ev, sec))
     COMPILE[label, tool] = comp
-    same = "(i) same work: both on the output grid tau/200"
-    if lanes == 1:
-        # The headline: jaxtissue recording on the grid bioscrape needs (see transient_bias).
-        sec_g, ev_g, _, comp = jt_run(net, [0], 1, t1, round(t1 / TAU * 200))
-        rows.append((same, "jaxtissue on the tau/200 grid (f32)", ev_g, sec_g))
-        COMPILE[same, "jaxtissue on the tau/200 grid (f32)"] = comp
+    same = ("(i) same work: both on the output grid tau/200" if lanes == 1 else
+            f"(i') same work: {lanes} runs, both on tau/200")
+    # The headline: jaxtissue recording on the grid bioscrape needs (see transient_bias).
+    sec_g, ev_g, _, comp = jt_run(net, [0], lanes, t1, round(t1 / TAU * 200))
+    rows.append((same, "jaxtissue on the tau/200 grid (f32)", ev_g, sec_g))
+    COMPILE[same, "jaxtissue on the tau/200 grid (f32)"] = comp
     try:
         one = bioscrape_delayed_birth_death()
         sample = min(lanes, 50)
@@ -137,8 +138,8 @@ def case_delayed(t1: float, rows: list, lanes: int = 1):
                              repeat=1 if div >= 500 or lanes > 1 else 3)
             rows.append((label, f"bioscrape dt = tau/{div}" + (
                 f" ({sample} runs timed, scaled)" if lanes > 1 else ""), ev, sec_b * lanes / sample))
-            if lanes == 1 and div == 200:
-                rows.append((same, "bioscrape dt = tau/200 (f64)", ev, sec_b))
+            if div == 200:
+                rows.append((same, "bioscrape dt = tau/200 (f64)", ev_g, sec_b * lanes / sample))
     except Exception as err:  # noqa: BLE001 - any failure is reported in the table
         rows.append((label, f"bioscrape: {type(err).__name__}: {err}"[:80], 0, np.nan))
     if lanes > 1:

@@ -534,7 +534,7 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
         ckpt = Checkpoint(checkpoint, "jaxtissue.dde.solve_chunked", fingerprint(
             f, state, args, steps, n_total, chunk), checkpoint_every)
     like = (state, tmap(lambda y: np.zeros((0,) + y.shape, y.dtype), state.y))
-    split = dv.cell_mesh(devices)
+    split = dv.split_mesh(devices)
     cells = {np.shape(y)[0] for y in jax.tree.leaves(state.y) if np.ndim(y)}
     args = dv.shard_cells(args, split, cells)
     state = run_chunks(state, n_chunks, advance_chunk, record=record, checkpoint=ckpt,

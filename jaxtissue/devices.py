@@ -128,9 +128,9 @@ def shard_lanes(state, mesh: Mesh):
     return shard(pad(state, padded_size(state.n_lanes, mesh), axes), mesh, axes)
 
 
-def cell_mesh(devices: int | None = None) -> Mesh | None:
-    """The mesh a driver splits its cell axis over: :func:`batch_mesh` of ``devices`` (None:
-    every local device), or None where that is one device (nothing to split)."""
+def split_mesh(devices: int | None = None) -> Mesh | None:
+    """The mesh a driver splits its lanes or cells over: :func:`batch_mesh` of ``devices``
+    (None: every local device), or None where that is one device (nothing to split)."""
     mesh = batch_mesh(devices)
     return None if mesh.devices.size == 1 else mesh
 

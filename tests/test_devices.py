@@ -171,6 +171,29 @@ def test_two_devices_give_one_devices_spectrum_bit_for_bit(tmp_path):
     assert json.loads(one)["events"] > 0
 
 
+def test_simulate_splits_lanes_and_keeps_them_split_when_queues_grow(tmp_path):
+    """ssa.simulate with devices=2: 5 lanes (one padding copy) whose queues start with room for
+    2 pending births and grow to 32 during the run; the record (counts, events) equals one
+    device's bit for bit and holds the 5 real lanes only."""
+    code = f"""
+        import jax, numpy as np
+        import jaxtissue as jt
+        net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {{}}, {{"X": 1}}, 10.0, delay=1.0),
+                                      jt.ssa.Reaction("death", {{"X": 1}}, {{}}, 1.0)])
+        for n in (1, 2):
+            st = jt.ssa.init_state(net, [0], jax.random.key(4), lanes=5, capacity=2)
+            rec = jt.ssa.simulate(net, st, np.linspace(0.5, 20, 40), devices=n, progress=False)
+            assert rec.state.capacity >= 16 and rec.state.n_lanes == 5
+            assert len(rec.state.counts.sharding.device_set) == n
+            np.savez(r"{tmp_path}/d" + str(n), counts=rec.counts, events=rec.events)
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    one, two = (np.load(tmp_path / f"d{n}.npz") for n in (1, 2))
+    assert one["counts"].shape == (40, 5, 1) and one["events"].min() > 0
+    for name in ("counts", "events"):
+        np.testing.assert_array_equal(two[name], one[name], err_msg=name)
+
+
 def test_two_processes_write_one_processes_spectrum(one_and_two_processes):
     """The ensemble split over 2 local processes (``--processes 2``: jax.distributed on the
     CPU, one process per core), gathered by process 0 into one spectrum.csv, equals the

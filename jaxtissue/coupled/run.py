@@ -289,7 +289,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         return (state, [frames[0]] * (done * per_chunk + 1),
                 np.zeros(done * per_chunk + 1, np.int64))
 
-    split = dv.cell_mesh(devices)
+    split = dv.split_mesh(devices)
 
     def place(s):
         m = s.tissue.mesh

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
@@ -115,7 +116,8 @@ def grow_lanes(state: SSAState, lanes: int) -> SSAState:
 def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
              chunk: int | None = None, progress: bool | None = None, block: int | None = None,
              inner: int | None = None, tail: int | None = None,
-             checkpoint: str | Path | None = None, checkpoint_every: float = 60.0) -> Record:
+             checkpoint: str | Path | None = None, checkpoint_every: float = 60.0,
+             devices: int | None = None) -> Record:
     """Run all lanes through the output grid ``times`` and record the counts there.
 
     Args:
@@ -138,8 +140,16 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
             user propensity function counts by its name); else a ParameterError names the file.
             The resumed result equals the uninterrupted one exactly.
         checkpoint_every: seconds between checkpoint writes (0: after every chunk).
+        devices: the lanes are split over this many of the local devices (None: all of them;
+            :func:`jaxtissue.devices.shard_lanes`, padded with copies of the last lane, which
+            the record leaves out). Each lane gives the same bits on any number of devices.
     """
     grid = check_grid(times, float(np.max(np.asarray(state.t))))
+    lanes, split = state.n_lanes, dv.split_mesh(devices)
+    run_id = (network, state)
+    if split is not None:
+        state = dv.shard_lanes(state, split)
+        run_id += (state.n_lanes,)      # a checkpoint holds the padded lanes
     T = grid.size
     if chunk is None:
         chunk = max(1, -(-T // 50))
@@ -188,13 +198,17 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
     ckpt = None
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.ssa.simulate",
-                          fingerprint(network, state, padded, chunk), checkpoint_every)
+                          fingerprint(*run_id, padded, chunk), checkpoint_every)
     like = (state, np.zeros((0,) + state.counts.shape, state.counts.dtype), events)
     state = run_chunks(state, n_chunks, advance_chunk, overflow=lambda s, _: overflow(network, s),
                        grow=_grow if grow else None, record=record, checkpoint=ckpt,
-                       snapshot=snapshot, restore=restore, like=like, desc="ssa",
-                       progress=progress)
-    return Record(times=grid, counts=np.concatenate(out)[:T], state=state, events=events)
+                       snapshot=snapshot, restore=restore, like=like,
+                       place=None if split is None else (lambda s: dv.shard_lanes(s, split)),
+                       desc="ssa", progress=progress)
+    if split is not None:
+        state = dv.unpad(state, lanes, dv.ssa_lane_axes(state))
+    return Record(times=grid, counts=np.concatenate(out)[:T, :lanes], state=state,
+                  events=events[:lanes])
 
 
 def overflow(network: Network, state: SSAState) -> Overflow | None:

@@ -241,8 +241,11 @@ def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: s
             raise ParameterError(f"{name} = {float(t_end[i]):.9g} (entry {i}) is before the "
                                  f"clock {float(clock[i]):.9g} there: lanes only move forward")
         return t_end
-    return eqx.error_if(t_end, jnp.any(early), f"{name} is before the clock of a lane "
-                        "(state.t): lanes only move forward")
+    # The check guards a scalar that is added to t_end (+0 changes no time): guarding t_end
+    # itself would gather a lane-split t_end onto one device at every call.
+    zero = eqx.error_if(jnp.zeros((), t_end.dtype), jnp.any(early), f"{name} is before the "
+                        "clock of a lane (state.t): lanes only move forward")
+    return t_end + zero
 
 
 class _Events:

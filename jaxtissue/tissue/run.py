@@ -263,7 +263,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
             mesh, params, key, n_steps, chunk, max_divisions, grow, k_limit, cell_limit,
             target_area), checkpoint_every)
     record_frame(state)         # t = 0; a resumed run restores its own
-    split = dv.cell_mesh(devices)
+    split = dv.split_mesh(devices)
 
     def place(s):
         return dv.shard_cells(s, split, (s.mesh.cell_alive.shape[0], s.mesh.vertices.shape[0]))

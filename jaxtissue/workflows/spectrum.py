@@ -150,7 +150,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
                            groups=groups)
     check_option("ssa", ssa, SSA_METHODS)
-    mesh = dv.batch_mesh(devices)
+    dv.check_devices(devices)
     if ssa != "exact" and jax.process_count() > 1:
         raise ParameterError(f"the {ssa} SSA runs in one process; {jax.process_count()} "
                              "processes need ssa='exact'")
@@ -167,12 +167,11 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         if checkpoint is not None and jax.process_count() > 1:
             path = Path(checkpoint)
             checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
-        rec = simulate(net, dv.shard_lanes(state, mesh), times, checkpoint=checkpoint,
+        rec = simulate(net, state, times, checkpoint=checkpoint, devices=devices,
                        progress=progress if jax.process_index() == 0 else False)
-        lanes = share.stop - share.start
         # Lanes first for the gather (batch on axis 0) and for welch (time on the last axis).
-        raw = dv.gather(rec.counts[:, :lanes].transpose(1, 0, 2))
-        lane_events = dv.gather(rec.events[:lanes])
+        raw = dv.gather(rec.counts.transpose(1, 0, 2))
+        lane_events = dv.gather(rec.events)
     else:
         rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
