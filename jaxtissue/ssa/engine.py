@@ -330,8 +330,8 @@ _FIXED_INNER_LANES = 256
 _COMPACT_MIN_LANES = 128
 
 
-# Share of events that are delayed initiations or completions from which wide batches also
-# use large windows and tail blocks (see default_tuning).
+# Share of events that are delayed initiations or completions from which a network counts as
+# queue-heavy in default_tuning.
 _QUEUE_HEAVY = 0.05
 
 
@@ -339,16 +339,23 @@ def default_tuning(lanes: int, queue_share: float = 0.0) -> dict:
     """Loop tuning of :func:`advance` by lane count and by ``queue_share``, the share of events
     that are delayed initiations or completions (speed only; trajectories do not depend on it).
 
-    Many lanes: small windows and tail blocks, since every step rewrites them in every lane,
-    unless the network is queue-heavy, where a lane with small ones waits for a refill every
-    few steps. Few lanes: larger ones. Measured on a 2-core CPU: the fig4 auto-repressor (share
-    < 0.5%) at 1560 lanes runs 20-25% slower with block = tail = 8; a delayed birth-death
-    process (share 2/3) runs 2-2.5x faster with them at 300-2000 lanes; on one lane 8/8/32 is
-    the fastest of those tried."""
-    if lanes >= _FIXED_INNER_LANES:
-        if queue_share >= _QUEUE_HEAVY:
-            return dict(block=8, tail=8, inner=16)
+    Measured on one pinned core of a 2-core x86 CPU (2026-12-16), each setting against the
+    others on the same lanes and grid:
+
+    - Queue-light networks (share below :data:`_QUEUE_HEAVY`, e.g. the auto-repressor):
+      block = tail = 2 with 16 inner steps is the fastest or level from 4 to 1560 lanes and
+      from 37 to 8400 events per lane and output step (fig2b at 200 lanes: 1.4x faster than
+      8/8/32; fig4 at 1560 lanes: 2.47 s against 2.36 s with 32 inner steps).
+    - Queue-heavy networks on many lanes (a delayed birth-death process, share 2/3, 300 and
+      2000 lanes): 2/2 with 2 inner steps is the fastest at every grid tried, from 0.15 to
+      600 events per lane and output step, and 1.2x (sparse grid) to 3x (the tau/200 grid)
+      faster than 8/8/16: a completion ends a lane's inner run, so long runs idle.
+    - Queue-heavy on few lanes (up to 128): 8/8/32, 2/2/2 and 8/8/16 are level.
+    """
+    if queue_share < _QUEUE_HEAVY:
         return dict(block=2, tail=2, inner=16)
+    if lanes >= _FIXED_INNER_LANES:
+        return dict(block=2, tail=2, inner=2)
     return dict(block=8, tail=8, inner=32)
 
 
