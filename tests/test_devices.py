@@ -18,6 +18,7 @@ import pytest
 from jaxtissue import _config
 from jaxtissue import devices as dv
 from jaxtissue.errors import ParameterError
+from jaxtissue.tissue import stripe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -170,6 +171,29 @@ def test_two_devices_give_one_devices_spectrum_bit_for_bit(tmp_path):
     assert json.loads(one)["events"] > 0
 
 
+def test_simulate_splits_lanes_and_keeps_them_split_when_queues_grow(tmp_path):
+    """ssa.simulate with devices=2: 5 lanes (one padding copy) whose queues start with room for
+    2 pending births and grow to 32 during the run; the record (counts, events) equals one
+    device's bit for bit and holds the 5 real lanes only."""
+    code = f"""
+        import jax, numpy as np
+        import jaxtissue as jt
+        net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {{}}, {{"X": 1}}, 10.0, delay=1.0),
+                                      jt.ssa.Reaction("death", {{"X": 1}}, {{}}, 1.0)])
+        for n in (1, 2):
+            st = jt.ssa.init_state(net, [0], jax.random.key(4), lanes=5, capacity=2)
+            rec = jt.ssa.simulate(net, st, np.linspace(0.5, 20, 40), devices=n, progress=False)
+            assert rec.state.capacity >= 16 and rec.state.n_lanes == 5
+            assert len(rec.state.counts.sharding.device_set) == n
+            np.savez(r"{tmp_path}/d" + str(n), counts=rec.counts, events=rec.events)
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    one, two = (np.load(tmp_path / f"d{n}.npz") for n in (1, 2))
+    assert one["counts"].shape == (40, 5, 1) and one["events"].min() > 0
+    for name in ("counts", "events"):
+        np.testing.assert_array_equal(two[name], one[name], err_msg=name)
+
+
 def test_two_processes_write_one_processes_spectrum(one_and_two_processes):
     """The ensemble split over 2 local processes (``--processes 2``: jax.distributed on the
     CPU, one process per core), gathered by process 0 into one spectrum.csv, equals the
@@ -178,3 +202,76 @@ def test_two_processes_write_one_processes_spectrum(one_and_two_processes):
     assert json.loads((two / "run.json").read_text())["provenance"]["processes"] == 2
     assert sorted(x.name for x in two.iterdir()) == sorted(x.name for x in one.iterdir())
     assert (two / "spectrum.csv").read_bytes() == (one / "spectrum.csv").read_bytes()
+
+
+def test_cell_axes_split_over_two_devices_give_one_devices_runs(tmp_path):
+    """The drivers' cell-axis split (``devices=2``, two host devices) against one device: the
+    tissue DDE through the ``dde`` command (trajectory.csv), a tissue run and a deterministic
+    coupled run of a 6 x 10 stripe. The threshold of the motion law (F0) turns a rounding
+    difference into a step or none, so the mechanics are compared with F0 = 0, where the law
+    is continuous and the runs must agree to float32 rounding. Each run's final state must
+    really lie on two devices."""
+    code = f"""
+        import jax, numpy as np
+        import jaxtissue as jt
+        from jaxtissue import coupled as cp
+        from jaxtissue.cli import main
+        from jaxtissue.tissue import stripe, run_tissue
+        assert jax.device_count() == 2
+        for n in (1, 2):
+            assert main(["dde", "--cells", "lattice", "--rows", "6", "--cols", "10", "--t1", "30",
+                         "--history", "random", "--x0", "10", "--no-progress", "--devices",
+                         str(n), "--out", r"{tmp_path}/dde" + str(n)]) == 0
+        tp = jt.TissueParams(F0=0.0)
+        mesh = stripe(6, 10)
+        out = {{}}
+        for n in (1, 2):
+            t = run_tissue(mesh, tp, jax.random.key(1), 100, chunk=50, devices=n, progress=False)
+            c = cp.run_coupled(mesh, jt.preset("fig3"), tp, cp.Coupling(), jax.random.key(0),
+                               3.0, devices=n, progress=False)
+            for name, s in (("tissue", t.state.mesh), ("coupled", c.state.tissue.mesh)):
+                assert len(s.vertices.sharding.device_set) == n, (name, n)
+            out[n] = dict(tissue=np.asarray(t.state.mesh.vertices),
+                          coupled=np.asarray(c.state.tissue.mesh.vertices),
+                          x=np.stack([f["x"] for f in c.frames]))
+        np.savez(r"{tmp_path}/runs.npz", **{{k + str(n): v for n, d in out.items()
+                                             for k, v in d.items()}})
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    one, two = (np.genfromtxt(tmp_path / f"dde{n}" / "trajectory.csv", delimiter=",",
+                              names=True) for n in (1, 2))
+    for name in one.dtype.names:
+        np.testing.assert_allclose(two[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
+    assert one["x_std"][-1] > 0.1            # the cells differ: the neighbour sums matter
+    runs = np.load(tmp_path / "runs.npz")
+    start = np.asarray(stripe(6, 10).vertices)
+    for name in ("tissue", "coupled"):
+        assert np.abs(runs[name + "1"] - start).max() > 1e-3, name      # the vertices moved
+        np.testing.assert_allclose(runs[name + "2"], runs[name + "1"], atol=2e-5, err_msg=name)
+    np.testing.assert_allclose(runs["x2"], runs["x1"], rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_stochastic_coupled_run_on_two_devices_is_one_devices_bit_for_bit(tmp_path):
+    """The exact SSA's lanes are the cells: split over two host devices with the moving mesh
+    (fig3a, 4 x 10 cells, to t = 2), every frame's counts and the event total equal one
+    device's bit for bit (the lanes' streams are their own; the mechanics agreed to the bit
+    over this span)."""
+    code = f"""
+        import jax, numpy as np
+        from jaxtissue import coupled as cp
+        from jaxtissue.tissue import stripe
+        from jaxtissue.workflows.scenarios import setup
+        s = setup("fig3a", rows=4, cols=10, kinetics="stochastic")
+        for n in (1, 2):
+            r = cp.run_coupled(stripe(4, 10), s.kinetic, s.tissue, s.coupling,
+                               jax.random.key(3), 2.0, devices=n, progress=False)
+            assert len(r.state.kinetics.counts.sharding.device_set) == n
+            np.savez(r"{tmp_path}/d" + str(n), counts=np.stack([f["counts"] for f in r.frames]),
+                     events=r.events)
+    """
+    run_python(code, {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}, timeout=900)
+    one, two = (np.load(tmp_path / f"d{n}.npz") for n in (1, 2))
+    assert one["events"].sum() > 0
+    for name in ("counts", "events"):
+        np.testing.assert_array_equal(two[name], one[name], err_msg=name)
