@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="points per vmapped batch (default: what fits in about 1 GB, <= 64)")
     add_set_option(parser, "kinetic parameter of the base (not swept)")
     add_progress_option(parser)
-    add_devices_option(parser)
+    add_devices_option(parser, "each batch of points and of stochastic runs")
     add_process_options(parser)
     add_out_option(parser, "sweep")
 

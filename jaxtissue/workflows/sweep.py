@@ -389,7 +389,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     if len({network_shape(k, coupling) for k in kinetics}) > 1:
         raise ParameterError("the points of one stochastic batch must share their network's "
                              "structure (see network_shape)")
-    spread = dv.batch_mesh(devices)
+    spread = dv.split_mesh(devices)
     runs = [(k, seed) for k in kinetics for seed in seeds]
     keys = [jax.random.split(jax.random.key(int(seed))) for _, seed in runs]
     cycles = [lone_cycle(k) for k in kinetics]
@@ -482,13 +482,14 @@ def _batch_size(tree) -> int:
 
 def _shares(tree, mesh) -> list:
     """A batch ``tree`` (every leaf with a leading batch axis) as one share per device of
-    ``mesh``: padded with copies of its last member to a multiple of the device count, cut
-    into contiguous shares, each put on its device; ``[tree]`` itself on one device. Members
+    ``mesh`` (:func:`jaxtissue.devices.split_mesh`): padded with copies of its last member to
+    a multiple of the device count, cut into contiguous shares, each put on its device;
+    ``[tree]`` itself where ``mesh`` is None (one device). Members
     are independent, so each gives what it gives on one device; the caller drops the
     padding. Each device runs its own share as its own call: no program spans devices (on
     a CPU, a program over several host devices with more than one loop can wait forever
     when they share one core)."""
-    if mesh.devices.size == 1:
+    if mesh is None:
         return [tree]
     tree = dv.pad(tree, dv.padded_size(_batch_size(tree), mesh))
     k = _batch_size(tree) // mesh.devices.size
@@ -497,7 +498,7 @@ def _shares(tree, mesh) -> list:
 
 def _placed(shares: list, mesh) -> list:
     """Share i on device i of ``mesh`` (where growth built it anew elsewhere)."""
-    if mesh.devices.size == 1:
+    if mesh is None:
         return shares
     return [jax.device_put(s, d) for s, d in zip(shares, mesh.devices.flat)]
 
@@ -510,8 +511,8 @@ def _joined(shares: list):
 def _on_devices(fn, mesh, *args):
     """``fn(*args)`` for a batch (the leading axis of every leaf of ``args``), each device of
     ``mesh`` running ``fn`` on its share (:func:`_shares`; dispatched one after the other,
-    they run at once): host arrays, the padding dropped. On one device, ``fn(*args)``."""
-    if mesh.devices.size == 1:
+    they run at once): host arrays, the padding dropped. ``mesh`` None: ``fn(*args)``."""
+    if mesh is None:
         return fn(*args)
     out = [fn(*share) for share in _shares(args, mesh)]
     return dv.unpad(_joined(out), _batch_size(args))
@@ -621,7 +622,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         from ..coupled.step import SSA_METHODS
 
         check_option("--ssa", ssa, SSA_METHODS)
-    mesh = dv.batch_mesh(devices)
+    mesh = dv.split_mesh(devices)
     tau = float(base.tau)
     from ..dde import steps_per_delay
 
@@ -645,7 +646,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     # of it, and the window's frames with their phases.
     per_point = n_cells * 8 * (2 * 2 * m * 3 + 4 * n_window)
     batch = batch or max(1, min(64, int(1e9 // per_point)))
-    width = dv.padded_size(batch, mesh)     # the points of a call: a multiple of the devices
+    # The points of a call: a multiple of the devices.
+    width = batch if mesh is None else dv.padded_size(batch, mesh)
     from ..cli import check_memory
 
     check_memory(f"a sweep batch of {width} points on {s.rows} x {s.cols} cells",
