@@ -335,28 +335,35 @@ _COMPACT_MIN_LANES = 128
 _QUEUE_HEAVY = 0.05
 
 
-def default_tuning(lanes: int, queue_share: float = 0.0) -> dict:
+def default_tuning(lanes: int, queue_share: float | None = None) -> dict:
     """Loop tuning of :func:`advance` by lane count and by ``queue_share``, the share of events
-    that are delayed initiations or completions (speed only; trajectories do not depend on it).
+    that are delayed initiations or completions (None: not known; speed only, trajectories do
+    not depend on it).
 
     Measured on one pinned core of a 2-core x86 CPU (2026-12-16), each setting against the
     others on the same lanes and grid:
 
-    - Queue-light networks (share below :data:`_QUEUE_HEAVY`, e.g. the auto-repressor):
-      block = tail = 2 with 16 inner steps is the fastest or level from 4 to 1560 lanes and
-      from 37 to 8400 events per lane and output step (fig2b at 200 lanes: 1.4x faster than
-      8/8/32; fig4 at 1560 lanes: 2.47 s against 2.36 s with 32 inner steps).
-    - Queue-heavy networks on many lanes (a delayed birth-death process, share 2/3, 300 and
-      2000 lanes): 2/2 with 2 inner steps is the fastest at every grid tried, from 0.15 to
-      600 events per lane and output step, and 1.2x (sparse grid) to 3x (the tau/200 grid)
-      faster than 8/8/16: a completion ends a lane's inner run, so long runs idle.
-    - Queue-heavy on few lanes (up to 128): 8/8/32, 2/2/2 and 8/8/16 are level.
+    - Many lanes (from :data:`_FIXED_INNER_LANES`), queue-light networks (share below
+      :data:`_QUEUE_HEAVY`, or not known; e.g. the fig4 auto-repressor at 1560 lanes): block =
+      tail = 2 with
+      16 inner steps (2.47 s against 2.36 s with 32 and 3.61 s with 2 inner steps).
+    - Many lanes, queue-heavy networks (a delayed birth-death process, share 2/3, 300 and 2000
+      lanes): 2/2 with 2 inner steps is the fastest at every grid tried, from 0.15 to 600
+      events per lane and output step, and 1.2x (sparse grid) to 3x (the tau/200 grid) faster
+      than 8/8/16: a completion ends a lane's inner run, so long runs idle.
+    - Few lanes, a known queue-light share (``simulate`` measures it): 2/2/16 (fig2b, 4 to 200
+      lanes: level or up to 1.4x faster than 8/8/32).
+    - Few lanes otherwise: 8/8/32. Queue-heavy, 8/8/32, 2/2/2 and 8/8/16 are level at 4-128
+      lanes; with the share unknown (``advance`` inside a coupled step), the vmapped
+      slow-scale runs of a sweep (8 runs of 48 lanes) take 14 s with 8/8/32 against 27 s with
+      2/2/16.
     """
-    if queue_share < _QUEUE_HEAVY:
-        return dict(block=2, tail=2, inner=16)
-    if lanes >= _FIXED_INNER_LANES:
+    light = queue_share is not None and queue_share < _QUEUE_HEAVY
+    if lanes < _FIXED_INNER_LANES:
+        return dict(block=2, tail=2, inner=16) if light else dict(block=8, tail=8, inner=32)
+    if queue_share is not None and not light:
         return dict(block=2, tail=2, inner=2)
-    return dict(block=8, tail=8, inner=32)
+    return dict(block=2, tail=2, inner=16)
 
 
 class _Rules:
