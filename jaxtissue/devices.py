@@ -158,6 +158,52 @@ def shard_cells(tree, mesh: Mesh | None, sizes: Sequence[int]):
     return jax.tree.map(put, tree)
 
 
+def batch_size(tree) -> int:
+    """The size of the leading (batch) axis of ``tree``'s leaves."""
+    return jax.tree.leaves(tree)[0].shape[0]
+
+
+def shares(tree, mesh: Mesh | None) -> list:
+    """A batch ``tree`` (every leaf with a leading batch axis) as one share per device of
+    ``mesh`` (:func:`split_mesh`): padded with copies of its last member to a multiple of the
+    device count (:func:`pad`), cut into contiguous shares, each put on its device; ``[tree]``
+    itself where ``mesh`` is None. Members are independent, so each gives what it gives on one
+    device; the caller drops the padding.
+
+    Each device then runs its share as its own call (:func:`on_each_device`): no program spans
+    the devices. This is for programs with several loops: on a CPU, one program split over
+    host devices that share one core, with two while loops in it, was seen to wait forever
+    (each loop alone ran), which :func:`shard` and :func:`shard_cells` do not guard against."""
+    if mesh is None:
+        return [tree]
+    tree = pad(tree, padded_size(batch_size(tree), mesh))
+    k = batch_size(tree) // mesh.devices.size
+    return place_shares([take(tree, i * k, (i + 1) * k) for i in range(mesh.devices.size)],
+                        mesh)
+
+
+def place_shares(parts: list, mesh: Mesh | None) -> list:
+    """Share i on device i of ``mesh`` (e.g. after growth built it anew on one device)."""
+    if mesh is None:
+        return parts
+    return [jax.device_put(p, d) for p, d in zip(parts, mesh.devices.flat)]
+
+
+def join_shares(parts: list):
+    """One host batch from per-device shares (see :func:`shares`)."""
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *parts)
+
+
+def on_each_device(fn, mesh: Mesh | None, *args):
+    """``fn(*args)`` for a batch (the leading axis of every leaf of ``args``), each device of
+    ``mesh`` running ``fn`` on its share (:func:`shares`; dispatched one after the other, the
+    calls run at once): host arrays, the padding dropped. ``mesh`` None: ``fn(*args)``."""
+    if mesh is None:
+        return fn(*args)
+    out = [fn(*part) for part in shares(args, mesh)]
+    return unpad(join_shares(out), batch_size(args))
+
+
 def init_processes(coordinator: str | None = None, num_processes: int | None = None,
                    process_id: int | None = None) -> int:
     """Join a group of processes (:func:`jax.distributed.initialize`) and return their number.

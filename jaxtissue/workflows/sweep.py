@@ -238,13 +238,13 @@ class _Group:
         self._run = jax.jit(jax.vmap(run))
 
     # Each method takes a batch of points and splits it over the devices of ``mesh``
-    # (:func:`_on_devices`).
+    # (:func:`jaxtissue.devices.on_each_device`).
 
     def stability(self, values, mesh):
         """(max_real, lone_real, step rates) per point, in float64; the step rates are the
         eigenvalues of the instantaneous Jacobian at the steady state for the extreme modes."""
         with jax.enable_x64(True):
-            out = _on_devices(self._stability, mesh,
+            out = dv.on_each_device(self._stability, mesh,
                               {k: jnp.asarray(a, jnp.float64) for k, a in values.items()})
             return tuple(np.asarray(a) for a in out)
 
@@ -253,7 +253,8 @@ class _Group:
         ``seeds[i]`` for point i: the lone cells solved together, each cycle on the host."""
         from ..coupled.start import history_table, settled_cycle
 
-        x_star, xs = (np.asarray(a) for a in _on_devices(self._lone, mesh, _device(values)))
+        x_star, xs = (np.asarray(a)
+                      for a in dv.on_each_device(self._lone, mesh, _device(values)))
         alive = np.ones(self.n_cells, bool)
         tables, thetas = [], []
         for i in range(x_star.size):
@@ -266,7 +267,7 @@ class _Group:
 
     def run(self, values, table, theta0, mesh):
         """The metrics of the points' deterministic runs (one vmapped call)."""
-        out = _on_devices(self._run, mesh, _device(values), jnp.asarray(table),
+        out = dv.on_each_device(self._run, mesh, _device(values), jnp.asarray(table),
                           jnp.asarray(theta0))
         return {k: np.asarray(v, float) for k, v in out.items()}
 
@@ -408,11 +409,11 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
 
     # Each device runs its share of the runs (state, kinetics, networks and keys alike).
     def networks():
-        return _shares(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
+        return dv.shares(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
                        spread)
 
-    kinetic = _shares(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
-    lane_keys = _shares(jnp.stack([k[1] for k in keys]), spread)
+    kinetic = dv.shares(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
+    lane_keys = dv.shares(jnp.stack([k[1] for k in keys]), spread)
     net = {"network": networks()}
     n_chunks = -(-n_frames // STOCH_FRAMES_PER_CHUNK)
 
@@ -427,7 +428,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
 
     def overflow(new, out):
         # Run by run, as run_coupled checks its one run, on one host copy of the batch.
-        host, recs, network = (_joined(jax.device_get(t)) for t in
+        host, recs, network = (dv.join_shares(jax.device_get(t)) for t in
                                (new, [o[0] for o in out], net["network"]))
         for r in range(len(runs)):
             full = _overflow(_member(host, r), _member(recs, r), coupling, _member(network, r))
@@ -442,7 +443,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
             net["network"] = networks()
         # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
         return [_stack([_grow(_member(s, r), full, coupling, None)
-                        for r in range(_batch_size(s))]) for s in shares]
+                        for r in range(dv.batch_size(s))]) for s in shares]
 
     frames = []
 
@@ -454,8 +455,9 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
                                  "dt * alpha * L is too large; lower alpha")
         frames.append(np.concatenate([np.asarray(o[1][..., 0]) for o in out])[:len(runs)])
 
-    run_chunks(_shares(_stack(states), spread), n_chunks, advance, overflow=overflow, grow=grow,
-               record=record, place=lambda shares: _placed(shares, spread), progress=False)
+    run_chunks(dv.shares(_stack(states), spread), n_chunks, advance, overflow=overflow,
+               grow=grow, record=record, place=lambda parts: dv.place_shares(parts, spread),
+               progress=False)
     x = np.concatenate(frames, axis=1)[:, n_frames - keep:]
     x = x.reshape(len(kinetics), len(seeds), *x.shape[1:])
     if not coupling.slow_scale:
@@ -474,48 +476,6 @@ def _stack(trees):
 def _member(tree, r: int):
     """Member ``r`` of a tree with a leading run axis."""
     return jax.tree.map(lambda a: a[r], tree)
-
-
-def _batch_size(tree) -> int:
-    return jax.tree.leaves(tree)[0].shape[0]
-
-
-def _shares(tree, mesh) -> list:
-    """A batch ``tree`` (every leaf with a leading batch axis) as one share per device of
-    ``mesh`` (:func:`jaxtissue.devices.split_mesh`): padded with copies of its last member to
-    a multiple of the device count, cut into contiguous shares, each put on its device;
-    ``[tree]`` itself where ``mesh`` is None (one device). Members
-    are independent, so each gives what it gives on one device; the caller drops the
-    padding. Each device runs its own share as its own call: no program spans devices (on
-    a CPU, a program over several host devices with more than one loop can wait forever
-    when they share one core)."""
-    if mesh is None:
-        return [tree]
-    tree = dv.pad(tree, dv.padded_size(_batch_size(tree), mesh))
-    k = _batch_size(tree) // mesh.devices.size
-    return _placed([dv.take(tree, i * k, (i + 1) * k) for i in range(mesh.devices.size)], mesh)
-
-
-def _placed(shares: list, mesh) -> list:
-    """Share i on device i of ``mesh`` (where growth built it anew elsewhere)."""
-    if mesh is None:
-        return shares
-    return [jax.device_put(s, d) for s, d in zip(shares, mesh.devices.flat)]
-
-
-def _joined(shares: list):
-    """One host batch from per-device shares (see :func:`_shares`)."""
-    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *shares)
-
-
-def _on_devices(fn, mesh, *args):
-    """``fn(*args)`` for a batch (the leading axis of every leaf of ``args``), each device of
-    ``mesh`` running ``fn`` on its share (:func:`_shares`; dispatched one after the other,
-    they run at once): host arrays, the padding dropped. ``mesh`` None: ``fn(*args)``."""
-    if mesh is None:
-        return fn(*args)
-    out = [fn(*share) for share in _shares(args, mesh)]
-    return dv.unpad(_joined(out), _batch_size(args))
 
 
 @eqx.filter_jit
