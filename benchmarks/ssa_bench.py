@@ -26,8 +26,9 @@ same time span), measured by jaxtissue. Timings are wall-clock on a shared machi
 the ratios printed side by side. Like for like: cases (i) and (i') are also run with jaxtissue
 recording on bioscrape's tau/200 grid (the step bioscrape needs), and those ratios are the
 headlines; both tools compute in their default precision (jaxtissue float32 clocks,
-bioscrape float64), which the table states; jaxtissue's compile time is excluded from its
-rate and printed beside it.
+bioscrape float64), which the table states; ``JAX_ENABLE_X64=1`` runs jaxtissue in float64
+for a float64 against float64 table. jaxtissue's compile time is excluded from its rate and
+printed beside it.
 The first line states the devices, XLA_FLAGS and the processors the run may use (jaxtissue's
 default: one core, one device; ``JAXTISSUE_THREADS=2`` gives two host devices, over which case
 (iii)'s lanes are sharded).
@@ -45,6 +46,11 @@ import numpy as np
 
 import jaxtissue as jt
 from jaxtissue import devices as dv
+
+
+def precision() -> str:
+    """jaxtissue's float precision in this run: f32 by default, f64 under JAX_ENABLE_X64=1."""
+    return "f64" if jax.config.jax_enable_x64 else "f32"
 
 
 def timed(fn, repeat=3):
@@ -118,17 +124,18 @@ def case_delayed(t1: float, rows: list, lanes: int = 1):
     runs its trajectories one after another: a sample of them is timed and scaled)."""
     net = delayed_birth_death()
     sec, ev, _, comp = jt_run(net, [0], lanes, t1, 100)
-    label = (f"(i) delayed birth-death, 1 trajectory" if lanes == 1 else
+    label = ("(i) delayed birth-death, 1 trajectory" if lanes == 1 else
              f"(i') delayed birth-death, {lanes} trajectories, t = {t1:g}")
-    tool = "jaxtissue (exact delays, 100 outputs, f32)"
+    tool = f"jaxtissue (exact delays, 100 outputs, {precision()})"
     rows.append((label, tool, ev, sec))
     COMPILE[label, tool] = comp
     same = ("(i) same work: both on the output grid tau/200" if lanes == 1 else
             f"(i') same work: {lanes} runs, both on tau/200")
     # The headline: jaxtissue recording on the grid bioscrape needs (see transient_bias).
     sec_g, ev_g, _, comp = jt_run(net, [0], lanes, t1, round(t1 / TAU * 200))
-    rows.append((same, "jaxtissue on the tau/200 grid (f32)", ev_g, sec_g))
-    COMPILE[same, "jaxtissue on the tau/200 grid (f32)"] = comp
+    grid_tool = f"jaxtissue on the tau/200 grid ({precision()})"
+    rows.append((same, grid_tool, ev_g, sec_g))
+    COMPILE[same, grid_tool] = comp
     try:
         one = bioscrape_delayed_birth_death()
         sample = min(lanes, 50)
@@ -303,8 +310,8 @@ def case_ensemble(lanes: int, rows: list):
                               jt.ssa.Reaction("death", {"X": 1}, {}, mu)])
     sec, ev, _, comp = jt_run(net, [x0], lanes, t1, 50)
     label = f"(ii) birth-death ensemble, {lanes} runs"
-    rows.append((label, "jaxtissue (f32)", ev, sec))
-    COMPILE[label, "jaxtissue (f32)"] = comp
+    rows.append((label, f"jaxtissue ({precision()})", ev, sec))
+    COMPILE[label, f"jaxtissue ({precision()})"] = comp
     try:
         # GillesPy2 finds the scons builder on PATH; it lives beside this venv's python.
         os.environ["PATH"] = os.path.dirname(sys.executable) + os.pathsep + os.environ["PATH"]
@@ -351,7 +358,7 @@ def case_tissue(lanes: int, steps: int, rows: list):
     qbytes = start.queue.dtype.itemsize * start.queue.shape[0] * start.queue.shape[2]
     label = (f"(iii) auto-repressor + T, {lanes} lanes on {jax.device_count()} device(s) "
              f"(queue {qbytes} B/lane)")
-    for name, part in ((f"windows 1-2 (t = 0-0.1)", log[:2]),
+    for name, part in (("windows 1-2 (t = 0-0.1)", log[:2]),
                        (f"windows 1-{steps} (t = 0-{0.05 * steps:g})", log),
                        (f"windows {steps // 2 + 1}-{steps}", log[steps // 2:])):
         ev, sec = sum(e for e, _, _ in part), sum(t for _, t, _ in part)
