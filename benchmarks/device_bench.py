@@ -165,7 +165,7 @@ def mech_times(cells: int, scan_steps: int, repeats: int, devices: int = 1
     from jaxtissue.tissue import forces, mechanics_step, stripe
 
     mesh = stripe(cells // COLS, COLS)
-    mesh = on_cells(mesh, devices, mesh.cell_alive.shape[0], mesh.vertices.shape[0])
+    mesh = on_cells(mesh, devices, *mesh.slots)
     tp = jt.TissueParams()
     key = jax.random.key(0)
     force = jax.jit(forces)
@@ -184,8 +184,7 @@ def coupled_step(cells: int, steps: int, repeats: int, devices: int = 1) -> floa
 
     mesh = stripe(cells // COLS, COLS)
     kp, tp, det = jt.preset("fig3"), jt.TissueParams(), cp.Coupling()
-    st = on_cells(cp.init_state(mesh, kp, tp, det, jax.random.key(0)), devices,
-                  mesh.cell_alive.shape[0], mesh.vertices.shape[0])
+    st = on_cells(cp.init_state(mesh, kp, tp, det, jax.random.key(0)), devices, *mesh.slots)
     key = jax.random.key(1)
     return best(lambda: cp.run_chunk(st, kp, tp, det, None, key, steps)[0], repeats) / steps
 

@@ -292,8 +292,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     split = dv.split_mesh(devices)
 
     def place(s):
-        m = s.tissue.mesh
-        return dv.shard_cells(s, split, (m.cell_alive.shape[0], m.vertices.shape[0]))
+        return dv.shard_cells(s, split, s.tissue.mesh.slots)
 
     state = run_chunks(state, n_frames // per_chunk, advance,
                        overflow=lambda s, out: _overflow(s, out[0], coupling, net["network"]),

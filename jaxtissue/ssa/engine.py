@@ -345,8 +345,8 @@ def default_tuning(lanes: int, queue_share: float | None = None) -> dict:
 
     - Many lanes (from :data:`_FIXED_INNER_LANES`), queue-light networks (share below
       :data:`_QUEUE_HEAVY`, or not known; e.g. the fig4 auto-repressor at 1560 lanes): block =
-      tail = 2 with
-      16 inner steps (2.47 s against 2.36 s with 32 and 3.61 s with 2 inner steps).
+      tail = 2 with 16 inner steps (2.47 s against 2.36 s with 32 and 3.61 s with 2 inner
+      steps).
     - Many lanes, queue-heavy networks (a delayed birth-death process, share 2/3, 300 and 2000
       lanes): 2/2 with 2 inner steps is the fastest at every grid tried, from 0.15 to 600
       events per lane and output step, and 1.2x (sparse grid) to 3x (the tau/200 grid) faster
@@ -358,12 +358,11 @@ def default_tuning(lanes: int, queue_share: float | None = None) -> dict:
       slow-scale runs of a sweep (8 runs of 48 lanes) take 14 s with 8/8/32 against 27 s with
       2/2/16.
     """
-    light = queue_share is not None and queue_share < _QUEUE_HEAVY
     if lanes < _FIXED_INNER_LANES:
+        light = queue_share is not None and queue_share < _QUEUE_HEAVY
         return dict(block=2, tail=2, inner=16) if light else dict(block=8, tail=8, inner=32)
-    if queue_share is not None and not light:
-        return dict(block=2, tail=2, inner=2)
-    return dict(block=2, tail=2, inner=16)
+    heavy = queue_share is not None and queue_share >= _QUEUE_HEAVY
+    return dict(block=2, tail=2, inner=2 if heavy else 16)
 
 
 class _Rules:

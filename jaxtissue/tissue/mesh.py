@@ -73,6 +73,11 @@ class Mesh(eqx.Module):
                                      f"got {getattr(self, name).shape}")
 
     @property
+    def slots(self) -> tuple[int, int]:
+        """(cell slots, vertex slots): the sizes of the cell and vertex axes."""
+        return self.cell_alive.shape[0], self.vertices.shape[0]
+
+    @property
     def k_max(self) -> int:
         """Ring capacity K_max (the most sides a cell can have)."""
         return self.cell_vertices.shape[-1]

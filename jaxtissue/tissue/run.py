@@ -266,7 +266,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     split = dv.split_mesh(devices)
 
     def place(s):
-        return dv.shard_cells(s, split, (s.mesh.cell_alive.shape[0], s.mesh.vertices.shape[0]))
+        return dv.shard_cells(s, split, s.mesh.slots)
 
     state = run_chunks(
         state, -(-n_steps // chunk), advance,
