@@ -8,10 +8,12 @@ is host code (numpy), because the number of peaks is data-dependent.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .errors import ParameterError
 from .kinetics import steady_state
@@ -177,46 +179,189 @@ def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_promine
     return np.sort(np.array([f for _, f in found], dtype=float))
 
 
-def _dominant(x: Float[Array, "... T"], dt: float) -> Float[Array, ""]:
-    """Angular frequency of the largest bin (DC excluded) of the mean periodogram of x."""
-    spec = jnp.abs(jnp.fft.rfft(x - x.mean(axis=-1, keepdims=True), axis=-1)) ** 2
-    mean = spec.reshape(-1, spec.shape[-1]).mean(axis=0)
-    k = jnp.argmax(mean[1:]) + 1
-    return 2.0 * jnp.pi * k / (x.shape[-1] * dt)
+# --- phases and order parameters over a stationary window ---
+
+# An oscillation is a peak of the cells' mean periodogram at least this many times above the
+# spectrum's continuum (the higher of the median powers over an octave on each side of it,
+# outside the peak's Hann main lobe). Independent noise averaged over C >= 8 cells crosses it
+# with a probability below ~1e-3 per spectrum; a relaxation (a spectrum falling from zero
+# frequency) and white noise do not reach it.
+PEAK_FACTOR = 4.0
+# The window must hold at least this many periods of the peak (the peak's bin index).
+MIN_PERIODS = 4
+# The amplitude may change by at most this factor between the first and the last third of the
+# window; a larger change is a decaying (or growing) transient, not a stationary state.
+MAX_DRIFT = 2.0
+# Fewer cells than this give no order parameter (R1 of C cells scatters by ~0.5 / sqrt(C)).
+MIN_CELLS = 8
+
+# Why an order parameter is not defined, by the code of :class:`Oscillation`.
+REASONS = {
+    0: "",
+    1: "no oscillation in the window: the cells' spectrum has no peak {factor:g} times above "
+       "its continuum (peak/continuum = {ratio:.3g}) with at least {periods} periods in the "
+       "window",
+    2: "not stationary: the amplitude changes by a factor {drift:.3g} (more than "
+       "{max_drift:g}) across the window (a transient)",
+    3: "too few cells: {cells} alive (at least {min_cells} needed)",
+}
+
+
+def detrend(x: Float[Array, "... T"]) -> Float[Array, "... T"]:
+    """Each signal minus its least-squares straight line (mean and slope) along the last axis."""
+    x = jnp.asarray(x)
+    n = x.shape[-1]
+    s = jnp.arange(n, dtype=x.dtype) - (n - 1) / 2.0
+    mean = x.mean(axis=-1, keepdims=True)
+    slope = jnp.sum((x - mean) * s, axis=-1, keepdims=True) / jnp.sum(s * s)
+    return x - mean - slope * s
+
+
+class Oscillation(NamedTuple):
+    """The oscillatory peak of a group of signals (:func:`oscillation`); scalars.
+
+    Attributes:
+        omega: the peak's angular frequency (its bin's).
+        band: (low, high) pass band, ``(0.5, 1.5) * omega`` widened by a quarter bin.
+        ratio: the peak's power over the spectrum's continuum there.
+        code: 0 where the peak is an oscillation (ratio >= ``peak_factor``, at least
+            :data:`MIN_PERIODS` periods in the signal), else 1 (keys of :data:`REASONS`).
+    """
+    omega: Float[Array, ""]
+    band: Float[Array, " 2"]
+    ratio: Float[Array, ""]
+    code: Int[Array, ""]
+
+
+def oscillation(x: Float[Array, "... T"], dt: float, peak_factor: float = PEAK_FACTOR
+                ) -> Oscillation:
+    """The oscillatory peak of the mean periodogram of detrended signals (time last).
+
+    Every signal is detrended (:func:`detrend`) and Hann-tapered; the periodograms are averaged
+    over all leading axes. At each bin k >= :data:`MIN_PERIODS` that is a local maximum, the
+    continuum is the higher of the median powers over bins ``[k/2, k-3]`` and ``[k+3, 2k]``
+    (an octave each side, outside the taper's main lobe of +-2 bins). A trend or a relaxation (power falling away from zero
+    frequency) and white noise give ratios near or below 1, a sustained oscillation ratios of
+    hundreds. The peak is the tallest bin whose ratio reaches ``peak_factor`` (the highest
+    ratio where none does, with code 1). Pure JAX (jit, vmap)."""
+    check_positive("dt", dt)
+    x = detrend(x)
+    n = x.shape[-1]
+    w = 0.5 - 0.5 * jnp.cos(2.0 * jnp.pi * jnp.arange(n) / n)
+    p = jnp.abs(jnp.fft.rfft(x * w, axis=-1)) ** 2
+    p = p.reshape(-1, p.shape[-1]).mean(axis=0)
+    f = p.size
+    k = np.arange(f)
+    j = k[None, :]
+    lo = np.minimum(k // 2, k - 3)[:, None]
+    left = (j >= np.maximum(lo, 1)) & (j <= k[:, None] - 3)
+    right = (j >= k[:, None] + 3) & (j <= 2 * k[:, None]) & (j < f)
+    med = [jnp.nanmedian(jnp.where(m, p[None, :], jnp.nan), axis=1) for m in (left, right)]
+    continuum = jnp.fmax(jnp.nan_to_num(med[0], nan=0.0), jnp.nan_to_num(med[1], nan=0.0))
+    local = np.zeros(f, bool)
+    local[MIN_PERIODS:f - 1] = True
+    peak = jnp.asarray(local) & (p >= jnp.roll(p, 1)) & (p >= jnp.roll(p, -1))
+    ratio = jnp.where(peak & (continuum > 0), p / jnp.where(continuum > 0, continuum, 1.0), 0.0)
+    passed = ratio >= peak_factor
+    # The tallest peak that stands out; with none, the most prominent one (for the report).
+    best = jnp.where(jnp.any(passed), jnp.argmax(jnp.where(passed, p, -1.0)), jnp.argmax(ratio))
+    d_omega = 2.0 * jnp.pi / (n * dt)
+    omega = best * d_omega
+    code = jnp.where(passed[best], 0, 1)
+    # The band's edges sit a quarter bin outside (0.5, 1.5) omega, never on a bin, so that
+    # rounding cannot decide whether an edge bin is kept.
+    band = jnp.stack([0.5 * omega - 0.25 * d_omega, 1.5 * omega + 0.25 * d_omega])
+    return Oscillation(omega, band, ratio[best], code)
+
+
+def _analytic(x: Float[Array, "... T"], dt: float, band) -> Array:
+    """The analytic signal of each detrended signal band-passed to ``band`` (one FFT step:
+    bins outside the band and at negative frequencies zeroed, positive ones doubled)."""
+    n = x.shape[-1]
+    omega = 2.0 * jnp.pi * jnp.fft.fftfreq(n, dt)
+    keep = (omega >= band[0]) & (omega <= band[1]) & (omega > 0)
+    spec = jnp.fft.fft(detrend(x), axis=-1)
+    return jnp.fft.ifft(jnp.where(keep, 2.0 * spec, 0.0), axis=-1)
 
 
 def phases(x: Float[Array, "... T"], dt: float,
-           band: tuple[float, float] | None = None) -> Float[Array, "... T"]:
+           band: tuple[float, float] | None = None,
+           peak_factor: float = PEAK_FACTOR) -> Float[Array, "... T"]:
     """Oscillation phase of each signal (docs/model.md section 6), in radians in (-pi, pi].
 
-    The mean-removed signal is band-pass filtered around the dominant frequency and turned into
-    its analytic signal in one FFT step: bins outside the band and at negative frequencies are
-    zeroed and positive ones doubled (the FFT Hilbert transform); the phase is its angle, so a
-    pure sinusoid ``cos(omega t + phi0)`` gives ``omega t + phi0``.
+    The detrended signal (:func:`detrend`) is band-pass filtered and turned into its analytic
+    signal (the FFT Hilbert transform); the phase is its angle, so a pure sinusoid
+    ``cos(omega t + phi0)`` gives ``omega t + phi0``. Phases describe the whole span of ``x``:
+    give it a stationary window (:func:`order_summary` chooses one).
 
     Args:
         x: signals with time along the last axis (any leading cell/seed axes).
         dt: sampling interval (time units).
-        band: (low, high) angular-frequency pass band; default ``(0.5, 1.5)`` times the
-            dominant frequency (largest bin of the periodogram averaged over all signals), so
-            every cell gets the same filter and phase differences are not distorted (under
-            ``vmap`` each mapped slice is its own ensemble).
+        band: (low, high) angular-frequency pass band. Default: ``(0.5, 1.5)`` times the
+            oscillatory peak of the periodogram averaged over all signals
+            (:func:`oscillation`), so every cell gets the same filter and phase differences are
+            not distorted (under ``vmap`` each mapped slice is its own ensemble); where that
+            spectrum has no oscillatory peak the phases are NaN (a constant, a trend or noise
+            has no phase).
+        peak_factor: least peak/continuum ratio of an oscillation (default band only).
     """
     check_positive("dt", dt)
     x = jnp.asarray(x)
-    n = x.shape[-1]
-    omega = 2.0 * jnp.pi * jnp.fft.fftfreq(n, dt)
     if band is None:
-        w0 = _dominant(x, dt)
-        lo, hi = 0.5 * w0, 1.5 * w0
-    else:
-        lo, hi = band
-        if not 0.0 <= lo < hi:
-            raise ParameterError(f"band must be (low, high) with 0 <= low < high, got {band!r}")
-    keep = (omega >= lo) & (omega <= hi) & (omega > 0)
-    spec = jnp.fft.fft(x - x.mean(axis=-1, keepdims=True), axis=-1)
-    analytic = jnp.fft.ifft(jnp.where(keep, 2.0 * spec, 0.0), axis=-1)
-    return jnp.angle(analytic)
+        osc = oscillation(x, dt, peak_factor)
+        return jnp.where(osc.code == 0, jnp.angle(_analytic(x, dt, osc.band)), jnp.nan)
+    lo, hi = band
+    if not 0.0 <= lo < hi:
+        raise ParameterError(f"band must be (low, high) with 0 <= low < high, got {band!r}")
+    return jnp.angle(_analytic(x, dt, (lo, hi)))
+
+
+def null_order(cells) -> tuple[float, float]:
+    """(mean, standard deviation) of R1 (and of R2) for ``cells`` independent uniform phases:
+    ``sqrt(pi / (4 C))`` and ``sqrt((4 - pi) / (4 C))`` (the Rayleigh law of |sum e^{i phi}|
+    for large C)."""
+    c = np.asarray(cells, float)
+    with np.errstate(divide="ignore"):
+        return np.sqrt(np.pi / (4.0 * c)), np.sqrt((4.0 - np.pi) / (4.0 * c))
+
+
+class WindowPhases(NamedTuple):
+    """Phases over a stationary window and what decides whether they mean anything
+    (:func:`window_phases`).
+
+    Attributes:
+        phi: (..., W) phases of the window's samples (NaN where ``code != 0``).
+        oscillation: the window's oscillatory peak (:class:`Oscillation`).
+        drift: the factor by which the amplitude changes between the first and the last
+            third of the window (median over signals; >= 1).
+        code: 0 if defined, else the key of :data:`REASONS` (1: no oscillation, 2: a transient).
+    """
+    phi: Float[Array, "... W"]
+    oscillation: Oscillation
+    drift: Float[Array, ""]
+    code: Int[Array, ""]
+
+
+def window_phases(x: Float[Array, "... W"], dt: float, peak_factor: float = PEAK_FACTOR,
+                  max_drift: float = MAX_DRIFT) -> WindowPhases:
+    """Phases of signals over one window (time last), band-passed around their common
+    oscillatory peak, with the checks that say whether they are defined: an oscillatory peak
+    (:func:`oscillation`) and a stationary amplitude (the median over signals of the ratio of
+    the detrended signal's root mean square over the last and the first third of the window
+    may differ from 1 by at most a factor ``max_drift``). Pure JAX (jit, vmap)."""
+    x = jnp.asarray(x)
+    osc = oscillation(x, dt, peak_factor)
+    z = _analytic(x, dt, osc.band)
+    # The amplitude's drift from the detrended signal itself: the FFT filter's wrap-around
+    # smears an envelope over the whole window.
+    d = detrend(x).reshape(-1, x.shape[-1])
+    third = max(1, x.shape[-1] // 3)
+    first, last = (jnp.sqrt(jnp.mean(d[:, s] ** 2, axis=1))
+                   for s in (slice(0, third), slice(-third, None)))
+    log_ratio = jnp.median(jnp.log(last / first))
+    drift = jnp.where(jnp.isfinite(log_ratio), jnp.exp(jnp.abs(log_ratio)), jnp.inf)
+    code = jnp.where(osc.code != 0, 1, jnp.where(drift > max_drift, 2, 0))
+    return WindowPhases(jnp.where(code == 0, jnp.angle(z), jnp.nan), osc, drift, code)
 
 
 def order_parameters(phi: Float[Array, "C ..."], axis: int = 0,
@@ -225,6 +370,8 @@ def order_parameters(phi: Float[Array, "C ..."], axis: int = 0,
     """Kuramoto order parameters over cells: ``R1 = |<e^{i phi}>|``, ``R2 = |<e^{2 i phi}>|``.
 
     R1 near 1: phase-locked (synchronised); R1 near 0 with R2 near 1: two anti-phase clusters.
+    C independent phases give both ``sqrt(pi / (4 C))`` on average (:func:`null_order`). NaN
+    phases (a signal without an oscillation, :func:`phases`) give NaN.
 
     Args:
         phi: phases (radians), cells along ``axis`` (e.g. (C, T) from :func:`phases`).

@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .analysis import order_parameters
+from .analysis import (MAX_DRIFT, MIN_CELLS, MIN_PERIODS, PEAK_FACTOR, REASONS, null_order,
+                       order_parameters, window_phases)
 from .errors import ParameterError
 from .params import check_positive, check_positive_int
 from .tissue.mesh import Mesh
@@ -126,6 +127,117 @@ def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] 
     if phi.ndim != 2:
         raise ParameterError(f"phi must have shape (T, C), got {phi.shape}")
     return order_parameters(phi, axis=-1, alive=_alive(alive, phi.shape))
+
+
+# Frames a stationary window must hold at least.
+MIN_WINDOW_FRAMES = 16
+# Relaxation times of the uniform state skipped before the window, when a rate is given.
+SETTLE_TIMES = 5.0
+
+
+class OrderSummary(NamedTuple):
+    """Synchrony of a run's cells over a stationary window (:func:`order_summary`).
+
+    Attributes:
+        R1, R2: Kuramoto order parameters averaged over the middle half of the window (the
+            FFT filter's edges left out); NaN where not defined (see ``reason``).
+        R1_series, R2_series: (T,) per frame; NaN outside the window and where not defined.
+        phi: (T, C) phases of every frame and cell slot; NaN likewise.
+        null, null_sd: mean and standard deviation of R1 (and R2) for this many independent
+            phases (:func:`jaxtissue.analysis.null_order`).
+        cells: cells counted (the fewest alive in a frame of the window).
+        window: (start, end) times of the window.
+        omega: angular frequency of the window's oscillatory peak.
+        peak_ratio: its power over the spectrum's continuum.
+        drift: the change of the amplitude across the window (factor >= 1).
+        reason: why R1 and R2 are not defined; empty where they are.
+    """
+    R1: float
+    R2: float
+    R1_series: np.ndarray
+    R2_series: np.ndarray
+    phi: np.ndarray
+    null: float
+    null_sd: float
+    cells: int
+    window: tuple[float, float]
+    omega: float
+    peak_ratio: float
+    drift: float
+    reason: str
+
+    def record(self) -> dict:
+        """The scalar fields as plain numbers (for run.json)."""
+        return {"R1": self.R1, "R2": self.R2, "null": self.null, "null_sd": self.null_sd,
+                "cells": self.cells, "window": list(self.window), "omega": self.omega,
+                "peak_ratio": self.peak_ratio, "drift": self.drift,
+                "defined": not self.reason, "reason": self.reason,
+                "peak_factor": PEAK_FACTOR, "max_drift": MAX_DRIFT}
+
+
+def order_summary(t: Float[Array, " T"], x: Float[Array, "T C"],
+                  alive: Bool[Array, "*T C"] | None = None, *, start: float | None = None,
+                  relaxation_rate: float | None = None, peak_factor: float = PEAK_FACTOR,
+                  max_drift: float = MAX_DRIFT, min_cells: int = MIN_CELLS) -> OrderSummary:
+    """Order parameters of frames ``x`` (T, C) at evenly spaced times ``t`` over a stationary
+    window (docs/model.md section 6): the phases come from the window only
+    (:func:`jaxtissue.analysis.window_phases`: detrended, band-passed around the cells' common
+    oscillatory peak), so a common rise or relaxation before it cannot read as synchrony.
+
+    The window runs from ``start`` (default: the middle of the run; with
+    ``relaxation_rate`` r > 0, the rate of the slowest relaxation of the uniform state, at
+    least :data:`SETTLE_TIMES` / r after the first frame) to the last frame. R1 and R2 are
+    NaN, with the reason, when the window holds fewer than :data:`MIN_WINDOW_FRAMES` frames,
+    fewer than ``min_cells`` alive cells, no oscillatory peak, or an amplitude that changes by
+    more than ``max_drift`` (a transient). Host code (numpy out)."""
+    t = np.asarray(t, float)
+    x = np.asarray(x, float)
+    if x.ndim != 2 or t.shape != x.shape[:1]:
+        raise ParameterError(f"x must have shape (T, C) with T = t.size = {t.size}, "
+                             f"got {x.shape}")
+    a = np.asarray(_alive(alive, x.shape))
+    t0 = t[0] + 0.5 * (t[-1] - t[0]) if start is None else float(start)
+    if relaxation_rate is not None and relaxation_rate > 0:
+        t0 = max(t0, t[0] + SETTLE_TIMES / relaxation_rate)
+    inside = t >= t0 - 1e-9 * max(1.0, abs(t0))
+    nan = np.full(t.size, np.nan)
+    cells = int(a[inside].sum(axis=1).min()) if inside.any() else int(a[-1].sum())
+    null, null_sd = (float(v) for v in null_order(max(cells, 1)))
+    window = (float(t[inside][0]), float(t[-1])) if inside.any() else (float(t0), float(t[-1]))
+
+    def undefined(reason, omega=np.nan, ratio=np.nan, drift=np.nan):
+        return OrderSummary(np.nan, np.nan, nan, nan.copy(), np.full(x.shape, np.nan), null,
+                            null_sd, cells, window, float(omega), float(ratio), float(drift),
+                            reason)
+
+    n = int(inside.sum())
+    if n < MIN_WINDOW_FRAMES:
+        return undefined(f"the window from t = {t0:g} to {t[-1]:g} holds {n} frames (at "
+                         f"least {MIN_WINDOW_FRAMES} needed): run longer")
+    if cells < min_cells:
+        return undefined(REASONS[3].format(cells=cells, min_cells=min_cells))
+    xw, aw = x[inside], a[inside]
+    # A slot dead at some frame of the window carries its nearest alive value there, so that
+    # the filter sees no step; it is left out of every frame where it is dead.
+    filled = np.where(aw, xw, np.nan)
+    first = np.argmax(aw, axis=0)
+    filled = np.where(np.isnan(filled), xw[first, np.arange(x.shape[1])][None, :], filled)
+    dt = float(t[1] - t[0])
+    wp = window_phases(jnp.asarray(filled.T), dt, peak_factor, max_drift)
+    osc, code = wp.oscillation, int(wp.code)
+    info = dict(omega=float(osc.omega), ratio=float(osc.ratio), drift=float(wp.drift))
+    if code:
+        return undefined(REASONS[code].format(factor=peak_factor, ratio=info["ratio"],
+                                              periods=MIN_PERIODS, drift=info["drift"],
+                                              max_drift=max_drift), **info)
+    phi = np.full(x.shape, np.nan)
+    phi[inside] = np.asarray(wp.phi).T
+    r1w, r2w = (np.asarray(r) for r in order_parameter_series(phi[inside], aw))
+    R1, R2 = nan.copy(), nan.copy()
+    R1[inside], R2[inside] = r1w, r2w
+    mid = slice(n // 4, n - n // 4)
+    return OrderSummary(float(r1w[mid].mean()), float(r2w[mid].mean()), R1, R2, phi, null,
+                        null_sd, cells, window, info["omega"], info["ratio"], info["drift"], "")
 
 
 def _check_bins(name: str, bins) -> int:

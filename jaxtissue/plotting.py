@@ -128,18 +128,44 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
 
 
 def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: str | Path,
-                          title: str = "") -> Path:
+                          title: str = "", null: tuple[float, float] | None = None,
+                          window: tuple[float, float] | None = None, note: str = "") -> Path:
     """The Kuramoto order parameters of the cell phases against time: R1 (synchrony) and R2
-    (high with R1 low: two anti-phase clusters)."""
+    (high with R1 low: two anti-phase clusters).
+
+    Args:
+        null: (mean, sd) of R1 for independent phases, drawn as a line with a 3 sd band.
+        window: (start, end) of the stationary window the phases come from, shaded.
+        note: text drawn on the axes (e.g. why the order parameters are not defined).
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    if window is not None:
+        ax.axvspan(*window, color="0.92", zorder=0, label="stationary window")
+    if null is not None and np.isfinite(null[0]):
+        ax.axhline(null[0], color="0.4", lw=1.0, ls="--",
+                   label=f"independent phases: {null[0]:.3f}")
+        ax.axhspan(max(0.0, null[0] - 3 * null[1]), null[0] + 3 * null[1], color="0.6",
+                   alpha=0.25, lw=0)
     ax.plot(t, R1, lw=1.5, label=r"$R_1 = |\langle e^{i\varphi}\rangle|$")
     ax.plot(t, R2, lw=1.5, label=r"$R_2 = |\langle e^{2i\varphi}\rangle|$")
+    ax.set_xlim(float(np.min(t)), float(np.max(t)))
     ax.set_ylim(0.0, 1.02)
     ax.set_xlabel("t (time units)")
     ax.set_ylabel("order parameter")
+    if note:
+        _note(ax, note)
     return _finish(fig, ax, path, title)
+
+
+def _note(ax, text: str) -> None:
+    """A wrapped text box in the middle of the axes."""
+    import textwrap
+
+    ax.text(0.5, 0.5, "\n".join(textwrap.wrap(text, 70)), transform=ax.transAxes,
+            ha="center", va="center", fontsize=8,
+            bbox=dict(boxstyle="round", facecolor="white", alpha=0.9))
 
 
 # --- spectra ---
@@ -180,7 +206,7 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
 
 
 def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarray,
-                            density: np.ndarray, title: str = "") -> Path:
+                            density: np.ndarray, title: str = "", note: str = "") -> Path:
     """Density of the cell phases against time as an image (paper Fig. 5).
 
     Args:
@@ -190,6 +216,7 @@ def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarr
             :func:`jaxtissue.patterns.phase_distribution`.
         density: (T, B) phase density of every frame (per radian).
         title: optional title.
+        note: text drawn on the axes (e.g. why the phases are not defined).
     """
     import matplotlib.pyplot as plt
 
@@ -207,6 +234,29 @@ def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarr
     ax.set_ylabel(r"phase $\varphi$ (rad)")
     ax.set_yticks([-np.pi, -np.pi / 2, 0.0, np.pi / 2, np.pi],
                   [r"$-\pi$", r"$-\pi/2$", "0", r"$\pi/2$", r"$\pi$"])
+    if note:
+        _note(ax, note)
     if title:
         ax.set_title(title)
     return save_figure(fig, path)
+
+
+def plot_sync_stability(kappa: np.ndarray, growth: np.ndarray, mode_kappa: np.ndarray,
+                        mode_growth: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """The master stability function Lambda(kappa) of the synchronous orbit (docs/model.md
+    section 11), with a lattice's modes marked.
+
+    Args:
+        kappa, growth: (k,) the curve: kappa = alpha mu <= 0 and Lambda per unit time.
+        mode_kappa, mode_growth: (q,) the lattice's distinct modes and their Lambda.
+        path: the image file to write.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    ax.plot(kappa, growth, "-", lw=2, label=r"$\Lambda(\kappa)$")
+    ax.plot(mode_kappa, mode_growth, "o", ms=4, mfc="none", label="lattice modes")
+    ax.axhline(0.0, color="grey", lw=1)
+    ax.set_xlabel(r"$\kappa = \alpha \mu$")
+    ax.set_ylabel(r"$\Lambda$ = ln|leading multiplier| / T")
+    return _finish(fig, ax, path, title)

@@ -12,6 +12,7 @@ from scipy.signal import welch as scipy_welch
 
 import jaxtissue as jt
 from jaxtissue import analysis as an
+from jaxtissue import patterns as pt
 
 
 def test_welch_matches_scipy_and_parseval():
@@ -136,7 +137,11 @@ def test_phases_of_a_sinusoid_and_order_parameters():
     dt, w = 0.1, 2 * np.pi / 5.0
     t = np.arange(1000) * dt  # exactly 20 periods
     ph = np.asarray(jax.jit(lambda v: an.phases(v, dt))(np.cos(w * t + 0.3)))
-    np.testing.assert_allclose(np.angle(np.exp(1j * (ph - w * t - 0.3))), 0.0, atol=1e-6)
+    # Exact but for the detrending: the least-squares line of a sinusoid over whole periods
+    # has a small slope (-3 sin(0.3) / (pi w T) here), whose removal shifts the phase by less
+    # than 1e-2 at the ends and 2e-3 inside.
+    err = np.abs(np.angle(np.exp(1j * (ph - w * t - 0.3))))
+    assert err.max() < 1e-2 and err[100:-100].max() < 2e-3
     # Phase-locked cells with small jitter, and two anti-phase clusters, in noise.
     key1, key2, key3 = jax.random.split(jax.random.PRNGKey(5), 3)
     phi0 = 0.1 * np.asarray(jax.random.normal(key1, (50, 1)))
@@ -164,7 +169,8 @@ def test_phases_use_one_band_for_all_cells():
     t = np.arange(1000) * dt
     x = np.stack([2.0 * np.cos(w * t), 0.3 * np.cos(w * t + 1.0) + np.cos(3 * w * t)])
     ph = np.unwrap(np.asarray(jax.jit(lambda v: an.phases(v, dt))(x)), axis=-1)
-    np.testing.assert_allclose(np.polyfit(t[100:-100], ph[1, 100:-100], 1)[0], w, rtol=1e-6)
+    # (1e-5: the detrending line shifts the phase by ~1e-3 at most, see above)
+    np.testing.assert_allclose(np.polyfit(t[100:-100], ph[1, 100:-100], 1)[0], w, rtol=1e-5)
 
 
 def test_bad_input():
@@ -247,3 +253,103 @@ def test_find_peaks_keeps_only_peaks_significant_against_the_seed_spread(seed):
     np.testing.assert_allclose(found, [0.5, 1.5, 2.5], atol=0.02)
     with pytest.raises(jt.ParameterError, match="error must be"):
         an.find_peaks(w, mean, error=-se)
+
+
+# --- order parameters over a stationary window: the null cases and planted patterns ---
+
+
+def _quasi_cycles(cells, t_end, key, common=0.0, dt=0.05, stride=20):
+    """Frames (T, C) every stride * dt of ``cells`` independent noise-driven quasi-cycles, the
+    linear delay SDE y' = -y - 0.8 y(t - 6) + xi (a peak near 0.45, relaxation rate ~0.03),
+    plus ``common`` times the same equation's noise-free relaxation from a history of 1 (every
+    cell's common start)."""
+    y = _linear_sde(-1.0, -0.8, 6.0, 1.0, dt, int(round(t_end / 6.0)), cells, key, stride)
+    m = int(round(6.0 / dt))
+    d = np.ones(m + y.shape[1] * stride)
+    for i in range(m, d.size):
+        d[i] = d[i - 1] + dt * (-d[i - 1] - 0.8 * d[i - m])
+    t = np.arange(y.shape[1]) * stride * dt
+    return t, np.asarray(y).T + common * d[m::stride][:y.shape[1], None]
+
+
+def test_independent_cells_relaxing_from_a_common_start_give_the_null():
+    # 64 cells start together 100 noise amplitudes away from rest: over the whole run every
+    # cell has the common relaxation's phase (R1 ~ 1); over the second half (after ~10
+    # relaxation times) the cells are independent. R1 of 64 independent phases: null 0.111,
+    # sd 0.058 per frame; the window's mean within 3 sd fails with probability < 3e-3.
+    t, x = _quasi_cycles(64, 1200.0, jax.random.PRNGKey(3), common=100.0)
+    old, _ = an.order_parameters(an.phases(jnp.asarray(x.T), float(t[1] - t[0])))
+    assert np.asarray(old)[: t.size // 20].mean() > 0.9  # phases over the whole run: "synchrony"
+    s = pt.order_summary(t, x)
+    assert s.reason == "", s.reason
+    null, sd = an.null_order(64)
+    assert s.null == pytest.approx(null) and s.cells == 64
+    assert abs(s.R1 - null) < 3 * sd and abs(s.R2 - null) < 3 * sd
+    assert 0.3 < s.omega < 0.6                       # the quasi-cycles' peak, not the trend
+    assert np.all(np.isnan(s.R1_series[t < s.window[0]]))
+
+
+def test_a_common_trend_with_independent_oscillations_gives_the_null():
+    # Every cell rises along the same exponential (50 noise amplitudes) while oscillating
+    # with its own random phase and frequency jitter: the trend carries no phase.
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 400.0, 0.5)
+    w = 2 * np.pi / 12.0 * (1 + 0.03 * rng.normal(size=80))
+    x = (50.0 * (1 - np.exp(-t / 150.0)))[:, None] + np.cos(
+        w[None, :] * t[:, None] + rng.uniform(0, 2 * np.pi, 80)) + 0.3 * rng.normal(
+        size=(t.size, 80))
+    s = pt.order_summary(t, x)
+    null, sd = an.null_order(80)
+    assert s.reason == "" and abs(s.R1 - null) < 3 * sd, (s.R1, s.reason)
+    np.testing.assert_allclose(s.omega, 2 * np.pi / 12.0, rtol=0.05)
+
+
+def test_planted_synchrony_and_anti_phase_clusters():
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 300.0, 0.5)
+    w = 2 * np.pi / 10.0
+    jitter = 0.1 * rng.normal(size=60)
+    noise = 0.2 * rng.normal(size=(t.size, 60))
+    sync = pt.order_summary(t, np.cos(w * t[:, None] + jitter) + noise)
+    assert sync.reason == "" and sync.R1 > 0.95
+    halves = np.pi * (np.arange(60) % 2)
+    clusters = pt.order_summary(t, np.cos(w * t[:, None] + jitter + halves) + noise)
+    assert clusters.reason == "" and clusters.R2 > 0.9 and clusters.R1 < 0.1
+
+
+def test_no_oscillation_is_not_defined():
+    rng = np.random.default_rng(6)
+    t = np.arange(0.0, 200.0, 0.5)
+    cases = {
+        # a decaying uniform tissue: the same damped oscillation in every cell, decaying
+        # e-fold every 20 time units (a transient, not a stationary state)
+        "not stationary": np.exp(-t / 20.0)[:, None] * np.cos(0.8 * t)[:, None]
+        + 1e-6 * rng.normal(size=(t.size, 30)),
+        # white noise and a pure relaxation: no peak above the continuum
+        "no oscillation": rng.normal(size=(t.size, 30)),
+        "no oscillation ": 5.0 + np.exp(-t / 30.0)[:, None] + 0.01 * rng.normal(
+            size=(t.size, 30)),
+        "too few cells": np.cos(0.8 * t)[:, None] + 0.0 * np.arange(4),
+    }
+    for reason, x in cases.items():
+        s = pt.order_summary(t, x)
+        assert np.isnan(s.R1) and np.isnan(s.R2) and s.reason.startswith(reason.strip()), \
+            (reason, s.reason)
+        assert np.all(np.isnan(s.R1_series))
+    # A constant has no phase at all.
+    r1, r2 = an.order_parameters(an.phases(jnp.full((10, 100), 3.0), 0.1))
+    assert np.all(np.isnan(np.asarray(r1))) and np.all(np.isnan(np.asarray(r2)))
+    # The window too short to hold a stationary state.
+    s = pt.order_summary(t[:20], np.cos(0.8 * t[:20])[:, None] + 0 * np.arange(30))
+    assert np.isnan(s.R1) and "frames" in s.reason
+
+
+def test_window_phases_under_jit_and_vmap():
+    t = np.arange(400) * 0.25
+    x = np.cos(0.9 * t[None, :] + np.linspace(0, 1, 12)[:, None])
+    batch = jnp.stack([jnp.asarray(x), jnp.asarray(x[::-1])])
+    wp = jax.jit(jax.vmap(lambda v: an.window_phases(v, 0.25)))(batch)
+    one = an.window_phases(jnp.asarray(x), 0.25)
+    np.testing.assert_allclose(np.asarray(wp.phi[0]), np.asarray(one.phi), atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(wp.code), [0, 0])
+    np.testing.assert_allclose(np.asarray(wp.oscillation.omega), 0.9, rtol=0.03)

@@ -39,6 +39,12 @@ def test_run_writes_every_file_and_they_agree(demo):
     assert record["stability"]["verdict"] in ("uniform state stable", "uniform state unstable")
     assert record["provenance"]["jaxtissue"] and ds.attrs["kinetic.propensity"] == "mass_action"
     assert ds.attrs["coupling.transport"] == "conservative"
+    # The order parameters state their null, and a run too short for a stationary window
+    # says so instead of giving numbers.
+    order = record["order"]
+    assert order["null"] == pytest.approx(np.sqrt(np.pi / (4 * 24)))
+    if not order["defined"]:
+        assert order["reason"] and np.all(np.isnan(summary["R1"]))
 
 
 def test_draw_redraws_a_frame_from_the_file_alone(demo, tmp_path):

@@ -44,7 +44,8 @@ def _measure(measure, ts, x):
 
 
 def _regime(m):
-    code = sw.classify(m["amplitude"], m["spread"], m["R1"], m["R2"], m["local"], m["cores"])
+    code = sw.classify(m["amplitude"], m["spread"], m["R1"], m["R2"], m["local"], m["cores"],
+                       ROWS * COLS)
     return sw.REGIMES[int(code)]
 
 
@@ -95,12 +96,27 @@ def test_planted_fields_get_their_class_and_numbers(lattice, measure):
     assert noise["R1"] < 0.3 and abs(noise["local"]) < 0.3
     assert _regime(noise) == "incoherent"
 
+    # Every cell decaying through the same damped oscillation (e-fold every 10 time units):
+    # a transient has no stationary phase, whatever its common shape.
+    decay = 10.0 * (1 + 0.3 * np.exp(-ts / 10.0) * np.cos(OMEGA * ts))[:, None] + 0 * centres[:, 0]
+    decaying = _measure(measure, ts, decay)
+    assert np.isnan(decaying["R1"]) and np.isnan(decaying["R2"])
+    assert _regime(decaying) == "no stationary oscillation"
+
 
 def test_classify_is_elementwise_and_reads_nan_at_rest_as_rest():
-    codes = sw.classify([np.nan, 0.5, 0.5], [0.0, 0.0, 0.0], [np.nan, 0.95, 0.95],
-                        [np.nan, 0.9, 0.9], [np.nan, 0.95, 0.95], [np.nan, 0, 2])
+    codes = sw.classify([np.nan, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0], [np.nan, 0.95, 0.95,
+                        np.nan], [np.nan, 0.9, 0.9, np.nan], [np.nan, 0.95, 0.95, np.nan],
+                        [np.nan, 0, 2, 0], 144)
     assert [sw.REGIMES[c] for c in codes] == ["stable uniform", "synchronised",
-                                              "travelling or spiral waves"]
+                                              "travelling or spiral waves",
+                                              "no stationary oscillation"]
+    # Against the null of C independent phases (sqrt(pi / 4C), sd sqrt((4 - pi) / 4C)): R2 =
+    # 0.9 with R1 = 0.7 reads as clusters on 8 cells (null 0.31 + 3 sd = 0.80 > 0.7) but not
+    # on 144 (0.07 + 3 sd = 0.17 < 0.7).
+    few, many = (sw.classify(0.5, 0.0, 0.7, 0.9, 0.0, 0, c) for c in (8, 144))
+    assert sw.REGIMES[int(few)] == "anti-phase clusters"
+    assert sw.REGIMES[int(many)] == "incoherent"
 
 
 GRID = [("B_T", 0.2, 5.0), ("N", 1, 2)]

@@ -53,7 +53,7 @@ def list_scenarios() -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
-    from ..workflows.scenarios import run_scenario
+    from ..workflows.scenarios import SCENARIOS, run_scenario
 
     if args.list:
         print(list_scenarios())
@@ -65,9 +65,18 @@ def run(args: argparse.Namespace) -> int:
                           cols=args.cols, frames=args.frames, kinetics=args.kinetics,
                           checkpoint=args.checkpoint, progress=args.progress,
                           devices=args.devices)
-    final = record["final"]
+    final, order = record["final"], record["order"]
+    if order["defined"]:
+        sync = (f"R1 = {order['R1']:.3f}, R2 = {order['R2']:.3f} over t = "
+                f"{order['window'][0]:g}..{order['window'][1]:g} (independent phases: "
+                f"{order['null']:.3f} +- {order['null_sd']:.3f})")
+    else:
+        sync = f"R1, R2 not defined ({order['reason']})"
+    files = ["fields.nc", "summary.csv", "run.json", "frames.png", "tissue.gif", "order.png"]
+    if SCENARIOS[args.scenario].phase_window:
+        files.append("phase_distribution.png")
     print(f"{NAME} {args.scenario}: t = {final['t']:g}, {int(final['cells'])} cells, "
-          f"x_mean = {final['x_mean']:.4g}, R1 = {final['R1']:.3f}, R2 = {final['R2']:.3f}, "
+          f"x_mean = {final['x_mean']:.4g}, {sync}; deterministic "
           f"{record['stability']['verdict']}; {record['wall_time_s']:.1f} s; wrote "
-          f"{args.out}/fields.nc, summary.csv, run.json, frames.png, tissue.gif, order.png")
+          f"{args.out}/{', '.join(files)}")
     return 0

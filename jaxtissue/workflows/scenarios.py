@@ -213,31 +213,30 @@ def frame_series(frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.nd
     return t, values, alive
 
 
-def pattern_summary(frames) -> dict[str, np.ndarray]:
-    """Per frame: t, cells, x_mean, x_std, R1, R2 (phases of x, band-passed around the run's
-    dominant frequency), T_total, T_drift, t1_events, divisions."""
-    from ..analysis import phases
-    from ..patterns import order_parameter_series
+def pattern_summary(frames, relaxation_rate: float | None = None
+                    ) -> tuple[dict[str, np.ndarray], Any]:
+    """Per frame: t, cells, x_mean, x_std, R1, R2, T_total, T_drift, t1_events, divisions; and
+    the run's :class:`jaxtissue.patterns.OrderSummary` (R1 and R2 over the stationary window,
+    from which the two per-frame columns come: NaN outside it or where not defined).
+    ``relaxation_rate``: the slowest decay rate of the stable uniform state, if any (the
+    window starts after :data:`jaxtissue.patterns.SETTLE_TIMES` such times)."""
+    from ..patterns import order_summary
 
     t, x, alive = frame_series(frames)
-    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
     masked = np.where(alive, x, np.nan)
     cells = alive.sum(axis=1)
     with np.errstate(invalid="ignore"):
         mean, std = np.nanmean(masked, axis=1), np.nanstd(masked, axis=1)
-    if t.size >= 4:
-        # A cell slot before its birth carries its first value, so the filter sees no step.
-        filled = np.where(alive, x, np.nan)
-        first = np.nanargmax(alive, axis=0) if alive.any() else np.zeros(x.shape[1], int)
-        start = x[first, np.arange(x.shape[1])]
-        filled = np.where(np.isnan(filled), start[None, :], filled)
-        phi = np.asarray(phases(filled.T, dt)).T
-        R1, R2 = (np.asarray(r) for r in order_parameter_series(phi, alive))
-    else:
-        R1 = R2 = np.full(t.size, np.nan)
+    order = order_summary(t, x, alive, relaxation_rate=relaxation_rate)
     col = {name: np.array([np.asarray(f[name]).item() for f in frames])
            for name in ("T_total", "T_drift", "t1_events", "divisions")}
-    return {"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": R1, "R2": R2, **col}
+    return ({"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": order.R1_series,
+             "R2": order.R2_series, **col}, order)
+
+
+def _relaxation_rate(stability: dict[str, Any]) -> float | None:
+    """The uniform state's slowest decay rate where it is stable (else None)."""
+    return -stability["max_real"] if stability["max_real"] < 0 else None
 
 
 def run_scenario(name: str, out: str | Path, *, seed: int = 0,
@@ -290,7 +289,8 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                               devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
-    summary = pattern_summary(run.frames)
+    summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]))
+    record["order"] = order.record()
     record.update(parameters=_fields(s.kinetic), tissue=_fields(s.tissue),
                   coupling=_fields(s.coupling), provenance=provenance())
     attrs = {"scenario": name, "seed": seed, "kinetics": s.coupling.kinetics,
@@ -302,7 +302,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
                  attrs=attrs)
     write_csv(out / "summary.csv", summary)
-    _figures(out, s, run.frames, mesh, summary, record, gif_frames)
+    _figures(out, s, run.frames, mesh, summary, order, record, gif_frames)
     record["final"] = {k: float(v[-1]) for k, v in summary.items()}
     write_json(out / "run.json", record)
     return record
@@ -317,15 +317,18 @@ def _fields(module) -> dict[str, Any]:
     return out
 
 
-def _figures(out: Path, s: Setup, frames, mesh, summary, record, gif_frames: int) -> None:
+def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
+             gif_frames: int) -> None:
     """frames.png, tissue.gif, order.png and, where asked, phase_distribution.png."""
     from ..io import mesh_from_frame
     from ..plotting import plot_order_parameters
     from ..tissue.render import Frame, save_animation, save_frames_png
 
-    verdict = record["stability"]["verdict"]
+    # The verdict is about the deterministic uniform state, not about the run shown.
+    verdict = record["stability"]["verdict"].replace("uniform state ", "")
     label = "x = X / omega" if s.coupling.kinetics == "stochastic" else "x"
-    title = f"{s.name} ({s.coupling.kinetics}): {verdict}"
+    title = (f"{s.name} ({s.coupling.kinetics}); deterministic uniform state: linearly "
+             f"{verdict}")
     times = np.array([float(f["t"]) for f in frames])
 
     def at(t):
@@ -341,25 +344,26 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, record, gif_frames: int
                     title=title)
     step = max(1, -(-len(frames) // gif_frames))
     save_animation(out / "tissue.gif", [render(f) for f in frames[::step]], label=label)
+    note = f"R1, R2 not defined: {order.reason}" if order.reason else ""
     plot_order_parameters(summary["t"], summary["R1"], summary["R2"], out / "order.png",
-                          title=title)
+                          title=title, null=(order.null, order.null_sd), window=order.window,
+                          note=note)
     if s.scenario.phase_window:
-        _phase_figure(out, s, frames, title)
+        _phase_figure(out, summary["t"], frames, order, title)
 
 
-def _phase_figure(out: Path, s: Setup, frames, title: str) -> None:
-    """The distribution of phases over the last two periods (Fig. 5)."""
-    from ..analysis import phases
+def _phase_figure(out: Path, t: np.ndarray, frames, order, title: str) -> None:
+    """The distribution of the window's phases over its last two periods (Fig. 5)."""
     from ..patterns import phase_distribution
     from ..plotting import plot_phase_distribution
 
-    t, x, alive = frame_series(frames)
-    dt = float(t[1] - t[0])
-    spec = np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2
-    k = int(np.argmax(spec[1:].mean(axis=1))) + 1
-    period = t.size * dt / k
-    phi = np.asarray(phases(x.T, dt)).T
-    keep = t >= t[-1] - 2 * period
-    edges, density = phase_distribution(phi[keep], alive=alive[keep])
+    _, _, alive = frame_series(frames)
+    period = 2 * np.pi / order.omega if order.omega > 0 else t[-1] - t[0]
+    keep = t >= min(max(order.window[0], t[-1] - 2 * period), t[-1])
+    edges, density = phase_distribution(np.nan_to_num(order.phi[keep]), alive=alive[keep])
+    note = ""
+    if order.reason:
+        density, note = np.zeros_like(density), f"phases not defined: {order.reason}"
     plot_phase_distribution(out / "phase_distribution.png", t[keep], np.asarray(edges),
-                            np.asarray(density), title=f"{title}; period {period:.1f}")
+                            np.asarray(density), title=f"{title}; period {period:.1f}",
+                            note=note)

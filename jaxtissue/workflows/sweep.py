@@ -10,8 +10,10 @@ Every point of the grid gets numbers, then a class:
   ``amplitude`` (median over cells of half the peak-to-peak swing, over the mean of x),
   ``spread`` (standard deviation over cells of the time-mean of x, over the mean of x),
   ``period_over_tau`` (median over cells of the spacing of upward mean crossings, over tau),
-  ``R1``, ``R2`` (Kuramoto order parameters of the band-passed phases, docs/model.md 6, averaged
-  over the middle half of the window, where the FFT filter has no edge effects), ``local``
+  ``R1``, ``R2`` (Kuramoto order parameters of the window's detrended, band-passed phases,
+  docs/model.md 6, averaged over the middle half of the window, where the FFT filter has no
+  edge effects; NaN where the window holds no stationary oscillation, and the dataset's
+  ``R1_null``, ``R1_null_sd`` give the value of independent phases), ``local``
   (mean cosine of the phase difference of neighbouring cells, same frames), ``wavelength``
   (:func:`jaxtissue.patterns.dominant_wavelength` of x, in cell sides), ``correlation_length``
   (:func:`jaxtissue.patterns.correlation_length` of the pair correlation of x,
@@ -52,6 +54,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .. import devices as dv
+from ..analysis import null_order
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
 from ..params import check_option
@@ -59,17 +62,20 @@ from ..params import check_option
 # --- the classification: thresholds fixed before any sweep, the same for every point ---
 
 REGIMES = ("stable uniform", "oscillation death", "synchronised", "travelling or spiral waves",
-           "anti-phase clusters", "incoherent")
+           "anti-phase clusters", "incoherent", "no stationary oscillation")
 # Below this relative amplitude a cell counts as at rest: the random-phase start swings by
 # tens of percent, so 1 % left after the transient is a decayed oscillation.
 AMPLITUDE_REST = 0.01
 # A tissue at rest whose cells sit at levels differing by more than this (relative standard
 # deviation of their mean) has died into a patterned state, not into the uniform one.
 SPREAD_DEATH = 0.05
-# Phase locking: C independent phases give R1 ~ 1/sqrt(C) (0.08 on 12 x 12, 0.03 on 24 x 65).
+# Phase locking: R1 at least this, and NULL_SDS standard deviations above the null of C
+# independent phases, sqrt(pi / (4 C)) (0.07 on 12 x 12, 0.02 on 24 x 65).
 R1_SYNC = 0.9
-# Two anti-phase groups: R2 high while R1 stays low.
-R2_CLUSTERS, R1_CLUSTERS = 0.5, 0.5
+# R1 within this many null standard deviations of the null reads as "no common phase".
+NULL_SDS = 3.0
+# Two anti-phase groups: R2 high while R1 has no common phase (within NULL_SDS of the null).
+R2_CLUSTERS = 0.5
 # Neighbours in step (mean cos of their phase difference) while the tissue as a whole is not:
 # a smooth phase field, i.e. a wave; independent phases give ~0.
 LOCAL_WAVES = 0.5
@@ -83,23 +89,28 @@ SWEEPABLE = ("A", "B", "kpd", "kmd", "kp1", "km1", "kp2", "km2", "A_T", "B_T", "
 MAX_MODES = 64
 
 
-def classify(amplitude, spread, R1, R2, local, cores) -> np.ndarray:
+def classify(amplitude, spread, R1, R2, local, cores, cells) -> np.ndarray:
     """The regime code (index into :data:`REGIMES`) of each point from its numbers (arrays of
-    one shape).
+    one shape) on a tissue of ``cells`` cells.
 
     In order: at rest (amplitude < AMPLITUDE_REST, or NaN) -> oscillation death if spread >=
-    SPREAD_DEATH, else stable uniform; R1 >= R1_SYNC without persistent cores -> synchronised;
-    R2 >= R2_CLUSTERS with R1 < R1_CLUSTERS -> anti-phase clusters; local >= LOCAL_WAVES ->
-    travelling or spiral waves (a smooth phase field that is not one phase: with cores,
-    spirals, also against a synchronised background; without, travelling waves); otherwise
-    incoherent. Cores count only in a smooth phase field: independent phases wind around many
-    vertices."""
+    SPREAD_DEATH, else stable uniform; moving but R1 not defined (no stationary oscillation in
+    the window, :func:`jaxtissue.analysis.window_phases`) -> no stationary oscillation; R1 >=
+    R1_SYNC and NULL_SDS null standard deviations above the null of ``cells`` independent
+    phases, without persistent cores -> synchronised; R2 >= R2_CLUSTERS with R1 within
+    NULL_SDS of the null -> anti-phase clusters; local >= LOCAL_WAVES -> travelling or spiral
+    waves (a smooth phase field that is not one phase: with cores, spirals, also against a
+    synchronised background; without, travelling waves); otherwise incoherent. Cores count
+    only in a smooth phase field: independent phases wind around many vertices."""
     amplitude, spread, R1, R2, local, cores = np.broadcast_arrays(
         *(np.asarray(a, float) for a in (amplitude, spread, R1, R2, local, cores)))
+    null, sd = null_order(cells)
     code = np.full(amplitude.shape, 5, np.int8)
     code = np.where(local >= LOCAL_WAVES, 3, code)
-    code = np.where((R2 >= R2_CLUSTERS) & (R1 < R1_CLUSTERS), 4, code)
-    code = np.where((R1 >= R1_SYNC) & ~(cores >= CORES_SPIRAL), 2, code)
+    code = np.where((R2 >= R2_CLUSTERS) & (R1 <= null + NULL_SDS * sd), 4, code)
+    code = np.where((R1 >= R1_SYNC) & (R1 > null + NULL_SDS * sd) & ~(cores >= CORES_SPIRAL),
+                    2, code)
+    code = np.where(np.isnan(R1), 6, code)
     rest = ~(amplitude >= AMPLITUDE_REST)
     return np.where(rest, np.where(spread >= SPREAD_DEATH, 1, 0), code).astype(np.int8)
 
@@ -286,7 +297,7 @@ def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
     spaced times ``ts`` (S,), on the static lattice: neighbour table ``nbrs``, cell centres
     (C, 2), periodic ``box`` (:mod:`jaxtissue.patterns`) and the lattice's ``mesh`` (for the
     windings). Pure JAX (vmapped over points in a sweep)."""
-    from ..analysis import order_parameters, phases
+    from ..analysis import order_parameters, window_phases
     from ..patterns import (correlation_length, count_cores, dominant_wavelength,
                             spatial_correlation, winding_numbers)
 
@@ -304,7 +315,8 @@ def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
     last = jnp.max(jnp.where(up, tc, -jnp.inf), axis=0)
     per_cell = jnp.where(n_up >= 2, (last - first) / jnp.maximum(n_up - 1, 1), jnp.nan)
     period = jnp.nanmedian(per_cell) / tau
-    phi = phases(x.T, float(dt)).T                                   # (S, C)
+    # NaN where the window holds no stationary oscillation: R1, R2 and local are then NaN.
+    phi = window_phases(x.T, float(dt)).phi.T                        # (S, C)
     s = x.shape[0]
     mid = slice(s // 4, s - s // 4)
     R1, R2 = order_parameters(phi[mid], axis=1)
@@ -504,8 +516,8 @@ def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], 
     """The :data:`STOCH_METRICS` of each seed's stochastic run at each point, (P, S) each, from
     one batch of :func:`stochastic_frames` over the last ``window`` time units, measured by
     :func:`measure` (the same numbers and frames as the deterministic runs), and
-    ``peak_over_pi_tau``, the angular frequency of the largest bin of the cells' mean
-    periodogram of x over the window, over pi/tau (resolution 2 tau / window). ``devices``:
+    ``peak_over_pi_tau``, the angular frequency of the cells' oscillatory peak over the window
+    (:func:`jaxtissue.analysis.oscillation`), over pi/tau (resolution 2 tau / window). ``devices``:
     see :func:`stochastic_frames`."""
     nbrs, centres, box, mesh = lattice
     keep = int(round(window / save_dt))
@@ -514,11 +526,11 @@ def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], 
     tau = float(kinetics[0].tau)
     key = fingerprint(nbrs, box, ts, tau)
     if key not in _SEED_MEASURES:
-        from ..analysis import _dominant
+        from ..analysis import oscillation
 
         def one(xs):
             m = measure(ts, xs, tau, nbrs, centres, box, mesh)
-            m["peak_over_pi_tau"] = _dominant(xs.T, save_dt) / (np.pi / tau)
+            m["peak_over_pi_tau"] = oscillation(xs.T, save_dt).omega / (np.pi / tau)
             return {k: m[k] for k in STOCH_METRICS}
 
         _SEED_MEASURES[key] = jax.jit(jax.vmap(one))
@@ -622,8 +634,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     groups = np.unique(flat["N"]) if "N" in flat else [None]
     run_id = fingerprint(base, [(a.name, a.values) for a in axes], seeds, s.rows, s.cols,
                          s.tissue.boundary, t1, dt, window, save_dt, batch, MAX_MODES,
-                         REGIMES, AMPLITUDE_REST, SPREAD_DEATH, R1_SYNC, R2_CLUSTERS,
-                         R1_CLUSTERS, LOCAL_WAVES, CORES_SPIRAL)
+                         REGIMES, AMPLITUDE_REST, SPREAD_DEATH, R1_SYNC, NULL_SDS,
+                         R2_CLUSTERS, LOCAL_WAVES, CORES_SPIRAL)
     folder = out / "batches"
     folder.mkdir(exist_ok=True)
     jobs = []
@@ -672,7 +684,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
                                                progress=progress, devices=devices)
     wall = time.monotonic() - clock
     regime = classify(*(results[k] for k in ("amplitude", "spread", "R1", "R2", "local",
-                                             "cores")))
+                                             "cores")), n_cells)
     ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
                   stoch, method, stochastic_seeds, stoch_run)
     if jax.process_index() == 0:
@@ -777,8 +789,10 @@ def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall,
     attrs = {"scenario": s.name, "regime_names": json.dumps(list(REGIMES)),
              "thresholds": json.dumps({
                  "AMPLITUDE_REST": AMPLITUDE_REST, "SPREAD_DEATH": SPREAD_DEATH,
-                 "R1_SYNC": R1_SYNC, "R2_CLUSTERS": R2_CLUSTERS, "R1_CLUSTERS": R1_CLUSTERS,
+                 "R1_SYNC": R1_SYNC, "NULL_SDS": NULL_SDS, "R2_CLUSTERS": R2_CLUSTERS,
                  "LOCAL_WAVES": LOCAL_WAVES, "CORES_SPIRAL": CORES_SPIRAL}),
+             "R1_null": float(null_order(s.rows * s.cols)[0]),
+             "R1_null_sd": float(null_order(s.rows * s.cols)[1]),
              "rows": s.rows, "cols": s.cols, "boundary": s.tissue.boundary, "t1": t1,
              "dt": dt, "window": window, "method": "rk4", "lattice": "static",
              "base": json.dumps(_fields(base)), "wall_time_s": wall,
@@ -812,7 +826,8 @@ def plot_sweep(ds, path: str | Path) -> Path:
              "regime"]
     fig, axs = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
     labels = regime_names(ds)
-    colours = ListedColormap(["#bbbbbb", "#7f3b08", "#1b7837", "#2166ac", "#b2182b", "#e08214"])
+    colours = ListedColormap(["#bbbbbb", "#7f3b08", "#1b7837", "#2166ac", "#b2182b", "#e08214",
+                              "#ffffff"][:len(labels)])
     for ax, name in zip(axs.ravel(), names):
         v = np.asarray(ds[name], float)
         if len(dims) == 1:
