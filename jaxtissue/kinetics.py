@@ -5,7 +5,12 @@
                   + alpha sum_j L_ij (theta_j - theta_i)
 
 with K = eps*delta and c = KineticParams.c (``prefactor`` "derived": delta, "paper": eps). A lone
-cell has no T: theta is absent (equivalently theta = 0 and N = 0).
+cell has no T: theta is absent (equivalently theta = 0 and N = 0). With ``signal="repress"``
+(docs/model.md 10) T is not converted into X but represses the completing production:
+
+    (1 + 4 c x_i) dx_i/dt = A / (1 + K x_i(t - tau)^2) / (1 + rho theta_i) - B x_i
+
+(theta at the time of completion, not of initiation), the theta equation unchanged.
 
 The right-hand sides have the signature ``f(t, y, y_delayed, args)`` of :mod:`jaxtissue.dde`.
 The tissue's neighbour table is an argument, not a constant, so the mechanics can rewire it
@@ -52,7 +57,11 @@ def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Arra
     """
     x, theta = y
     production = production_scale * params.A / (1.0 + params.K * y_delayed[0] ** 2)
-    dx = (production + params.B_T * theta - params.B * x) / (1.0 + 4.0 * params.c * x)
+    if params.signal == "repress":
+        gain = production / (1.0 + params.rho * theta)
+    else:
+        gain = production + params.B_T * theta
+    dx = (gain - params.B * x) / (1.0 + 4.0 * params.c * x)
     activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
     return dx, activation - params.B_T * theta + exchange
 
@@ -74,11 +83,14 @@ def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
 
 def _x_balance(x, params: KineticParams, lone: bool):
     """Net production of X at a uniform steady state, as a function of x alone."""
-    net = params.A / (1.0 + params.K * x**2) - params.B * x
-    if not lone:
-        # At steady state B_T theta equals the T production, whatever B_T > 0 is.
-        net = net + params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
-    return net
+    production = params.A / (1.0 + params.K * x**2)
+    if lone:
+        return production - params.B * x
+    activation = params.N * params.A_T * params.sigma * x / (1.0 + params.sigma * x)
+    if params.signal == "repress":
+        return production / (1.0 + params.rho * activation / params.B_T) - params.B * x
+    # At steady state B_T theta equals the T production, whatever B_T > 0 is.
+    return production + activation - params.B * x
 
 
 class SteadyState(NamedTuple):
@@ -99,7 +111,8 @@ def steady_state(params: KineticParams, lone: bool = False, bisections: int = 80
 
     The lone cell (``lone=True``, or N = 0) solves ``B x (1 + K x^2) = A`` and theta* = 0.
     The uniform tissue (no neighbour flux) solves ``A/(1+K x^2) + N A_T sigma x/(1+sigma x) =
-    B x`` with ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T``. The root is bracketed in
+    B x`` (``signal="repress"``: ``A / (1 + K x^2) / (1 + rho theta*(x)) = B x``) with
+    ``theta* = N A_T sigma x*/(1 + sigma x*) / B_T``. The root is bracketed in
     [0, (A + N A_T)/B] (the balance is positive at 0 and negative at the upper end), found by
     bisection and polished by Newton steps with the derivative from autodiff; gradients with
     respect to the parameters come from the Newton steps, which gives the implicit-function

@@ -23,6 +23,8 @@ from .errors import ParameterError
 
 PREFACTORS = ("derived", "paper")
 PROPENSITIES = ("mass_action", "combinatorial")
+# The role of T arriving in a cell: converted into X (the paper) or repressing X production.
+SIGNALS = ("convert", "repress")
 
 
 def _concrete(value: Any) -> np.ndarray | None:
@@ -154,7 +156,8 @@ class KineticParams(eqx.Module):
         kp2: T-operator binding rate ``k_{+2}`` (reaction 8). Default 100.
         km2: T-operator unbinding rate ``k_{-2}`` (reaction 9). Default 1000.
         A_T: production rate of T per occupied T operator (reaction 7). Default 500.
-        B_T: conversion rate of T into X (reaction 10); not given by the paper. Default 1.
+        B_T: rate of reaction 10: with ``signal="convert"`` the conversion of T into X, with
+            ``"repress"`` the loss of T; not given by the paper. Default 1.
         N: number of T-gene operator copies (a non-negative integer; 0 means no T). Default 1.
         alpha: transfer coefficient of T across a shared edge, per unit edge length. Default 0.05.
         omega: system size: concentrations are counts / omega (docs/model.md 1). Default 1.
@@ -162,6 +165,11 @@ class KineticParams(eqx.Module):
             (c = eps, as printed in Eq. 10), the coefficient in ``(1 + 4 c x) dx/dt``.
         propensity: ``"mass_action"`` (``kpd X (X-1)``, default) or ``"combinatorial"``
             (``kpd X (X-1) / 2``) for the stochastic dimerisation propensity.
+        signal: the role of T (docs/model.md 10): ``"convert"`` (T -> X at rate B_T, the
+            paper; default) or ``"repress"`` (T is lost at rate B_T and divides the completing
+            delayed production by ``1 + rho theta``).
+        rho: repression strength of T per unit concentration (``signal="repress"`` only).
+            Default 0.1.
 
     Derived quantities: ``delta = kpd/kmd``, ``eps = kp1/km1``, ``sigma = kp2/km2``,
     ``K = eps*delta``, ``c`` (the prefactor coefficient).
@@ -181,11 +189,13 @@ class KineticParams(eqx.Module):
     N: Any = 1
     alpha: Any = 0.05
     omega: Any = 1.0
+    rho: Any = 0.1
     prefactor: str = eqx.field(default="derived", static=True)
     propensity: str = eqx.field(default="mass_action", static=True)
+    signal: str = eqx.field(default="convert", static=True)
 
     def __check_init__(self):
-        for name in ("A", "B", "kpd", "kp1", "kp2", "A_T", "B_T", "alpha"):
+        for name in ("A", "B", "kpd", "kp1", "kp2", "A_T", "B_T", "alpha", "rho"):
             check_nonnegative(name, getattr(self, name))
         # The dissociation rates divide in delta, eps, sigma; omega divides counts.
         for name in ("tau", "kmd", "km1", "km2", "omega"):
@@ -193,6 +203,7 @@ class KineticParams(eqx.Module):
         check_count("N", self.N)
         check_option("prefactor", self.prefactor, PREFACTORS)
         check_option("propensity", self.propensity, PROPENSITIES)
+        check_option("signal", self.signal, SIGNALS)
 
     @property
     def delta(self):

@@ -22,7 +22,10 @@ def _numpy_tissue(x, theta, xd, p, idx, w):
     for i in range(len(theta)):  # explicit loop: independent of the vectorised gathers
         for k in range(idx.shape[1]):
             flux[i] += w[i, k] * (theta[idx[i, k]] - theta[i])
-    dx = (p.A / (1 + K * xd**2) + p.B_T * theta - p.B * x) / (1 + 4 * c * x)
+    if p.signal == "repress":
+        dx = (p.A / (1 + K * xd**2) / (1 + p.rho * theta) - p.B * x) / (1 + 4 * c * x)
+    else:
+        dx = (p.A / (1 + K * xd**2) + p.B_T * theta - p.B * x) / (1 + 4 * c * x)
     dth = p.N * p.A_T * sigma * x / (1 + sigma * x) - p.B_T * theta + p.alpha * flux
     return dx, dth
 
@@ -36,9 +39,10 @@ def test_cell_rhs_matches_numpy(prefactor):
     np.testing.assert_allclose(got, _numpy_cell(x, xd, p), rtol=2e-6)
 
 
-@pytest.mark.parametrize("prefactor", ["derived", "paper"])
-def test_tissue_rhs_matches_numpy_with_random_weights(prefactor):
-    p = params.preset("fig3", prefactor=prefactor, B_T=0.3, alpha=0.7)
+@pytest.mark.parametrize("prefactor, signal", [("derived", "convert"), ("paper", "convert"),
+                                               ("derived", "repress")])
+def test_tissue_rhs_matches_numpy_with_random_weights(prefactor, signal):
+    p = params.preset("fig3", prefactor=prefactor, B_T=0.3, alpha=0.7, signal=signal, rho=0.4)
     nb = lattice.hex_neighbours(4, 5)
     rng = np.random.default_rng(1)
     w = np.asarray(nb.weight) * rng.uniform(0.2, 1.5, nb.weight.shape)  # keeps padding at 0
@@ -139,3 +143,38 @@ def test_tissue_without_T_is_a_set_of_lone_cells():
                                                        (p, nb)))(x, xd)
     np.testing.assert_allclose(tissue[0], jax.jit(kinetics.cell_rhs)(0.0, x, xd, p), rtol=1e-6)
     np.testing.assert_allclose(tissue[1], 0.0, atol=0)
+
+
+@pytest.mark.parametrize("signal", ["convert", "repress"])
+def test_uniform_steady_state_is_a_root_of_the_tissue_rhs(signal):
+    # The uniform state found by bisection on x alone zeroes both equations of the tissue
+    # right-hand side, and the repressive signal lowers x* (a brentq root of the explicit
+    # balance as the independent reference).
+    from scipy.optimize import brentq
+
+    p = params.preset("fig4", N=2, A_T=5.0, B_T=0.5, signal=signal, rho=0.3)
+    with jax.enable_x64(True):
+        x, th = kinetics.steady_state(p)
+        nb = lattice.hex_neighbours(3, 4)
+        ones = jnp.ones(12)
+        dx, dth = kinetics.tissue_rhs(0.0, (x * ones, th * ones), (x * ones, None), (p, nb))
+    np.testing.assert_allclose(np.asarray(dx), 0.0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(dth), 0.0, atol=1e-10)
+    K, sigma = p.kp1 / p.km1 * p.kpd / p.kmd, p.kp2 / p.km2
+    act = lambda v: p.N * p.A_T * sigma * v / (1 + sigma * v)
+    if signal == "repress":
+        balance = lambda v: p.A / (1 + K * v**2) / (1 + p.rho * act(v) / p.B_T) - p.B * v
+    else:
+        balance = lambda v: p.A / (1 + K * v**2) + act(v) - p.B * v
+    np.testing.assert_allclose(float(x), brentq(balance, 0.0, 100.0, xtol=1e-14), rtol=1e-10)
+
+
+def test_the_stochastic_networks_refuse_the_repressive_signal():
+    from jaxtissue.ssa.network import autorepressor
+
+    with pytest.raises(ParameterError, match="signal='repress'"):
+        autorepressor(params.preset("fig4", signal="repress"))
+    with pytest.raises(ParameterError, match="signal"):
+        params.preset("fig4", signal="inhibit")
+    with pytest.raises(ParameterError, match="rho"):
+        params.preset("fig4", rho=-1.0)

@@ -312,6 +312,13 @@ AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
 AUTOREPRESSOR_OMEGA_POWERS = (-1, 0, 0, 1, -1, 0, 1, -1, 0, 0)
 
 
+def check_convert_signal(params: KineticParams) -> None:
+    """The stochastic networks implement the paper's signal (T converted into X) only."""
+    if params.signal != "convert":
+        raise ParameterError(f"signal={params.signal!r} is implemented by the deterministic "
+                             "kinetics only; the stochastic networks need signal='convert'")
+
+
 def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
     """The auto-repressor + T network of one cell (docs/model.md section 2, reactions 1-10).
 
@@ -322,6 +329,7 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
     them the species T, D0T, D1T stay but never change.
     """
     p = params
+    check_convert_signal(p)
     if with_T is None:
         with_T = bool(np.asarray(p.N) > 0)
     names = ("dimerisation", "dissociation", "degradation", "production", "repression",

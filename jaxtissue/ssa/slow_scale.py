@@ -45,7 +45,7 @@ from ..params import KineticParams, check_count, check_positive_int
 from .driver import Record, simulate
 from .engine import SSAState, init_state
 from .engine import divide as divide_lanes
-from .network import AUTOREPRESSOR_SPECIES, Network, Reaction
+from .network import AUTOREPRESSOR_SPECIES, Network, Reaction, check_convert_signal
 
 SLOW_SPECIES = ("Y", "T", "overflow")
 """Species of the slow-scale network: the slow variable Y, the transport protein T, and a
@@ -330,6 +330,7 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
         law: the tables, if already computed (:func:`fast_law` of :func:`law_params`).
     """
     p = params
+    check_convert_signal(p)
     with_T = n_sites(p) > 0 if with_T is None else bool(with_T)
     law = fast_law(law_params(p, with_T), y_max) if law is None else law
     if law.y_max != y_max:
