@@ -243,6 +243,11 @@ DIVISION_TRIGGERS = ("area", "reference")
 S0_HEXAGON = 3.0 * 3.0 ** 0.5 / 2.0  # area of the regular hexagon of side 1
 
 
+# The random force may move a vertex by at most this fraction of the initial edge per step
+# (its standard deviation times dt).
+MAX_NOISE_STEP = 0.05
+
+
 class TissueParams(eqx.Module):
     """Parameters of the vertex-model mechanics, T1 and proliferation (docs/model.md, section 5).
 
@@ -256,7 +261,8 @@ class TissueParams(eqx.Module):
         S0: reference area of a cell; > 0. Default 3 sqrt(3)/2 (the unit hexagon).
         F0: threshold force below which a vertex does not move; >= 0. Default 0.02.
         noise: standard deviation of each component of the random force F_st, drawn
-            independently per vertex and step (force units); >= 0. Default 0.01.
+            independently per vertex and step (force units); >= 0, with ``noise * dt`` at
+            most :data:`MAX_NOISE_STEP` of the initial edge. Default 0.01.
         dt: time step of the mechanics (and of the coupled transport); > 0. Default 0.05.
         t1_threshold: an inner edge shorter than this is flipped (T1); > 0. Default 0.1.
         t1_new_length: length of the edge a T1 creates; > t1_threshold. Default 0.15.
@@ -303,6 +309,14 @@ class TissueParams(eqx.Module):
         for name in ("F0", "noise", "growth_rate"):
             check_nonnegative(name, getattr(self, name))
         check_positive("t1_new_length", self.t1_new_length)
+        noise, dt = _concrete(self.noise), _concrete(self.dt)
+        # A random step beyond a small fraction of an edge tears the lattice apart in a few
+        # steps (the step guard can only shorten it, and the tissue would show the noise).
+        if noise is not None and dt is not None and np.any(noise * dt > MAX_NOISE_STEP):
+            raise ParameterError(
+                f"noise={self.noise!r} moves a vertex by ~noise * dt = {float(np.max(noise * dt)):.3g} "
+                f"per step (one standard deviation), more than {MAX_NOISE_STEP:g} of the initial "
+                f"edge; at dt={self.dt!r} use noise <= {MAX_NOISE_STEP / float(np.min(dt)):.3g}")
         new, old = _concrete(self.t1_new_length), _concrete(self.t1_threshold)
         # A new edge at or below the threshold would be flipped back at once.
         if new is not None and old is not None and np.any(new <= old):

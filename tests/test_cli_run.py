@@ -104,3 +104,22 @@ def test_the_slow_scale_ssa_is_a_scenario_option(tmp_path):
 def test_draw_refuses_a_folder_as_its_image(demo, tmp_path, capsys):
     assert main(["draw", str(demo / "fields.nc"), "--t", "0", "--out", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
+
+
+def test_help_names_every_scenario_that_list_shows(capsys):
+    from jaxtissue.commands import run as run_command
+    from jaxtissue.workflows.scenarios import SCENARIOS
+
+    assert main(["run", "--list"]) == 0
+    listed = [line.split(":")[0] for line in capsys.readouterr().out.splitlines()
+              if line and not line.startswith(" ")]
+    assert listed == list(SCENARIOS)
+    assert all(name in run_command.HELP for name in listed)
+
+
+def test_a_random_force_that_tears_the_tissue_is_refused(capsys, tmp_path):
+    # 1e9 x dt = 5e7 edge lengths per step; at most 0.05 of an edge is accepted.
+    code = main(["tissue", "--t1", "1", "--set", "noise=1e9", "--out", str(tmp_path / "t")])
+    err = capsys.readouterr().err
+    assert code == 2 and "noise=1e9" in err.replace("1000000000.0", "1e9") and \
+        err.count("\n") == 1, err

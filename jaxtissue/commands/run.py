@@ -6,10 +6,11 @@ import argparse
 
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
                    add_set_option, parse_assignments)
+from ..workflows.scenarios import SCENARIOS
 
 NAME = "run"
-HELP = ("run a coupled-tissue scenario (fig3a, fig3b, fig4, fig5, demo; --list); write "
-        "fields.nc, summary.csv, run.json, frames.png, tissue.gif, order.png")
+HELP = (f"run a coupled-tissue scenario ({', '.join(SCENARIOS)}; --list); write fields.nc, "
+        "summary.csv, run.json, frames.png, tissue.gif, order.png (and phase_distribution.png)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def list_scenarios() -> str:
     """One paragraph per scenario: its line, kinetics, stripe, end time and parameters."""
-    from ..workflows.scenarios import SCENARIOS, setup
+    from ..workflows.scenarios import setup
 
     lines = []
     for name, sc in SCENARIOS.items():
@@ -53,7 +54,7 @@ def list_scenarios() -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
-    from ..workflows.scenarios import SCENARIOS, run_scenario
+    from ..workflows.scenarios import run_scenario
 
     if args.list:
         print(list_scenarios())

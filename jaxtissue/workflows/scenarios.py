@@ -29,6 +29,11 @@ from ..params import KineticParams, TissueParams, check_positive_int, preset
 MAX_EVENTS = 1e12
 
 
+def _span(t1, tau):
+    # The run's start, middle and end.
+    return (0.0, round(t1 / 2), t1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """A named coupled run.
@@ -52,7 +57,7 @@ class Scenario:
     rows: int = 24
     cols: int = 65
     t1: float = 340.0
-    snapshots: Callable[[float, float], tuple[float, ...]] = lambda t1, tau: (t1,)
+    snapshots: Callable[[float, float], tuple[float, ...]] = _span
     phase_window: bool = False
 
 
@@ -71,7 +76,8 @@ SCENARIOS: dict[str, Scenario] = {
                       "B_T = 1): the uniform state is stable", "deterministic", "fig3",
                       snapshots=_fig3_frames),
     "fig3b": Scenario("Fig. 3b: stochastic tissue, the same printed numbers (exact SSA: "
-                      "~1e5 events per cell and time unit)", "stochastic", "fig3",
+                      "~3.3e6 events per cell and time unit; --set ssa=slow-scale: ~1.4e3)",
+                      "stochastic", "fig3",
                       snapshots=_fig3_frames),
     "fig4": Scenario("Fig. 4: stochastic tissue far below Hopf, printed numbers (A = 20, "
                      "N = 8; x ~ 790 per cell through the T loop)", "stochastic", "fig4",
@@ -83,7 +89,7 @@ SCENARIOS: dict[str, Scenario] = {
                      "through T (N = 2, A_T = 5, alpha = 0.5): finishes in about a minute",
                      "stochastic", "fig4",
                      kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
-                     rows=12, cols=20, t1=120.0, snapshots=_one_period, phase_window=True),
+                     rows=12, cols=20, t1=120.0, snapshots=_span, phase_window=True),
     # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports (README,
     # "Where the paper's phenomena live"); each says what it shows and what was not found.
     "fig3a-audited": Scenario("Fig. 3a audited: A_T cut from 500 to 4 (N A_T sigma = 0.4 < B) "
@@ -95,7 +101,7 @@ SCENARIOS: dict[str, Scenario] = {
                              "B_T = 0.1): noisy oscillations peaked near pi/tau; no synchrony "
                              "or anti-phase clusters were found", "stochastic", "fig4",
                              kinetic=dict(N=8, A_T=5.0, alpha=3.0, B_T=0.1), rows=12, cols=20,
-                             t1=120.0, snapshots=_one_period, phase_window=True),
+                             t1=120.0, snapshots=_span, phase_window=True),
 }
 
 _COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
