@@ -15,7 +15,8 @@ See README.md for a tour.
 
 from . import _config  # noqa: F401, I001 - first: sets XLA_FLAGS before JAX starts
 from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
-from .analysis import find_peaks, lna_spectrum, order_parameters, phases, welch
+from .analysis import (detrend, find_peaks, lna_spectrum, null_order, order_parameters,
+                       oscillation, phases, welch, window_phases)
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
@@ -25,8 +26,10 @@ from .errors import CapacityError, ParameterError, SolverError, TissueError
 from .kinetics import SteadyState, cell_rhs, steady_state, tissue_rhs
 from .lattice import hex_centres, hex_neighbours
 from .neighbours import Neighbours, neighbour_sum
-from .patterns import (correlation_length, count_cores, dominant_wavelength,
-                       order_parameter_series, periodic_box, phase_distribution,
+from .orbits import (OrbitBranch, PeriodicOrbit, SyncStability, continue_orbit,
+                     floquet_multipliers, periodic_orbit, sync_stability)
+from .patterns import (OrderSummary, correlation_length, count_cores, dominant_wavelength,
+                       order_parameter_series, order_summary, periodic_box, phase_distribution,
                        spatial_correlation, winding_numbers)
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
@@ -83,20 +86,34 @@ __all__ = [
     "rightmost_root",
     "steady_state_summary",
     "tissue_stability",
+    # periodic orbits and the stability of synchrony (module jaxtissue.orbits)
+    "OrbitBranch",
+    "PeriodicOrbit",
+    "SyncStability",
+    "continue_orbit",
+    "floquet_multipliers",
+    "periodic_orbit",
+    "sync_stability",
     # spectra and patterns
+    "OrderSummary",
     "SpectrumResult",
     "correlation_length",
     "count_cores",
+    "detrend",
     "dominant_wavelength",
     "find_peaks",
     "lna_spectrum",
     "lone_cell_spectrum",
+    "null_order",
     "order_parameter_series",
     "order_parameters",
+    "order_summary",
+    "oscillation",
     "periodic_box",
     "phase_distribution",
     "phases",
     "spatial_correlation",
     "welch",
+    "window_phases",
     "winding_numbers",
 ]

@@ -1,8 +1,9 @@
 """The random-phase start of a tissue: per-cell histories, and counts and queues around them.
 
-Each cell's history on [-tau, 0] is the lone cell's limit cycle shifted by an independent
-uniform random phase; where the lone cell does not oscillate (below the Hopf curve) it is the
-steady state with independent Gaussian noise at every grid time. theta starts at its local
+Each cell's history on [-tau, 0] is the lone cell's limit cycle (found by Newton shooting,
+:func:`jaxtissue.orbits.periodic_orbit`) shifted by an independent uniform random phase; where
+the lone cell does not oscillate (below the Hopf curve) it is the steady state with
+independent Gaussian noise at every grid time. theta starts at its local
 equilibrium with x(0), ``N A_T sigma x / (1 + sigma x) / B_T`` (only x enters the delay).
 
 The stochastic start draws, per cell, counts around the history at t = 0 (the equilibria of
@@ -29,35 +30,52 @@ STEADY_NOISE = 0.1
 
 
 class Cycle(NamedTuple):
-    """The lone cell's settled trajectory: ``x`` (n,) at ``times`` (n,) spaced ``dt``, covering
-    at least one period plus one delay; ``period`` is None where it does not oscillate."""
+    """The lone cell's limit cycle: ``x`` (n,) at ``times`` (n,) spaced ``dt``, covering at
+    least one period plus one delay; ``period`` is None where it does not oscillate (``x`` is
+    then the steady state). ``exact``: from Newton shooting (:func:`lone_cycle`), rather than
+    read off a simulation (:func:`settled_cycle`)."""
 
     times: np.ndarray
     x: np.ndarray
     period: float | None
+    exact: bool = False
 
 
 def lone_cycle(params: KineticParams, dt: float = 0.01, delays: int = 60) -> Cycle:
-    """The lone cell (no T) after ``delays`` delay times from x = 1.5 x*: its limit cycle, or
-    its steady state. An oscillation counts where its last peak-to-peak swing is above 1e-3 x*
-    (host function)."""
-    x_star = float(steady_state(params, lone=True).x)
-    t1 = delays * float(params.tau)
-    sol = dde.solve(cell_rhs, 1.5 * x_star, t1, dt, params.tau, params, method="rk4",
-                    saveat=np.arange(int(round(t1 / dt)) + 1) * dt)
-    return settled_cycle(np.asarray(sol.ts), np.asarray(sol.ys), x_star, float(params.tau))
+    """The lone cell's (no T) limit cycle by Newton shooting
+    (:func:`jaxtissue.orbits.periodic_orbit`, started from ``delays`` delay times of a
+    simulation from x = 1.5 x*), sampled every ``dt`` over one period plus one delay; below the
+    Hopf point (the steady state's rightmost root has Re <= 0) the steady state, with period
+    None (host function)."""
+    from ..bifurcation import lone_cell_rightmost_root
+    from ..orbits import _float64, periodic_orbit
+
+    with jax.enable_x64(True):
+        root = complex(jax.jit(lone_cell_rightmost_root)(_float64(params)))
+    if not root.real > 0:
+        x_star = float(steady_state(params, lone=True).x)
+        return Cycle(np.array([0.0, dt]), np.full(2, x_star), None, True)
+    # 60 steps per delay: the orbit's O(dt^4) error (~1e-8 in the period at the paper's
+    # numbers) is far below what a random start needs.
+    orbit = periodic_orbit(params, lone=True, settle=delays, steps_per_delay=60)
+    times = np.arange(int(np.ceil((orbit.period + float(params.tau)) / dt)) + 2) * dt
+    return Cycle(times, orbit.at(times)[0], orbit.period, True)
 
 
 def settled_cycle(t: np.ndarray, x: np.ndarray, x_star: float, tau: float) -> Cycle:
-    """The :class:`Cycle` of a lone cell's run ``x`` (n,) at ``t`` (n,), judged on its last
-    four delays (host function; shared by :func:`lone_cycle` and batched callers)."""
+    """The :class:`Cycle` read off a lone cell's run ``x`` (n,) at ``t`` (n,) (host function,
+    for batched callers). It oscillates where the second half of the run has at least three
+    upward crossings of its mean and a last peak-to-peak swing over four delays above 1e-3 x*;
+    the period is the mean spacing of the crossings there. Just above Hopf the run may not
+    have settled: :func:`history_table` replaces such a cycle by :func:`lone_cycle`'s."""
     t1 = float(t[-1])
     last = t >= t1 - 4 * tau
-    if np.ptp(x[last]) <= 1e-3 * x_star:
-        return Cycle(t[-2:], np.full(2, x_star), None)
-    centred = x[last] - x[last].mean()
+    half = t >= 0.5 * (t[0] + t1)
+    centred = x[half] - x[half].mean()
     up = np.flatnonzero((centred[:-1] < 0) & (centred[1:] >= 0))
-    period = float(np.mean(np.diff(t[last][up])))
+    if np.ptp(x[last]) <= 1e-3 * x_star or up.size < 3:
+        return Cycle(t[-2:], np.full(2, x_star), None)
+    period = float(np.mean(np.diff(t[half][up])))
     keep = t >= t1 - period - tau
     return Cycle(t[keep], x[keep], period)
 
@@ -65,8 +83,10 @@ def settled_cycle(t: np.ndarray, x: np.ndarray, x_star: float, tau: float) -> Cy
 def history_table(params: KineticParams, alive: np.ndarray, key, dt: float,
                   cycle: Cycle | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-cell histories on the grid s_k = -tau + k dt, k = 0..tau/dt: ``(x (M + 1, C),
-    theta0 (C,))``; dead slots (``alive`` False) get 0. ``dt`` must divide tau."""
-    cycle = lone_cycle(params) if cycle is None else cycle
+    theta0 (C,))``; dead slots (``alive`` False) get 0. ``dt`` must divide tau. The cycle is
+    :func:`lone_cycle`'s unless an exact one is given (one read off a simulation, which may
+    not have settled, is replaced by it)."""
+    cycle = lone_cycle(params) if cycle is None or not cycle.exact else cycle
     m = dde.steps_per_delay(params.tau, dt)
     s = (np.arange(m + 1) - m) * dt
     n = alive.shape[0]
