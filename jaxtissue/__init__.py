@@ -22,10 +22,12 @@ from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, con
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
                           lone_cell_rightmost_root, mode_rightmost_roots, rightmost_root,
                           steady_state_summary, tissue_stability)
-from .errors import CapacityError, ParameterError, SolverError, TissueError
+from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
 from .kinetics import SteadyState, cell_rhs, steady_state, tissue_rhs
 from .lattice import hex_centres, hex_neighbours
 from .neighbours import Neighbours, neighbour_sum
+from .linear_noise import (mode_noise_spectrum, mode_spectral_matrix, mode_variance,
+                           most_amplified, spatial_modes)
 from .orbits import (OrbitBranch, PeriodicOrbit, SyncStability, continue_orbit,
                      floquet_multipliers, periodic_orbit, sync_stability)
 from .patterns import (OrderSummary, correlation_length, count_cores, dominant_wavelength,
@@ -46,10 +48,12 @@ __all__ = [
     "analysis",
     "bifurcation",
     "kinetics",
+    "linear_noise",
     "neighbours",
     "patterns",
     # errors
     "CapacityError",
+    "Interrupted",
     "ParameterError",
     "SolverError",
     "TissueError",
@@ -86,6 +90,12 @@ __all__ = [
     "rightmost_root",
     "steady_state_summary",
     "tissue_stability",
+    # linear noise of the uniform tissue per spatial mode (module jaxtissue.linear_noise)
+    "mode_noise_spectrum",
+    "mode_spectral_matrix",
+    "mode_variance",
+    "most_amplified",
+    "spatial_modes",
     # periodic orbits and the stability of synchrony (module jaxtissue.orbits)
     "OrbitBranch",
     "PeriodicOrbit",

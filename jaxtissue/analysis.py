@@ -36,6 +36,18 @@ def _segment_samples(dt: float, segment_length: float, n: int, overlap: float) -
     return m, max(1, m - int(round(overlap * m)))
 
 
+def check_finite_signal(name: str, x) -> None:
+    """ParameterError naming the first NaN or infinite sample of a concrete array (a traced
+    one is not checked: the check needs its values on the host)."""
+    if isinstance(x, jax.core.Tracer):
+        return
+    bad = ~np.isfinite(np.asarray(x))
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ParameterError(f"{name} holds {int(bad.sum())} non-finite values, the first at "
+                             f"index {where}: {np.asarray(x)[where]!r}")
+
+
 def welch(x: Float[Array, "... T"], dt: float, segment_length: float, overlap: float = 0.5,
           axis: int = -1, average: bool = False
           ) -> tuple[Float[Array, " F"], Float[Array, "... F"]]:
@@ -64,6 +76,7 @@ def welch(x: Float[Array, "... T"], dt: float, segment_length: float, overlap: f
         (omega, power): omega (F,) = 2 pi k / (M dt), k = 0..M/2; power (..., F).
     """
     x = jnp.moveaxis(jnp.asarray(x), axis, -1)
+    check_finite_signal("x", x)
     m, hop = _segment_samples(dt, segment_length, x.shape[-1], overlap)
     n_seg = 1 + (x.shape[-1] - m) // hop
     idx = np.arange(n_seg)[:, None] * hop + np.arange(m)[None, :]

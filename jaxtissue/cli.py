@@ -13,6 +13,8 @@ Every sub-command also gets ``--x64`` (see :func:`add_precision_option`), applie
 
 Errors a user can cause (ParameterError, CapacityError, SolverError, TissueError, ValueError)
 are printed as one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
+A run stopped by SIGINT or SIGTERM ends with one line saying where its checkpoint is and the
+command that resumes it, with exit code 130 or 143 (128 + the signal's number).
 """
 
 from __future__ import annotations
@@ -21,12 +23,13 @@ import argparse
 import importlib
 import math
 import pkgutil
+import shlex
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 from . import __version__, commands
-from .errors import CapacityError, ParameterError, SolverError, TissueError
+from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
 
 
 def add_set_option(parser: argparse.ArgumentParser, what: str = "model parameter") -> None:
@@ -176,6 +179,16 @@ def _command_modules():
             yield importlib.import_module(f"{commands.__name__}.{info.name}")
 
 
+def stopped_line(err: Interrupted, argv: Sequence[str]) -> str:
+    """The line a command stopped by a signal ends with: how far it got, and where its
+    checkpoint is with the command that resumes it."""
+    head = f"stopped by {err.name} after {err.done} of {err.total} {err.unit}s"
+    if err.checkpoint is None:
+        return f"{head}; nothing was kept (a run with --checkpoint FILE can be resumed)"
+    return (f"{head}; checkpoint written to {err.checkpoint}; resume with: jaxtissue "
+            f"{shlex.join(argv)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxtissue",
@@ -221,6 +234,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ParameterError, CapacityError, SolverError, TissueError, ValueError) as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        print(f"jaxtissue {args.command}: {stopped_line(err, argv)}", file=sys.stderr)
+        return 128 + err.signal
+    except KeyboardInterrupt:
+        print(f"jaxtissue {args.command}: interrupted", file=sys.stderr)
+        return 130
     finally:
         jax.config.update("jax_enable_x64", before)
     return 0 if code is None else int(code)

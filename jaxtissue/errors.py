@@ -52,3 +52,32 @@ class SolverError(RuntimeError):
         super().__init__(message)
         self.t = t
         self.cell = cell
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM between two chunks (a KeyboardInterrupt, so code
+    that stops on Ctrl-C stops on it too).
+
+    Raised by :func:`jaxtissue.driver.run_chunks` after the call in progress, once the
+    checkpoint (when the run has one) holds everything done so far.
+
+    Attributes:
+        signal: the signal's number (``signal.SIGINT`` or ``signal.SIGTERM``).
+        checkpoint: the checkpoint file the run can be resumed from, or None.
+        done, total: the chunks done and the chunks of the whole run.
+        unit: what a chunk is (e.g. ``"frame"``), for messages.
+    """
+
+    def __init__(self, signal: int, checkpoint, done: int, total: int, unit: str = "chunk"):
+        import signal as signals
+
+        self.signal, self.checkpoint = int(signal), checkpoint
+        self.done, self.total, self.unit = int(done), int(total), unit
+        self.name = signals.Signals(self.signal).name
+        where = ("no checkpoint was asked for" if checkpoint is None else
+                 f"checkpoint {checkpoint} holds it: the same call again resumes")
+        super().__init__(f"stopped by {self.name} after {self.done} of {self.total} "
+                         f"{unit}s; {where}")
+
+    def __str__(self) -> str:
+        return self.args[0]

@@ -81,16 +81,26 @@ def write_run_json(path: str | Path, record: Mapping[str, Any]) -> Path:
 def save_checkpoint(path: str | Path, tree: Any, meta: Mapping[str, Any]) -> Path:
     """Write the array leaves of a pytree and JSON metadata to an ``.npz`` file; returns the path.
 
-    The file is written beside its final name and then renamed, so an interrupted write leaves
-    the previous checkpoint intact."""
+    The metadata also records each leaf's path in the tree (``"leaves"``), so that a reader
+    expecting another structure is told where the two differ instead of reading the wrong
+    leaves. The file is written beside its final name and then renamed, so an interrupted
+    write leaves the previous checkpoint intact."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree_util.tree_leaves(tree))}
+    paths, leaves = _leaf_paths(tree)
+    arrays = {f"leaf_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
     tmp = path.with_name(path.name + ".partial")
     with tmp.open("wb") as fh:
-        np.savez(fh, meta=np.array(json.dumps(dict(meta), default=_jsonable)), **arrays)
+        np.savez(fh, meta=np.array(json.dumps({**meta, "leaves": paths}, default=_jsonable)),
+                 **arrays)
     os.replace(tmp, path)
     return path
+
+
+def _leaf_paths(tree: Any) -> tuple[list[str], list[Any]]:
+    """The path of every leaf of ``tree`` as text (``[0].kinetics.queue``), and the leaves."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [jax.tree_util.keystr(p) for p, _ in flat], [leaf for _, leaf in flat]
 
 
 def load_checkpoint(path: str | Path, like: Any) -> tuple[Any, dict]:
@@ -98,28 +108,41 @@ def load_checkpoint(path: str | Path, like: Any) -> tuple[Any, dict]:
     of ``like(meta)`` when it is a function of the metadata, for a structure that depends on
     how far the run got).
 
-    Leaf shapes may differ from ``like``'s (a queue grown during the run), dtypes may not.
-    Returns the tree and the metadata; leaves that are jax arrays in ``like`` come back as
-    jax arrays, the others as numpy arrays."""
+    Leaf shapes may differ from ``like``'s (a queue grown during the run), dtypes, ranks and
+    the tree's structure may not: a ParameterError names the first leaf that differs.
+    Returns the tree and the metadata (without the leaf paths); leaves that are jax arrays in
+    ``like`` come back as jax arrays, the others as numpy arrays."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
+            saved = meta.pop("leaves", None)
             if callable(like):
                 like = like(meta)
-            leaves, treedef = jax.tree_util.tree_flatten(like)
+            paths, leaves = _leaf_paths(like)
+            treedef = jax.tree_util.tree_structure(like)
+            if saved is not None and saved != paths:
+                at = next((i for i, (a, b) in enumerate(zip(saved, paths)) if a != b),
+                          min(len(saved), len(paths)))
+                found = saved[at] if at < len(saved) else "nothing"
+                wanted = paths[at] if at < len(paths) else "nothing"
+                raise ParameterError(
+                    f"checkpoint {path} does not hold this kind of state: leaf {at} is "
+                    f"{found} in the file and {wanted} in this run ({len(saved)} and "
+                    f"{len(paths)} leaves)")
             stored = [data[f"leaf_{i}"] for i in range(len(leaves))]
             extra = len(data.files) - 1 - len(leaves)
     except ParameterError:
         raise
-    except (OSError, KeyError, ValueError) as err:
+    except (OSError, KeyError, ValueError, EOFError) as err:
         raise ParameterError(f"checkpoint {path} is not a readable jaxtissue checkpoint: {err}") \
             from err
     bad = [i for i, (a, b) in enumerate(zip(stored, leaves)) if a.dtype != np.asarray(b).dtype
            or a.ndim != np.ndim(b)]
     if extra or bad:
-        raise ParameterError(f"checkpoint {path} does not hold this kind of state "
-                             f"({'leaf ' + str(bad[0]) if bad else f'{extra} extra arrays'} differs)")
+        where = (f"leaf {bad[0]} ({paths[bad[0]]}) differs" if bad
+                 else f"{extra} extra arrays")
+        raise ParameterError(f"checkpoint {path} does not hold this kind of state ({where})")
     stored = [jnp.asarray(a) if isinstance(b, jax.Array) else a for a, b in zip(stored, leaves)]
     return jax.tree_util.tree_unflatten(treedef, stored), meta
 

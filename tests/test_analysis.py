@@ -353,3 +353,10 @@ def test_window_phases_under_jit_and_vmap():
     np.testing.assert_allclose(np.asarray(wp.phi[0]), np.asarray(one.phi), atol=1e-5)
     np.testing.assert_array_equal(np.asarray(wp.code), [0, 0])
     np.testing.assert_allclose(np.asarray(wp.oscillation.omega), 0.9, rtol=0.03)
+
+
+def test_welch_refuses_a_signal_with_nan_naming_the_first():
+    x = np.ones((3, 200))
+    x[1, 57] = np.nan
+    with pytest.raises(jt.ParameterError, match=r"index \(1, 57\)"):
+        an.welch(x, 0.1, 5.0)

@@ -123,3 +123,17 @@ def test_a_random_force_that_tears_the_tissue_is_refused(capsys, tmp_path):
     err = capsys.readouterr().err
     assert code == 2 and "noise=1e9" in err.replace("1000000000.0", "1e9") and \
         err.count("\n") == 1, err
+
+
+def test_a_decaying_uniform_tissue_has_no_order_parameters(tmp_path, capsys):
+    # Below Hopf and without T every cell relaxes to the same steady state: a common
+    # transient, not synchrony (the phases of the whole run once gave R2 = 0.945 here).
+    code = main(["run", "fig3a", "--set", "A=20", "--set", "A_T=0", "--set", "N=0", "--rows",
+                 "6", "--cols", "10", "--t1", "20", "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert code == 0 and "R1, R2 not defined" in out, out
+    order = json.loads((tmp_path / "r" / "run.json").read_text())["order"]
+    assert not order["defined"] and np.isnan(order["R1"]) and np.isnan(order["R2"])
+    assert order["null"] == pytest.approx(np.sqrt(np.pi / 240))
+    summary = read_csv(tmp_path / "r" / "summary.csv")
+    assert np.all(np.isnan(summary["R1"])) and np.all(np.isnan(summary["R2"]))

@@ -184,11 +184,6 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
         np.testing.assert_array_equal(fa["centroid"], fb["centroid"])
 
 
-def test_frames_per_chunk_divides_the_frames():
-    assert [coupled_run.frames_per_chunk(n, 10) for n in (1, 5, 7, 12, 340, 37)] == \
-        [1, 5, 7, 6, 10, 1]
-
-
 OMEGA_KP = dict(N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=10.0)
 
 

@@ -75,24 +75,25 @@ def _frame_arrays(state: CoupledState, deterministic: bool) -> dict:
 
 
 @eqx.filter_jit
-def _frames_chunk(state, kinetic, tissue, coupling, network, key, n_frames, per_frame, n_sub,
+def _frames_chunk(state, kinetic, tissue, coupling, network, key, n, most, per_frame, n_sub,
                   sharing):
-    """``n_frames`` frames of ``per_frame`` steps (all static) in one call: the final state,
-    the step records (n_frames, per_frame, ...) and the frames' arrays (n_frames, ...)."""
+    """``n`` frames of ``per_frame`` steps in one call, ``n <= most`` (``most`` static, ``n``
+    an argument: the host sizes the call by its wall time without compiling again): the final
+    state, the step records (most, per_frame, ...) and the frames' arrays (most, ...), of
+    which the first ``n`` are the run's (the others are zeros)."""
     deterministic = coupling.kinetics == "deterministic"
 
-    def frame(s, _):
+    def run(s):
         s, rec = steps(s, kinetic, tissue, coupling, network, key, per_frame, n_sub, sharing)
         return s, (rec, _frame_arrays(s, deterministic))
 
-    state, (recs, frames) = jax.lax.scan(frame, state, None, length=n_frames)
+    unused = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(run, state)[1])
+
+    def frame(s, i):
+        return jax.lax.cond(i < n, run, lambda s: (s, unused), s)
+
+    state, (recs, frames) = jax.lax.scan(frame, state, jnp.arange(most))
     return state, recs, frames
-
-
-def frames_per_chunk(n_frames: int, most: int) -> int:
-    """The largest divisor of ``n_frames`` not above ``most``: every chunk has the same length,
-    so the chunk is compiled once."""
-    return max(f for f in range(1, max(1, min(most, n_frames)) + 1) if n_frames % f == 0)
 
 
 def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
@@ -173,12 +174,13 @@ def check_frame(frame: dict, state: CoupledState | None = None) -> None:
                           t, int(bad[0]))
     if int(frame["broken"]) >= 0:
         raise TissueError(f"the tissue broke before t = {t:g}: cell {int(frame['broken'])} is "
-                          "inverted or self-intersecting")
+                          "inverted or self-intersecting", int(frame["step"]), t)
     if state is not None:
         try:
             check_topology(state.tissue.mesh)
         except ParameterError as err:
-            raise TissueError(f"the tissue broke before t = {t:g}: {err}") from err
+            raise TissueError(f"the tissue broke before t = {t:g}: {err}", int(frame["step"]),
+                              t) from err
 
 
 def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
@@ -198,8 +200,10 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     a negative count or a non-finite value, and every ``full_check_every`` frames (at the end
     of the chunk that holds such a frame) and at the end on anything
     :func:`~jaxtissue.tissue.check_topology` finds. ``max_frames_per_chunk``: frames per jitted
-    call, at most (the largest divisor of the frame count up to it; speed only, the run does
-    not depend on it). ``network``: the
+    call, at most; the driver sizes each call to about a second of wall clock, so that SIGINT
+    or SIGTERM stops the run within about that (:func:`jaxtissue.driver.run_chunks`: the
+    checkpoint is written and :class:`~jaxtissue.errors.Interrupted` raised). Speed only: the
+    run does not depend on it. ``network``: the
     stochastic kinetics' network of one cell (default the auto-repressor of ``kinetic``, or
     its slow-scale network; another one must keep the species and their order, e.g. the same
     reactions with other rates). ``queue_capacity``: the SSA queues' start size (at least what
@@ -216,6 +220,10 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     if n_frames < 1 or abs(n_frames * frame_every - t1) > 1e-9 * t1:
         raise ParameterError(f"t1 must be a positive multiple of frame_every={frame_every:g}, "
                              f"got {t1!r}")
+    if not (isinstance(key, jax.Array) and key.shape == ()
+            and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)):
+        raise ParameterError(f"key must be a jax.random key (e.g. jax.random.key(0)), got "
+                             f"{key!r}")
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle,
                        queue_capacity=queue_capacity)
@@ -227,37 +235,45 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         network = network_of(kinetic, coupling, slow.get("y_max"))
     net = {"network": network, "sharing": sharing_of(kinetic, tissue, coupling,
                                                      slow.get("y_max"))}
-    per_chunk = frames_per_chunk(n_frames, max_frames_per_chunk)
+    most = max(1, min(int(max_frames_per_chunk), n_frames))
     n_sub = coupling.substeps(tissue)
     # Numbers as arrays, once: a new value does not compile the chunk again.
     kinetic_in, tissue_in = jax.tree.map(jnp.asarray, (kinetic, tissue))
 
     def frame_of(f):
+        """The recorded frame of a frame's host arrays, and its lanes' event counters (every
+        frame, the one at t = 0 too, has the same fields: a checkpoint's structure is the
+        frames')."""
+        lane_events = f.pop("lane_events", np.zeros(0)).astype(np.int64)
         f = _host_frame(f, kinetic, tissue, coupling, dt)
-        return _full_counts(f, kinetic, slow) if coupling.slow_scale else f
+        return (_full_counts(f, kinetic, slow) if coupling.slow_scale else f), lane_events
 
     frames = [frame_of(jax.device_get(_frame_arrays(state,
-                                                    coupling.kinetics == "deterministic")))]
+                                                    coupling.kinetics == "deterministic")))[0]]
     events = [0]
 
-    def advance(s, c):
+    def advance(s, c, k):
         new, recs, arrays = _frames_chunk(s, kinetic_in, tissue_in, coupling, net["network"],
-                                          k_run, per_chunk, per_frame, n_sub, net["sharing"])
-        return new, (recs, arrays)
+                                          k_run, jnp.int32(k), most, per_frame, n_sub,
+                                          net["sharing"])
+        # Only the first k frames of the call are the run's (the rest are its padding).
+        return new, jax.tree.map(lambda a: a[:k], jax.device_get((recs, arrays)))
+
+    def tables(y_max):
+        slow["y_max"] = y_max
+        net["network"] = network_of(kinetic, coupling, y_max)
+        net["sharing"] = sharing_of(kinetic, tissue, coupling, y_max)
 
     def grow_run(s, full):
         if full.buffer == "table":
-            slow["y_max"] = max(2 * slow["y_max"], full.needed)
-            net["network"] = network_of(kinetic, coupling, slow["y_max"])
-            net["sharing"] = sharing_of(kinetic, tissue, coupling, slow["y_max"])
+            tables(max(2 * slow["y_max"], full.needed))
         return _grow(s, full, coupling, k_limit)
 
-    def record(start, s, out, c):
-        arrays = jax.device_get(out[1])
+    def record(start, s, out, c, k):
+        arrays = out[1]
         before = _lane_events(start, coupling)
-        for i in range(per_chunk):
-            frame = frame_of({k: v[i] for k, v in arrays.items()})
-            now = frame.pop("lane_events", np.zeros(0)).astype(np.int64)
+        for i in range(k):
+            frame, now = frame_of({name: v[i] for name, v in arrays.items()})
             frames.append(frame)
             if check:
                 check_frame(frame)
@@ -265,40 +281,43 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
             # Lane counters wrap at 2^32; a daughter's counter restarts at 0 from a dead lane's 0.
             events.append(int(((now - before) % 2 ** 32).sum()))
             before = now
-        done = (c + 1) * per_chunk
-        if check and (done // full_check_every > c * per_chunk // full_check_every
-                      or done == n_frames):
+        if check and ((c + k) // full_check_every > c // full_check_every
+                      or c + k == n_frames):
             check_frame(frames[-1], s)
 
     ckpt = None
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.coupled.run_coupled", fingerprint(
             mesh, kinetic, tissue, coupling, key, t1, frame_every, grow, k_limit,
-            None if cycle is None else tuple(cycle), network, per_chunk), checkpoint_every)
+            None if cycle is None else tuple(cycle), network), checkpoint_every)
 
+    # The slow-scale tables' size is part of the carry: a resumed run needs the tables it
+    # had grown to (the fast law drawn for a frame depends on their size).
     def snapshot(s):
-        return (s, frames, np.array(events, np.int64))
+        return (s, frames, np.array(events, np.int64), np.int64(slow.get("y_max", 0)))
 
     def restore(tree):
-        s, saved, ev = tree
+        s, saved, ev, y_max = tree
         frames[:] = [dict(f) for f in saved]
         events[:] = [int(e) for e in ev]
+        if coupling.slow_scale:
+            tables(int(y_max))
         return s
 
     def like(done):
-        return (state, [frames[0]] * (done * per_chunk + 1),
-                np.zeros(done * per_chunk + 1, np.int64))
+        return (state, [frames[0]] * (done + 1), np.zeros(done + 1, np.int64), np.int64(0))
 
     split = dv.split_mesh(devices)
 
     def place(s):
         return dv.shard_cells(s, split, s.tissue.mesh.slots)
 
-    state = run_chunks(state, n_frames // per_chunk, advance,
+    state = run_chunks(state, n_frames, advance,
                        overflow=lambda s, out: _overflow(s, out[0], coupling, net["network"]),
                        grow=grow_run if grow else None,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
-                       like=like, place=place, desc="run", progress=progress)
+                       like=like, place=place, batch=most, desc="run", unit="frame",
+                       progress=progress)
     species = () if network is None else (
         AUTOREPRESSOR_SPECIES if coupling.slow_scale else tuple(network.species))
     return CoupledRun(state, frames, species, np.array(events, np.int64))
