@@ -626,6 +626,22 @@ def _split_neutral(mu: np.ndarray, kappa: float) -> tuple[complex, complex]:
     return complex(rest[0]), complex(mu[i])
 
 
+def _check_step(orbit: PeriodicOrbit, params: KineticParams, kappas: np.ndarray) -> None:
+    """ParameterError where the orbit's RK4 step is unstable on the stiffest mode: theta's
+    perturbation decays at B_T - kappa there, and a step past RK4's bound would turn that
+    decay into a spurious growth."""
+    from .params import stable_step_bound
+
+    fastest = float(params.B_T) - float(np.min(kappas, initial=0.0))
+    bound = stable_step_bound(np.array([-fastest]), "rk4")
+    if orbit.dt > bound:
+        need = int(np.ceil(float(orbit.tau) / bound))
+        raise ParameterError(
+            f"kappa down to {float(np.min(kappas)):g} needs an RK4 step below {bound:.3g} (theta's "
+            f"perturbation decays at B_T - kappa = {fastest:g}), but the orbit's step is "
+            f"{orbit.dt:g}: use steps_per_delay >= {need}")
+
+
 def sync_stability(params: KineticParams, kappas: Float[Array, " k"] | None = None, *,
                    modes: Neighbours | Float[Array, " q"] | None = None,
                    orbit: PeriodicOrbit | None = None, steps_per_delay: int = STEPS_PER_DELAY,
@@ -668,6 +684,8 @@ def sync_stability(params: KineticParams, kappas: Float[Array, " k"] | None = No
     elif orbit.lone:
         raise ParameterError("orbit must be the synchronous orbit with the T loop (lone=False), "
                              "got a lone-cell orbit")
+
+    _check_step(orbit, params, np.concatenate([kappas, mode_kappa]))
 
     def table(ks):
         rows = [floquet_multipliers(orbit, params, k, method=method, count=count) for k in ks]

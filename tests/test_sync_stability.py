@@ -159,6 +159,10 @@ def test_bad_input(audited):
         jt.periodic_orbit(p, steps_per_delay=2)
     with pytest.raises(jt.ParameterError, match="bounds"):
         jt.continue_orbit(p, "A", (600.0, 1000.0))
+    # A mode so stiff that the orbit's RK4 step would make its decay look like growth.
+    stiff = -3.0 / orbit.dt
+    with pytest.raises(jt.ParameterError, match="steps_per_delay >= "):
+        jt.sync_stability(p, [stiff], orbit=orbit)
 
 
 def test_cli_sync(tmp_path, audited):
