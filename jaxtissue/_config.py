@@ -46,6 +46,13 @@ except AttributeError:  # not on Linux
 # process was pinned to (None: not pinned). Recorded in the commands' run.json.
 SETTING: dict = {"threads": None, "xla_flags": None, "pinned_core": None}
 
+# The ParameterError a bad JAXTISSUE_THREADS gave at import, or None. The import itself does
+# not fail on it: an exception raised while the package is imported reaches the user as a
+# traceback before the command line can report it. XLA is then left alone, the setting is
+# recorded as ignored (run.json's provenance), and check_setting() raises it; the command
+# line calls that first and refuses to run with one line.
+ERROR: ParameterError | None = None
+
 
 def cores() -> int:
     """Cores this process may run on now (its affinity mask where the system has one, so that
@@ -132,4 +139,14 @@ def apply(environ: MutableMapping[str, str] = os.environ, pin: bool = True) -> s
     return flags
 
 
-apply()
+def check_setting() -> None:
+    """Raise the ParameterError that ``JAXTISSUE_THREADS`` gave at import, if any."""
+    if ERROR is not None:
+        raise ERROR
+
+
+try:
+    apply()
+except ParameterError as err:
+    ERROR = err
+    SETTING["threads"] = f"invalid, ignored: {err}"

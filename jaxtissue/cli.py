@@ -95,6 +95,16 @@ def add_checkpoint_option(parser: argparse.ArgumentParser) -> None:
                         "rerun with the same options resumes from it (default: no checkpoint)")
 
 
+def add_max_hours_option(parser: argparse.ArgumentParser) -> None:
+    """``--max-hours H``: allow a run whose estimated wall time exceeds the default limit
+    (jaxtissue.cost.check_cost)."""
+    from .cost import MAX_HOURS
+
+    parser.add_argument("--max-hours", type=float, default=None, metavar="H",
+                        help="refuse the run when its estimated wall time (measured on this "
+                        f"machine before it starts) exceeds H hours (default {MAX_HOURS:g})")
+
+
 def add_precision_option(parser: argparse.ArgumentParser) -> None:
     """``--x64``: compute in float64 (jax's 64-bit mode) instead of float32."""
     parser.add_argument("--x64", action="store_true",
@@ -208,6 +218,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    from . import _config
+
+    try:
+        _config.check_setting()
+        # A file that is not a checkpoint is found by the run only after it compiled.
+        if getattr(args, "checkpoint", None) is not None and args.checkpoint.exists():
+            from .io import checkpoint_meta
+
+            checkpoint_meta(args.checkpoint)
+    except ParameterError as err:
+        print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
+        return 2
     if getattr(args, "processes", 1) != 1 and args.process_id is None:
         from .devices import launch_local
 

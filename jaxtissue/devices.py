@@ -295,29 +295,43 @@ def free_port() -> int:
 
 def launch_local(argv: Sequence[str], processes: int) -> int:
     """Run the command ``jaxtissue ARGV`` as a group of ``processes`` processes on this host,
-    each pinned to its own core of the cores this process was started with (round robin when
-    there are more processes than cores), joined through a coordinator on a free local port.
+    each pinned to its own core of the cores this process was started with, joined through a
+    coordinator on a free local port. More processes than cores are refused: two pinned to one
+    core take turns, and the group runs slower than fewer processes would.
     Process 0 prints and writes the files; the others are silent unless they fail. Returns the
     largest exit code (0 when every process succeeded)."""
     from . import _config
     from .params import check_positive_int
 
     check_positive_int("processes", processes)
-    port = free_port()
     cores = _config.ALLOWED
+    if processes > len(cores):
+        raise ParameterError(f"--processes {processes} is more than the {len(cores)} core(s) "
+                             f"this process may run on; use --processes {len(cores)} or fewer")
+    port = free_port()
     procs = []
     for i in range(processes):
-        core = cores[i % len(cores)]
+        core = cores[i]
         cmd = [sys.executable, "-m", "jaxtissue", *argv, "--coordinator", f"localhost:{port}",
                "--num-processes", str(processes), "--process-id", str(i)]
-        quiet = {} if i == 0 else {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+        # Process 0's stdout passes through _forward (the gloo transport of JAX's CPU
+        # collectives prints its connection report there, from C++, with no switch to turn
+        # it off); unbuffered, so its lines still come as they are printed.
+        quiet = ({"stdout": subprocess.PIPE, "env": {**os.environ, "PYTHONUNBUFFERED": "1"}}
+                 if i == 0 else {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE})
         # Pinned before it starts: the worker sees one core and keeps it (jaxtissue._config).
         procs.append(subprocess.Popen(
             cmd, preexec_fn=(lambda c=core: os.sched_setaffinity(0, {c}))
             if hasattr(os, "sched_setaffinity") else None, text=True, **quiet))
+    _forward(procs[0].stdout, sys.stdout)
     codes = []
     for i, p in enumerate(procs):
-        _, err = p.communicate()
+        # Process 0's stdout was read to its end above, and its stderr is the user's.
+        err = None
+        if i == 0:
+            p.wait()
+        else:
+            _, err = p.communicate()
         codes.append(p.returncode)
         if p.returncode and err:
             # The error's own lines: the last ones that are not JAX's traceback notes.
@@ -325,3 +339,13 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
                      and "JAX_TRACEBACK_FILTERING" not in ln and not ln.startswith("W1")]
             print(f"process {i} failed: " + " | ".join(lines[-3:]), file=sys.stderr)
     return max(codes)
+
+
+def _forward(source, sink) -> None:
+    """Copy the lines of ``source`` to ``sink`` as they come, less gloo's connection reports
+    (``[Gloo] Rank 0 is connected to 1 peer ranks...``)."""
+    for line in source:
+        if not line.startswith("[Gloo] "):
+            sink.write(line)
+            sink.flush()
+    source.close()

@@ -29,8 +29,10 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str = "",
 
     ``enabled=None`` shows the bar only when there is more than one item and stderr is a
     terminal (so logs and CI output stay clean); elsewhere a long run still shows a sign of
-    life: one start line, and after the second item (the first one compiles) the time per
-    item and the expected time to go. True or False force the bar on or off (False: silent).
+    life: one start line, after the second item (the first one compiles) the time per item
+    and the expected time to go, then every :data:`LOG_SECONDS` and at the end a line with
+    the items done, the time elapsed, the time to go and the items per second. True or False
+    force the bar on or off (False: silent).
     """
     meter = _Meter(total, desc, enabled)
     try:
@@ -39,6 +41,10 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str = "",
             meter.update(1)
     finally:
         meter.close()
+
+
+# Without a terminal, a progress line (done, elapsed, to go, rate) at most this often.
+LOG_SECONDS = 30.0
 
 
 class _Meter:
@@ -55,18 +61,30 @@ class _Meter:
                          and (total is None or total > 1)):
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr)
-        self.clock = time.monotonic()
+            self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr, unit=unit)
+        self.clock = self.started = time.monotonic()
 
     def update(self, n: int) -> None:
+        now = time.monotonic()
         self.calls, self.done = self.calls + 1, self.done + n
         if self.bar is not None:
             self.bar.update(n)
+        elif self.log and self.calls == 1:
+            # The rate is counted from here: the first call compiles.
+            self.warm, self.warm_done, self.line = now, self.done, now
         elif self.log and self.calls == 2:
-            took = (time.monotonic() - self.clock) / n
+            took = (now - self.clock) / n
             print(f"{self.desc}: {took:.2f} s per {self.unit} after compilation; about "
                   f"{took * (self.total - self.done):.0f} s to go", file=sys.stderr, flush=True)
-        self.clock = time.monotonic()
+            self.line = now
+        elif self.log and (now - self.line >= LOG_SECONDS or self.done == self.total):
+            rate = (self.done - self.warm_done) / max(now - self.warm, 1e-9)
+            print(f"{self.desc}: {self.done}/{self.total} {self.unit}s, "
+                  f"{now - self.started:.0f} s elapsed, about "
+                  f"{(self.total - self.done) / rate:.0f} s to go, {rate:.3g} {self.unit}s/s",
+                  file=sys.stderr, flush=True)
+            self.line = now
+        self.clock = now
 
     def close(self) -> None:
         if self.bar is not None:

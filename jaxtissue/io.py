@@ -103,6 +103,22 @@ def _leaf_paths(tree: Any) -> tuple[list[str], list[Any]]:
     return [jax.tree_util.keystr(p) for p, _ in flat], [leaf for _, leaf in flat]
 
 
+def checkpoint_meta(path: str | Path) -> dict:
+    """The metadata of a checkpoint of :func:`save_checkpoint`, read without its arrays (a
+    check before a run starts); ParameterError names a file that is not one."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ParameterError(f"checkpoint {path} is not a readable jaxtissue checkpoint: {err}") \
+            from err
+    if not isinstance(meta, dict) or "chunks_done" not in meta:
+        raise ParameterError(f"checkpoint {path} is not a readable jaxtissue checkpoint: its "
+                             "metadata has no chunks_done")
+    return meta
+
+
 def load_checkpoint(path: str | Path, like: Any) -> tuple[Any, dict]:
     """Read a checkpoint of :func:`save_checkpoint` into the pytree structure of ``like`` (or
     of ``like(meta)`` when it is a function of the metadata, for a structure that depends on
@@ -331,8 +347,13 @@ def read_fields(path: str | Path):
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"no such fields file: {path}")
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            return ds.load()
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        # h5py and xarray say "truncated file" or "not an HDF5 file" in their own words.
+        raise ParameterError(f"{path} is not a readable fields file (netCDF4 written by "
+                             f"jaxtissue): {type(err).__name__}: {err}") from err
 
 
 def mesh_from_frame(frame: Mapping[str, Any], box, periodic):

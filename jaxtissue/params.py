@@ -244,8 +244,9 @@ S0_HEXAGON = 3.0 * 3.0 ** 0.5 / 2.0  # area of the regular hexagon of side 1
 
 
 # The random force may move a vertex by at most this fraction of the initial edge per step
-# (its standard deviation times dt).
-MAX_NOISE_STEP = 0.05
+# (its standard deviation times dt): the step guard's default limit, beyond which most of
+# every random step would be clipped by the guard rather than move the tissue.
+MAX_NOISE_STEP = 0.25
 
 
 class TissueParams(eqx.Module):
@@ -310,8 +311,8 @@ class TissueParams(eqx.Module):
             check_nonnegative(name, getattr(self, name))
         check_positive("t1_new_length", self.t1_new_length)
         noise, dt = _concrete(self.noise), _concrete(self.dt)
-        # A random step beyond a small fraction of an edge tears the lattice apart in a few
-        # steps (the step guard can only shorten it, and the tissue would show the noise).
+        # A random step of a large fraction of an edge tears the lattice apart in a few steps
+        # (the step guard can only shorten it, and the tissue would show the noise).
         if noise is not None and dt is not None and np.any(noise * dt > MAX_NOISE_STEP):
             raise ParameterError(
                 f"noise={self.noise!r} moves a vertex by ~noise * dt = {float(np.max(noise * dt)):.3g} "

@@ -30,6 +30,13 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
+def _every_core():
+    """Give a child process every core of the machine: this test process is pinned to one
+    (above, or by jaxtissue), and --processes refuses more processes than its cores."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+
+
 @pytest.fixture
 def one_and_two_processes(tmp_path):
     """Run ``jaxtissue ARGS`` side by side as one process and with ``--processes 2``, in fresh
@@ -42,7 +49,8 @@ def one_and_two_processes(tmp_path):
         cmd = [sys.executable, "-m", "jaxtissue", *args]
         runs = {name: subprocess.Popen(cmd + extra + ["--out", str(tmp_path / name)], env=env,
                                        cwd=root, stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True)
+                                       stderr=subprocess.PIPE, text=True,
+                                       preexec_fn=_every_core)
                 for name, extra in (("two", ["--processes", "2"]), ("one", []))}
         for p in runs.values():
             _, err = p.communicate(timeout=600)

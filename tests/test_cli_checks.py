@@ -79,16 +79,18 @@ def test_bad_options_are_named_with_plain_numbers(tmp_path, capsys, argv, messag
 
 
 def test_tissue_blow_up_names_the_time(tmp_path, capsys):
-    # A 2 x 3 pinned stripe has no free vertex; 4 x 5 has. A kick of 1e6 per step: the step
-    # guard keeps every cell valid, and without it the first step breaks a cell, which the
-    # check after the chunk names (step and time) before anything is drawn.
+    # A 2 x 3 pinned stripe has no free vertex; 4 x 5 has. A perimeter a million times too
+    # stiff for the step (dt kappa = 5e4): the random force's first nudge is amplified into
+    # a jump of many edges. The step guard keeps every cell valid; without it the next step
+    # breaks a cell, which the check after the chunk names (step and time) before anything
+    # is drawn. (A random force that large is itself refused, see test_cli_run.)
     argv = ["tissue", "--t1", "1", "--rows", "4", "--cols", "5", "--frames", "4", "--set",
-            "noise=1e6"]
+            "kappa=1e6"]
     assert main(argv + ["--out", str(tmp_path / "guarded")]) == 0
     capsys.readouterr()
     assert main(argv + ["--set", "step_guard=false", "--out", str(tmp_path)]) == 2
     err = _one_line_error(capsys, "tissue")
-    assert "the tissue broke in step 0 (t = 0.05): cell" in err
+    assert "the tissue broke in step 1 (t = 0.1): cell" in err
     assert not (tmp_path / "tissue.png").exists()
 
 

@@ -118,7 +118,7 @@ def test_help_names_every_scenario_that_list_shows(capsys):
 
 
 def test_a_random_force_that_tears_the_tissue_is_refused(capsys, tmp_path):
-    # 1e9 x dt = 5e7 edge lengths per step; at most 0.05 of an edge is accepted.
+    # 1e9 x dt = 5e7 edge lengths per step; at most 0.25 of an edge is accepted.
     code = main(["tissue", "--t1", "1", "--set", "noise=1e9", "--out", str(tmp_path / "t")])
     err = capsys.readouterr().err
     assert code == 2 and "noise=1e9" in err.replace("1000000000.0", "1e9") and \
@@ -137,3 +137,23 @@ def test_a_decaying_uniform_tissue_has_no_order_parameters(tmp_path, capsys):
     assert order["null"] == pytest.approx(np.sqrt(np.pi / 240))
     summary = read_csv(tmp_path / "r" / "summary.csv")
     assert np.all(np.isnan(summary["R1"])) and np.all(np.isnan(summary["R2"]))
+
+
+@pytest.mark.slow
+def test_the_repressive_signal_synchronises_and_the_printed_one_does_not(tmp_path):
+    # The stability of the synchronous orbit says: repress decays at every mode (slowest
+    # -1.3e-2 per time unit on 6 x 10), convert grows at every mode (+1.9e-3). From random
+    # phases R1 (null 0.114 +- 0.060 on 60 cells) must rise above 0.8 with repress and stay
+    # within 3 null sd of the null with convert (false alarm of the latter < 3e-3 per frame).
+    from jaxtissue.workflows.scenarios import run_scenario
+
+    rec = {name: run_scenario(name, tmp_path / name, progress=False)
+           for name in ("sync-repress", "sync-convert")}
+    rep, ctl = (read_csv(tmp_path / n / "summary.csv") for n in ("sync-repress", "sync-convert"))
+    t = np.asarray(rep["t"])
+    inner = (t > 0.1 * t[-1]) & (t < 0.9 * t[-1])       # the FFT filter's edges left out
+    early, late = inner & (t < 0.2 * t[-1]), inner & (t > 0.8 * t[-1])
+    null, sd = rec["sync-convert"]["order"]["null"], rec["sync-convert"]["order"]["null_sd"]
+    assert np.asarray(rep["R1"])[early].mean() < null + 3 * sd
+    assert np.asarray(rep["R1"])[late].mean() > 0.8
+    assert np.all(np.abs(np.asarray(ctl["R1"])[inner] - null) < 3 * sd)

@@ -17,7 +17,8 @@ def test_progress_without_a_terminal_prints_a_start_line_and_the_expected_time(c
     lines = capsys.readouterr().err.splitlines()
     assert lines[0] == "job: 5 chunks"
     assert re.fullmatch(r"job: [0-9.]+ s per chunk after compilation; about \d+ s to go",
-                        lines[1]) and len(lines) == 2
+                        lines[1]) and len(lines) == 3
+    assert lines[2].startswith("job: 5/5 chunks, ") and "chunks/s" in lines[2]
 
 
 def test_progress_is_silent_when_switched_off_or_short(capsys):

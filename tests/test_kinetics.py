@@ -169,11 +169,7 @@ def test_uniform_steady_state_is_a_root_of_the_tissue_rhs(signal):
     np.testing.assert_allclose(float(x), brentq(balance, 0.0, 100.0, xtol=1e-14), rtol=1e-10)
 
 
-def test_the_stochastic_networks_refuse_the_repressive_signal():
-    from jaxtissue.ssa.network import autorepressor
-
-    with pytest.raises(ParameterError, match="signal='repress'"):
-        autorepressor(params.preset("fig4", signal="repress"))
+def test_signal_and_rho_are_validated():
     with pytest.raises(ParameterError, match="signal"):
         params.preset("fig4", signal="inhibit")
     with pytest.raises(ParameterError, match="rho"):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
-                   add_set_option, parse_assignments)
+from ..cli import (add_checkpoint_option, add_devices_option, add_max_hours_option,
+                   add_out_option, add_progress_option, add_set_option, parse_assignments)
 from ..workflows.scenarios import SCENARIOS
 
 NAME = "run"
@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override the scenario's kinetics")
     add_devices_option(parser, "the cell and vertex axes")
     add_checkpoint_option(parser)
+    add_max_hours_option(parser)
     add_out_option(parser)
     add_progress_option(parser)
 
@@ -48,7 +49,8 @@ def list_scenarios() -> str:
                      f"cells, t1 = {s.t1:g}; A={k.A:g} B={k.B:g} tau={k.tau:g} N={int(k.N)} "
                      f"A_T={k.A_T:g} B_T={k.B_T:g} alpha={k.alpha:g} kpd={k.kpd:g} "
                      f"kmd={k.kmd:g} kp1={k.kp1:g} km1={k.km1:g} kp2={k.kp2:g} km2={k.km2:g} "
-                     f"omega={k.omega:g}")
+                     f"omega={k.omega:g} signal={k.signal}"
+                     + (f" rho={k.rho:g}" if k.signal == "repress" else ""))
     return "\n".join(lines)
 
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                           overrides=parse_assignments(args.set), t1=args.t1, rows=args.rows,
                           cols=args.cols, frames=args.frames, kinetics=args.kinetics,
                           checkpoint=args.checkpoint, progress=args.progress,
-                          devices=args.devices)
+                          devices=args.devices, max_hours=args.max_hours)
     final, order = record["final"], record["order"]
     if order["defined"]:
         sync = (f"R1 = {order['R1']:.3f}, R2 = {order['R2']:.3f} over t = "

@@ -30,6 +30,7 @@ from ..tissue.topology import check_topology
 from ..ssa.network import AUTOREPRESSOR_SPECIES
 from ..ssa.slow_scale import default_y_max
 from .step import Coupling, CoupledState, init_state, network_of, sharing_of, steps
+from .transport import check_transport_step
 
 
 class CoupledRun(NamedTuple):
@@ -224,6 +225,8 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
             and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)):
         raise ParameterError(f"key must be a jax.random key (e.g. jax.random.key(0)), got "
                              f"{key!r}")
+    if coupling.kinetics == "stochastic":
+        check_transport_step(mesh, kinetic.alpha, dt)
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle,
                        queue_capacity=queue_capacity)

@@ -33,7 +33,7 @@ from ..errors import ParameterError
 from ..kinetics import cell_kinetics, tissue_rhs
 from ..neighbours import neighbour_sum
 from ..params import KineticParams, TissueParams, check_option, check_positive_int
-from ..ssa.network import AUTOREPRESSOR_OMEGA_POWERS
+from ..ssa.network import at_system_size
 from ..ssa import slow_scale
 from ..ssa.slow_scale import default_y_max, slow_variable
 from ..tissue.geometry import neighbour_table
@@ -153,11 +153,10 @@ def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
         alive = mesh.cell_alive.astype(network.rates.dtype)
         network = eqx.tree_at(lambda n: n.rates, network, network.rates[None, :] * alive[:, None])
     elif coupling.volume == "area" and tissue.division:
-        # Each cell's system size follows its reference area: omega_i = omega S_i / S0.
+        # Each cell's system size follows its reference area: omega_i = omega S_i / S0, in
+        # the rates and, with the repressive signal, in its thinning factor rho / omega_i.
         scale = jnp.where(mesh.cell_alive, state.tissue.target_area / tissue.S0, 1.0)
-        powers = jnp.asarray(AUTOREPRESSOR_OMEGA_POWERS, network.rates.dtype)
-        network = eqx.tree_at(lambda n: n.rates, network,
-                              network.rates[None, :] * scale[:, None] ** powers[None, :])
+        network = at_system_size(network, scale)
     lanes = ssa.advance(network, state.kinetics, t_end)
     iT = network.index("T")
     moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport)

@@ -16,8 +16,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from ..errors import ParameterError
 from ..tissue.geometry import edge_lengths
 from ..tissue.mesh import Mesh
 
@@ -76,3 +78,24 @@ def transport(mesh: Mesh, T: Int[Array, " C"], alpha, dt, mode: str = "conservat
         raise ValueError(f"transport must be one of {TRANSPORT}, got {mode!r}")
     new = T + change
     return Transfer(new, drift, jnp.any(new < 0))
+
+
+def check_transport_step(mesh: Mesh, alpha, dt) -> float:
+    """Refuse a transfer step that lets a cell give away more T than it holds (a negative
+    count, found only after the run has compiled and started): each cell's outflow is at most
+    ``dt alpha sum_j L_ij`` of its count, so that must be <= 1 for every alive cell of the
+    start's geometry. Returns that largest value."""
+    nb = np.asarray(mesh.cell_neighbours)
+    shared = np.asarray(mesh.edge_mask) & (nb >= 0) & np.asarray(mesh.cell_alive)[:, None]
+    perimeter = float(np.where(shared, np.asarray(edge_lengths(mesh)), 0.0).sum(axis=1).max(
+        initial=0.0))
+    alpha, dt = float(alpha), float(dt)
+    worst = dt * alpha * perimeter
+    if not worst <= 1.0:
+        raise ParameterError(
+            f"alpha={alpha:g} is too large for the transport step dt={dt:g}: dt * alpha * "
+            f"max_i sum_j L_ij = {dt:g} * {alpha:g} * {perimeter:.3g} = {worst:.3g} must be "
+            f"<= 1 (a cell would give away more T than it has); use alpha <= "
+            f"{1.0 / (dt * perimeter):.3g} or a smaller dt" if perimeter > 0 else
+            f"alpha={alpha!r} or dt={dt!r} is not a finite number")
+    return worst

@@ -9,6 +9,14 @@ event (reaction or completion) would fall at or after it: the state at time t is
 after all events strictly before t (never snapped to a grid), and the discarded waiting time
 is redrawn on the next call.
 
+Thinned channels (see :mod:`.network`): a completion applies its change only if the
+decision's second uniform u2 is at most 1 / (1 + q X_s), X_s the count just before it; else it
+is a dropped completion, an event that leaves the queue and changes no count. A completion
+does not otherwise use u2, and whether the decision is a completion depends on the waiting
+time (u1) alone, so each completion is kept with exactly that probability, independently of
+everything before it. A network without a thinned channel has no dropped-completion events:
+its event words and loop are those of the plain method.
+
 Lanes are independent: each has its own clock, counts, random stream, queues and event
 counter; :func:`advance` moves every lane to ``t_end`` and is pure and shape-static, so it runs
 under ``jit`` and ``vmap`` and can be called in short steps (the coupled tissue changes T counts
@@ -215,19 +223,32 @@ def _dead(network: Network, counts: Int[Array, "*L S"]) -> Bool[Array, "*L"] | b
     return jnp.all(counts[..., list(network.gene_species)] == 0, axis=-1)
 
 
-def _lane_rates(network: Network, lanes: int) -> Float[Array, "L R"] | None:
-    """The network's per-lane rates, checked to have one row per lane, or None where all
-    lanes share them."""
-    if network.rates.ndim == 1:
-        return None
-    if network.rates.shape[0] != lanes:
-        raise ParameterError(f"network.rates has shape {tuple(network.rates.shape)}: per-lane "
-                             f"rates need one row per lane, and the state has {lanes} lanes")
-    return jnp.asarray(network.rates)                 # gathered with traced lane indices
+# The network's data fields that may hold one row per lane.
+_LANE_FIELDS = ("rates", "thinning")
 
 
-def _with_rates(network: Network, rates: Float[Array, "*L R"]) -> Network:
-    return eqx.tree_at(lambda n: n.rates, network, rates)
+def _lane_fields(network: Network, lanes: int) -> tuple:
+    """The network's per-lane tables (rates (L, R), thinning factors (L, C)), each checked to
+    have one row per lane, or None where all lanes share it."""
+    out = []
+    for name in _LANE_FIELDS:
+        table = getattr(network, name)
+        if table is None or table.ndim == 1:
+            out.append(None)
+            continue
+        if table.shape[0] != lanes:
+            raise ParameterError(f"network.{name} has shape {tuple(table.shape)}: per-lane "
+                                 f"{name} need one row per lane, and the state has {lanes} lanes")
+        out.append(jnp.asarray(table))                # gathered with traced lane indices
+    return tuple(out)
+
+
+def _with_fields(network: Network, fields: tuple) -> Network:
+    """The network with the per-lane tables of ``fields`` (None: the network's own)."""
+    for name, table in zip(_LANE_FIELDS, fields):
+        if table is not None:
+            network = eqx.tree_at(lambda n: getattr(n, name), network, table)
+    return network
 
 
 def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: str):
@@ -251,7 +272,9 @@ def _check_forward(clock: Float[Array, " n"], t_end: Float[Array, " n"], name: s
 class _Events:
     """The event word (int32) that the decision kernel hands to the update kernels.
 
-    Event indices: r < R, reaction r fired; R + k, a completion of channel k; then NOTHING
+    Event indices: r < R, reaction r fired; R + k, a completion of channel k; R + C + j, a
+    dropped completion of the j-th thinned channel (no count changes; only for thinned
+    channels, so a network without thinning has the same indices and words); then NOTHING
     (inactive lane), FINISH (reached t_end), NEGATIVE (a count below 0) and FULL + k (channel
     k's queue was full). The counter rows (species counts, events, and per channel pops and
     pushes) change by ``table[:, index]``. When the changes fit, they are packed into the
@@ -263,8 +286,14 @@ class _Events:
     def __init__(self, network: Network):
         R, C, S = network.n_reactions, network.n_channels, network.n_species
         self.R, self.C = R, C
-        self.NOTHING, self.FINISH, self.NEGATIVE, self.FULL = R + C, R + C + 1, R + C + 2, R + C + 3
-        n = R + 2 * C + 3
+        thinned = [k for k in range(C) if network.thinned_by[k] >= 0]
+        # Event index of a dropped completion of channel k, for each thinned channel k.
+        self.DROP = {k: R + C + j for j, k in enumerate(thinned)}
+        # Completions and dropped completions: the events at the completion time.
+        self.COMPLETIONS = R + C + len(thinned)
+        self.NOTHING = self.COMPLETIONS
+        self.FINISH, self.NEGATIVE, self.FULL = self.NOTHING + 1, self.NOTHING + 2, self.NOTHING + 3
+        n = self.FULL + C
         # Rows: species, events, pops of each channel, pushes of each channel.
         self.EVENTS, self.POPS, self.PUSHES = S, S + 1, S + 1 + C
         table = np.zeros((S + 1 + 2 * C, n), np.int64)
@@ -277,6 +306,9 @@ class _Events:
             table[:S, R + k] = network.change_late[k]
             table[self.EVENTS, R + k] = 1
             table[self.POPS + k, R + k] = 1
+        for k, drop in self.DROP.items():
+            table[self.EVENTS, drop] = 1
+            table[self.POPS + k, drop] = 1
         self.table = table
         self.index_bits = max(1, int(n - 1).bit_length())
         self.mask = (1 << self.index_bits) - 1
@@ -299,6 +331,13 @@ class _Events:
 
     def index(self, word):
         return word & self.mask
+
+    def pops(self, index, k):
+        """Whether the event ``index`` takes a completion of channel k off its queue (applied or
+        dropped)."""
+        if k in self.DROP:
+            return (index == self.R + k) | (index == self.DROP[k])
+        return index == self.R + k
 
     def counter_rows(self, word):
         """The change of each counter row for a scalar ``word`` (the one-lane loop), as a list."""
@@ -377,6 +416,8 @@ class _Rules:
         self.ev = _Events(network)
         self.inf = jnp.asarray(jnp.inf, dtype)
         self.delays = network.delays.astype(dtype)
+        self.thinned_by = network.thinned_by
+        self.thinning = None if network.thinning is None else network.thinning.astype(dtype)
         self.members = [[r for r in range(self.R) if network.channel[r] == k]
                         for k in range(self.C)]
         # Mass-action propensities vanish where reactants are missing: only a user function
@@ -396,14 +437,14 @@ class _Rules:
         return t_comp, which
 
     def reaction_time(self, s, x, expo, u):
-        """Cumulative propensities, the draw u2 a0 that picks the reaction, and its time, from
-        the decision's draws -log(u1) and u2."""
+        """Cumulative propensities, the draw u2 a0 that picks the reaction, its time, and u2
+        (which thins a completion), from the decision's draws -log(u1) and u2."""
         a = self.network.propensity_rows([x[i].astype(self.dtype) for i in range(self.S)])
         cum = list(itertools.accumulate(a))
         a0 = cum[-1]
-        return cum, u * a0, s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), self.inf)
+        return cum, u * a0, s + jnp.where(a0 > 0, expo / jnp.where(a0 > 0, a0, 1), self.inf), u
 
-    def event_word(self, flags, x, t_comp, which, cum, target, t_react, s_end, pending):
+    def event_word(self, flags, x, t_comp, which, cum, target, t_react, u, s_end, pending):
         """Each lane's event word; ``pending`` is each channel's count of queued events."""
         ev, R = self.ev, self.R
         comp = t_comp < jnp.minimum(t_react, s_end)
@@ -417,7 +458,15 @@ class _Rules:
         for k in range(self.C):
             full = react & ev.pushes(word, k) & (pending[k] >= self.Q)
             word = jnp.where(full, int(ev.words[ev.FULL + k]), word)
-            word = jnp.where(comp & (which == k), int(ev.words[R + k]), word)
+            done = int(ev.words[R + k])
+            if k in ev.DROP:
+                # Kept with probability 1 / (1 + q X_s): u2 in (0, 1] is at most that. A
+                # completion does not use u2 otherwise, and the choice of a completion depends
+                # on the waiting time only (-log u1), so the thinning is independent of it.
+                q = self.thinning[..., k]
+                dropped = u * (1 + q * x[self.thinned_by[k]].astype(self.dtype)) > 1
+                done = jnp.where(dropped, int(ev.words[ev.DROP[k]]), done)
+            word = jnp.where(comp & (which == k), done, word)
         if self.checks_negative:
             word = jnp.where(self.any_of([x[i] < 0 for i in range(self.S)]),
                              int(ev.words[ev.NEGATIVE]), word)
@@ -426,7 +475,7 @@ class _Rules:
     def event_clock(self, word, s, t_comp, t_react, s_end):
         """Each lane's clock after the event of ``word``."""
         index = self.ev.index(word)
-        return jnp.where(index < self.R, t_react, jnp.where(index < self.R + self.C, t_comp,
+        return jnp.where(index < self.R, t_react, jnp.where(index < self.ev.COMPLETIONS, t_comp,
                                                             jnp.where(index == self.ev.FINISH,
                                                                       s_end, s)))
 
@@ -461,8 +510,8 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     the decision that met the grid time are spent, and a lane already past a grid time, or
     stopped (negative count, full queue), stays as it is.
     """
-    if _lane_rates(network, 1) is not None:
-        network = _with_rates(network, network.rates[0])      # scalars, like every quantity here
+    # Scalars, like every quantity here.
+    network = _with_fields(network, jax.tree.map(lambda a: a[0], _lane_fields(network, 1)))
     rules = _Rules(network, state.t.dtype, state.capacity)
     ev, C, S, Q, dtype, inf = (rules.ev, rules.C, rules.S, rules.Q, rules.dtype,
                                rules.inf)
@@ -500,8 +549,8 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
         """The next event's word and the clock after it."""
         k, origin, s, s_end, flags, x, words, expo, u, rings, head, tail, fronts, rec = c
         t_comp, which = rules.first_completion(fronts, ())
-        cum, target, t_react = rules.reaction_time(s, x, expo, u)
-        word = rules.event_word(flags, x, t_comp, which, cum, target, t_react, s_end,
+        cum, target, t_react, u = rules.reaction_time(s, x, expo, u)
+        word = rules.event_word(flags, x, t_comp, which, cum, target, t_react, u, s_end,
                                 [tail[j] - head[j] for j in range(C)])
         return word, rules.event_clock(word, s, t_comp, t_react, s_end)
 
@@ -604,7 +653,8 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
     time leaves the state as it is. Lanes with no gene copy (free slots, see
     :func:`~jaxtissue.ssa.driver.grow_lanes`) only move their clock. The network's rates are
-    shared by all lanes, or (L, R) one row per lane.
+    shared by all lanes, or (L, R) one row per lane, and so are its thinning factors ((C,) or
+    (L, C)).
 
     Pure and jittable. Loop tuning of batches, speed only (None: :func:`default_tuning`):
     ``block`` (queue window per channel), ``tail`` (delayed initiations per channel held
@@ -656,16 +706,17 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
 
     rules = _Rules(network, dtype, Q)
-    any_of, first_completion, event_word, event_clock, event_flags, completion_times = (
-        rules.any_of, rules.first_completion, rules.event_word, rules.event_clock,
-        rules.event_flags, rules.completion_times)
+    any_of, first_completion, event_clock, event_flags, completion_times = (
+        rules.any_of, rules.first_completion, rules.event_clock, rules.event_flags,
+        rules.completion_times)
 
-    def lanes_loop(L, t0, s_end, head0, tail0, rates):
+    def lanes_loop(L, t0, s_end, head0, tail0, fields):
         """The event loop of L lanes with start times t0, windows s_end, ring counters head0,
-        tail0 at the call's start and per-lane rates (None: shared): returns ``run`` and
-        ``merge``."""
-        reaction_time = (rules if rates is None else
-                         _Rules(_with_rates(network, rates), dtype, Q)).reaction_time
+        tail0 at the call's start and per-lane tables ``fields`` (see :func:`_lane_fields`;
+        None: shared): returns ``run`` and ``merge``."""
+        own = rules if all(f is None for f in fields) else _Rules(
+            _with_fields(network, fields), dtype, Q)
+        reaction_time, event_word = own.reaction_time, own.event_word
 
         def times(s, x, rng, qf, qi):
             """Shared part of the decision: next completion (from the windows), propensities,
@@ -688,7 +739,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
             XLA would split one kernel with two outputs into two that each compute both."""
             s, flags, x, rng, qf, qi = c
-            t_comp, _, _, _, t_react = times(s, x, rng, qf, qi)
+            t_comp, _, _, _, t_react, _ = times(s, x, rng, qf, qi)
             return event_clock(word, s, t_comp, t_react, s_end)
 
         def apply(c, word, s_new):
@@ -701,7 +752,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             rng = jnp.where(active[None], draw(rng), rng)
             flags = event_flags(flags, index)
             if C:
-                pop = jnp.stack([index == R + k for k in range(C)])                     # (C, L)
+                pop = jnp.stack([ev.pops(index, k) for k in range(C)])                  # (C, L)
                 push = jnp.stack([any_of([index == r for r in members[k]]) for k in range(C)])
                 n_win = qi[:, N_WIN] - pop
                 beyond, npush, woff = qi[:, BEYOND], qi[:, NPUSH], qi[:, WOFF]
@@ -784,12 +835,12 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
 
         return run, merge
 
-    def run_compacting(carry, buf, L, t0, s_end, head0, tail0, rates):
+    def run_compacting(carry, buf, L, t0, s_end, head0, tail0, fields):
         """Run L lanes to the end; once half of them have finished, go on with the others
         gathered into a batch half as wide (and so on): every step costs time in all lanes
         of the batch, and the last lanes of a window often need many more steps than the
         typical one. The gathered lanes make the same steps (trajectories are unchanged)."""
-        run, _ = lanes_loop(L, t0, s_end, head0, tail0, rates)
+        run, _ = lanes_loop(L, t0, s_end, head0, tail0, fields)
         half = L // 2
         if not compact or half < _COMPACT_MIN_LANES:
             return run(carry, buf, 0)
@@ -800,7 +851,7 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
         sub = tuple(a[..., idx] for a in carry)
         sub, sub_buf = run_compacting(sub, tuple(b[idx] for b in buf), half, t0[idx],
                                       s_end[idx], head0[:, idx], tail0[:, idx],
-                                      None if rates is None else rates[idx])
+                                      jax.tree.map(lambda a: a[idx], fields))
         carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
         return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
 
@@ -815,10 +866,10 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
              draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
              jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
-    rates = _lane_rates(network, L)
+    fields = _lane_fields(network, L)
     carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
-                                state.head, state.tail, rates)
-    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail, rates)
+                                state.head, state.tail, fields)
+    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail, fields)
     buf = merge(carry, buf)         # the pushes of the last inner loop
     s, flags, x, rng, _, _ = carry
     done = (flags & _DONE) != 0

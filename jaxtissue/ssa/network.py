@@ -13,6 +13,12 @@ either mass action or a user function. A reaction with a ``delay`` is a delayed 
 Each delayed channel has one constant delay, so its completions leave in the order they were
 initiated (a FIFO queue per channel, see :mod:`jaxtissue.ssa.queue`).
 
+A non-consuming delayed reaction may be *thinned* (``thinning=(species, q)``): each completion
+applies its change with probability ``1 / (1 + q X_s)``, X_s the species' count at that
+instant, and otherwise changes nothing (it still counts as an event and leaves the queue).
+This is the repressive signal of docs/model.md section 10: a production whose product is
+kept only if the promoter was not held by the signal when it completed.
+
 Mass action follows ``convention``: ``"mass_action"`` uses falling factorials,
 ``rate * prod_s X_s (X_s - 1) ... (X_s - nu_s + 1)`` (docs/model.md's default ``kpd X (X-1)``), and
 ``"combinatorial"`` divides by ``prod_s nu_s!`` (Gillespie's per-combination constant).
@@ -55,6 +61,11 @@ class Reaction(eqx.Module):
         delay: None for an instantaneous reaction, else the constant delay (> 0, time units).
         consuming: for a delayed reaction, whether reactants are removed at initiation.
         propensity: None for mass action, else a :data:`PropensityFn`.
+        thinned_by: None, or the species s whose count thins the completions (non-consuming
+            delayed reactions only): a completion applies its change with probability
+            ``1 / (1 + thinning X_s)``, else nothing.
+        thinning: the factor q of that probability (per molecule of s, >= 0): a scalar, or (L,)
+            one per lane; 0 without ``thinned_by``.
     """
 
     name: str = eqx.field(static=True)
@@ -64,10 +75,13 @@ class Reaction(eqx.Module):
     delay: Any = None
     consuming: bool = eqx.field(default=False, static=True)
     propensity: PropensityFn | None = eqx.field(default=None, static=True)
+    thinned_by: str | None = eqx.field(default=None, static=True)
+    thinning: Any = 0.0
 
     def __init__(self, name: str, reactants: Mapping[str, int], products: Mapping[str, int],
                  rate: Any, delay: Any = None, consuming: bool = False,
-                 propensity: PropensityFn | None = None):
+                 propensity: PropensityFn | None = None,
+                 thinning: tuple[str, Any] | None = None):
         self.name = str(name)
         self.reactants = _stoich(name, "reactants", reactants)
         self.products = _stoich(name, "products", products)
@@ -86,6 +100,24 @@ class Reaction(eqx.Module):
         if propensity is not None and not callable(propensity):
             raise ParameterError(f"propensity of reaction {name!r} must be callable, got {propensity!r}")
         self.propensity = propensity
+        self.thinned_by, self.thinning = None, 0.0
+        if thinning is not None:
+            if not (isinstance(thinning, (tuple, list)) and len(thinning) == 2
+                    and isinstance(thinning[0], str)):
+                raise ParameterError(f"thinning of reaction {name!r} must be a pair (species "
+                                     f"name, factor), got {thinning!r}")
+            if delay is None or consuming:
+                # A dropped completion of a consuming reaction would lose the reactants it
+                # holds; an instantaneous reaction has no completion to drop.
+                raise ParameterError(f"thinning of reaction {name!r} needs a non-consuming "
+                                     f"delayed reaction, got delay={delay!r}, "
+                                     f"consuming={consuming!r}")
+            check_nonnegative(f"thinning factor of reaction {name!r}", thinning[1])
+            if np.ndim(thinning[1]) > 1:
+                raise ParameterError(f"thinning factor of reaction {name!r} must be a scalar or "
+                                     f"one value per lane (L,), got shape "
+                                     f"{np.shape(thinning[1])}")
+            self.thinned_by, self.thinning = thinning
 
 
 def _stoich(reaction: str, what: str, mapping: Mapping[str, int]) -> tuple[tuple[str, int], ...]:
@@ -128,6 +160,10 @@ class Network(eqx.Module):
         change_now: (R, S) ints, change applied when reaction r fires (initiation).
         change_late: (C, S) ints, change applied when a queued event of channel c completes.
         channel: (R,) ints, delayed channel of reaction r, or -1 for an instantaneous one.
+        thinned_by: (C,) ints, the species index whose count thins channel c's completions
+            (see the module docstring), or -1 where they are never thinned.
+        thinning: (C,) thinning factors q (0 where a channel is not thinned), or (L, C) per
+            lane (a pytree leaf, like ``rates``); None where no channel is thinned.
         genes: the declared :class:`Gene` records (default none); no species is in two genes
             and no reaction changes a gene's number of copies.
     """
@@ -143,6 +179,8 @@ class Network(eqx.Module):
     change_now: tuple[tuple[int, ...], ...] = eqx.field(static=True)
     change_late: tuple[tuple[int, ...], ...] = eqx.field(static=True)
     channel: tuple[int, ...] = eqx.field(static=True)
+    thinned_by: tuple[int, ...] = eqx.field(static=True)
+    thinning: Float[Array, "*L C"] | None
     genes: tuple[Gene, ...] = eqx.field(static=True)
 
     def __init__(self, species, reactions, convention: str = "mass_action", genes=()):
@@ -193,6 +231,10 @@ class Network(eqx.Module):
                         "not held during the delay could be gone at completion; use consuming=True")
                 channel[r] = len(late)
                 late.append(net)
+            if rx.thinned_by is not None and rx.thinned_by not in index:
+                raise ParameterError(f"thinning of reaction {rx.name!r} names species "
+                                     f"{rx.thinned_by!r}, which is not in species {species!r}")
+        delayed = [rx for rx in reactions if rx.delay is not None]
         self.species = species
         self.names = tuple(rx.name for rx in reactions)
         self.reactants = tuple(tuple((index[s], nu) for s, nu in rx.reactants) for rx in reactions)
@@ -204,6 +246,10 @@ class Network(eqx.Module):
         self.change_now = tuple(map(tuple, now.tolist()))
         self.change_late = tuple(tuple(v.tolist()) for v in late)
         self.channel = tuple(channel.tolist())
+        self.thinned_by = tuple(-1 if rx.thinned_by is None else index[rx.thinned_by]
+                                for rx in delayed)
+        self.thinning = (_lane_table(delayed, "thinning", "thinning factors")
+                         if any(rx.thinned_by is not None for rx in delayed) else None)
         self.genes = _genes(genes, species, self.names, now, late, channel)
 
     @property
@@ -260,15 +306,21 @@ class Network(eqx.Module):
 
 def _rate_table(reactions) -> Float[Array, "*L R"]:
     """(R,) rates when every reaction's rate is a scalar, else (L, R), scalars repeated."""
-    lanes = {np.shape(rx.rate) for rx in reactions} - {()}
+    return _lane_table(reactions, "rate", "rates")
+
+
+def _lane_table(reactions, field: str, what: str) -> Float[Array, "*L n"]:
+    """The reactions' ``field`` as (n,) when every value is a scalar, else (L, n), scalars
+    repeated."""
+    values = [getattr(rx, field) for rx in reactions]
+    lanes = {np.shape(v) for v in values} - {()}
     if not lanes:
-        return jnp.asarray([rx.rate for rx in reactions], dtype=float)
+        return jnp.asarray(values, dtype=float)
     if len(lanes) > 1:
-        shapes = ", ".join(f"{rx.name!r}: {np.shape(rx.rate)}" for rx in reactions)
-        raise ParameterError(f"per-lane rates must all have one length L, got shapes {shapes}")
+        shapes = ", ".join(f"{rx.name!r}: {np.shape(v)}" for rx, v in zip(reactions, values))
+        raise ParameterError(f"per-lane {what} must all have one length L, got shapes {shapes}")
     shape = lanes.pop()
-    return jnp.stack([jnp.broadcast_to(jnp.asarray(rx.rate, float), shape)
-                      for rx in reactions], axis=-1)
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(v, float), shape) for v in values], axis=-1)
 
 
 def _genes(genes, species, names, now, late, channel) -> tuple[Gene, ...]:
@@ -310,13 +362,40 @@ AUTOREPRESSOR_SPECIES = ("X", "XD", "D0", "D1", "T", "D0T", "D1T")
 # The power of the system size omega in each rate of reactions 1-10, in order: productions
 # (zeroth order in the molecules they make) scale with omega, second-order rates with 1/omega.
 AUTOREPRESSOR_OMEGA_POWERS = (-1, 0, 0, 1, -1, 0, 1, -1, 0, 0)
+# The power of omega in the thinning factor rho / omega of the repressive signal: T acts
+# through its concentration T / omega.
+THINNING_OMEGA_POWER = -1
 
 
-def check_convert_signal(params: KineticParams) -> None:
-    """The stochastic networks implement the paper's signal (T converted into X) only."""
-    if params.signal != "convert":
-        raise ParameterError(f"signal={params.signal!r} is implemented by the deterministic "
-                             "kinetics only; the stochastic networks need signal='convert'")
+def signal_thinning(params: KineticParams, species: str = "T") -> tuple[str, Any] | None:
+    """The thinning of the delayed production by the signal (docs/model.md section 10):
+    ``(species, rho / omega)`` with ``signal="repress"`` (a completion yields its product with
+    probability ``1 / (1 + rho T / omega)``), None with ``"convert"``."""
+    if params.signal != "repress":
+        return None
+    return species, params.rho * params.omega ** THINNING_OMEGA_POWER
+
+
+def signal_reaction(params: KineticParams, product: str = "X") -> Reaction:
+    """Reaction 10 at rate B_T: ``T -> product`` (``signal="convert"``, the paper's "T
+    conversion") or ``T -> 0`` (``"repress"``, "T loss")."""
+    if params.signal == "repress":
+        return Reaction("T loss", {"T": 1}, {}, params.B_T)
+    return Reaction("T conversion", {"T": 1}, {product: 1}, params.B_T)
+
+
+def at_system_size(network: Network, scale: Any) -> Network:
+    """The auto-repressor ``network`` (of :func:`autorepressor`) with each lane's system size
+    multiplied by ``scale`` (L,): per-lane rates scaled by ``scale ** AUTOREPRESSOR_OMEGA_POWERS``
+    and, with the repressive signal, per-lane thinning factors by ``scale ** -1``."""
+    scale = jnp.asarray(scale, network.rates.dtype)
+    powers = jnp.asarray(AUTOREPRESSOR_OMEGA_POWERS, network.rates.dtype)
+    network = eqx.tree_at(lambda n: n.rates, network,
+                          network.rates[None, :] * scale[:, None] ** powers[None, :])
+    if network.thinning is None:
+        return network
+    return eqx.tree_at(lambda n: n.thinning, network,
+                       network.thinning[None, :] * scale[:, None] ** THINNING_OMEGA_POWER)
 
 
 def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
@@ -327,14 +406,18 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
     kp1, kp2 by 1/omega. Dimerisation uses ``params.propensity`` (kpd X(X-1), or half that with
     "combinatorial"). ``with_T`` (default: ``params.N > 0``) includes reactions 7-10; without
     them the species T, D0T, D1T stay but never change.
+
+    With ``params.signal="repress"`` (docs/model.md section 10) reaction 10 is "T loss",
+    ``T -> 0`` at rate B_T, and each completing production yields its X with probability
+    ``1 / (1 + rho T / omega)``, else nothing (with or without reactions 7-10: T is then
+    whatever count the cell holds).
     """
     p = params
-    check_convert_signal(p)
     if with_T is None:
         with_T = bool(np.asarray(p.N) > 0)
     names = ("dimerisation", "dissociation", "degradation", "production", "repression",
              "derepression", "T production", "T operator binding", "T operator unbinding",
-             "T conversion")
+             "signal")
     rate = {n: k * p.omega ** e for n, k, e in zip(
         names, (p.kpd, p.kmd, p.B, p.A, p.kp1, p.km1, p.A_T, p.kp2, p.km2, p.B_T),
         AUTOREPRESSOR_OMEGA_POWERS)}
@@ -342,7 +425,8 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
         Reaction("dimerisation", {"X": 2}, {"XD": 1}, rate["dimerisation"]),
         Reaction("dissociation", {"XD": 1}, {"X": 2}, rate["dissociation"]),
         Reaction("degradation", {"X": 1}, {}, rate["degradation"]),
-        Reaction("production", {"D0": 1}, {"D0": 1, "X": 1}, rate["production"], delay=p.tau),
+        Reaction("production", {"D0": 1}, {"D0": 1, "X": 1}, rate["production"], delay=p.tau,
+                 thinning=signal_thinning(p)),
         Reaction("repression", {"D0": 1, "XD": 1}, {"D1": 1}, rate["repression"]),
         Reaction("derepression", {"D1": 1}, {"D0": 1, "XD": 1}, rate["derepression"]),
     ]
@@ -353,7 +437,7 @@ def autorepressor(params: KineticParams, with_T: bool | None = None) -> Network:
                      rate["T operator binding"]),
             Reaction("T operator unbinding", {"D1T": 1}, {"D0T": 1, "X": 1},
                      rate["T operator unbinding"]),
-            Reaction("T conversion", {"T": 1}, {"X": 1}, rate["T conversion"]),
+            signal_reaction(p),
         ]
     return Network(AUTOREPRESSOR_SPECIES, rx, convention=p.propensity,
                    genes=(Gene("D0", "D1"), Gene("D0T", "D1T")))

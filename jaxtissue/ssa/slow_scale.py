@@ -13,7 +13,10 @@ the stationary law is product-form (Anderson, Craciun & Kurtz, Bull. Math. Biol.
 with delta = kpd/kmd (halved for the combinatorial propensity), eps = kp1/km1, sigma = kp2/km2,
 each divided by the system size omega. The slow process over (Y, T) fires degradation
 ``B <X|Y>``, the delayed production ``A omega <D0|Y>`` (Y += 1 after tau, non-consuming),
-T production ``A_T omega <D1T|Y>`` and T conversion ``B_T T`` (T -= 1, Y += 1). Its propensities
+T production ``A_T omega <D1T|Y>`` and T conversion ``B_T T`` (T -= 1, Y += 1); with the
+repressive signal (docs/model.md section 10) T loss ``B_T T`` (T -= 1) instead, and each
+completing production yields its Y with probability ``1 / (1 + rho T / omega)``, as in the exact
+network: the signal acts on the slow reactions only, so the fast law is the same. Its propensities
 change only at its own events, so the exact engine (:mod:`.engine`) simulates the reduced
 process exactly: :func:`slow_scale_network` is an ordinary :class:`~.network.Network` whose
 user propensities look the conditional means up in tables over Y = 0..y_max.
@@ -45,7 +48,8 @@ from ..params import KineticParams, check_count, check_positive_int
 from .driver import Record, simulate
 from .engine import SSAState, init_state
 from .engine import divide as divide_lanes
-from .network import AUTOREPRESSOR_SPECIES, Network, Reaction, check_convert_signal
+from .network import (AUTOREPRESSOR_SPECIES, Network, Reaction, signal_reaction,
+                      signal_thinning)
 
 SLOW_SPECIES = ("Y", "T", "overflow")
 """Species of the slow-scale network: the slow variable Y, the transport protein T, and a
@@ -317,9 +321,11 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
     Reactions (rates as in :func:`~.network.autorepressor`, system size omega):
     ``degradation`` (Y -= 1, B <X|Y>), ``production`` (delayed by tau, non-consuming, Y += 1,
     A omega <D0|Y>), with T (default: N > 0) ``T production`` (T += 1, A_T omega <D1T|Y>) and
-    ``T conversion`` (T -> Y, B_T T), and ``table overflow``: when a lane's Y exceeds y_max it
-    sets that lane's ``overflow`` count to 1 at once. Such a lane's later events used clipped
-    tables; :func:`simulate_slow_scale` then grows the tables and runs again.
+    reaction 10 (``T conversion``, T -> Y, B_T T; with ``signal="repress"`` ``T loss``, T -> 0,
+    and the completions of ``production`` thinned by ``1 / (1 + rho T / omega)``), and
+    ``table overflow``: when a lane's Y exceeds y_max it sets that lane's ``overflow`` count to
+    1 at once. Such a lane's later events used clipped tables; :func:`simulate_slow_scale` then
+    grows the tables and runs again.
 
     Args:
         params: kinetic parameters (concrete: the tables are closed over by the propensities).
@@ -330,7 +336,6 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
         law: the tables, if already computed (:func:`fast_law` of :func:`law_params`).
     """
     p = params
-    check_convert_signal(p)
     with_T = n_sites(p) > 0 if with_T is None else bool(with_T)
     law = fast_law(law_params(p, with_T), y_max) if law is None else law
     if law.y_max != y_max:
@@ -341,13 +346,14 @@ def slow_scale_network(params: KineticParams, y_max: int, with_T: bool | None = 
         Reaction("degradation", {"Y": 1}, {}, p.B, propensity=_lookup(tables["mean_X"],
                                                                       "mean_X", y_max)),
         Reaction("production", {}, {"Y": 1}, p.A * w, delay=p.tau,
-                 propensity=_lookup(tables["mean_D0"], "mean_D0", y_max)),
+                 propensity=_lookup(tables["mean_D0"], "mean_D0", y_max),
+                 thinning=signal_thinning(p)),
     ]
     if with_T:
         rx += [
             Reaction("T production", {}, {"T": 1}, p.A_T * w,
                      propensity=_lookup(tables["mean_D1T"], "mean_D1T", y_max)),
-            Reaction("T conversion", {"T": 1}, {"Y": 1}, p.B_T),
+            signal_reaction(p, product="Y"),
         ]
     # Last: with its huge propensity it is picked whenever it is on, whatever the draw.
     rx.append(Reaction("table overflow", {}, {"overflow": 1}, _OVERFLOW_RATE,

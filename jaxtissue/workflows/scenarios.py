@@ -20,13 +20,11 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
+from ..cost import Cost, cell_ssa_rate, check_cost
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
 from ..params import KineticParams, TissueParams, check_positive_int, preset
 
-# A stochastic run above this many expected events is refused before it starts: at the
-# exact engine's ~4e7 events/s on this kind of machine it would take about seven hours.
-MAX_EVENTS = 1e12
 
 
 def _span(t1, tau):
@@ -47,6 +45,10 @@ class Scenario:
         t1: end time.
         snapshots: (t1, tau) -> the times drawn in frames.png.
         phase_window: whether to draw the phase distribution over the last two periods.
+        order_from_start: take the phases over the whole run instead of its second half: for
+            a tissue that starts on the limit cycle (every cell at its own phase), whose
+            amplitude is stationary from the start, so that the order parameters show the
+            approach to synchrony; the window's checks (a peak, a steady amplitude) still apply.
     """
 
     description: str
@@ -59,6 +61,7 @@ class Scenario:
     t1: float = 340.0
     snapshots: Callable[[float, float], tuple[float, ...]] = _span
     phase_window: bool = False
+    order_from_start: bool = False
 
 
 def _fig3_frames(t1, tau):
@@ -102,6 +105,23 @@ SCENARIOS: dict[str, Scenario] = {
                              "or anti-phase clusters were found", "stochastic", "fig4",
                              kinetic=dict(N=8, A_T=5.0, alpha=3.0, B_T=0.1), rows=12, cols=20,
                              t1=120.0, snapshots=_span, phase_window=True),
+    # Where the stability of the synchronous orbit (jaxtissue.orbits.sync_stability) puts
+    # synchrony: with T repressing X production every spatial mode decays; the same numbers
+    # with the printed conversion of T into X are the control, unstable at every mode.
+    "sync-repress": Scenario("synchrony from random phases: T represses X production (signal = "
+                             "repress, rho = 0.05, A_T = 10, B_T = 0.5, alpha = 3); every "
+                             "spatial mode of the synchronous orbit decays (the slowest at "
+                             "-1.3e-2 per time unit on 6 x 10)", "deterministic", "fig3",
+                             kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5,
+                                          alpha=3.0),
+                             rows=6, cols=10, t1=600.0, phase_window=True,
+                             order_from_start=True),
+    "sync-convert": Scenario("the control of sync-repress: the same numbers with T converted "
+                             "into X as printed (signal = convert); the synchronous orbit is "
+                             "unstable at every spatial mode (+1.9e-3 to +2.0e-3 on 6 x 10)", "deterministic", "fig3",
+                             kinetic=dict(signal="convert", A_T=10.0, B_T=0.5, alpha=3.0),
+                             rows=6, cols=10, t1=600.0, phase_window=True,
+                             order_from_start=True),
 }
 
 _COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
@@ -163,7 +183,10 @@ def event_rate(params: KineticParams, slow_scale: bool = False) -> float:
     """Expected SSA events per cell and unit time at the uniform steady state (every reaction
     channel's propensity, the delayed production counted twice: initiation and completion),
     from the fast equilibria given x*; the estimate a run is refused or announced by. With
-    ``slow_scale`` only the slow reactions count (the slow-scale SSA's events)."""
+    ``slow_scale`` only the slow reactions count (the slow-scale SSA's events). The count is
+    the same for both signals: reaction 10 fires at ``B_T T`` whether it converts T into X or
+    removes it, and under ``"repress"`` a production's completion is an event whether it
+    yields its X or is dropped (x* and theta* are the signal's own steady state)."""
     from ..kinetics import lna_params, steady_state
 
     p = lna_params(params)
@@ -219,13 +242,14 @@ def frame_series(frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.nd
     return t, values, alive
 
 
-def pattern_summary(frames, relaxation_rate: float | None = None
+def pattern_summary(frames, relaxation_rate: float | None = None, start: float | None = None
                     ) -> tuple[dict[str, np.ndarray], Any]:
     """Per frame: t, cells, x_mean, x_std, R1, R2, T_total, T_drift, t1_events, divisions; and
     the run's :class:`jaxtissue.patterns.OrderSummary` (R1 and R2 over the stationary window,
     from which the two per-frame columns come: NaN outside it or where not defined).
     ``relaxation_rate``: the slowest decay rate of the stable uniform state, if any (the
-    window starts after :data:`jaxtissue.patterns.SETTLE_TIMES` such times)."""
+    window starts after :data:`jaxtissue.patterns.SETTLE_TIMES` such times); ``start``: the
+    window's start (default: the middle of the run)."""
     from ..patterns import order_summary
 
     t, x, alive = frame_series(frames)
@@ -233,7 +257,7 @@ def pattern_summary(frames, relaxation_rate: float | None = None
     cells = alive.sum(axis=1)
     with np.errstate(invalid="ignore"):
         mean, std = np.nanmean(masked, axis=1), np.nanstd(masked, axis=1)
-    order = order_summary(t, x, alive, relaxation_rate=relaxation_rate)
+    order = order_summary(t, x, alive, start=start, relaxation_rate=relaxation_rate)
     col = {name: np.array([np.asarray(f[name]).item() for f in frames])
            for name in ("T_total", "T_drift", "t1_events", "divisions")}
     return ({"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": order.R1_series,
@@ -250,11 +274,13 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                  rows: int | None = None, cols: int | None = None, frames: int | None = None,
                  kinetics: str | None = None, checkpoint: str | Path | None = None,
                  progress: bool | None = None, gif_frames: int = 80,
-                 devices: int | None = None) -> dict[str, Any]:
+                 devices: int | None = None, max_hours: float | None = None) -> dict[str, Any]:
     """Run a scenario and write its files into ``out`` (see the module docstring); returns
     the run.json record. ``frames``: frames after t = 0 (default one per time unit; the
     frame interval is rounded to a multiple of the mechanics step). ``devices``: see
-    :func:`jaxtissue.coupled.run_coupled`."""
+    :func:`jaxtissue.coupled.run_coupled`. A stochastic run is refused before any work when
+    its estimated wall time exceeds ``max_hours`` (None: :data:`jaxtissue.cost.MAX_HOURS`),
+    and its estimate is printed otherwise (:func:`jaxtissue.cost.cell_ssa_rate`)."""
     from .. import coupled
     from ..io import provenance, write_csv, write_fields, write_json
     from ..tissue import stripe
@@ -274,28 +300,29 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
 
     check_memory(f"scenario {name!r} with {s.rows} x {s.cols} cells and {n_frames} frames",
                  memory_need(s, n_frames))
-    if s.coupling.kinetics == "stochastic":
-        rate = event_rate(s.kinetic, s.coupling.slow_scale)
-        expected = rate * s.rows * s.cols * t_end
-        record["expected_events"] = expected
-        if expected > MAX_EVENTS:
-            raise ParameterError(
-                f"scenario {name!r} would need about {expected:.1e} exact SSA events "
-                f"({rate:.2g} per cell and time unit at the uniform steady state, {s.rows} x "
-                f"{s.cols} cells, t1 = {t_end:g}); refused above {MAX_EVENTS:.0e}: use a "
-                "smaller --rows/--cols/--t1 or other parameters")
-    record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
     cells = s.rows * s.cols
     spare = cells if s.tissue.division else 0
     mesh = stripe(s.rows, s.cols, s.tissue.boundary, cell_capacity=cells + spare,
                   vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
+    if s.coupling.kinetics == "stochastic":
+        coupled.check_transport_step(mesh, s.kinetic.alpha, dt)
+        rate = event_rate(s.kinetic, s.coupling.slow_scale)
+        record["expected_events"] = expected = rate * cells * t_end
+        # Calibrated on the exact engine, whose own event rate sizes its calls.
+        cost = Cost(expected, "SSA events", cell_ssa_rate(s.kinetic, cells, dt,
+                                                          event_rate(s.kinetic)))
+        record["expected_seconds"] = cost.seconds
+        check_cost(f"scenario {name!r} ({s.rows} x {s.cols} cells, t1 = {t_end:g})", cost,
+                   max_hours, "use --set ssa=slow-scale, a smaller --rows/--cols/--t1")
+    record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
     clock = time.monotonic()
     run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t_end,
                               frame_every=frame_every, progress=progress, checkpoint=checkpoint,
                               devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
-    summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]))
+    summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]),
+                                     start=0.0 if s.scenario.order_from_start else None)
     record["order"] = order.record()
     record.update(parameters=_fields(s.kinetic), tissue=_fields(s.tissue),
                   coupling=_fields(s.coupling), provenance=provenance())

@@ -517,7 +517,8 @@ def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], 
     one batch of :func:`stochastic_frames` over the last ``window`` time units, measured by
     :func:`measure` (the same numbers and frames as the deterministic runs), and
     ``peak_over_pi_tau``, the angular frequency of the cells' oscillatory peak over the window
-    (:func:`jaxtissue.analysis.oscillation`), over pi/tau (resolution 2 tau / window). ``devices``:
+    (:func:`jaxtissue.analysis.oscillation`; NaN where there is none), over pi/tau (resolution
+    2 tau / window). ``devices``:
     see :func:`stochastic_frames`."""
     nbrs, centres, box, mesh = lattice
     keep = int(round(window / save_dt))
@@ -530,7 +531,8 @@ def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], 
 
         def one(xs):
             m = measure(ts, xs, tau, nbrs, centres, box, mesh)
-            m["peak_over_pi_tau"] = oscillation(xs.T, save_dt).omega / (np.pi / tau)
+            osc = oscillation(xs.T, save_dt)
+            m["peak_over_pi_tau"] = jnp.where(osc.code == 0, osc.omega / (np.pi / tau), jnp.nan)
             return {k: m[k] for k in STOCH_METRICS}
 
         _SEED_MEASURES[key] = jax.jit(jax.vmap(one))
