@@ -17,6 +17,19 @@ if _worker.startswith("gw") and _worker[2:].isdigit() and hasattr(os, "sched_set
     os.sched_setaffinity(0, {_cores[int(_worker[2:]) % len(_cores)]})
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _clear_jax_caches():
+    """Drop every compiled program after each test module: a worker otherwise keeps all of
+    them for its whole session, and XLA's CPU compiler has crashed late in such sessions."""
+    yield
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+
+
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
 

@@ -91,7 +91,10 @@ def _same_files(a: Path, b: Path):
         np.testing.assert_array_equal(fa[name].values, fb[name].values, err_msg=name)
 
 
-@pytest.mark.parametrize("engine", list(ENGINES))
+# The exact SSA runs by default (it also times the stop); the other two engines, a minute
+# and a half each, with --runslow.
+@pytest.mark.parametrize("engine", [e if e == "exact" else pytest.param(e, marks=pytest.mark.slow)
+                                    for e in ENGINES])
 def test_a_signalled_run_stops_at_once_and_resumes_to_the_uninterrupted_files(engine, env,
                                                                                tmp_path):
     _, sig, when = ENGINES[engine]

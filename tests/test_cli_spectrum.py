@@ -129,3 +129,23 @@ def test_spectrum_title_names_the_system_size_apart_from_frequency(tmp_path, mon
                  "--segment", "32", "--set", "omega=2", "--out", str(tmp_path)]) == 0
     # omega is the frequency axis; the system size is Omega, said in words.
     assert "system size Omega = 2" in titles[0] and "omega =" not in titles[0]
+
+
+def test_too_few_seeds_mark_no_peaks_and_say_so():
+    # Lanes of a spectrum with one broad peak at 0.45 over a floor, each bin the true value
+    # times an exponential (one periodogram segment each): 8 lanes cannot tell the peak from
+    # their scatter, 256 resolve it (the groups' omega_1 within 10%, a significant peak there).
+    from jaxtissue.workflows.spectrum import MIN_PEAK_SEEDS, spectrum_peaks
+
+    w = np.arange(0, 121) * 2 * np.pi / 256          # the bins of a 256-unit segment
+    true = 1 + 30 / (1 + ((w - 0.45) / 0.08) ** 2)
+    rng = np.random.default_rng(3)
+    few = spectrum_peaks(w, true * rng.exponential(size=(8, w.size)), 4)
+    assert not few.resolved and few.peaks.size == 0 and "8 seeds" in few.note
+    assert 8 < MIN_PEAK_SEEDS
+    many = spectrum_peaks(w, true * rng.exponential(size=(256, w.size)), 4)
+    assert many.resolved and many.note == "", many.note
+    assert abs(many.omega1 - 0.45) < 0.03 and np.min(np.abs(many.peaks - 0.45)) < 0.03
+    # Enough seeds but groups that disagree: flagged, not reported as a finding.
+    flat = spectrum_peaks(w, rng.exponential(size=(64, w.size)), 4)
+    assert not flat.resolved and "not resolved" in flat.note

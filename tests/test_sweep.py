@@ -479,4 +479,6 @@ def test_a_sweep_on_two_devices_equals_one_device(tmp_path):
         assert set(one.data_vars) == set(two.data_vars) and "stoch_R1" in one.data_vars
         for name in one.data_vars:
             assert np.array_equal(one[name].values, two[name].values, equal_nan=True), name
-        assert np.ptp(one.stoch_R1.values) > 0           # the points are different runs
+        # The points are different runs (a run of t1 = 8 holds no stationary oscillation, so
+        # its R1 is NaN; the dominant wavelength of x is always defined).
+        assert np.ptp(one.stoch_wavelength.values) > 0

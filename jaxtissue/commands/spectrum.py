@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     pi_tau = math.pi / float(p.tau)
     write_json(out / "peaks.json", {
         "peaks": res.peaks, "omega1": res.omega1, "omega1_err": res.omega1_err,
+        "resolved": res.resolved, "note": res.note,
         "omega1_groups": res.omega1_groups, "pi_over_tau": pi_tau, "lna_peak": res.lna_peak,
         "events": res.events, "ssa": args.ssa, "seeds": args.seeds, "t1": args.t1,
         "t_drop": args.t_drop,
@@ -92,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{args.seeds} seeds", power_slow=res.power_slow)
     print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
           f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "
-          + ", ".join(f"{w:.3f}" for w in res.peaks))
+          + (", ".join(f"{w:.3f}" for w in res.peaks) or "none listed"))
+    if not res.resolved:
+        print(f"warning: {res.note}")
     write_run_json(out / "run.json", {"command": NAME, **options_record(args),
                                       "events": res.events})
     print(f"wrote {out / 'spectrum.csv'}, {out / 'peaks.json'}, {out / 'spectrum.png'} and "

@@ -58,6 +58,8 @@ class SpectrumResult(NamedTuple):
         lna_peak: frequency of the LNA spectrum's maximum.
         events: total events simulated.
         lane_power: (seeds, F) each lane's Welch spectrum.
+        resolved: whether the ensemble resolves the fundamental (:func:`spectrum_peaks`).
+        note: why not (empty where it does).
     """
 
     omega: np.ndarray
@@ -71,6 +73,8 @@ class SpectrumResult(NamedTuple):
     lna_peak: float
     events: int
     lane_power: np.ndarray
+    resolved: bool = True
+    note: str = ""
 
 
 def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
@@ -117,6 +121,20 @@ def memory_need(params: KineticParams, *, seeds: int, t1: float, t_drop: float, 
     capacity = 1.5 * float(params.A) * float(params.omega) * float(params.tau) + 16
     freqs = int(segment / dt) // 2 + 1
     return seeds * (samples * (12 * species + 16) + 8 * capacity + 8 * freqs)
+
+
+def _lane_spectra(counts: np.ndarray, omega_size: float, dt: float, segment: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(omega (F,), Welch spectra (L, F) of x = X / omega and of the total protein (X + 2 XD
+    + 2 D1) / omega) of lanes' counts (L, T, S) sampled every ``dt``."""
+    col = AUTOREPRESSOR_SPECIES.index
+    c = np.asarray(counts).astype(float) / omega_size
+    x = c[:, :, col("X")]
+    total = x + 2 * c[:, :, col("XD")] + 2 * c[:, :, col("D1")]
+    omega, power_x = welch(x, dt, segment)
+    _, power_total = welch(total, dt, segment)
+    return (np.asarray(omega, float), np.asarray(power_x, float),
+            np.asarray(power_total, float))
 
 
 def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float = 800.0,
@@ -169,40 +187,85 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
             checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
         rec = simulate(net, state, times, checkpoint=checkpoint, devices=devices,
                        progress=progress if jax.process_index() == 0 else False)
-        # Lanes first for the gather (batch on axis 0) and for welch (time on the last axis).
-        raw = dv.gather(rec.counts.transpose(1, 0, 2))
-        lane_events = dv.gather(rec.events)
+        counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events  # lanes first
     else:
         rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
-        raw, lane_events = rec.counts.transpose(1, 0, 2), rec.events
-    counts = raw.astype(float) / float(p.omega)                 # (seeds, times, species)
-    col = AUTOREPRESSOR_SPECIES.index
-    x = counts[:, :, col("X")]
-    total = x + 2 * counts[:, :, col("XD")] + 2 * counts[:, :, col("D1")]
-    omega, power = welch(x, dt, segment)
-    omega = np.asarray(omega, float)
-    power = np.asarray(power, float)                       # (seeds, F)
+        counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events
+    # Each process turns its own lanes into spectra and only those are gathered: the counts
+    # (lanes x samples x species) are hundreds of times larger than the spectra.
+    omega, lanes_x, lanes_total = _lane_spectra(counts, float(p.omega), dt, segment)
+    power, power_total = dv.gather(lanes_x), dv.gather(lanes_total)    # (seeds, F)
+    lane_events = dv.gather(lane_events)
     # The slow variable of the reduced model: total protein, which fluctuates by g dx.
     g = steady_state_summary(lna_params(p), lone=True)["g"]
-    power_slow = np.asarray(welch(total, dt, segment, average=True)[1], float) / g ** 2
+    power_slow = power_total.mean(0) / g ** 2
     mean = power.mean(0)
     fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
     lna_p = lna_params(p)
     with jax.enable_x64(True):
         lna = np.asarray(_lna_spectrum(lna_p, omega), float)
         lna_fine = np.asarray(_lna_spectrum(lna_p, fine), float)
-    per_group = power.reshape(groups, seeds // groups, -1).mean(1)
+    pk = spectrum_peaks(omega, power, groups, min_prominence=min_prominence, peak_k=peak_k)
+    return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
+                          peaks=pk.peaks, omega1_groups=pk.omega1_groups, omega1=pk.omega1,
+                          omega1_err=pk.omega1_err, lna_peak=float(fine[np.argmax(lna_fine)]),
+                          events=int(lane_events.sum()), lane_power=power,
+                          resolved=pk.resolved, note=pk.note)
+
+
+# Fewer lanes than this give too noisy an estimate of the mean spectrum's standard error (a
+# t law with under 15 degrees of freedom) to tell a peak from the lanes' scatter.
+MIN_PEAK_SEEDS = 16
+# omega_1 is resolved where its standard error over the groups is at most this fraction of it.
+MAX_OMEGA1_SPREAD = 0.1
+
+
+class Peaks(NamedTuple):
+    """The peaks of an ensemble spectrum (:func:`spectrum_peaks`); see :class:`SpectrumResult`.
+    ``resolved``: whether the ensemble resolves the fundamental; ``note``: why not."""
+    peaks: np.ndarray
+    omega1_groups: np.ndarray
+    omega1: float
+    omega1_err: float
+    resolved: bool
+    note: str
+
+
+def spectrum_peaks(omega: np.ndarray, lanes: np.ndarray, groups: int, *,
+                   min_prominence: float = 0.1, peak_k: float = 4.0) -> Peaks:
+    """Peaks and the fundamental omega_1 of the mean of independent lanes' spectra (S, F).
+
+    The peaks are those of :func:`jaxtissue.analysis.find_peaks`, significant against the
+    lanes' standard error, and listed only with at least :data:`MIN_PEAK_SEEDS` lanes (fewer
+    would mark their scatter as peaks). omega_1 is each group's :func:`dominant_peak`, their
+    mean and standard error; it is *resolved* where that error is at most
+    :data:`MAX_OMEGA1_SPREAD` of omega_1 and a listed peak lies within two bins of it;
+    otherwise ``note`` says why and how many seeds would help (host code)."""
+    omega, lanes = np.asarray(omega, float), np.asarray(lanes, float)
+    seeds = lanes.shape[0]
+    mean = lanes.mean(0)
+    per_group = lanes.reshape(groups, seeds // groups, -1).mean(1)
     w1 = np.array([dominant_peak(omega, g) for g in per_group])
     ok = w1[np.isfinite(w1)]
+    omega1 = float(ok.mean()) if ok.size else float("nan")
     err = float(ok.std(ddof=1) / np.sqrt(ok.size)) if ok.size > 1 else float("nan")
+    if seeds < MIN_PEAK_SEEDS:
+        return Peaks(np.zeros(0), w1, omega1, err, False,
+                     f"peaks not resolved with {seeds} seeds: at least {MIN_PEAK_SEEDS} are "
+                     "needed to tell a peak from the seeds' scatter")
     # The lanes are independent: their spread gives the standard error of the mean spectrum,
     # against which a peak must stand out (a 4-group spread has too few degrees of freedom).
-    error = power.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else None
-    peaks = find_peaks(omega[1:], mean[1:], min_prominence=min_prominence,
-                       error=None if error is None else error[1:], k=peak_k)
-    return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
-                          peaks=peaks,
-                          omega1_groups=w1, omega1=float(ok.mean()) if ok.size else float("nan"),
-                          omega1_err=err, lna_peak=float(fine[np.argmax(lna_fine)]),
-                          events=int(lane_events.sum()), lane_power=power)
+    error = lanes.std(0, ddof=1) / np.sqrt(seeds)
+    peaks = find_peaks(omega[1:], mean[1:], min_prominence=min_prominence, error=error[1:],
+                       k=peak_k)
+    bin_width = omega[1] - omega[0]
+    near = peaks.size > 0 and np.min(np.abs(peaks - omega1)) <= 2 * bin_width
+    spread = not (np.isfinite(err) and err <= MAX_OMEGA1_SPREAD * abs(omega1))
+    if spread or not near:
+        why = (f"the {groups} groups give {omega1:.3g} +- {err:.2g}, a spread above "
+               f"{MAX_OMEGA1_SPREAD:.0%}" if spread else
+               "no significant peak of the mean spectrum lies within two bins of it")
+        return Peaks(peaks, w1, omega1, err, False,
+                     f"omega_1 not resolved with {seeds} seeds ({why}): use more --seeds")
+    return Peaks(peaks, w1, omega1, err, True, "")
