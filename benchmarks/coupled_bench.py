@@ -37,7 +37,8 @@ from jaxtissue.coupled.run import _frame, check_frame
 from jaxtissue.kinetics import tissue_rhs
 from jaxtissue.tissue import mechanics_step, neighbour_table, proliferate, stripe, t1_pass
 from jaxtissue.ssa.slow_scale import default_y_max
-from jaxtissue.workflows.scenarios import event_rate, setup
+from jaxtissue.cost import event_rate
+from jaxtissue.workflows.scenarios import setup
 
 from _timing import best
 

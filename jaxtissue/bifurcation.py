@@ -17,6 +17,7 @@ cell ``J0 = -B/g``, ``J1 = -p/g``, i.e. the roots of ``g lambda = -B - p exp(-la
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -544,11 +545,16 @@ def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str,
     equation's numerator vanishes at the steady state, ``J0_xx = -B/g`` and ``J1_xx = -p/g``.
     """
     with jax.enable_x64(True):
-        p = _float64(params)
-        J0, J1, _ = linearise(p, lone)
-        y = kinetics.steady_state(p, lone)
-    return {"x_star": float(y.x), "theta_star": float(y.theta),
-            "p_over_B": float(J1[0, 0] / J0[0, 0]), "g": -float(p.B) / float(J0[0, 0])}
+        x, theta, p_over_b, g = (float(v) for v in _summary(_float64(params), lone))
+    return {"x_star": x, "theta_star": theta, "p_over_B": p_over_b, "g": g}
+
+
+@partial(jax.jit, static_argnames="lone")
+def _summary(p: KineticParams, lone: bool):
+    # Jitted: run eagerly, the steady state's bisection took seconds of dispatch per call.
+    J0, J1, _ = linearise(p, lone)
+    y = kinetics.steady_state(p, lone)
+    return y.x, y.theta, J1[0, 0] / J0[0, 0], -p.B / J0[0, 0]
 
 
 __all__ = [

@@ -8,8 +8,8 @@ adding a command touches no shared file. A command module defines
     add_arguments(parser) -> None   its options (use the helpers below for shared ones)
     run(args) -> int | None         does the work; returns the exit code (None means 0)
 
-Every sub-command also gets ``--x64`` (see :func:`add_precision_option`), applied by
-:func:`main` before the command runs.
+Every sub-command also gets ``--x64`` (see :func:`add_precision_option`) and ``--max-hours``
+(:func:`add_max_hours_option`), applied by :func:`main` around the command.
 
 Errors a user can cause (ParameterError, CapacityError, SolverError, TissueError, ValueError)
 are printed as one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from . import __version__, commands
+from . import __version__, commands, cost
 from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
 
 
@@ -97,7 +97,8 @@ def add_checkpoint_option(parser: argparse.ArgumentParser) -> None:
 
 def add_max_hours_option(parser: argparse.ArgumentParser) -> None:
     """``--max-hours H``: allow a run whose estimated wall time exceeds the default limit
-    (jaxtissue.cost.check_cost)."""
+    (the estimate before the work, :func:`jaxtissue.cost.check_cost`, and the rate of a
+    chunked run's first timed chunk, :func:`jaxtissue.cost.limit`)."""
     from .cost import MAX_HOURS
 
     parser.add_argument("--max-hours", type=float, default=None, metavar="H",
@@ -132,7 +133,7 @@ def add_process_options(parser: argparse.ArgumentParser) -> None:
                         "files")
     parser.add_argument("--processes", type=int, default=1, metavar="N",
                         help="run as N local processes, one per core (default 1; the fastest "
-                        "way to use a multi-core CPU, README 'Running bigger')")
+                        "way to use a multi-core CPU, docs/scaling.md)")
 
 
 def options_record(args: argparse.Namespace) -> dict:
@@ -210,12 +211,16 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         add_precision_option(p)
+        add_max_hours_option(p)
         p.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    # Called by the installed script (no argv): this process exists for the command, and its
+    # start-up is part of the command's cost.
+    from_shell = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     from . import _config
@@ -238,6 +243,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "not go with --coordinator or --num-processes", file=sys.stderr)
             return 2
         try:
+            lanes = getattr(args, "_lanes", None)
+            if lanes is not None:
+                size, what = lanes(args)
+                if args.processes > size:
+                    raise ParameterError(f"--processes {args.processes} is more than the "
+                                         f"{size} {what} they share; use --processes {size} "
+                                         "or fewer")
             return launch_local(argv, args.processes)
         except ParameterError as err:
             print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
@@ -251,8 +263,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     before = jax.config.read("jax_enable_x64")
     if args.x64:
         jax.config.update("jax_enable_x64", True)
+    age = cost.process_age() if from_shell else None
+    cost.reset_phases(**({} if age is None else {"start-up (interpreter, imports)": age}))
     try:
-        code = args._run(args)
+        # Every chunked run is refused once its measured rate says it exceeds the limit.
+        with cost.limit(getattr(args, "max_hours", None)):
+            code = args._run(args)
     except (ParameterError, CapacityError, SolverError, TissueError, ValueError) as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2

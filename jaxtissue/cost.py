@@ -5,19 +5,30 @@ this machine does that work with a short calibration of the same engine (a few c
 a second or two), so that the estimate follows the machine, the engine and its batch size
 rather than a constant. :func:`check_cost` announces the estimate and refuses a run above
 ``max_hours`` (default :data:`MAX_HOURS`) with the estimate and the ways to make it smaller.
+
+Where a run's wall time went is kept as named *phases* (:func:`phase`): the drivers time their
+first chunk (which compiles) apart from the rest, the workflows their analysis and the gather
+of a group of processes, and every command's ``run.json`` records them
+(:func:`phase_record`), with the process's start-up before the command began.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
+import os
 import sys
 import time
-from typing import Callable
+from typing import Callable, Iterator
 
 from .errors import ParameterError
 
 MAX_HOURS = 1.0
 """A run expected to take longer than this is refused unless the caller allows more."""
+
+# The wall-time limit of the enclosing :func:`limit` (hours, the fix to name), if any.
+_LIMIT: list[tuple[float, str] | None] = [None]
 
 # A calibration times calls of its work until this much wall clock has passed (after the
 # first call, which compiles): long enough to average over a call's jitter, short enough
@@ -41,10 +52,15 @@ class Cost:
 
     @property
     def seconds(self) -> float:
-        """The expected wall time of the work, in seconds."""
+        """The expected wall time of the work, in seconds (NaN where the rate was not
+        measured: work too small to be worth timing)."""
+        if math.isnan(self.rate):
+            return float("nan")
         return self.work / self.rate if self.rate > 0 else float("inf")
 
     def text(self) -> str:
+        if not self.rate > 0:
+            return f"{self.work:.2g} {self.unit} (too few to time beforehand)"
         return (f"{self.work:.2g} {self.unit}, about {duration(self.seconds)} at "
                 f"{self.rate:.3g} {self.unit}/s measured on this machine")
 
@@ -82,7 +98,6 @@ def ssa_rate(network, counts, lanes: int, window: float, pending=None,
     depends on the counts. ``capacity``: the queues' size; give what the delayed events in
     flight need, since a full queue is grown and the engine compiled again."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from . import ssa
@@ -105,45 +120,167 @@ def ssa_rate(network, counts, lanes: int, window: float, pending=None,
     return measured_rate(call)
 
 
+def event_rate(params, slow_scale: bool = False, lone: bool = False) -> float:
+    """Expected SSA events per cell and unit time at the uniform steady state (every reaction
+    channel's propensity, the delayed production counted twice: initiation and completion),
+    from the fast equilibria given x*; the estimate a run is refused or announced by. With
+    ``slow_scale`` only the slow reactions count (the slow-scale SSA's events). The count is
+    the same for both signals: reaction 10 fires at ``B_T T`` whether it converts T into X or
+    removes it, and under ``"repress"`` a production's completion is an event whether it
+    yields its X or is dropped (x* and theta* are the signal's own steady state). ``lone``:
+    the lone cell of the spectrum (no T, its own steady state)."""
+    import numpy as np
+
+    from .kinetics import lna_params, steady_state
+
+    p = lna_params(params)
+    x, theta = (float(v) for v in steady_state(p, lone=lone))
+    w = float(p.omega)
+    X, XD = w * x, w * float(p.delta) * x**2
+    d1 = float(p.K) * x**2 / (1 + float(p.K) * x**2)
+    bound = 0.0 if lone else int(np.asarray(p.N)) * float(p.sigma) * x / (1 + float(p.sigma) * x)
+    fast = 2 * float(p.kmd) * XD + 2 * float(p.km1) * d1 + 2 * float(p.km2) * bound
+    slow = float(p.B) * X + 2 * float(p.A) * w * (1 - d1) + float(p.A_T) * w * bound \
+        + float(p.B_T) * w * theta
+    return slow if slow_scale else fast + slow
+
+
 # Events a calibration call makes, about: enough that the call's fixed costs do not count,
 # few enough that a call takes a fraction of a second at the engine's ~1e7 events/s.
 CALL_EVENTS = 2e6
 
 
-def cell_ssa_rate(kinetic, cells: int, window: float, events_per_cell: float) -> float:
-    """SSA events per second of ``cells`` tissue cells (the auto-repressor with T) on this
-    machine, by :func:`ssa_rate` on as many lanes (at most 256: the engine's batch is about
-    as efficient from there on) at the uniform steady state, in windows of ``window`` (the
-    mechanics step) or shorter ones of :data:`CALL_EVENTS` events, given the expected
-    ``events_per_cell`` per unit time. The slow-scale SSA is timed on the exact engine: its
-    events are fewer, not much cheaper, so the event count makes the difference."""
+# Runs of at most this many SSA events are not calibrated (the calibration compiles the engine
+# once more, seconds a short run would notice): even at 1e5 events/s, a tenth of the slowest
+# rate measured on one CPU core, they finish within the default limit.
+QUICK_EVENTS = 1e8
+
+
+def ssa_cost(kinetic, lanes: int, t1: float, window: float, *, slow_scale: bool = False,
+             lone: bool = False, processes: int = 1) -> Cost:
+    """The cost of ``lanes`` cells of the auto-repressor (with T; ``lone``: the lone cell,
+    without) from their uniform steady state to ``t1``: events from :func:`event_rate` (the
+    slow reactions only with ``slow_scale``), and their rate on this machine by
+    :func:`ssa_rate` on as many lanes as one of ``processes`` runs (at most 256: the engine's
+    batch is about as efficient from there on), times ``processes``, in windows of ``window``
+    (the run's step) or shorter ones of :data:`CALL_EVENTS` events. The slow-scale SSA is
+    timed on the exact engine: its events are fewer, not much cheaper, so the event count
+    makes the difference. Runs of at most :data:`QUICK_EVENTS` are not timed (rate NaN)."""
     import numpy as np
 
     from . import ssa
     from .kinetics import lna_params, steady_state
 
+    work = event_rate(kinetic, slow_scale, lone) * lanes * t1
+    if work <= QUICK_EVENTS:
+        return Cost(work, "SSA events", float("nan"))
     p = lna_params(kinetic)
-    x, theta = (float(v) for v in steady_state(p))
+    x, theta = (float(v) for v in steady_state(p, lone=lone))
     w = float(p.omega)
     counts = ssa.autorepressor_counts(kinetic, X=round(w * x),
                                       XD=round(w * float(p.delta) * x**2), T=round(w * theta))
     # Productions in flight: about A omega tau per cell, below its mean plus 8 deviations.
     flight = float(kinetic.A) * w * float(kinetic.tau)
     capacity = 1 << max(6, int(np.ceil(np.log2(flight + 8 * np.sqrt(flight) + 8))))
-    lanes = min(cells, 256)
-    window = min(window, CALL_EVENTS / max(events_per_cell * lanes, 1e-300))
-    return ssa_rate(ssa.autorepressor(kinetic, with_T=True), counts, lanes, window,
+    calibrated = min(-(-lanes // processes), 256)
+    window = min(window, CALL_EVENTS / max(event_rate(kinetic, lone=lone) * calibrated, 1e-300))
+    rate = ssa_rate(ssa.autorepressor(kinetic, with_T=not lone), counts, calibrated, window,
                     capacity=capacity)
+    return Cost(work, "SSA events", rate * processes)
+
+
+def _hours(max_hours: float | None) -> float:
+    """``max_hours`` checked; None: the enclosing :func:`limit`'s, else :data:`MAX_HOURS`."""
+    if max_hours is None:
+        return MAX_HOURS if _LIMIT[0] is None else _LIMIT[0][0]
+    limit = float(max_hours)
+    if not limit > 0:
+        raise ParameterError(f"--max-hours must be a positive number, got {max_hours!r}")
+    return limit
 
 
 def check_cost(what: str, cost: Cost, max_hours: float | None, fix: str) -> None:
     """Refuse ``what`` (a ParameterError naming the estimate and ``fix``, the ways to make
-    it smaller) when ``cost`` exceeds ``max_hours`` (None: :data:`MAX_HOURS`); else print the
-    estimate on stderr, one line."""
-    limit = MAX_HOURS if max_hours is None else float(max_hours)
-    if not limit > 0:
-        raise ParameterError(f"--max-hours must be a positive number, got {max_hours!r}")
-    if not cost.seconds <= limit * 3600:
+    it smaller) when ``cost`` exceeds ``max_hours`` (None: the enclosing :func:`limit`'s, else
+    :data:`MAX_HOURS`); else print the estimate on stderr, one line (none for a run too
+    small to have been timed)."""
+    limit = _hours(max_hours)
+    if cost.seconds > limit * 3600 or cost.rate == 0:
         raise ParameterError(f"{what} would need about {cost.text()}; refused above "
                              f"{limit:g} h: {fix}, or --max-hours H to allow it")
-    print(f"{what}: expects {cost.text()}", file=sys.stderr, flush=True)
+    if not math.isnan(cost.rate):       # a run too small to time is not worth a line
+        print(f"{what}: expects {cost.text()}", file=sys.stderr, flush=True)
+
+
+# Wall seconds per phase of the command in progress, in the order the phases first ran, and
+# when the command's record began.
+_PHASES: dict[str, float] = {}
+_BEGAN = [time.perf_counter()]
+
+
+@contextlib.contextmanager
+def phase(name: str) -> Iterator[None]:
+    """Add the wall time of the ``with`` block to the phase ``name`` (phases that run several
+    times, e.g. one per sweep batch, add up)."""
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        _PHASES[name] = _PHASES.get(name, 0.0) + time.perf_counter() - start
+
+
+def reset_phases(**before: float) -> None:
+    """Forget the phases timed so far and start a new record (a command's), which begins with
+    the phases ``before`` it (name: seconds, e.g. the process's start-up)."""
+    _PHASES.clear()
+    _PHASES.update(before)
+    _BEGAN[0] = time.perf_counter()
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (Linux: from /proc), None where the system does not
+    say: a command's start-up is this age when the command begins."""
+    try:
+        with open("/proc/self/stat") as fh:
+            ticks = int(fh.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as fh:
+            uptime = float(fh.read().split()[0])
+        return max(uptime - ticks / os.sysconf("SC_CLK_TCK"), 0.0)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+def phase_record() -> dict[str, float]:
+    """The phases timed so far and ``"elapsed"``, the wall time since the record began, in
+    seconds rounded to milliseconds, for a ``run.json`` (what the phases leave out of the
+    elapsed time is the work between them: set-up, checks, files)."""
+    out = {name: round(seconds, 3) for name, seconds in _PHASES.items()}
+    out["elapsed"] = round(time.perf_counter() - _BEGAN[0], 3)
+    return out
+
+
+
+@contextlib.contextmanager
+def limit(max_hours: float | None = None, fix: str = "make the run smaller") -> Iterator[None]:
+    """Within the block, a chunked run (:func:`jaxtissue.driver.run_chunks`) whose measured
+    rate says it needs more than ``max_hours`` (None: :data:`MAX_HOURS`) is refused after its
+    first timed chunk (:func:`check_remaining`), naming ``fix``. The command line sets it
+    for every command; outside such a block runs are never refused."""
+    before = _LIMIT[0]
+    _LIMIT[0] = (MAX_HOURS if max_hours is None else _hours(max_hours), fix)
+    try:
+        yield
+    finally:
+        _LIMIT[0] = before
+
+
+def check_remaining(what: str, seconds: float, done: int, total: int, unit: str) -> None:
+    """Refuse (ParameterError) the rest of a run, ``seconds`` long by its measured rate after
+    ``done`` of ``total`` ``unit``s, when it exceeds the enclosing :func:`limit`."""
+    if _LIMIT[0] is None:
+        return
+    hours, fix = _LIMIT[0]
+    if seconds > hours * 3600:
+        raise ParameterError(f"{what} would need about {duration(seconds)} more (measured over "
+                             f"{done} of its {total} {unit}s); refused above {hours:g} h: "
+                             f"{fix}, or --max-hours H to allow it")

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, TypeVar
 
+from .cost import check_remaining, phase
 from .errors import CapacityError, Interrupted, ParameterError
 from .io import load_checkpoint, save_checkpoint
 from .params import check_nonnegative
@@ -227,6 +228,10 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[..., tuple[T, Any]], *
       is raised.
     - Progress: :func:`progress` (a bar on a terminal; elsewhere a start line and the expected
       time; ``progress=False``: silent); ``unit`` names a chunk in its lines.
+    - Inside :func:`jaxtissue.cost.limit` (every command), the rate of the first call after
+      compilation sizes the rest, and a run that would exceed the limit is refused there
+      (ParameterError; the checkpoint, if any, is written first, so a run that allows it
+      resumes).
     """
     place = (lambda s: s) if place is None else place
     # Signals are caught from the start: one that comes while the first chunk compiles stops
@@ -239,29 +244,43 @@ def run_chunks(state: T, n_chunks: int, advance: Callable[..., tuple[T, Any]], *
                 state = restore(saved)
         state = place(state)
         meter = _Meter(n_chunks - done, desc, progress, unit)
-        size = 1
+        size, start, timed = 1, done, None
         try:
             while done < n_chunks and not caught:
                 k = min(size, n_chunks - done)
                 clock = time.monotonic()
-                while True:
-                    new, out = advance(state, done) if batch is None else advance(state, done, k)
-                    full = None if overflow is None else overflow(new, out)
-                    if full is None:
-                        break
-                    if grow is None:
-                        raise CapacityError(f"{full}; use grow=True")
-                    state = place(grow(state, full))
-                if batch is not None:
-                    took = max(time.monotonic() - clock, 1e-9)
-                    size = max(1, min(batch, 2 * k, int(chunk_seconds * k / took)))
-                args = (state, new, out, done) if batch is None else (state, new, out, done, k)
-                if record is not None and record(*args):
-                    return new
+                # The first call compiles: its phase tells the start-up cost from the rate.
+                with phase("chunks" if done > start else "first chunk (compiles)"):
+                    while True:
+                        new, out = (advance(state, done) if batch is None
+                                    else advance(state, done, k))
+                        full = None if overflow is None else overflow(new, out)
+                        if full is None:
+                            break
+                        if grow is None:
+                            raise CapacityError(f"{full}; use grow=True")
+                        state = place(grow(state, full))
+                    if batch is not None:
+                        took = max(time.monotonic() - clock, 1e-9)
+                        size = max(1, min(batch, 2 * k, int(chunk_seconds * k / took)))
+                    args = (state, new, out, done) if batch is None else (state, new, out, done,
+                                                                          k)
+                    if record is not None and record(*args):
+                        return new
                 state, done = new, done + k
                 meter.update(k)
+                if timed is None and done > start + k:
+                    # The first call after compilation sets the rate the rest will run at.
+                    timed = (time.monotonic() - clock) / k
+                    try:
+                        check_remaining(desc, timed * (n_chunks - done), done, n_chunks, unit)
+                    except ParameterError:
+                        if checkpoint is not None:    # a rerun that allows it resumes here
+                            checkpoint.save(snapshot(state), done, n_chunks)
+                        raise
                 if checkpoint is not None and checkpoint.due(done, n_chunks):
-                    checkpoint.save(snapshot(state), done, n_chunks)
+                    with phase("checkpoints"):
+                        checkpoint.save(snapshot(state), done, n_chunks)
         finally:
             meter.close()
         if caught:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .cost import phase_record
 from .errors import ParameterError
 
 
@@ -74,8 +75,10 @@ def prepare_out_dir(out: str | Path) -> Path:
 
 
 def write_run_json(path: str | Path, record: Mapping[str, Any]) -> Path:
-    """Write a command's ``run.json``: ``record`` plus ``provenance`` (:func:`provenance`)."""
-    return write_json(path, {**record, "provenance": provenance()})
+    """Write a command's ``run.json``: ``record``, the wall seconds of the command's phases
+    so far (``phases_s``, :func:`jaxtissue.cost.phase_record`) and ``provenance``
+    (:func:`provenance`)."""
+    return write_json(path, {**record, "phases_s": phase_record(), "provenance": provenance()})
 
 
 def save_checkpoint(path: str | Path, tree: Any, meta: Mapping[str, Any]) -> Path:

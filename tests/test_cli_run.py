@@ -91,7 +91,8 @@ def test_an_oversized_run_is_refused_before_any_work(tmp_path, capsys):
 
 
 def test_the_slow_scale_ssa_is_a_scenario_option(tmp_path):
-    from jaxtissue.workflows.scenarios import event_rate, setup
+    from jaxtissue.cost import event_rate
+    from jaxtissue.workflows.scenarios import setup
 
     s = setup("fig3b", overrides={"ssa": "slow-scale"})
     assert s.coupling.slow_scale

@@ -264,7 +264,7 @@ def test_correlation_length_of_a_planted_field():
 
 
 def test_choose_ssa_follows_the_event_budget():
-    from jaxtissue.workflows.scenarios import event_rate
+    from jaxtissue.cost import event_rate
 
     k = preset("fig3", A_T=4.0)
     rate = event_rate(k)

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_checkpoint_option, add_devices_option, add_max_hours_option,
-                   add_out_option, add_progress_option, add_set_option, parse_assignments)
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option, add_set_option, parse_assignments)
 from ..workflows.scenarios import SCENARIOS
 
 NAME = "run"
@@ -32,7 +31,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override the scenario's kinetics")
     add_devices_option(parser, "the cell and vertex axes")
     add_checkpoint_option(parser)
-    add_max_hours_option(parser)
     add_out_option(parser)
     add_progress_option(parser)
 

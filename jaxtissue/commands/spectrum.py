@@ -42,9 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="exact: every reaction (default); slow-scale: the fast "
                         "dimerisation and repression replaced by their stationary law, ~100x "
                         "fewer events, accurate while those reactions are much faster than "
-                        "B (see README)")
+                        "B (see docs/slow-scale.md)")
     add_devices_option(parser)
     add_process_options(parser)
+    parser.set_defaults(_lanes=lambda a: (a.seeds, "--seeds lanes"))
     add_checkpoint_option(parser)
     add_progress_option(parser)
     add_out_option(parser)
@@ -53,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import jax
 
+    from ..cost import check_cost, ssa_cost
     from ..devices import init_processes
     from ..io import prepare_out_dir, write_csv, write_json, write_run_json
     from ..params import preset
@@ -68,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
                  segment=args.segment)
     check_spectrum_options(groups=args.groups, **sizes)
     check_memory(f"spectrum of {args.seeds} seeds", memory_need(p, **sizes))
+    cost = ssa_cost(p, args.seeds, args.t1, args.dt, slow_scale=args.ssa == "slow-scale",
+                    lone=True, processes=jax.process_count())
+    check_cost(f"spectrum of {args.seeds} seeds to t1 = {args.t1:g}", cost, args.max_hours,
+               "use --ssa slow-scale, fewer --seeds or a shorter --t1")
     res = lone_cell_spectrum(p, jax.random.key(args.seed), seeds=args.seeds, t1=args.t1,
                              t_drop=args.t_drop, dt=args.dt, segment=args.segment,
                              groups=args.groups, ssa=args.ssa, devices=args.devices,
@@ -97,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     if not res.resolved:
         print(f"warning: {res.note}")
     write_run_json(out / "run.json", {"command": NAME, **options_record(args),
-                                      "events": res.events})
+                                      "events": res.events, "expected_events": cost.work,
+                                      "expected_seconds": cost.seconds})
     print(f"wrote {out / 'spectrum.csv'}, {out / 'peaks.json'}, {out / 'spectrum.png'} and "
           f"{out / 'run.json'}")
     return 0

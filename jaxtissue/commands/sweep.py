@@ -48,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_progress_option(parser)
     add_devices_option(parser, "each batch of points and of stochastic runs")
     add_process_options(parser)
+    # The points are what the processes share (a process with none would only wait).
+    parser.set_defaults(_lanes=lambda a: (a.points ** len(a.param) * a.seeds, "points"))
     add_out_option(parser, "sweep")
 
 

@@ -20,7 +20,7 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
-from ..cost import Cost, cell_ssa_rate, check_cost
+from ..cost import check_cost, ssa_cost
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
 from ..params import KineticParams, TissueParams, check_positive_int, preset
@@ -179,28 +179,6 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
 
 
-def event_rate(params: KineticParams, slow_scale: bool = False) -> float:
-    """Expected SSA events per cell and unit time at the uniform steady state (every reaction
-    channel's propensity, the delayed production counted twice: initiation and completion),
-    from the fast equilibria given x*; the estimate a run is refused or announced by. With
-    ``slow_scale`` only the slow reactions count (the slow-scale SSA's events). The count is
-    the same for both signals: reaction 10 fires at ``B_T T`` whether it converts T into X or
-    removes it, and under ``"repress"`` a production's completion is an event whether it
-    yields its X or is dropped (x* and theta* are the signal's own steady state)."""
-    from ..kinetics import lna_params, steady_state
-
-    p = lna_params(params)
-    x, theta = (float(v) for v in steady_state(p))
-    w = float(p.omega)
-    X, XD = w * x, w * float(p.delta) * x**2
-    d1 = float(p.K) * x**2 / (1 + float(p.K) * x**2)
-    bound = int(np.asarray(p.N)) * float(p.sigma) * x / (1 + float(p.sigma) * x)
-    fast = 2 * float(p.kmd) * XD + 2 * float(p.km1) * d1 + 2 * float(p.km2) * bound
-    slow = float(p.B) * X + 2 * float(p.A) * w * (1 - d1) + float(p.A_T) * w * bound \
-        + float(p.B_T) * w * theta
-    return slow if slow_scale else fast + slow
-
-
 def memory_need(s: Setup, n_frames: int) -> float:
     """Bytes a scenario's run needs, roughly: the recorded frames (per cell slot ~12 numbers,
     the ring of K_max = 8 vertices and ~2 vertices of 2 coordinates, 8 bytes each on the host,
@@ -280,7 +258,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     frame interval is rounded to a multiple of the mechanics step). ``devices``: see
     :func:`jaxtissue.coupled.run_coupled`. A stochastic run is refused before any work when
     its estimated wall time exceeds ``max_hours`` (None: :data:`jaxtissue.cost.MAX_HOURS`),
-    and its estimate is printed otherwise (:func:`jaxtissue.cost.cell_ssa_rate`)."""
+    and its estimate is printed otherwise (:func:`jaxtissue.cost.ssa_cost`)."""
     from .. import coupled
     from ..io import provenance, write_csv, write_fields, write_json
     from ..tissue import stripe
@@ -306,11 +284,8 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                   vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
     if s.coupling.kinetics == "stochastic":
         coupled.check_transport_step(mesh, s.kinetic.alpha, dt)
-        rate = event_rate(s.kinetic, s.coupling.slow_scale)
-        record["expected_events"] = expected = rate * cells * t_end
-        # Calibrated on the exact engine, whose own event rate sizes its calls.
-        cost = Cost(expected, "SSA events", cell_ssa_rate(s.kinetic, cells, dt,
-                                                          event_rate(s.kinetic)))
+        cost = ssa_cost(s.kinetic, cells, t_end, dt, slow_scale=s.coupling.slow_scale)
+        record["expected_events"] = cost.work
         record["expected_seconds"] = cost.seconds
         check_cost(f"scenario {name!r} ({s.rows} x {s.cols} cells, t1 = {t_end:g})", cost,
                    max_hours, "use --set ssa=slow-scale, a smaller --rows/--cols/--t1")

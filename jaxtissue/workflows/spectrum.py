@@ -24,6 +24,7 @@ import numpy as np
 from .. import devices as dv
 from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
+from ..cost import phase
 from ..errors import ParameterError
 from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
                       check_positive_int, plain)
@@ -179,9 +180,10 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     times = np.arange(t_drop, t1 + dt / 2, dt)
     if ssa == "exact":
         net = autorepressor(p, with_T=False)
-        state = init_state(net, start, key, lanes=seeds, capacity=capacity)
-        share = dv.process_share(seeds)
-        state = dv.take(state, share.start, share.stop, dv.ssa_lane_axes(state))
+        with phase("set-up"):
+            state = init_state(net, start, key, lanes=seeds, capacity=capacity)
+            share = dv.process_share(seeds)
+            state = dv.take(state, share.start, share.stop, dv.ssa_lane_axes(state))
         if checkpoint is not None and jax.process_count() > 1:
             path = Path(checkpoint)
             checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
@@ -194,19 +196,22 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events
     # Each process turns its own lanes into spectra and only those are gathered: the counts
     # (lanes x samples x species) are hundreds of times larger than the spectra.
-    omega, lanes_x, lanes_total = _lane_spectra(counts, float(p.omega), dt, segment)
-    power, power_total = dv.gather(lanes_x), dv.gather(lanes_total)    # (seeds, F)
-    lane_events = dv.gather(lane_events)
+    with phase("spectra"):
+        omega, lanes_x, lanes_total = _lane_spectra(counts, float(p.omega), dt, segment)
+    with phase("gather"):
+        power, power_total = dv.gather(lanes_x), dv.gather(lanes_total)    # (seeds, F)
+        lane_events = dv.gather(lane_events)
     # The slow variable of the reduced model: total protein, which fluctuates by g dx.
-    g = steady_state_summary(lna_params(p), lone=True)["g"]
-    power_slow = power_total.mean(0) / g ** 2
-    mean = power.mean(0)
-    fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
-    lna_p = lna_params(p)
-    with jax.enable_x64(True):
-        lna = np.asarray(_lna_spectrum(lna_p, omega), float)
-        lna_fine = np.asarray(_lna_spectrum(lna_p, fine), float)
-    pk = spectrum_peaks(omega, power, groups, min_prominence=min_prominence, peak_k=peak_k)
+    with phase("linear-noise spectrum and peaks"):
+        g = steady_state_summary(lna_params(p), lone=True)["g"]
+        power_slow = power_total.mean(0) / g ** 2
+        mean = power.mean(0)
+        fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
+        lna_p = lna_params(p)
+        with jax.enable_x64(True):
+            lna = np.asarray(_lna_spectrum(lna_p, omega), float)
+            lna_fine = np.asarray(_lna_spectrum(lna_p, fine), float)
+        pk = spectrum_peaks(omega, power, groups, min_prominence=min_prominence, peak_k=peak_k)
     return SpectrumResult(omega=omega, power=mean, power_lna=lna, power_slow=power_slow,
                           peaks=pk.peaks, omega1_groups=pk.omega1_groups, omega1=pk.omega1,
                           omega1_err=pk.omega1_err, lna_peak=float(fine[np.argmax(lna_fine)]),

@@ -55,6 +55,7 @@ from jaxtyping import Array
 
 from .. import devices as dv
 from ..analysis import null_order
+from ..cost import Cost, check_cost, event_rate, ssa_cost
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
 from ..params import check_option
@@ -355,8 +356,6 @@ def choose_ssa(kinetics: Sequence, cells: int, seeds: int, t1: float) -> str:
     """The default SSA of a stochastic sweep: ``"exact"`` when every point's estimated events
     (``seeds * cells * t1 * event_rate``) are at most :data:`EXACT_EVENTS`, else
     ``"slow-scale"``."""
-    from .scenarios import event_rate
-
     most = max(event_rate(k) for k in kinetics)
     return "exact" if seeds * cells * t1 * most <= EXACT_EVENTS else "slow-scale"
 
@@ -611,6 +610,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         raise ParameterError(f"need window <= --t1, and --t1, window, save_dt on the step grid "
                              f"with >= 8 frames in the window; got t1={t1:g}, window={window:g}, "
                              f"save_dt={save_dt:g}, dt={dt:g}")
+    if stochastic_seeds:
+        check_stochastic_cost(base, axes, s.rows * s.cols, stochastic_seeds, t1, dt, ssa)
     out = prepare_out_dir(out)
     lattice = static_lattice(s.rows, s.cols, s.tissue.boundary)
     n_cells = s.rows * s.cols
@@ -729,6 +730,33 @@ def _gather(tag: str, files, run_id: str, results: dict) -> None:
             raise ParameterError(f"{path} was not written by the process that ran it")
 
 
+def _stochastic_points_of(base, axes, cells: int, n_seeds: int, t1: float, ssa: str | None):
+    """The points of the stochastic part of a sweep: their values ({name: value} each), their
+    kinetics and the SSA method they run with."""
+    grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
+    flat = [{a.name: g.ravel()[i].item() for a, g in zip(axes, grids)}
+            for i in range(grids[0].size)]
+    kinetics = [base.replace(**v) for v in flat]
+    return flat, kinetics, ssa or choose_ssa(kinetics, cells, n_seeds, t1)
+
+
+def check_stochastic_cost(base, axes, cells: int, n_seeds: int, t1: float, dt: float,
+                          ssa: str | None) -> None:
+    """Announce the stochastic part's events and its time on this machine, or refuse it above
+    the limit (:func:`jaxtissue.cost.check_cost`), before the sweep starts: the events of
+    every point's seeds at its own steady state, at the rate of the engine measured on one
+    batch's lanes (the base point)."""
+    _, kinetics, method = _stochastic_points_of(base, axes, cells, n_seeds, t1, ssa)
+    slow = method == "slow-scale"
+    lanes = min(max(1, STOCH_LANES // n_seeds), len(kinetics)) * n_seeds * cells   # a batch's
+    one = ssa_cost(base, lanes, t1, dt, slow_scale=slow)
+    work = sum(event_rate(k, slow) for k in kinetics) * n_seeds * cells * t1
+    check_cost(f"the stochastic part of the sweep ({len(kinetics)} points x {n_seeds} seeds, "
+               f"{cells} cells, t1 = {t1:g}, {method} SSA)", Cost(work, one.unit, one.rate),
+               None, "use fewer --stochastic-seeds or points, --ssa slow-scale, a smaller "
+               "tissue or --t1")
+
+
 def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_id, folder, *,
                 t1, window, save_dt, progress, devices):
     """The stochastic seeds of every point (see :func:`sweep`), each point's per-seed numbers
@@ -737,11 +765,7 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
     from ..driver import progress as progress_bar
     from .scenarios import setup
 
-    grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
-    flat = [{a.name: g.ravel()[i].item() for a, g in zip(axes, grids)}
-            for i in range(grids[0].size)]
-    kinetics = [base.replace(**v) for v in flat]
-    method = ssa or choose_ssa(kinetics, s.rows * s.cols, n_seeds, t1)
+    flat, kinetics, method = _stochastic_points_of(base, axes, s.rows * s.cols, n_seeds, t1, ssa)
     st = setup(scenario, overrides={**(overrides or {}), "mechanics": False, "ssa": method},
                rows=s.rows, cols=s.cols, kinetics="stochastic")
     stoch_id = fingerprint(run_id, n_seeds, method, st.coupling, st.tissue)
