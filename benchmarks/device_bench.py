@@ -108,7 +108,7 @@ def ssa_processes(lanes: int, steps: int, repeats: int, size: int):
     import tempfile
     import warnings
 
-    from jaxtissue import _config
+    from jaxtissue import config
 
     # The child only sets its affinity between fork and exec: no lock of JAX's threads is taken.
     warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
@@ -117,7 +117,7 @@ def ssa_processes(lanes: int, steps: int, repeats: int, size: int):
         cmd = [sys.executable, __file__, "--lanes", str(lanes), "--steps", str(steps),
                "--repeats", str(repeats), "--processes", str(size), "--barrier", barrier]
         procs = [subprocess.Popen(cmd + ["--rank", str(i)], stdout=subprocess.PIPE, text=True,
-                                  preexec_fn=lambda c=_config.ALLOWED[i % len(_config.ALLOWED)]:
+                                  preexec_fn=lambda c=config.allowed_cores()[i % len(config.allowed_cores())]:
                                   os.sched_setaffinity(0, {c})) for i in range(size)]
         outs = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
     events = sum(o["events"] for o in outs)
@@ -264,4 +264,9 @@ def main():
 
 
 if __name__ == "__main__":
+    # A benchmark owns its process: the setting the command uses (one pinned core, no
+    # intra-op threads), before the first jax array.
+    import jaxtissue
+
+    jaxtissue.configure_cpu()
     main()

@@ -422,4 +422,9 @@ def main():
 
 
 if __name__ == "__main__":
+    # A benchmark owns its process: the setting the command uses (one pinned core, no
+    # intra-op threads), before the first jax array.
+    import jaxtissue
+
+    jaxtissue.configure_cpu()
     main()

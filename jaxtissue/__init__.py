@@ -10,13 +10,13 @@ Each engine has its own namespace, so a name says whose it is:
 - ``jaxtissue.tissue``: the vertex-model mesh, its mechanics, topology and proliferation;
 - ``jaxtissue.coupled``: the three together.
 
-See README.md for a tour.
+The documentation (docs/, a site built by mkdocs) has a page per engine and the API reference.
 """
 
-from . import _config  # noqa: F401, I001 - first: sets XLA_FLAGS before JAX starts
 from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
 from .analysis import (detrend, find_peaks, lna_spectrum, null_order, order_parameters,
                        oscillation, phases, welch, window_phases)
+from .config import configure_cpu
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,
                           lone_cell_characteristic, lone_cell_hopf_curve, lone_cell_neutral_curve,
@@ -51,6 +51,8 @@ __all__ = [
     "linear_noise",
     "neighbours",
     "patterns",
+    # the CPU setting of a process (called by its owner, never at import)
+    "configure_cpu",
     # errors
     "CapacityError",
     "Interrupted",

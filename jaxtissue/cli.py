@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from . import __version__, commands, cost
+from . import __version__, commands, config, cost
 from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
 
 
@@ -223,10 +223,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from_shell = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    from . import _config
-
     try:
-        _config.check_setting()
+        # The command owns its process: the CPU setting is applied before jax's backend starts.
+        # Called in-process (tests, notebooks), it leaves the caller's process as it is.
+        if from_shell:
+            config.configure_cpu()
         # A file that is not a checkpoint is found by the run only after it compiled.
         if getattr(args, "checkpoint", None) is not None and args.checkpoint.exists():
             from .io import checkpoint_meta

@@ -4,9 +4,9 @@ A batch of independent problems (SSA lanes = cells x seeds, seed ensembles, swee
 split along its batch axis over a :class:`jax.sharding.Mesh` of devices with
 :class:`jax.sharding.NamedSharding`; jitted code that takes the sharded batch runs each
 device's share on that device. On a CPU, host devices come from
-``JAXTISSUE_THREADS=N`` (:mod:`jaxtissue._config`); by default a process has one device on one
-core, and the cores of a machine are used by one process each (:func:`launch_local`; README,
-"Running bigger"). A batch
+``JAXTISSUE_THREADS=N`` (:func:`jaxtissue.configure_cpu`); by default a process has one device on one
+core, and the cores of a machine are used by one process each (:func:`launch_local`;
+docs/scaling.md). A batch
 whose size is not a multiple of the device count is padded with copies of its last member
 (inert: no member reads another) and the copies are dropped afterwards (:func:`unpad`).
 
@@ -30,6 +30,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from . import config
 from .errors import ParameterError
 
 BATCH = "batch"
@@ -300,11 +301,10 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
     core take turns, and the group runs slower than fewer processes would.
     Process 0 prints and writes the files; the others are silent unless they fail. Returns the
     largest exit code (0 when every process succeeded)."""
-    from . import _config
     from .params import check_positive_int
 
     check_positive_int("processes", processes)
-    cores = _config.ALLOWED
+    cores = config.allowed_cores()
     if processes > len(cores):
         raise ParameterError(f"--processes {processes} is more than the {len(cores)} core(s) "
                              f"this process may run on; use --processes {len(cores)} or fewer")
@@ -319,7 +319,7 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
         # it off); unbuffered, so its lines still come as they are printed.
         quiet = ({"stdout": subprocess.PIPE, "env": {**os.environ, "PYTHONUNBUFFERED": "1"}}
                  if i == 0 else {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE})
-        # Pinned before it starts: the worker sees one core and keeps it (jaxtissue._config).
+        # Pinned before it starts: the worker sees one core and keeps it (jaxtissue.config).
         procs.append(subprocess.Popen(
             cmd, preexec_fn=(lambda c=core: os.sched_setaffinity(0, {c}))
             if hasattr(os, "sched_setaffinity") else None, text=True, **quiet))

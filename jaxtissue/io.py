@@ -216,14 +216,13 @@ def provenance() -> dict[str, Any]:
     ``jax`` (jax's version), ``device`` (the default device, ``jax.devices()[0]`` as text) and
     ``precision`` (``"float64"`` when jax's 64-bit mode is on, else ``"float32"``),
     ``devices`` (how many this process sees), ``processes`` (of its group), and ``threads``:
-    the thread setting (``JAXTISSUE_THREADS``), the ``XLA_FLAGS`` in force and the core this
-    process was pinned to (None: not pinned; see :mod:`jaxtissue._config`).
+    the CPU setting in force, read back from the process and jax
+    (:func:`jaxtissue.config.applied`).
     """
-    from . import __version__, _config
+    from . import __version__, config
 
     x64 = jax.dtypes.canonicalize_dtype(np.float64) == np.float64
-    threads = {"setting": _config.SETTING["threads"], "xla_flags": os.environ.get("XLA_FLAGS"),
-               "pinned_core": _config.SETTING["pinned_core"]}
+    threads = config.applied()
     return {"jaxtissue": __version__, "git_commit": _git_commit(), "jax": jax.__version__,
             "device": str(jax.devices()[0]), "precision": "float64" if x64 else "float32",
             "devices": jax.device_count(), "processes": jax.process_count(),

@@ -8,13 +8,18 @@ from pathlib import Path
 
 import pytest
 
-# Worker k of ``pytest -n N`` takes core k of the machine (round robin) before jaxtissue is
-# imported; jaxtissue then sees one core and keeps it (jaxtissue/_config.py). Workers started
-# at the same instant could otherwise both pick the same core.
+# The test session owns its processes and runs them as the command does
+# (jaxtissue.configure_cpu): worker k of ``pytest -n N`` takes core k of the machine (round
+# robin; workers started at the same instant could otherwise both pick the same core), with
+# no intra-op threads. Before any jax array: the backend reads the setting once.
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
 if _worker.startswith("gw") and _worker[2:].isdigit() and hasattr(os, "sched_setaffinity"):
     _cores = sorted(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {_cores[int(_worker[2:]) % len(_cores)]})
+
+import jaxtissue  # noqa: E402
+
+jaxtissue.configure_cpu()
 
 
 @pytest.fixture(autouse=True, scope="module")

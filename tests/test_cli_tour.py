@@ -140,9 +140,9 @@ def test_a_transport_step_past_its_bound_is_refused_before_the_run(tmp_path, cap
 
 
 def test_more_processes_than_cores_are_refused(tmp_path, capsys):
-    from jaxtissue import _config
+    from jaxtissue import config
 
-    n = len(_config.ALLOWED)
+    n = len(config.allowed_cores())
     code = main(["spectrum", "--processes", str(n + 1), "--seeds", "4",
                  "--out", str(tmp_path / "out")])
     _one_line_error(capsys, code, f"--processes {n + 1}", f"the {n} core(s)")

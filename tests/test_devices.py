@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import _config
+from jaxtissue import config
 from jaxtissue import devices as dv
 from jaxtissue.errors import ParameterError
 from jaxtissue.tissue import stripe
@@ -35,26 +35,22 @@ def run_python(code: str, env_extra: dict, drop=("XLA_FLAGS", "JAXTISSUE_THREADS
     return out.stdout
 
 
-def test_default_flags_follow_the_setting():
-    assert _config.default_flags({"JAXTISSUE_THREADS": "xla"}) is None
-    three = _config.default_flags({"JAXTISSUE_THREADS": "3"})
-    assert "--xla_force_host_platform_device_count=3" in three
-    assert "device_count" not in _config.default_flags({"JAXTISSUE_THREADS": "1"})
-    # The default: one host device (the process takes one core), no intra-op threads.
-    assert _config.default_flags({}) == "--xla_cpu_multi_thread_eigen=false"
+def test_the_setting_is_checked_and_normalised():
+    assert config.threads_setting(None, {}) == "auto"
+    assert config.threads_setting(None, {"JAXTISSUE_THREADS": " XLA "}) == "xla"
+    assert config.threads_setting(3, {"JAXTISSUE_THREADS": "xla"}) == "3"
     with pytest.raises(ParameterError, match="JAXTISSUE_THREADS must be .* got 'many'"):
-        _config.default_flags({"JAXTISSUE_THREADS": "many"})
+        config.threads_setting(None, {"JAXTISSUE_THREADS": "many"})
+    for bad in (0, -2, True, "two"):
+        with pytest.raises(ParameterError, match=f"threads must be .* got {bad!r}"):
+            config.threads_setting(bad, {})
 
 
-def test_apply_leaves_a_users_flags_alone():
-    env = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
-    assert _config.apply(env, pin=False) is None
-    assert env == {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
-    env = {"JAXTISSUE_THREADS": "2"}
-    assert _config.apply(env, pin=False) == env["XLA_FLAGS"]
-    assert "--xla_force_host_platform_device_count=2" in env["XLA_FLAGS"]
-    env = {"JAXTISSUE_THREADS": "xla"}
-    assert _config.apply(env, pin=False) is None and "XLA_FLAGS" not in env
+def test_configuring_after_the_backend_started_is_refused():
+    jnp.ones(2).block_until_ready()            # this process's backend runs
+    assert config.backend_started()
+    with pytest.raises(ParameterError, match="before jax's backend starts"):
+        config.configure_cpu("auto")
 
 
 def fake_proc(root, masks):
@@ -68,47 +64,79 @@ def fake_proc(root, masks):
 
 def test_the_core_taken_is_the_one_fewest_others_are_pinned_to(tmp_path):
     proc = fake_proc(tmp_path, ["0", "0", "1", "0-3", "2,3", "7"])
-    assert _config.pinned_elsewhere((0, 1, 2, 3), proc) == {0: 2, 1: 1, 2: 0, 3: 0}
+    assert config.pinned_elsewhere((0, 1, 2, 3), proc) == {0: 2, 1: 1, 2: 0, 3: 0}
     # Cores 2 and 3 tie with none: the process id picks among them.
-    assert {_config.choose_core((0, 1, 2, 3), pid, proc) for pid in (4, 5)} == {2, 3}
-    assert _config.choose_core((0, 1), 0, proc) == 1
-    assert _config.choose_core((0, 1), 1, proc) == 1
+    assert {config.choose_core((0, 1, 2, 3), pid, proc) for pid in (4, 5)} == {2, 3}
+    assert config.choose_core((0, 1), 0, proc) == 1
+    assert config.choose_core((0, 1), 1, proc) == 1
 
 
 # The cores of the machine: a test worker may itself be pinned (conftest.py), its parent is not.
 MACHINE = sorted(os.sched_getaffinity(os.getppid())) if hasattr(os, "sched_getaffinity") else [0]
 
 
+def _in_fresh_python(code, threads=None, extra=None, mask=None):
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
+    env.update(PYTHONPATH=str(ROOT), **({} if threads is None else {"JAXTISSUE_THREADS": threads}),
+               **(extra or {}))
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=ROOT,
+                         capture_output=True, text=True, timeout=300,
+                         preexec_fn=None if mask is None else lambda: os.sched_setaffinity(0, mask))
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout
+
+
 @pytest.mark.skipif(len(MACHINE) < 2, reason="needs a machine with two cores")
-def test_import_pins_the_process_to_one_core_unless_told_otherwise():
+def test_import_changes_nothing_and_configure_cpu_pins_unless_told_otherwise():
+    both = set(MACHINE[:2])
     code = """
         import os, jaxtissue, jax
-        print(sorted(os.sched_getaffinity(0)), "|", jax.device_count())
+        print(sorted(os.sched_getaffinity(0)), "|", os.environ.get("XLA_FLAGS"), "|",
+              jax.device_count())
     """
-    both = set(MACHINE[:2])
+    mask, flags, count = _in_fresh_python(code, "auto", mask=both).split("|")
+    assert set(eval(mask)) == both and flags.strip() == "None" and int(count) == 1
+    code = """
+        import os, json, jaxtissue, jax
+        jaxtissue.configure_cpu()
+        print(sorted(os.sched_getaffinity(0)), "|", jax.device_count(), "|",
+              json.dumps(jaxtissue.config.applied()))
+    """
     for threads, pinned in (("auto", True), ("xla", False), ("2", False)):
-        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXTISSUE_THREADS")}
-        env.update(PYTHONPATH=str(ROOT), JAXTISSUE_THREADS=threads)
-        out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=ROOT,
-                             capture_output=True, text=True, timeout=300,
-                             preexec_fn=lambda: os.sched_setaffinity(0, both))
-        assert out.returncode == 0, out.stderr[-2000:]
-        mask, count = out.stdout.rsplit("|", 1)
-        mask = eval(mask)
+        mask, count, record = _in_fresh_python(code, threads, mask=both).split("|")
+        mask, record = eval(mask), json.loads(record)
         assert (len(mask) == 1 and set(mask) <= both) if pinned else set(mask) == both, threads
         assert int(count) == (2 if threads == "2" else 1)
+        # What run.json records is read back: the mask and devices in force.
+        assert record["affinity"] == mask and record["configured"] == threads
+        assert record["intra_op_threads"] is (threads == "xla")
 
 
-def test_import_sets_the_flags_only_where_the_user_did_not():
+def test_configure_cpu_leaves_a_users_flags_alone():
     code = """
         import os, jaxtissue, jax
+        jaxtissue.configure_cpu()
         print(os.environ.get("XLA_FLAGS"), "|", jax.device_count())
     """
-    flags, count = run_python(code, {"JAXTISSUE_THREADS": "3"}).rsplit("|", 1)
-    assert "--xla_force_host_platform_device_count=3" in flags and int(count) == 3
+    flags, count = _in_fresh_python(code, "3").rsplit("|", 1)
+    assert flags.strip() == "--xla_cpu_multi_thread_eigen=false" and int(count) == 3
     mine = "--xla_cpu_multi_thread_eigen=true"
-    flags, count = run_python(code, {"JAXTISSUE_THREADS": "3", "XLA_FLAGS": mine}).rsplit("|", 1)
+    flags, count = _in_fresh_python(code, "3", {"XLA_FLAGS": mine}).rsplit("|", 1)
     assert flags.strip() == mine and int(count) == 1
+
+
+@pytest.mark.skipif(len(MACHINE) < 2, reason="needs a machine with two cores")
+def test_the_command_still_pins_its_process(tmp_path):
+    out = tmp_path / "h"
+    _in_fresh_python(f"""
+        import sys
+        from jaxtissue.cli import main
+        sys.argv = ["jaxtissue", "dde", "--t1", "12", "--out", {str(out)!r}]
+        main()
+    """, mask=set(MACHINE[:2]))
+    threads = json.loads((out / "run.json").read_text())["provenance"]["threads"]
+    assert len(threads["affinity"]) == 1 and threads["pinned_core"] in MACHINE[:2]
+    assert threads["intra_op_threads"] is False
 
 
 def test_pad_shard_and_unpad_keep_every_member():

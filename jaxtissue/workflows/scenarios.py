@@ -20,7 +20,7 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
-from ..cost import check_cost, ssa_cost
+from ..cost import check_cost, phase, phase_record, ssa_cost
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
 from ..params import KineticParams, TissueParams, check_positive_int, preset
@@ -93,8 +93,8 @@ SCENARIOS: dict[str, Scenario] = {
                      "stochastic", "fig4",
                      kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
                      rows=12, cols=20, t1=120.0, snapshots=_span, phase_window=True),
-    # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports (README,
-    # "Where the paper's phenomena live"); each says what it shows and what was not found.
+    # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports
+    # (docs/phenomena.md); each says what it shows and what was not found.
     "fig3a-audited": Scenario("Fig. 3a audited: A_T cut from 500 to 4 (N A_T sigma = 0.4 < B) "
                               "keeps the T loop weak, so the tissue above Hopf oscillates with "
                               "period ~2.8 tau; no synchrony or waves were found", "deterministic",
@@ -284,20 +284,23 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                   vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
     if s.coupling.kinetics == "stochastic":
         coupled.check_transport_step(mesh, s.kinetic.alpha, dt)
-        cost = ssa_cost(s.kinetic, cells, t_end, dt, slow_scale=s.coupling.slow_scale)
+        with phase("cost estimate"):
+            cost = ssa_cost(s.kinetic, cells, t_end, dt, slow_scale=s.coupling.slow_scale)
         record["expected_events"] = cost.work
         record["expected_seconds"] = cost.seconds
         check_cost(f"scenario {name!r} ({s.rows} x {s.cols} cells, t1 = {t_end:g})", cost,
                    max_hours, "use --set ssa=slow-scale, a smaller --rows/--cols/--t1")
-    record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
+    with phase("stability of the uniform state"):
+        record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
     clock = time.monotonic()
     run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t_end,
                               frame_every=frame_every, progress=progress, checkpoint=checkpoint,
                               devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
-    summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]),
-                                     start=0.0 if s.scenario.order_from_start else None)
+    with phase("order parameters"):
+        summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]),
+                                         start=0.0 if s.scenario.order_from_start else None)
     record["order"] = order.record()
     record.update(parameters=_fields(s.kinetic), tissue=_fields(s.tissue),
                   coupling=_fields(s.coupling), provenance=provenance())
@@ -307,12 +310,13 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
              **{f"coupling.{k}": v for k, v in record["coupling"].items()},
              "box": np.asarray(mesh.box).tolist(), "periodic": list(mesh.periodic),
              "stability": record["stability"]["verdict"], **record["provenance"]}
-    write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
-                 attrs=attrs)
-    write_csv(out / "summary.csv", summary)
-    _figures(out, s, run.frames, mesh, summary, order, record, gif_frames)
+    with phase("files and figures"):
+        write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
+                     attrs=attrs)
+        write_csv(out / "summary.csv", summary)
+        _figures(out, s, run.frames, mesh, summary, order, record, gif_frames)
     record["final"] = {k: float(v[-1]) for k, v in summary.items()}
-    write_json(out / "run.json", record)
+    write_json(out / "run.json", {**record, "phases_s": phase_record()})
     return record
 
 

@@ -55,7 +55,7 @@ from jaxtyping import Array
 
 from .. import devices as dv
 from ..analysis import null_order
-from ..cost import Cost, check_cost, event_rate, ssa_cost
+from ..cost import Cost, check_cost, event_rate, phase, phase_record, ssa_cost
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
 from ..params import check_option
@@ -663,16 +663,18 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         full = np.concatenate([idx, np.full(width - idx.size, idx[-1])])  # one compiled shape
         values = {k: flat[k][full].astype(float) for k in names}
         values[_POINT] = full.astype(float)
-        max_real, lone_real, rates = group.stability(values, mesh)
+        with phase("stability of the points"):
+            max_real, lone_real, rates = group.stability(values, mesh)
         for i in range(idx.size):
             bound = stable_step_bound(rates[i], "rk4")
             if dt > bound:
                 where = ", ".join(f"{k}={flat[k][full[i]]:g}" for k in flat)
                 raise ParameterError(f"--dt {dt:g} exceeds RK4's stability bound {bound:.3g} at "
                                      f"the point {where}; use a smaller --dt")
-        table, theta0 = group.histories(values, seed_of[full], mesh)
-        record = {"max_real": max_real, "lone_real": lone_real,
-                  **group.run(values, table, theta0, mesh)}
+        with phase("deterministic runs"):
+            table, theta0 = group.histories(values, seed_of[full], mesh)
+            record = {"max_real": max_real, "lone_real": lone_real,
+                      **group.run(values, table, theta0, mesh)}
         for k in results:
             results[k][idx] = record[k][:idx.size]
         np.savez(folder / f"batch_{j:04d}.npz", run=run_id,
@@ -690,6 +692,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
                                              "cores")), n_cells)
     ds = _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
                   stoch, method, stochastic_seeds, stoch_run)
+    ds.attrs["phases_s"] = json.dumps(phase_record())
     if jax.process_index() == 0:
         write_netcdf(out / "sweep.nc", ds)
         plot_sweep(ds, out / "sweep.png")
