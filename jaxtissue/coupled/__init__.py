@@ -5,8 +5,10 @@ from .run import CoupledRun, check_frame, run_coupled
 from .start import Cycle, lone_cycle
 from .step import (KINETICS, VOLUMES, Coupling, CoupledState, init_state, network_of, run_chunk,
                    sharing_of, step)
-from .transport import TRANSPORT, Transfer, check_transport_step, edge_fluxes, transport
+from .transport import (TRANSPORT, Transfer, check_transport_step, edge_fluxes, edge_hops,
+                        transport)
 
 __all__ = ["KINETICS", "TRANSPORT", "VOLUMES", "CoupledRun", "Coupling", "CoupledState", "Cycle",
-           "Transfer", "check_frame", "check_transport_step", "edge_fluxes", "init_state",
-           "lone_cycle", "network_of", "run_chunk", "run_coupled", "sharing_of", "step", "transport"]
+           "Transfer", "check_frame", "check_transport_step", "edge_fluxes", "edge_hops",
+           "init_state", "lone_cycle", "network_of", "run_chunk", "run_coupled", "sharing_of",
+           "step", "transport"]

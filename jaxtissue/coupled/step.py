@@ -5,7 +5,7 @@ One step of the mechanics time dt (``TissueParams.dt``, 0.05), in the paper's or
 1. kinetics over dt with the geometry frozen: deterministic, dt / ``Coupling.dt`` steps of Eqs.
    10-11 with the current edge lengths L_ij; stochastic, every cell's lane of the exact delayed
    SSA (reactions 1-10) advanced to t + dt;
-2. stochastic only: transport of T between neighbours (Eq. 12, :mod:`.transport`);
+2. stochastic only: transport of T between neighbours (Eq. 12 or hopping, :mod:`.transport`);
 3. mechanics (Eq. 2 with the random force) and one T1 pass, which give the next step's
    neighbours and edge lengths;
 4. when ``TissueParams.division`` is on: growth of the reference areas and division, each
@@ -56,7 +56,9 @@ class Coupling(eqx.Module):
         method: the delay solver's step, ``"euler"`` (the paper's, default) or ``"rk4"``.
         dt: the delay solver's step (time units); must divide the mechanics step and tau.
             Default 0.005.
-        transport: ``"conservative"`` (default) or ``"paper"``: how Eq. 12 rounds (stochastic).
+        transport: ``"conservative"`` (default) or ``"paper"``: how Eq. 12 rounds; or
+            ``"hopping"``: each molecule of T hops to a neighbour with probability
+            dt alpha L_ij, unrounded (stochastic; :mod:`.transport`).
         volume: ``"area"`` (default: a cell's system size follows its reference area, so
             daughters copy the mother's concentrations) or ``"fixed"`` (every cell has system
             size omega; daughters share the mother's molecules). Matters only with division.
@@ -128,7 +130,7 @@ class CoupledState(eqx.Module):
         mother: (C,) int32, the slot of each cell's mother at its birth; -1 for the cells of
             the start (and for dead slots).
         drift: () int32, change of the total T made by the transport so far (0 in the
-            conservative mode).
+            conservative and hopping modes).
         negative: () bool, a T count went negative in a transfer (the run is not valid).
     """
 
@@ -140,8 +142,9 @@ class CoupledState(eqx.Module):
 
 
 def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
-              coupling: Coupling, network, n_sub: int):
-    """Step 1 (and 2): the kinetics over one mechanics step on the frozen geometry."""
+              coupling: Coupling, network, n_sub: int, key: PRNGKeyArray | None):
+    """Step 1 (and 2): the kinetics over one mechanics step on the frozen geometry; ``key``
+    draws the hops of T (hopping transport; None otherwise)."""
     mesh = state.tissue.mesh
     if coupling.kinetics == "deterministic":
         args = (mesh.cell_alive, (kinetic, neighbour_table(mesh)))
@@ -159,7 +162,8 @@ def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
         network = at_system_size(network, scale)
     lanes = ssa.advance(network, state.kinetics, t_end)
     iT = network.index("T")
-    moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport)
+    moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport,
+                      key)
     lanes = eqx.tree_at(lambda s: s.counts, lanes, lanes.counts.at[:, iT].set(moved.T))
     return lanes, moved.drift, moved.negative
 
@@ -211,11 +215,17 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     ``sharing`` the :class:`~jaxtissue.ssa.slow_scale.Sharing` of a slow-scale run that divides
     (:func:`sharing_of`; None otherwise). The
     random force of step n comes from ``fold_in(key_mech, n)`` and the division draws from
-    ``fold_in(key_div, n)``, with ``key_mech, key_div = split(key)``, so a run does not depend
+    ``fold_in(key_div, n)``, with ``key_mech, key_div = split(key)``, and the hops of T
+    (``transport="hopping"``) from ``fold_in(fold_in(key, 3), n)``, so a run does not depend
     on how it is cut into chunks.
     """
-    kinetics, drift, negative = _kinetics(state, kinetic, tissue, coupling, network, n_sub)
     k_mech, k_div = jax.random.split(key)
+    # A stream of its own, made only where it is used, so the other modes draw as they did;
+    # 3, since run_coupled takes fold_in(key, 2), the same key as split(key, 3)[2].
+    k_hop = jax.random.fold_in(jax.random.fold_in(key, 3), state.tissue.step) \
+        if coupling.transport == "hopping" else None
+    kinetics, drift, negative = _kinetics(state, kinetic, tissue, coupling, network, n_sub,
+                                          k_hop)
     if coupling.mechanics:
         new_tissue, rec = tissue_step(state.tissue, tissue, k_mech, coupling.max_divisions)
     else:

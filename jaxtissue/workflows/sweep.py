@@ -387,7 +387,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     :mod:`jaxtissue.devices`), which does not change them either.
     """
     from .. import ssa
-    from ..coupled import init_state, lone_cycle, network_of
+    from ..coupled import check_transport_step, init_state, lone_cycle, network_of
     from ..coupled.run import _grow, _overflow
     from ..driver import run_chunks
     from ..ssa.slow_scale import default_y_max
@@ -401,6 +401,10 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     if len({network_shape(k, coupling) for k in kinetics}) > 1:
         raise ParameterError("the points of one stochastic batch must share their network's "
                              "structure (see network_shape)")
+    # Before any run, as run_coupled does: past the bound hopping draws a wrong law without a
+    # negative count to show it.
+    for k in kinetics:
+        check_transport_step(mesh, k.alpha, tissue.dt)
     spread = dv.split_mesh(devices)
     runs = [(k, seed) for k in kinetics for seed in seeds]
     keys = [jax.random.split(jax.random.key(int(seed))) for _, seed in runs]
