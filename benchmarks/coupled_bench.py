@@ -62,7 +62,7 @@ def parts(rows, cols, steps):
     f = dde.masked(tissue_rhs)
     sec = best(scan(lambda k: dde.advance(f, k, 10, args), st.kinetics, steps))
     out.append(("kinetics, deterministic (10 Euler steps)", sec / steps))
-    demo = setup("demo")
+    demo = setup("small")
     sto = cp.Coupling(kinetics="stochastic")
     ss = cp.init_state(mesh, demo.kinetic, tp, sto, jax.random.key(0))
     net = cp.network_of(demo.kinetic, sto)
@@ -119,7 +119,7 @@ def fig3a(t1):
     return time.perf_counter() - t, len(run.frames)
 
 
-def events_rate(rows, cols, steps, name="demo", ssa_method="exact"):
+def events_rate(rows, cols, steps, name="small", ssa_method="exact"):
     """Table 3: events/s of the coupled step (moving and frozen tissue) against the engine
     alone, same start, lanes, windows and network."""
     sc = setup(name, overrides={"ssa": ssa_method})
@@ -174,7 +174,7 @@ def main():
     sec, n = fig3a(t1)
     print(f"\n2. fig3a to t = {t1:g}: {sec:.1f} s compiled ({n} frames); t = 340 projected "
           f"{sec * 340 / t1:.0f} s (target <= 10 s)")
-    for name, method in (("demo", "exact"), ("fig3b", "slow-scale")):
+    for name, method in (("small", "exact"), ("fig3b", "slow-scale")):
         rate = events_rate(a.rows, a.cols, 20, name, method)
         print(f"\n3. stochastic events/s, {a.rows * a.cols} lanes, 20 windows of 0.05 ({name} "
               f"numbers, {method} SSA)")

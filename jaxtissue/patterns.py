@@ -235,6 +235,12 @@ def order_summary(t: Float[Array, " T"], x: Float[Array, "T C"],
     r1w, r2w = (np.asarray(r) for r in order_parameter_series(phi[inside], aw))
     R1, R2 = nan.copy(), nan.copy()
     R1[inside], R2[inside] = r1w, r2w
+    # Within a period of either end of the window the band-pass filter wraps the other end
+    # around: the frames there are not defined (the summary below is the middle half).
+    edge = min(n // 2, int(np.ceil(2 * np.pi / max(info["omega"], 1e-300) / dt)))
+    inner = np.flatnonzero(inside)
+    for r in (R1, R2):
+        r[inner[:edge]] = r[inner[len(inner) - edge:]] = np.nan
     mid = slice(n // 4, n - n // 4)
     return OrderSummary(float(r1w[mid].mean()), float(r2w[mid].mean()), R1, R2, phi, null,
                         null_sd, cells, window, info["omega"], info["ratio"], info["drift"], "")

@@ -129,7 +129,8 @@ def plot_trajectory(columns: Mapping[str, np.ndarray], path: str | Path, title: 
 
 def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: str | Path,
                           title: str = "", null: tuple[float, float] | None = None,
-                          window: tuple[float, float] | None = None, note: str = "") -> Path:
+                          window: tuple[float, float] | None = None, note: str = "",
+                          control: tuple[np.ndarray, np.ndarray, str] | None = None) -> Path:
     """The Kuramoto order parameters of the cell phases against time: R1 (synchrony) and R2
     (high with R1 low: two anti-phase clusters).
 
@@ -137,6 +138,7 @@ def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: s
         null: (mean, sd) of R1 for independent phases, drawn as a line with a 3 sd band.
         window: (start, end) of the stationary window the phases come from, shaded.
         note: text drawn on the axes (e.g. why the order parameters are not defined).
+        control: (t, R1, label) of a control run, drawn beside R1.
     """
     import matplotlib.pyplot as plt
 
@@ -150,6 +152,8 @@ def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: s
                    alpha=0.25, lw=0)
     ax.plot(t, R1, lw=1.5, label=r"$R_1 = |\langle e^{i\varphi}\rangle|$")
     ax.plot(t, R2, lw=1.5, label=r"$R_2 = |\langle e^{2i\varphi}\rangle|$")
+    if control is not None:
+        ax.plot(control[0], control[1], lw=1.5, color="k", ls=":", label=f"$R_1$, {control[2]}")
     ax.set_xlim(float(np.min(t)), float(np.max(t)))
     ax.set_ylim(0.0, 1.02)
     ax.set_xlabel("t (time units)")

@@ -51,7 +51,7 @@ def env(tmp_path_factory):
 
 def _command(engine, out, ckpt):
     extra = ENGINES[engine][0]
-    return ["run", "demo", "--rows", "3", "--cols", "4", "--seed", "1", *DIVISION, *extra,
+    return ["run", "small", "--rows", "3", "--cols", "4", "--seed", "1", *DIVISION, *extra,
             "--checkpoint", str(ckpt), "--out", str(out)]
 
 

@@ -2,6 +2,7 @@
 alone, and one-line errors for bad input before any work."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from jaxtissue.io import read_csv, read_fields
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    code = main(["run", "demo", "--rows", "4", "--cols", "6", "--t1", "12", "--seed", "3",
+    code = main(["run", "small", "--rows", "4", "--cols", "6", "--t1", "12", "--seed", "3",
                  "--out", str(out)])
     assert code == 0
     return out
@@ -57,7 +58,7 @@ def test_draw_redraws_a_frame_from_the_file_alone(demo, tmp_path):
 def test_list_names_every_scenario_with_its_parameters(capsys):
     assert main(["run", "--list"]) == 0
     text = capsys.readouterr().out
-    for name in ("fig3a", "fig3b", "fig4", "fig5", "demo"):
+    for name in ("fig3a", "fig3b", "fig4", "fig5", "demo", "small"):
         assert f"{name}:" in text
     assert "A=500 " in text and "N=8 " in text
 
@@ -140,21 +141,30 @@ def test_a_decaying_uniform_tissue_has_no_order_parameters(tmp_path, capsys):
     assert np.all(np.isnan(summary["R1"])) and np.all(np.isnan(summary["R2"]))
 
 
+def check_main_job(folder) -> None:
+    """The phenomenon the main job shows (``jaxtissue run demo``; CI checks its results/ with
+    this too). The stability of the synchronous orbit says: repress decays at every mode
+    (slowest -1.3e-2 per time unit on 6 x 10), convert grows at every mode (+1.9e-3). From
+    random phases R1 (null 0.114 +- 0.060 on 60 cells) must rise above 0.8 with repress and
+    stay within 3 null sd of the null with convert, the demo's control (false alarm of the
+    latter < 3e-3 per frame)."""
+    folder = Path(folder)
+    rec = json.loads((folder / "run.json").read_text())
+    rep = read_csv(folder / "summary.csv")
+    r1, ctl = np.asarray(rep["R1"]), np.asarray(rep["control_R1"])
+    t = np.asarray(rep["t"])
+    inner = np.isfinite(r1) & np.isfinite(ctl)
+    early, late = inner & (t < 0.2 * t[-1]), inner & (t > 0.8 * t[-1])
+    null, sd = rec["order"]["null"], rec["order"]["null_sd"]
+    assert rec["control"]["scenario"] == "sync-convert" and early.any() and late.any()
+    assert r1[early].mean() < null + 3 * sd, r1[early].mean()
+    assert r1[late].mean() > 0.8, r1[late].mean()
+    assert np.all(np.abs(ctl[inner] - null) < 3 * sd), np.abs(ctl[inner] - null).max()
+
+
 @pytest.mark.slow
-def test_the_repressive_signal_synchronises_and_the_printed_one_does_not(tmp_path):
-    # The stability of the synchronous orbit says: repress decays at every mode (slowest
-    # -1.3e-2 per time unit on 6 x 10), convert grows at every mode (+1.9e-3). From random
-    # phases R1 (null 0.114 +- 0.060 on 60 cells) must rise above 0.8 with repress and stay
-    # within 3 null sd of the null with convert (false alarm of the latter < 3e-3 per frame).
+def test_the_main_job_synchronises_with_the_repressive_signal_and_its_control_does_not(tmp_path):
     from jaxtissue.workflows.scenarios import run_scenario
 
-    rec = {name: run_scenario(name, tmp_path / name, progress=False)
-           for name in ("sync-repress", "sync-convert")}
-    rep, ctl = (read_csv(tmp_path / n / "summary.csv") for n in ("sync-repress", "sync-convert"))
-    t = np.asarray(rep["t"])
-    inner = (t > 0.1 * t[-1]) & (t < 0.9 * t[-1])       # the FFT filter's edges left out
-    early, late = inner & (t < 0.2 * t[-1]), inner & (t > 0.8 * t[-1])
-    null, sd = rec["sync-convert"]["order"]["null"], rec["sync-convert"]["order"]["null_sd"]
-    assert np.asarray(rep["R1"])[early].mean() < null + 3 * sd
-    assert np.asarray(rep["R1"])[late].mean() > 0.8
-    assert np.all(np.abs(np.asarray(ctl["R1"])[inner] - null) < 3 * sd)
+    run_scenario("demo", tmp_path / "demo", progress=False)
+    check_main_job(tmp_path / "demo")

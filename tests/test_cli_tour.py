@@ -134,7 +134,7 @@ def test_a_bad_thread_setting_is_a_one_line_error_not_an_import_traceback():
 
 def test_a_transport_step_past_its_bound_is_refused_before_the_run(tmp_path, capsys):
     clock = time.monotonic()
-    code = main(["run", "demo", "--set", "alpha=1e6", "--out", str(tmp_path / "out")])
+    code = main(["run", "small", "--set", "alpha=1e6", "--out", str(tmp_path / "out")])
     _one_line_error(capsys, code, "alpha=1e+06", "dt=0.05", "<= 1", "use alpha <= 3.33")
     assert time.monotonic() - clock < 30
 

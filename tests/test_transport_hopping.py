@@ -308,10 +308,10 @@ def test_hopping_is_an_option_of_the_coupling_and_of_the_command_line(tmp_path, 
     from jaxtissue.workflows.scenarios import setup
 
     assert "hopping" in cp.TRANSPORT
-    assert setup("demo", overrides={"transport": "hopping"}).coupling.transport == "hopping"
+    assert setup("small", overrides={"transport": "hopping"}).coupling.transport == "hopping"
     with pytest.raises(ParameterError, match="'hopping'"):
         cp.Coupling(transport="hop")
-    code = main(["run", "demo", "--set", "transport=hopping", "--set", "alpha=4",
+    code = main(["run", "small", "--set", "transport=hopping", "--set", "alpha=4",
                  "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "alpha=4" in err and "dt=0.05" in err, err

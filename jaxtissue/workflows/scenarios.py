@@ -49,6 +49,10 @@ class Scenario:
             a tissue that starts on the limit cycle (every cell at its own phase), whose
             amplitude is stationary from the start, so that the order parameters show the
             approach to synchrony; the window's checks (a peak, a steady amplitude) still apply.
+        control: the name of a scenario run beside this one as its control (the same seed,
+            stripe, end time, frames, kinetics and overrides, less the parameters the control
+            sets itself): its R1 is drawn in order.png and its order parameters are kept in
+            run.json under ``"control"``.
     """
 
     description: str
@@ -62,6 +66,7 @@ class Scenario:
     snapshots: Callable[[float, float], tuple[float, ...]] = _span
     phase_window: bool = False
     order_from_start: bool = False
+    control: str | None = None
 
 
 def _fig3_frames(t1, tau):
@@ -88,11 +93,18 @@ SCENARIOS: dict[str, Scenario] = {
     "fig5": Scenario("Fig. 5: the fig4 run, with the phase distribution over its last two "
                      "periods", "stochastic", "fig4", snapshots=_one_period,
                      phase_window=True),
-    "demo": Scenario("a small stochastic stripe below Hopf (A = 20, B = 5, tau = 6) coupled "
-                     "through T (N = 2, A_T = 5, alpha = 0.5): finishes in about a minute",
-                     "stochastic", "fig4",
-                     kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
-                     rows=12, cols=20, t1=120.0, snapshots=_span, phase_window=True),
+    "demo": Scenario("the main job: a small tissue synchronising from random phases, T "
+                     "repressing X production (the sync-repress numbers), with the printed "
+                     "model (T converted into X, sync-convert) beside it as the control",
+                     "deterministic", "fig3",
+                     kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5, alpha=3.0),
+                     rows=6, cols=10, t1=600.0, phase_window=True, order_from_start=True,
+                     control="sync-convert"),
+    "small": Scenario("a small stochastic stripe below Hopf (A = 20, B = 5, tau = 6) coupled "
+                      "through T (N = 2, A_T = 5, alpha = 0.5): finishes in about a minute",
+                      "stochastic", "fig4",
+                      kinetic=dict(N=2, A_T=5.0, alpha=0.5, B_T=1.0),
+                      rows=12, cols=20, t1=120.0, snapshots=_span, phase_window=True),
     # Audited: the parameters `jaxtissue sweep` found for a phenomenon the paper reports
     # (docs/phenomena.md); each says what it shows and what was not found.
     "fig3a-audited": Scenario("Fig. 3a audited: A_T cut from 500 to 4 (N A_T sigma = 0.4 < B) "
@@ -298,10 +310,17 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
                               devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
+    control = None
+    if s.scenario.control is not None:
+        with phase("control run"):
+            control = _control(s, overrides, seed, mesh, t_end, frame_every, progress, devices)
+        record["control"] = {"scenario": s.scenario.control, **control[1].record()}
     with phase("order parameters"):
         summary, order = pattern_summary(run.frames, _relaxation_rate(record["stability"]),
                                          start=0.0 if s.scenario.order_from_start else None)
     record["order"] = order.record()
+    if control is not None:
+        summary["control_R1"] = control[0]["R1"]
     record.update(parameters=_fields(s.kinetic), tissue=_fields(s.tissue),
                   coupling=_fields(s.coupling), provenance=provenance())
     attrs = {"scenario": name, "seed": seed, "kinetics": s.coupling.kinetics,
@@ -314,7 +333,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
         write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
                      attrs=attrs)
         write_csv(out / "summary.csv", summary)
-        _figures(out, s, run.frames, mesh, summary, order, record, gif_frames)
+        _figures(out, s, run.frames, mesh, summary, order, record, gif_frames, control)
     record["final"] = {k: float(v[-1]) for k, v in summary.items()}
     write_json(out / "run.json", {**record, "phases_s": phase_record()})
     return record
@@ -329,9 +348,26 @@ def _fields(module) -> dict[str, Any]:
     return out
 
 
+def _control(s: Setup, overrides, seed: int, mesh, t_end: float, frame_every: float, progress,
+             devices) -> tuple[dict[str, np.ndarray], Any]:
+    """The control run of ``s`` (see :class:`Scenario`): its pattern summary and order."""
+    from .. import coupled
+
+    own = SCENARIOS[s.scenario.control]
+    kept = {k: v for k, v in (overrides or {}).items() if k not in own.kinetic and k not in
+            own.tissue}
+    c = setup(s.scenario.control, overrides=kept, t1=s.t1, rows=s.rows, cols=s.cols,
+              kinetics=s.coupling.kinetics)
+    run = coupled.run_coupled(mesh, c.kinetic, c.tissue, c.coupling, jax.random.key(seed), t_end,
+                              frame_every=frame_every, progress=progress, devices=devices)
+    rate = _relaxation_rate(stability_verdict(c.kinetic, c.rows, c.cols))
+    return pattern_summary(run.frames, rate, start=0.0 if own.order_from_start else None)
+
+
 def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
-             gif_frames: int) -> None:
-    """frames.png, tissue.gif, order.png and, where asked, phase_distribution.png."""
+             gif_frames: int, control=None) -> None:
+    """frames.png, tissue.gif, order.png (with the control's R1, if any) and, where asked,
+    phase_distribution.png."""
     from ..io import mesh_from_frame
     from ..plotting import plot_order_parameters
     from ..tissue.render import Frame, save_animation, save_frames_png
@@ -357,9 +393,14 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
     step = max(1, -(-len(frames) // gif_frames))
     save_animation(out / "tissue.gif", [render(f) for f in frames[::step]], label=label)
     note = f"R1, R2 not defined: {order.reason}" if order.reason else ""
+    beside = None
+    if control is not None:
+        k = SCENARIOS[s.scenario.control].kinetic
+        what = ", ".join(f"{n} = {v}" for n, v in k.items() if n == "signal") or "its own numbers"
+        beside = (control[0]["t"], control[0]["R1"], f"control: {s.scenario.control} ({what})")
     plot_order_parameters(summary["t"], summary["R1"], summary["R2"], out / "order.png",
                           title=title, null=(order.null, order.null_sd), window=order.window,
-                          note=note)
+                          note=note, control=beside)
     if s.scenario.phase_window:
         _phase_figure(out, summary["t"], frames, order, title)
 
