@@ -148,6 +148,20 @@ def test_tiny_sweep_max_real_is_tissue_stability(tiny):
         sw.sweep("fig3a", GRID, out, overrides={"A_T": 3.0}, **TINY)
 
 
+def test_a_sweep_of_the_repressive_signal_is_its_stability(tmp_path):
+    """rho swept under signal = repress: max_real is the tissue stability of each point (the
+    same linearisation, with its own steady state); a wrong or static rho would repeat one."""
+    ds = sw.sweep("fig3a", [("rho", 0.02, 0.5)], tmp_path, points=2, rows=4, cols=4, t1=24.0,
+                  window=12.0, progress=False,
+                  overrides={"signal": "repress", "A_T": 10.0, "B_T": 0.5})
+    nbrs = hex_neighbours(4, 4)
+    for rho, got in zip(ds.rho.values, ds.max_real.values):
+        direct = tissue_stability(preset("fig3", signal="repress", rho=float(rho), A_T=10.0),
+                                  [0.5], nbrs)
+        np.testing.assert_allclose(got, direct.max_real[0], rtol=1e-9)
+    assert ds.max_real.values[0] != ds.max_real.values[1]
+
+
 @pytest.mark.slow
 def test_resume_gives_the_same_file(tiny):
     import xarray as xr

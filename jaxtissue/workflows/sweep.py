@@ -83,7 +83,7 @@ LOCAL_WAVES = 0.5
 # A spiral is a vertex of non-zero winding that lasts through the middle of the window.
 CORES_SPIRAL = 1
 
-SWEEPABLE = ("A", "B", "kpd", "kmd", "kp1", "km1", "kp2", "km2", "A_T", "B_T", "alpha", "N")
+SWEEPABLE = ("A", "B", "kpd", "kmd", "kp1", "km1", "kp2", "km2", "A_T", "B_T", "alpha", "rho", "N")
 # Modes beyond this number are thinned (evenly in rank, both ends kept) for max_real: on the
 # 1560-cell stripe there are hundreds of distinct Laplacian eigenvalues, and the roots vary
 # smoothly with the eigenvalue.
