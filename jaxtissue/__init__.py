@@ -16,6 +16,8 @@ The documentation (docs/, a site built by mkdocs) has a page per engine and the 
 from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
 from .analysis import (detrend, find_peaks, lna_spectrum, null_order, order_parameters,
                        oscillation, phases, welch, window_phases)
+from importlib import metadata as _metadata
+
 from .config import configure_cpu
 from .bifurcation import (Curve, HopfCurve, TissueStability, characteristic, continue_curve,
                           generator_matrix, hopf_system, laplacian_modes, linearise,
@@ -36,7 +38,10 @@ from .patterns import (OrderSummary, correlation_length, count_cores, dominant_w
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
 from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
 
-__version__ = "0.1.0"
+try:  # the version lives in pyproject.toml alone, read back from the installed metadata
+    __version__ = _metadata.version("jaxtissue")
+except _metadata.PackageNotFoundError:  # imported from a checkout that was never installed
+    __version__ = "unknown"
 
 __all__ = [
     # engine namespaces
