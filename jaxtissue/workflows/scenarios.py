@@ -134,6 +134,19 @@ SCENARIOS: dict[str, Scenario] = {
                              kinetic=dict(signal="convert", A_T=10.0, B_T=0.5, alpha=3.0),
                              rows=6, cols=10, t1=600.0, phase_window=True,
                              order_from_start=True),
+    "waves-repress": Scenario("phase waves on the way to synchrony: sync-repress with alpha = "
+                              "0.3 on 8 x 24; every mode decays, the longest wave 20 times more "
+                              "slowly than the shortest (-7.4e-4 against -1.5e-2 per time unit). "
+                              "Seed 0: over t = 150..600 neighbours agree in phase beyond "
+                              "position-blind pairs by +0.13 to +0.19 (mean cos over edges) while "
+                              "R1 rises from 0.3 to 0.7, and until t ~ 450 5-6 of the 8 rows wind "
+                              "once or twice around the 24 columns; R1 > 0.8 from t = 692. Seed "
+                              "1: 3 rows stay twisted once and R1 ~0.58 up to t = 750",
+                              "deterministic", "fig3",
+                              kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5,
+                                           alpha=0.3),
+                              rows=8, cols=24, t1=900.0, phase_window=True,
+                              order_from_start=True),
 }
 
 _COUPLING_FIELDS = ("method", "dt", "transport", "volume", "mechanics", "ssa", "max_divisions")
