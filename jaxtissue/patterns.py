@@ -225,7 +225,17 @@ def order_summary(t: Float[Array, " T"], x: Float[Array, "T C"],
     dt = float(t[1] - t[0])
     wp = window_phases(jnp.asarray(filled.T), dt, peak_factor, max_drift)
     osc, code = wp.oscillation, int(wp.code)
-    info = dict(omega=float(osc.omega), ratio=float(osc.ratio), drift=float(wp.drift))
+    drift = float(wp.drift)
+    steady = aw.all(axis=0)
+    if code == 2 and min_cells <= steady.sum() < steady.size:
+        # Cells born in the window hold a constant before their birth, which reads as a
+        # growing amplitude: the drift is that of the cells alive throughout.
+        drift = float(window_phases(jnp.asarray(filled[:, steady].T), dt, peak_factor,
+                                    max_drift).drift)
+        if drift <= max_drift:
+            wp = window_phases(jnp.asarray(filled.T), dt, peak_factor, np.inf)
+            code = int(wp.code)
+    info = dict(omega=float(osc.omega), ratio=float(osc.ratio), drift=drift)
     if code:
         return undefined(REASONS[code].format(factor=peak_factor, ratio=info["ratio"],
                                               periods=MIN_PERIODS, drift=info["drift"],

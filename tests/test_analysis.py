@@ -317,6 +317,22 @@ def test_planted_synchrony_and_anti_phase_clusters():
     assert clusters.reason == "" and clusters.R2 > 0.9 and clusters.R1 < 0.1
 
 
+def test_cells_born_in_the_window_do_not_read_as_a_transient():
+    """A dividing tissue: 40 cells synchronised from the start, 20 more born at t = 150 (in
+    phase, as daughters are), dead slots before. The born cells' constant before birth is not
+    an amplitude change; a real transient of the cells alive throughout still is."""
+    rng = np.random.default_rng(8)
+    t = np.arange(0.0, 300.0, 0.5)
+    x = np.cos(2 * np.pi / 10.0 * t[:, None] + 0.1 * rng.normal(size=60)) \
+        + 0.2 * rng.normal(size=(t.size, 60))
+    alive = np.ones(x.shape, bool)
+    alive[t < 150, 40:] = False
+    s = pt.order_summary(t, np.where(alive, x, 0.0), alive, start=0.0)
+    assert s.reason == "" and s.R1 > 0.95, s.reason
+    decaying = np.where(alive, x * np.exp(-t / 60.0)[:, None], 0.0)
+    assert pt.order_summary(t, decaying, alive, start=0.0).reason.startswith("not stationary")
+
+
 def test_no_oscillation_is_not_defined():
     rng = np.random.default_rng(6)
     t = np.arange(0.0, 200.0, 0.5)

@@ -176,3 +176,42 @@ def test_row_clusters_persist_only_with_conversion():
     r1, r2 = rep.R1_series[inner], rep.R2_series[inner]
     assert r1[-1] > 5 * r1[0] and r1[-1] > 5 * conv.R1_series[inner][-1]
     assert r2[0] - r2[-1] > 0.05
+
+
+def test_growth_clocks_start_spread_over_a_cycle():
+    """Cells dividing on a growth clock start uniformly over its cycle (else all would divide
+    at one instant): Kolmogorov-Smirnov against the uniform law, false alarm 1e-3."""
+    import jax
+
+    from jaxtissue.coupled import init_state
+    from jaxtissue.tissue import stripe
+
+    s = setup("sync-repress-living")
+    mesh = stripe(12, 20, s.tissue.boundary)
+    state = init_state(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0))
+    s0 = np.asarray(state.tissue.target_area)[np.asarray(mesh.cell_alive)]
+    lo, hi = float(s.tissue.S0), float(s.tissue.division_area)
+    u = np.sort((s0 - lo) / (hi - lo))
+    n = u.size
+    d = max(np.max(np.arange(1, n + 1) / n - u), np.max(u - np.arange(n) / n))
+    assert 0 <= u[0] and u[-1] < 1 and d < 1.95 / np.sqrt(n), d
+
+
+@pytest.mark.slow
+def test_synchrony_survives_a_living_tissue():
+    """The same kinetics in the static and in the living tissue (random force above the
+    threshold, division on spread growth clocks): the tissue grows and stops being a hex
+    lattice, and still synchronises (late R1 above 0.7, measured 0.81; static 0.86)."""
+    from jaxtissue.io import read_csv
+    from jaxtissue.workflows.scenarios import run_scenario
+
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = run_scenario("sync-repress-living", tmp, progress=False, gif_frames=4)
+        rows = read_csv(f"{tmp}/summary.csv")
+    t, r1 = np.asarray(rows["t"]), np.asarray(rows["R1"])
+    assert rows["cells"][-1] >= 3 * rows["cells"][0] and rows["divisions"][-1] > 100
+    assert np.nanmax(rows["non_hexagonal"]) > 0.3 and rows["t1_events"][-1] > 0
+    late = (t > 500) & np.isfinite(r1)
+    assert rec["order"]["defined"] and r1[late].mean() > 0.7

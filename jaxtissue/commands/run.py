@@ -48,8 +48,20 @@ def list_scenarios() -> str:
                      f"A_T={k.A_T:g} B_T={k.B_T:g} alpha={k.alpha:g} kpd={k.kpd:g} "
                      f"kmd={k.kmd:g} kp1={k.kp1:g} km1={k.km1:g} kp2={k.kp2:g} km2={k.km2:g} "
                      f"omega={k.omega:g} signal={k.signal}"
-                     + (f" rho={k.rho:g}" if k.signal == "repress" else ""))
+                     + (f" rho={k.rho:g}" if k.signal == "repress" else "")
+                     + f"\n    tissue: {_tissue_line(s.tissue, s.coupling)}")
     return "\n".join(lines)
+
+
+def _tissue_line(t, coupling) -> str:
+    """What the tissue does: its mechanics, the random force against the threshold, division."""
+    if not coupling.mechanics:
+        return "static lattice (no mechanics)"
+    moves = "moves" if float(t.noise) > float(t.F0) else "below the threshold: barely moves"
+    grow = (f"divides ({t.division_trigger} trigger, growth_rate={float(t.growth_rate):.3g}, "
+            f"division_area={float(t.division_area):.3g})" if t.division else "no division")
+    return (f"noise={float(t.noise):g} vs F0={float(t.F0):g} ({moves}), {grow}, "
+            f"boundary={t.boundary}")
 
 
 def run(args: argparse.Namespace) -> int:

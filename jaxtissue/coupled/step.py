@@ -299,8 +299,10 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
                key: PRNGKeyArray, *, cycle=None, queue_capacity: int = 64) -> CoupledState:
     """The random-phase start on ``mesh`` (host function; see :mod:`.start`).
 
-    ``key`` draws the phases (or the noise of a start below the Hopf curve) and, for the
-    stochastic kinetics, the counts, the queued productions and the lanes' random streams.
+    ``key`` draws the phases (or the noise of a start below the Hopf curve), for the
+    stochastic kinetics the counts, the queued productions and the lanes' random streams, and,
+    where cells divide on a growth clock (``division_trigger="reference"``), each cell's place
+    in its cycle (reference areas uniform between ``S0`` and ``division_area``).
     ``cycle``: a precomputed :func:`~jaxtissue.coupled.start.lone_cycle` (computed if None).
     """
     from ..tissue.run import init_state as tissue_init
@@ -322,5 +324,12 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
         kinetics = ssa.init_state(network, counts, k_lanes, capacity=queue_capacity,
                                   pending={"production": pending})
     n = alive.shape[0]
-    return CoupledState(tissue_init(mesh, tissue), kinetics, jnp.full((n,), -1, jnp.int32),
-                        jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    target = None
+    if tissue.division and tissue.division_trigger == "reference":
+        # Growth clocks spread evenly over one cycle: started equal, every cell would divide
+        # at the same instant, once per cycle. A stream of the key the other draws never use.
+        u = jax.random.uniform(jax.random.fold_in(key, 7), (n,), mesh.vertices.dtype)
+        target = tissue.S0 + u * (tissue.division_area - tissue.S0)
+    return CoupledState(tissue_init(mesh, tissue, target), kinetics,
+                        jnp.full((n,), -1, jnp.int32), jnp.zeros((), jnp.int32),
+                        jnp.zeros((), bool))

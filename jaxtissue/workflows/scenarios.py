@@ -23,7 +23,7 @@ import numpy as np
 from ..cost import check_cost, phase, phase_record, ssa_cost
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
-from ..params import KineticParams, TissueParams, check_positive_int, preset
+from ..params import S0_HEXAGON, KineticParams, TissueParams, check_positive_int, preset
 
 
 
@@ -134,6 +134,19 @@ SCENARIOS: dict[str, Scenario] = {
                              kinetic=dict(signal="convert", A_T=10.0, B_T=0.5, alpha=3.0),
                              rows=6, cols=10, t1=600.0, phase_window=True,
                              order_from_start=True),
+    "sync-repress-living": Scenario("sync-repress in a tissue that lives: a random force above "
+                                    "the threshold (noise = 0.1 > F0 = 0.02), cells dividing on "
+                                    "growth clocks spread over a cycle of 300 time units, T1s; "
+                                    "60 cells become ~240, about half of them not hexagonal. "
+                                    "Seed 0: R1 0.14 -> 0.81 by t = 540 (static: 0.18 -> 0.86)",
+                                    "deterministic", "fig3",
+                                    kinetic=dict(signal="repress", rho=0.05, A_T=10.0,
+                                                 B_T=0.5, alpha=3.0),
+                                    tissue=dict(noise=0.1, division=True,
+                                                division_trigger="reference",
+                                                growth_rate=S0_HEXAGON / 300),
+                                    rows=6, cols=10, t1=600.0, phase_window=True,
+                                    order_from_start=True),
     "waves-repress": Scenario("phase waves on the way to synchrony: sync-repress with alpha = "
                               "0.3 on 8 x 24; every mode decays, the longest wave 20 times more "
                               "slowly than the shortest (-7.4e-4 against -1.5e-2 per time unit). "
@@ -247,7 +260,8 @@ def frame_series(frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.nd
 
 def pattern_summary(frames, relaxation_rate: float | None = None, start: float | None = None
                     ) -> tuple[dict[str, np.ndarray], Any]:
-    """Per frame: t, cells, x_mean, x_std, R1, R2, T_total, T_drift, t1_events, divisions; and
+    """Per frame: t, cells, x_mean, x_std, R1, R2, T_total, T_drift, t1_events, divisions,
+    non_hexagonal (the share of alive cells with other than 6 sides); and
     the run's :class:`jaxtissue.patterns.OrderSummary` (R1 and R2 over the stationary window,
     from which the two per-frame columns come: NaN outside it or where not defined).
     ``relaxation_rate``: the slowest decay rate of the stable uniform state, if any (the
@@ -263,8 +277,11 @@ def pattern_summary(frames, relaxation_rate: float | None = None, start: float |
     order = order_summary(t, x, alive, start=start, relaxation_rate=relaxation_rate)
     col = {name: np.array([np.asarray(f[name]).item() for f in frames])
            for name in ("T_total", "T_drift", "t1_events", "divisions")}
+    _, sides, _ = frame_series(frames, "sides")
+    hexagons = (alive & (sides == 6)).sum(axis=1)
     return ({"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": order.R1_series,
-             "R2": order.R2_series, **col}, order)
+             "R2": order.R2_series, **col,
+             "non_hexagonal": 1 - hexagons / np.maximum(cells, 1)}, order)
 
 
 def _relaxation_rate(stability: dict[str, Any]) -> float | None:
