@@ -215,3 +215,23 @@ def test_synchrony_survives_a_living_tissue():
     assert np.nanmax(rows["non_hexagonal"]) > 0.3 and rows["t1_events"][-1] > 0
     late = (t > 500) & np.isfinite(r1)
     assert rec["order"]["defined"] and r1[late].mean() > 0.7
+
+
+@pytest.mark.slow
+def test_synchrony_in_the_stochastic_tissue():
+    """sync-repress at omega = 3 (slow-scale SSA): from the null to R1 > 0.6 late in the run
+    (measured 0.82 at t = 550 with seed 0, 0.76 with seed 1; the threshold set after those
+    runs); the deterministic tissue reaches 0.88."""
+    import tempfile
+
+    from jaxtissue.io import read_csv
+    from jaxtissue.workflows.scenarios import run_scenario
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = run_scenario("sync-repress-stochastic", tmp, progress=False, gif_frames=4)
+        rows = read_csv(f"{tmp}/summary.csv")
+    t, r1 = np.asarray(rows["t"]), np.asarray(rows["R1"])
+    null, sd = rec["order"]["null"], rec["order"]["null_sd"]
+    early, late = np.isfinite(r1) & (t < 100), np.isfinite(r1) & (t > 480)
+    assert r1[early].mean() < null + 3 * sd and r1[late].mean() > 0.6, (r1[early].mean(),
+                                                                          r1[late].mean())

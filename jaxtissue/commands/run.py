@@ -43,7 +43,9 @@ def list_scenarios() -> str:
     for name, sc in SCENARIOS.items():
         s = setup(name)
         k = s.kinetic
-        lines.append(f"{name}: {sc.description}\n    {s.coupling.kinetics}, {s.rows} x {s.cols} "
+        how = s.coupling.kinetics + (f" ({s.coupling.ssa} SSA)"
+                                     if s.coupling.kinetics == "stochastic" else "")
+        lines.append(f"{name}: {sc.description}\n    {how}, {s.rows} x {s.cols} "
                      f"cells, t1 = {s.t1:g}; A={k.A:g} B={k.B:g} tau={k.tau:g} N={int(k.N)} "
                      f"A_T={k.A_T:g} B_T={k.B_T:g} alpha={k.alpha:g} kpd={k.kpd:g} "
                      f"kmd={k.kmd:g} kp1={k.kp1:g} km1={k.km1:g} kp2={k.kp2:g} km2={k.km2:g} "

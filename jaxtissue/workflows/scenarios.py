@@ -41,6 +41,7 @@ class Scenario:
         kinetics: "deterministic" or "stochastic".
         preset: the paper's parameter set it starts from; ``kinetic`` overrides it.
         kinetic, tissue: parameter overrides (KineticParams, TissueParams names).
+        coupling: options of the coupling (e.g. ``ssa="slow-scale"``).
         rows, cols: the stripe.
         t1: end time.
         snapshots: (t1, tau) -> the times drawn in frames.png.
@@ -60,6 +61,7 @@ class Scenario:
     preset: str
     kinetic: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     tissue: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    coupling: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     rows: int = 24
     cols: int = 65
     t1: float = 340.0
@@ -134,6 +136,16 @@ SCENARIOS: dict[str, Scenario] = {
                              kinetic=dict(signal="convert", A_T=10.0, B_T=0.5, alpha=3.0),
                              rows=6, cols=10, t1=600.0, phase_window=True,
                              order_from_start=True),
+    "sync-repress-stochastic": Scenario("sync-repress in the stochastic tissue (slow-scale SSA, "
+                                        "omega = 3: x ~ 60 molecules per cell): R1 0.24 -> "
+                                        "0.82 by t = 550 with seed 0 (0.37 -> 0.76 with seed "
+                                        "1); at omega = 1 it reaches only ~0.49, at omega = 10 "
+                                        "0.76, the deterministic run 0.88",
+                                        "stochastic", "fig3",
+                                        kinetic=dict(signal="repress", rho=0.05, A_T=10.0,
+                                                     B_T=0.5, alpha=3.0, omega=3.0),
+                                        coupling=dict(ssa="slow-scale"), rows=6, cols=10, t1=600.0, phase_window=True,
+                                        order_from_start=True),
     "sync-repress-living": Scenario("sync-repress in a tissue that lives: a random force above "
                                     "the threshold (noise = 0.1 > F0 = 0.02), cells dividing on "
                                     "growth clocks spread over a cycle of 300 time units, T1s; "
@@ -192,7 +204,7 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     kin_names = {f.name for f in dataclasses.fields(KineticParams)} | {"delta", "eps", "sigma"}
     tis_names = {f.name for f in dataclasses.fields(TissueParams)}
     groups: dict[str, dict[str, Any]] = {"kinetic": dict(sc.kinetic), "tissue": dict(sc.tissue),
-                                         "coupling": {}}
+                                         "coupling": dict(sc.coupling)}
     for key, value in (overrides or {}).items():
         if key in _COUPLING_FIELDS:
             groups["coupling"][key] = value
