@@ -81,6 +81,11 @@ def _one_period(t1, tau):
     return tuple(t1 - 2 * tau * k / 4 for k in (3, 2, 1, 0))
 
 
+# The numbers at which the stability of the synchronous orbit (jaxtissue.orbits.sync_stability)
+# puts synchrony with the repressive signal (every spatial mode decays on 6 x 10, the slowest at
+# -1.3e-2 per time unit); with "convert" they are the printed model's control.
+SYNC_REPRESS = {"signal": "repress", "rho": 0.05, "A_T": 10.0, "B_T": 0.5, "alpha": 3.0}
+
 SCENARIOS: dict[str, Scenario] = {
     "fig3a": Scenario("Fig. 3a: deterministic tissue, the printed numbers (A = 500, N = 1, "
                       "B_T = 1): the uniform state is stable", "deterministic", "fig3",
@@ -99,7 +104,7 @@ SCENARIOS: dict[str, Scenario] = {
                      "repressing X production (the sync-repress numbers), with the printed "
                      "model (T converted into X, sync-convert) beside it as the control",
                      "deterministic", "fig3",
-                     kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5, alpha=3.0),
+                     kinetic=SYNC_REPRESS,
                      rows=6, cols=10, t1=600.0, phase_window=True, order_from_start=True,
                      control="sync-convert"),
     "small": Scenario("a small stochastic stripe below Hopf (A = 20, B = 5, tau = 6) coupled "
@@ -119,21 +124,18 @@ SCENARIOS: dict[str, Scenario] = {
                              "or anti-phase clusters were found", "stochastic", "fig4",
                              kinetic=dict(N=8, A_T=5.0, alpha=3.0, B_T=0.1), rows=12, cols=20,
                              t1=120.0, snapshots=_span, phase_window=True),
-    # Where the stability of the synchronous orbit (jaxtissue.orbits.sync_stability) puts
-    # synchrony: with T repressing X production every spatial mode decays; the same numbers
-    # with the printed conversion of T into X are the control, unstable at every mode.
+    # Synchrony where the stability of the synchronous orbit puts it (SYNC_REPRESS), and the
+    # printed conversion of T into X at the same numbers as the control, unstable at every mode.
     "sync-repress": Scenario("synchrony from random phases: T represses X production (signal = "
                              "repress, rho = 0.05, A_T = 10, B_T = 0.5, alpha = 3); every "
                              "spatial mode of the synchronous orbit decays (the slowest at "
                              "-1.3e-2 per time unit on 6 x 10)", "deterministic", "fig3",
-                             kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5,
-                                          alpha=3.0),
-                             rows=6, cols=10, t1=600.0, phase_window=True,
+                             kinetic=SYNC_REPRESS, rows=6, cols=10, t1=600.0, phase_window=True,
                              order_from_start=True),
     "sync-convert": Scenario("the control of sync-repress: the same numbers with T converted "
                              "into X as printed (signal = convert); the synchronous orbit is "
                              "unstable at every spatial mode (+1.9e-3 to +2.0e-3 on 6 x 10)", "deterministic", "fig3",
-                             kinetic=dict(signal="convert", A_T=10.0, B_T=0.5, alpha=3.0),
+                             kinetic={**SYNC_REPRESS, "signal": "convert"},
                              rows=6, cols=10, t1=600.0, phase_window=True,
                              order_from_start=True),
     "sync-repress-stochastic": Scenario("sync-repress in the stochastic tissue (slow-scale SSA, "
@@ -142,8 +144,7 @@ SCENARIOS: dict[str, Scenario] = {
                                         "1); at omega = 1 it reaches only ~0.49, at omega = 10 "
                                         "0.76, the deterministic run 0.88",
                                         "stochastic", "fig3",
-                                        kinetic=dict(signal="repress", rho=0.05, A_T=10.0,
-                                                     B_T=0.5, alpha=3.0, omega=3.0),
+                                        kinetic={**SYNC_REPRESS, "omega": 3.0},
                                         coupling=dict(ssa="slow-scale"), rows=6, cols=10, t1=600.0, phase_window=True,
                                         order_from_start=True),
     "sync-repress-living": Scenario("sync-repress in a tissue that lives: a random force above "
@@ -152,8 +153,7 @@ SCENARIOS: dict[str, Scenario] = {
                                     "60 cells become ~240, about half of them not hexagonal. "
                                     "Seed 0: R1 0.14 -> 0.81 by t = 540 (static: 0.18 -> 0.86)",
                                     "deterministic", "fig3",
-                                    kinetic=dict(signal="repress", rho=0.05, A_T=10.0,
-                                                 B_T=0.5, alpha=3.0),
+                                    kinetic=SYNC_REPRESS,
                                     tissue=dict(noise=0.1, division=True,
                                                 division_trigger="reference",
                                                 growth_rate=S0_HEXAGON / 300),
@@ -168,8 +168,7 @@ SCENARIOS: dict[str, Scenario] = {
                               "once or twice around the 24 columns; R1 > 0.8 from t = 692. Seed "
                               "1: 3 rows stay twisted once and R1 ~0.58 up to t = 750",
                               "deterministic", "fig3",
-                              kinetic=dict(signal="repress", rho=0.05, A_T=10.0, B_T=0.5,
-                                           alpha=0.3),
+                              kinetic={**SYNC_REPRESS, "alpha": 0.3},
                               rows=8, cols=24, t1=900.0, phase_window=True,
                               order_from_start=True),
 }
