@@ -28,8 +28,11 @@ def test_run_writes_every_file_and_they_agree(demo):
     summary = read_csv(demo / "summary.csv")
     record = json.loads((demo / "run.json").read_text())
     assert list(summary) == ["t", "cells", "x_mean", "x_std", "R1", "R2", "T_total", "T_drift",
-                             "t1_events", "divisions"]
+                             "t1_events", "divisions", "non_hexagonal"]
     np.testing.assert_allclose(summary["t"], np.arange(13.0))
+    sides, alive = ds["sides"].values, ds["alive"].values.astype(bool)
+    np.testing.assert_allclose(summary["non_hexagonal"],
+                               ((sides != 6) & alive).sum(1) / alive.sum(1))
     np.testing.assert_allclose(ds["time"], summary["t"])
     # The summary is the file's fields reduced: x = X / omega, T_total the sum of T.
     x = np.asarray(ds["X"]) / record["parameters"]["omega"]
