@@ -40,6 +40,7 @@ from jaxtissue.ssa.slow_scale import default_y_max
 from jaxtissue.cost import event_rate
 from jaxtissue.workflows.scenarios import setup
 
+from _record import Tables, add_json_option
 from _timing import best
 
 
@@ -162,7 +163,14 @@ def main():
     ap.add_argument("--steps", type=int, default=40, help="mechanics steps per timed scan")
     ap.add_argument("--t1", type=float, default=340.0, help="end time of the fig3a run")
     ap.add_argument("--quick", action="store_true", help="t1 = 40 for fig3a")
+    add_json_option(ap)
     a = ap.parse_args()
+    tables = Tables(a.json)
+    tables.table("parts", f"cost per mechanics step dt = 0.05, {a.rows * a.cols} cells",
+                 ["part", "ms per step"])
+    tables.table("events", f"stochastic events/s, {a.rows * a.cols} lanes, 20 windows of 0.05",
+                 ["numbers", "SSA", "what", "events", "s", "M events/s", "/ engine alone"])
+    tables.table("runs", "whole runs", ["run", "t1", "seconds", "what"])
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"jax {jax.__version__}, {jax.devices()[0]}, float32, {cores} of {os.cpu_count()} "
           f"cores, XLA_FLAGS={os.environ.get('XLA_FLAGS', '(default)')}, load "
@@ -170,10 +178,13 @@ def main():
     print(f"\n1. cost per mechanics step dt = 0.05, {a.rows * a.cols} cells")
     for name, sec in parts(a.rows, a.cols, a.steps):
         print(f"  {name:52s} {sec * 1e3:9.3f} ms")
+        tables.row("parts", name, round(sec * 1e3, 4))
     t1 = 40.0 if a.quick else a.t1
     sec, n = fig3a(t1)
     print(f"\n2. fig3a to t = {t1:g}: {sec:.1f} s compiled ({n} frames); t = 340 projected "
           f"{sec * 340 / t1:.0f} s (target <= 10 s)")
+    tables.row("runs", "fig3a, deterministic, 1560 cells", t1, round(sec, 2),
+               f"compiled; {n} frames")
     for name, method in (("small", "exact"), ("fig3b", "slow-scale")):
         rate = events_rate(a.rows, a.cols, 20, name, method)
         print(f"\n3. stochastic events/s, {a.rows * a.cols} lanes, 20 windows of 0.05 ({name} "
@@ -181,6 +192,9 @@ def main():
         for what, (ev, sec) in rate.items():
             print(f"  {what:24s} {ev:12d} events {sec:8.3f} s {ev / sec / 1e6:8.2f} M events/s")
         (ea, sa) = rate["engine alone"]
+        for what, (ev, sec) in rate.items():
+            tables.row("events", name, method, what, ev, round(sec, 4),
+                       round(ev / sec / 1e6, 2), round((ev / sec) / (ea / sa), 3))
         for what in ("coupled, frozen tissue", "coupled step"):
             ec, sc = rate[what]
             print(f"  {what} / alone: {(ec / sc) / (ea / sa):.2f} (target >= 0.8)")
@@ -202,6 +216,9 @@ def main():
             wall = max(total / per_s, slow_step * s.t1 / float(s.tissue.dt))
             print(f"  {name} {method:10s}: {r:9.3g} events per cell and time unit at x* = "
                   f"{x:.1f}; {total:.2g} events on {cells} cells, ~{wall:.0f} s")
+            tables.row("runs", f"{name}, {method} SSA (projected)", s.t1, round(wall),
+                       f"{total:.2g} events")
+    tables.write()
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from _record import Tables, add_json_option
+
 HERE = Path(__file__).resolve().parent
 JITCDDE_PYTHON = HERE / ".bench-env-dde" / "bin" / "python"
 # jitcdde's step_on_discontinuities integrates past t = 10 on the tissue; errors count from 20.
@@ -212,7 +214,9 @@ def main() -> None:
     parser.add_argument("--reference-rtol", type=float, default=1e-11)
     parser.add_argument("--advance-only", action="store_true",
                         help="only the per-step cost of advance() for the 1560-cell tissue")
+    add_json_option(parser)
     opts = parser.parse_args()
+    tables = Tables(opts.json)
     import jax
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, "
@@ -246,20 +250,30 @@ def main() -> None:
         cells = 1 if problem == "lone" else len(spec["phase"])
         print(f"\n{problem}: {cells} cell(s), error = max|x - x_ref| / max|x_ref| over "
               f"t in [{SAVE_FROM:g}, {opts.t1:g}]")
+        tables.table(problem, f"{problem}: {cells} cell(s) to t = {opts.t1:g}; error = "
+                     f"max|x - x_ref| / max|x_ref| over t in [{SAVE_FROM:g}, {opts.t1:g}]",
+                     ["solver", "setting", "dtype", "compile s", "run s", "error",
+                      "jitcdde / run"], precision="as the dtype column says")
         print(f"{'solver':28s} {'setting':18s} {'dtype':5s} {'compile s':>9s} {'run s':>8s} "
               f"{'error':>9s} {'jitcdde/run':>11s}")
         for name, setting, dtype, comp, run, err in rows:
             print(f"{name:28s} {setting:18s} {dtype:5s} {comp:9.2f} {run:8.3f} {err:9.2e} "
                   f"{jit_run / run:11.1f}")
+            tables.row(problem, name, setting, dtype, round(comp, 2), round(run, 3),
+                       float(f"{err:.2e}"), round(jit_run / run, 1))
         sys.stdout.flush()
     if opts.advance_only or "lattice" in problems:
         spec = spec_of("lattice", opts.t1)
         print("\nadvance() for 1560 cells, inside one jitted scan over calls (dt_mech = 0.05):")
+        tables.table("advance", "advance() for 1560 cells inside one jitted scan over calls "
+                     "(dt_mech = 0.05)", ["method", "dt", "steps per call", "us per step"])
         print(f"{'method':6s} {'dt':>6s} {'steps/call':>10s} {'us/step':>8s}")
         for method, dt, per_call in (("euler", 0.005, 10), ("euler", 0.005, 1200),
                                      ("rk4", 0.025, 2), ("rk4", 0.025, 240)):
             cost = advance_cost(spec, method, dt, per_call, max(1, 6000 // per_call))
             print(f"{method:6s} {dt:6g} {per_call:10d} {cost * 1e6:8.1f}")
+            tables.row("advance", method, dt, per_call, round(cost * 1e6, 1))
+    tables.write()
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ import numpy as np
 import jaxtissue as jt
 from jaxtissue import devices as dv
 
+from _record import Tables, add_json_option
 from _timing import best
 
 COLS = 65
@@ -220,7 +221,11 @@ def main():
     ap.add_argument("--barrier", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dde-t340", action="store_true",
                     help="also the 1560-cell DDE run to t = 340 (68000 steps)")
+    add_json_option(ap)
     args = ap.parse_args()
+    tables = Tables(args.json)
+    tables.table("parts", "throughput per part and size",
+                 ["part", "size", "devices", "value", "unit"])
     if args.rank is not None:
         return ssa_worker(args.lanes[0], args.steps, args.repeats, args.rank, args.processes,
                           args.barrier)
@@ -236,11 +241,14 @@ def main():
                 ev, sec = ssa_processes(lanes, args.steps, args.repeats, args.processes)
                 print(f"{lanes:>10} {str(args.processes) + ' pr':>7} {args.steps:>7} {ev:>11} "
                       f"{sec:>8.3f} {ev / sec / 1e6:>8.1f} {'':>9} {'':>10}", flush=True)
+                tables.row("parts", "ssa", lanes, f"{args.processes} processes",
+                           round(ev / sec / 1e6, 1), "M events/s")
                 continue
             n = dv.check_devices(args.devices)
             ev, sec, comp, same = ssa_rate(lanes, args.steps, n, args.repeats)
             print(f"{lanes:>10} {n:>7} {args.steps:>7} {ev:>11} {sec:>8.3f} "
                   f"{ev / sec / 1e6:>8.1f} {comp:>9.1f} {str(same):>10}", flush=True)
+            tables.row("parts", "ssa", lanes, n, round(ev / sec / 1e6, 1), "M events/s")
     n_cells = dv.check_devices(args.devices) if args.shard_cells else 1
     if "dde" in args.parts:
         for cells in args.cells:
@@ -248,6 +256,7 @@ def main():
             per = dde_step(cells, steps, args.repeats, n_cells)
             print(f"dde {cells} cells on {n_cells} device(s): {per * 1e6:.1f} us per Euler step "
                   f"({steps} steps)", flush=True)
+            tables.row("parts", "dde", cells, n_cells, round(per * 1e6, 1), "us per Euler step")
         if args.dde_t340:
             print(f"dde 1560 cells to t = 340: {dde_step(1560, 68000, args.repeats) * 68000:.3f} s",
                   flush=True)
@@ -256,11 +265,17 @@ def main():
             f, s = mech_times(cells, 50, 10 * args.repeats, n_cells)
             print(f"mech {cells} cells on {n_cells} device(s): force {f * 1e3:.3f} ms, step in scan {s * 1e3:.3f} ms",
                   flush=True)
+            tables.row("parts", "mechanics force", cells, n_cells, round(f * 1e3, 3), "ms")
+            tables.row("parts", "mechanics step in a scan", cells, n_cells, round(s * 1e3, 3),
+                       "ms")
     if "coupled" in args.parts:
         for cells in args.cells:
             per = coupled_step(cells, 20, args.repeats, n_cells)
             print(f"coupled {cells} cells on {n_cells} device(s): {per * 1e3:.2f} ms per dt_mech "
                   "step", flush=True)
+            tables.row("parts", "coupled step", cells, n_cells, round(per * 1e3, 2),
+                       "ms per dt_mech")
+    tables.write()
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ from jaxtissue.bifurcation import _float64
 from jaxtissue.tissue import stripe
 from jaxtissue.workflows.sweep import stochastic_frames
 
+from _record import Tables, add_json_option
+
 TISSUE = dict(N=1, A=20.0, A_T=100.0, B_T=2.0, alpha=1.5, kpd=200.0, kp1=1000.0)
 
 
@@ -41,7 +43,9 @@ def main() -> None:
     ap.add_argument("--burn", type=float, default=20.0)
     ap.add_argument("--rows", type=int, default=4)
     ap.add_argument("--cols", type=int, default=6)
+    add_json_option(ap)
     args = ap.parse_args()
+    tables = Tables(args.json)
     tissue = jt.TissueParams()
     setup = types.SimpleNamespace(
         coupling=cp.Coupling(kinetics="stochastic", ssa="slow-scale", mechanics=False),
@@ -67,6 +71,10 @@ def main() -> None:
         print(f"x* = {float(ss.x):.4g}, measured mean x = {x.mean():.4g}; T per cell "
               f"{omega * float(ss.theta):.4g}; Eq. 12 moves nothing across an edge unless the "
               f"counts differ by {1 / (float(tissue.dt) * float(kp.alpha)):.3g}")
+        key = f"omega={omega:g}"
+        tables.table(key, f"mode powers at omega = {omega:g}, {args.rows} x {args.cols} stripe, "
+                     f"{args.seeds} seeds", ["bin", "mu", "modes", "predicted power",
+                                             "measured power", "z", "measured / predicted"])
         print("| bin | mu | modes | predicted power | measured power | z | measured / predicted |")
         print("| --- | --- | --- | --- | --- | --- | --- |")
         chi = []
@@ -78,11 +86,14 @@ def main() -> None:
             chi.append(z * z)
             print(f"| {b} | {mu:.3f} | {int(k.sum())} | {pred:.4g} | {got:.4g} | {z:+.2f} | "
                   f"{got / pred:.3f} |")
+            tables.row(key, b, round(float(mu), 3), int(k.sum()), float(f"{pred:.4g}"),
+                       float(f"{got:.4g}"), round(float(z), 2), round(float(got / pred), 3))
         rest = modes.bin != 0
         ratio = meas[:, rest].sum(axis=1).mean() / expect[rest].sum()
         print(f"sum of z^2 = {sum(chi):.1f} over {len(chi)} bins; uniform mode measured / "
               f"predicted {meas[:, 0].mean() / expect[0]:.3f}, all other modes together "
               f"{ratio:.3f}")
+    tables.write()
 
 
 if __name__ == "__main__":

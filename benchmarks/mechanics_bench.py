@@ -43,6 +43,8 @@ import numpy as np
 from jaxtissue import TissueParams
 from jaxtissue.tissue import Mesh, energy, forces, from_polygons, mechanics_step, stripe
 
+from _record import Tables, add_json_option
+
 
 def open_patch(rows: int, cols: int, jitter: float, seed: int = 0) -> tuple[np.ndarray, list]:
     """Vertices and CCW rings of an open rows x cols patch of unit hexagons (jittered)."""
@@ -192,6 +194,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--scan-steps", type=int, default=50)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
+    add_json_option(ap)
     args = ap.parse_args()
     if args.worker is not None:
         with_ty = args.worker * args.cols <= args.tyssue_max_cells
@@ -227,6 +230,19 @@ def main():
 
     print(f"\nat {first['cells']} cells (tyssue float64; median times; headline: float64 "
           "against float64):")
+    tables = Tables(args.json)
+    tables.table("headline", f"{first['cells']} cells, median times; ratio = tyssue / jaxtissue",
+                 ["what", "tyssue", "jaxtissue float64 (float32)", "ratio float64 (float32)"],
+                 precision="jaxtissue float64 and float32; tyssue float64")
+    for what, ty, key in (("force evaluation", ty_f, "force"),
+                          ("Euler step, one jitted call", ty_s, "step"),
+                          ("Euler step in a scan, guard off", ty_s, "scan_step_off"),
+                          ("Euler step in a scan, guard on", ty_s, "scan_step")):
+        a, b = first["f64"][key], first["f32"][key]
+        tables.row("headline", what, f"{1e3 * ty:.3g} ms", f"{1e3 * a:.3g} ms ({1e3 * b:.3g} ms)",
+                   f"{ty / a:.0f}x ({ty / b:.0f}x)")
+    tables.row("headline", "compile time of the scan", "",
+               f"{first['f64']['compile']:.2g} s ({first['f32']['compile']:.2g} s)", "")
     print(line("force evaluation", ty_f, "force"))
     print(line("Euler step (one call)", ty_s, "step"))
     print(line("Euler step (in a jitted scan, guard on)", ty_s, "scan_step"))
@@ -238,6 +254,9 @@ def main():
           "float64 step, peak RSS of the process):")
     print(f"{'cells':>8} {'jax call':>15} {'jax scan':>15} {'us/cell f64':>11} {'XLA MB':>7} "
           f"{'RSS MB':>7} {'tyssue':>9} {'ratio f64 scan':>14}")
+    tables.table("scaling", "time per Euler step, ms, float64 / float32",
+                 ["cells", "jax call", "jax scan", "us/cell f64", "XLA MB", "RSS MB", "tyssue ms",
+                  "ratio f64 scan"], precision="float64 / float32")
     for row in rows:
         ty = row.get("ty_step")
         ty_ms = "" if ty is None else f"{1e3 * ty:.1f}"
@@ -248,6 +267,11 @@ def main():
               f"{1e6 * d['scan_step'] / row['cells']:>11.3f} "
               f"{(d['bytes'] or 0) / 2**20:>7.1f} {row['jax_rss_mb']:>7.0f} "
               f"{ty_ms:>9} {ratio:>14}")
+        tables.row("scaling", row["cells"], f"{1e3 * d['step']:.3f} / {1e3 * f['step']:.3f}",
+                   f"{1e3 * d['scan_step']:.3f} / {1e3 * f['scan_step']:.3f}",
+                   round(1e6 * d["scan_step"] / row["cells"], 3),
+                   round((d["bytes"] or 0) / 2**20, 1), round(row["jax_rss_mb"]), ty_ms, ratio)
+    tables.write()
 
 
 if __name__ == "__main__":

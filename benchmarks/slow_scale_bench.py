@@ -25,8 +25,10 @@ import jaxtissue as jt
 from jaxtissue.ssa.network import AUTOREPRESSOR_SPECIES
 from jaxtissue.ssa.slow_scale import slow_variable
 
+from _record import Tables, add_json_option
 
-def spectrum_side_by_side(seeds: int, t1: float) -> None:
+
+def spectrum_side_by_side(seeds: int, t1: float, tables: Tables) -> None:
     p = jt.preset("fig2b")
     rows = {}
     # The workflow's engine-independent set-up (steady state, linear-noise spectrum: ~15-20 s
@@ -46,12 +48,18 @@ def spectrum_side_by_side(seeds: int, t1: float) -> None:
     ex, sl = rows["exact"][0], rows["slow-scale"][0]
     print(f"\nFig. 2b spectrum, {seeds} seeds, t = 0..{t1:g} (wall: first call, including the "
           f"engine's compilation, and second call, compiled; load {os.getloadavg()[0]:.1f})")
+    tables.table("spectrum", f"Fig. 2b spectrum, {seeds} seeds, t = 0..{t1:g}",
+                 ["engine", "events", "wall, first call (s)", "wall, compiled (s)",
+                  "omega_1 (4 groups)", "peaks"])
     print("| engine | events | wall first (s) | wall second (s) | omega_1 (4 groups) | peaks |")
     print("| --- | --- | --- | --- | --- | --- |")
     for ssa, (res, wall) in rows.items():
         print(f"| {ssa} | {res.events:.4g} | {wall[0]:.2f} | {wall[1]:.2f} | "
               f"{res.omega1:.4f} +- {res.omega1_err:.4f} | "
               + ", ".join(f"{w:.3f}" for w in res.peaks) + " |")
+        tables.row("spectrum", ssa, f"{res.events:.3g}", round(wall[0], 2), round(wall[1], 2),
+                   f"{res.omega1:.4f} +- {res.omega1_err:.4f}",
+                   ", ".join(f"{w:.3f}" for w in res.peaks))
     w_ex, w_sl = rows["exact"][1], rows["slow-scale"][1]
     z = (ex.omega1 - sl.omega1) / math.hypot(ex.omega1_err, sl.omega1_err)
     band = (ex.omega > 0.1) & (ex.omega < 3.0)
@@ -63,12 +71,16 @@ def spectrum_side_by_side(seeds: int, t1: float) -> None:
           f"X {level:.3f}, total protein {level_slow:.3f}")
 
 
-def separation_table(lanes: int, t1: float) -> None:
+def separation_table(lanes: int, t1: float, tables: Tables) -> None:
     base = jt.preset("fig2b")
     ts = np.arange(40.0, t1, 0.25)
     ix = AUTOREPRESSOR_SPECIES.index("X")
     print(f"\nError of the reduction against the time-scale separation ({lanes} lanes, t = 40.."
           f"{t1:g}; per-lane time means and variances; z = two-sample score over lanes)")
+    tables.table("separation", f"error of the reduction against the time-scale separation "
+                 f"({lanes} lanes, t = 40..{t1:g})",
+                 ["kmd = km1 = km2", "quantity", "exact", "slow-scale", "z",
+                  "events exact / slow"])
     print("| kmd = km1 = km2 | quantity | exact | slow-scale | z | events exact / slow |")
     print("| --- | --- | --- | --- | --- | --- |")
     for scale in (1.0, 0.1, 0.01):
@@ -88,6 +100,8 @@ def separation_table(lanes: int, t1: float) -> None:
                                                          + fs.var(ddof=1) / lanes)
                 print(f"| {p.kmd:g} | {what} {name} | {fe.mean():.3f} | {fs.mean():.3f} | "
                       f"{z:+.1f} | {ratio:.0f} |")
+                tables.row("separation", f"{p.kmd:g}", f"{what} {name}", round(fe.mean(), 3),
+                           round(fs.mean(), 3), f"{z:+.1f}", f"{ratio:.0f}x")
 
 
 def main() -> None:
@@ -98,12 +112,15 @@ def main() -> None:
     ap.add_argument("--t1-separation", type=float, default=400.0)
     ap.add_argument("--skip-spectrum", action="store_true")
     ap.add_argument("--skip-separation", action="store_true")
+    add_json_option(ap)
     args = ap.parse_args()
+    tables = Tables(args.json)
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}")
     if not args.skip_spectrum:
-        spectrum_side_by_side(args.seeds, args.t1)
+        spectrum_side_by_side(args.seeds, args.t1, tables)
     if not args.skip_separation:
-        separation_table(args.lanes, args.t1_separation)
+        separation_table(args.lanes, args.t1_separation, tables)
+    tables.write()
 
 
 if __name__ == "__main__":

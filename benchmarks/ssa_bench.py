@@ -47,6 +47,8 @@ import numpy as np
 import jaxtissue as jt
 from jaxtissue import devices as dv
 
+from _record import Tables, add_json_option
+
 
 def precision() -> str:
     """jaxtissue's float precision in this run: f32 by default, f64 under JAX_ENABLE_X64=1."""
@@ -380,7 +382,12 @@ def main():
                     help="runs per output step of the transient delay-bias table (0: skip it)")
     ap.add_argument("--cases", nargs="+", default=["i", "ii", "iii"], choices=["i", "ii", "iii"],
                     help="cases to run (i includes i')")
+    add_json_option(ap)
     args = ap.parse_args()
+    tables = Tables(args.json)
+    tables.table("cases", "events/s of each case; ratio = jaxtissue events/s over the tool's",
+                 ["case", "tool", "events", "s", "M events/s", "ratio", "compile s"],
+                 precision=f"jaxtissue {precision()}, the other tools float64")
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
     print(f"jax {jax.__version__}; {jax.device_count()} x {jax.devices()[0].platform}; "
           f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; processors {cores} of "
@@ -409,6 +416,8 @@ def main():
         comp = COMPILE.get((case, tool))
         print(f"{case:<52} {tool:<52} {ev:>11d} {sec:>8.3f} {rate:>8.3f} {ratio:>7.1f} "
               + (f"{comp:>9.2f}" if comp is not None else ""))
+        tables.row("cases", case, tool, ev, round(sec, 4), round(rate, 3), round(ratio, 1),
+                   None if comp is None else round(comp, 2))
     print("ratio = jaxtissue events/s over the tool's on the same case (the first jaxtissue row "
           "of the case); rates exclude compilation")
     needs = [(tool, ev / sec / 1e6) for case, tool, ev, sec in rows
@@ -419,6 +428,7 @@ def main():
               + " (one lane, call overhead included)")
     if need:
         print(f"the step bioscrape needs at {args.transient_runs} runs (transient table): tau/{need}")
+    tables.write()
 
 
 if __name__ == "__main__":

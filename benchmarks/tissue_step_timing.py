@@ -21,6 +21,8 @@ import numpy as np
 from jaxtissue import TissueParams
 from jaxtissue.tissue import forces, init_state, mechanics_step, run_chunk, stripe
 
+from _record import Tables, add_json_option
+
 
 def _time(fn, repeats):
     jax.block_until_ready(fn())  # compile
@@ -40,7 +42,11 @@ def main():
                     help="multiply the number of rows by each (1560 -> 15600 cells for 10)")
     ap.add_argument("--steps", type=int, default=50, help="steps per timed scan")
     ap.add_argument("--repeats", type=int, default=5)
+    add_json_option(ap)
     args = ap.parse_args()
+    tables = Tables(args.json)
+    tables.table("steps", "vertex-model kernels, ms per step (fastest repeat of a jitted scan)",
+                 ["cells", "force ms", "mechanics step ms", "full step ms", "full us/cell"])
     p = TissueParams()
     key = jax.random.key(0)
     print(f"device: {jax.devices()[0].device_kind}")
@@ -70,6 +76,9 @@ def main():
                        args.repeats) / args.steps
         print(f"{n:>8} {1e3 * t_force:>10.3f} {1e3 * t_mech:>13.3f} {1e3 * t_full:>13.3f} "
               f"{1e6 * t_full / n:>13.3f}")
+        tables.row("steps", n, round(1e3 * t_force, 4), round(1e3 * t_mech, 4),
+                   round(1e3 * t_full, 4), round(1e6 * t_full / n, 4))
+    tables.write()
 
 
 if __name__ == "__main__":

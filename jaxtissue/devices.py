@@ -21,7 +21,7 @@ import os
 import socket
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import Any
 
 import jax
@@ -136,7 +136,7 @@ def split_mesh(devices: int | None = None) -> Mesh | None:
     return None if mesh.devices.size == 1 else mesh
 
 
-def shard_cells(tree, mesh: Mesh | None, sizes: Sequence[int]):
+def shard_cells(tree, mesh: Mesh | None, sizes: Collection[int]):
     """``tree`` with every array leaf split over ``mesh`` along its first axis whose size is
     one of ``sizes`` (the cell and vertex slot counts) and a multiple of the device count; the
     other array leaves are copied to every device of the mesh (so that one jitted call takes

@@ -24,13 +24,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .neighbours import Neighbours, neighbour_sum
 from .params import KineticParams, check_positive
 
 
-def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
+def cell_rhs(t: Any, x: Float[ArrayLike, "*C"], x_delayed: Float[ArrayLike, "*C"],
              params: KineticParams) -> Float[Array, "*C"]:
     """dx/dt of lone cells (no T): ``(A / (1 + K x(t-tau)^2) - B x) / (1 + 4 c x)``.
 
@@ -43,7 +43,7 @@ def cell_rhs(t: Any, x: Float[Array, "*C"], x_delayed: Float[Array, "*C"],
 
 
 def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Array, "*C"]],
-                  y_delayed: tuple[Float[Array, "*C"], Float[Array, "*C"]],
+                  y_delayed: tuple[Float[Array, "*C"], Any],
                   exchange: Float[Array, "*C"], production_scale: Any = 1.0
                   ) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
     """(dx/dt, dtheta/dt) of cells given the T they exchange with their neighbours, Eqs. 10-11.
@@ -67,7 +67,7 @@ def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Arra
 
 
 def tissue_rhs(t: Any, y: tuple[Float[Array, " C"], Float[Array, " C"]],
-               y_delayed: tuple[Float[Array, " C"], Float[Array, " C"]],
+               y_delayed: tuple[Float[Array, " C"], Any],
                args: tuple[KineticParams, Neighbours]
                ) -> tuple[Float[Array, " C"], Float[Array, " C"]]:
     """(dx/dt, dtheta/dt) of a tissue of C cells, Eqs. 10-11.

@@ -20,7 +20,7 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     assert list(table) == ["omega", "power", "power_lna", "power_slow"]
     w = table["omega"]
     np.testing.assert_allclose(np.diff(w), 2 * np.pi / 64, rtol=1e-5)
-    # power_lna against the closed form of the linear-noise spectrum (README, docs/model.md
+    # power_lna against the closed form of the linear-noise spectrum (docs/ssa.md, docs/model.md
     # section 4), from x*, g and the feedback gain p computed here in numpy.
     p = jt.preset("fig2b")
     A, B, K, tau, c = (float(v) for v in (p.A, p.B, p.K, p.tau, p.c))
@@ -44,7 +44,7 @@ def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
     assert all(w[0] < f < w[-1] for f in peaks["peaks"])
     # A smoke test of the peak: with 8 short runs the fundamental is found, not a harmonic
     # (1.4, 2.3), but its spread (single runs jump between harmonics) cannot tell the two
-    # propensity conventions apart (0.454 against 0.471 at 200 seeds, README): their rates are
+    # propensity conventions apart (0.454 against 0.471 at 200 seeds, docs/ssa.md): their rates are
     # tested in test_ssa_master_equation.py, the peak against the LNA's in
     # test_spectrum_approaches_linear_noise_as_omega_grows (slow).
     assert 0.3 < peaks["omega1"] < 0.7

@@ -254,7 +254,7 @@ def _tuning(lanes: int, queued, total) -> tuple[int, int, int]:
     return t["block"], t["inner"], t["tail"]
 
 
-def _channel_name(network: Network, k: int) -> str:
+def _channel_name(network: Network, k: int | np.integer) -> str:
     return network.names[list(network.channel).index(k)]
 
 

@@ -18,7 +18,7 @@ from .mesh import DEFAULT_K_MAX, Mesh, ring_neighbours
 from .topology import validate_mesh
 
 
-def from_polygons(vertices, cells: Sequence[Sequence[int]], *, box=None,
+def from_polygons(vertices, cells: Sequence[Sequence[int]] | np.ndarray, *, box=None,
                   periodic: tuple[bool, bool] = (False, False), pinned=None,
                   k_max: int = DEFAULT_K_MAX, cell_capacity: int | None = None,
                   vertex_capacity: int | None = None) -> Mesh:
