@@ -293,6 +293,7 @@ def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
     path = Path(path)
     alive = _stack(frames, "alive", False).astype(bool)
     dead = ~alive
+    sides = np.where(alive, _stack(frames, "sides", 0), 0).astype(np.int32)
 
     def cell_field(name):
         a = _stack(frames, name, np.nan).astype(float)
@@ -301,8 +302,7 @@ def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
 
     data = {"alive": (("time", "cell"), alive.astype(np.int8)),
             "mother": (("time", "cell"), _stack(frames, "mother", -1).astype(np.int32)),
-            "sides": (("time", "cell"), np.where(alive, _stack(frames, "sides", 0), 0)
-                      .astype(np.int32)),
+            "sides": (("time", "cell"), sides),
             "area": cell_field("area"), "x": cell_field("x")}
     if "theta" in frames[0]:
         data["theta"] = cell_field("theta")
@@ -314,10 +314,16 @@ def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
     centroid = _stack(frames, "centroid", np.nan).astype(float)
     centroid[dead] = np.nan
     data["centroid"] = (("time", "cell", "xy"), centroid)
-    data["vertices"] = (("time", "vertex", "xy"), _stack(frames, "vertices", np.nan).astype(float))
-    data["vertex_alive"] = (("time", "vertex"), _stack(frames, "vertex_alive", False)
-                            .astype(np.int8))
-    data["rings"] = (("time", "cell", "k"), _stack(frames, "rings", -1).astype(np.int32))
+    # Free slots are written as NaN / -1 whatever they hold in memory, so that a file does not
+    # depend on when capacities grew (a resumed run grows them at other chunk boundaries).
+    vertex_alive = _stack(frames, "vertex_alive", False).astype(bool)
+    vertices = _stack(frames, "vertices", np.nan).astype(float)
+    vertices[~vertex_alive] = np.nan
+    data["vertices"] = (("time", "vertex", "xy"), vertices)
+    data["vertex_alive"] = (("time", "vertex"), vertex_alive.astype(np.int8))
+    rings = _stack(frames, "rings", -1).astype(np.int32)
+    rings[np.arange(rings.shape[-1]) >= sides[..., None]] = -1
+    data["rings"] = (("time", "cell", "k"), rings)
     for name in ("T_total", "T_drift", "t1_events", "divisions"):
         data[name] = (("time",), np.array([np.asarray(f[name]).item() for f in frames]))
     if events is not None:

@@ -65,7 +65,7 @@ def pytest_addoption(parser):
 # set by the tests themselves and comes on top of the tier.
 ALL = None
 QUICK = {
-    "test_params": ALL, "test_cli_misc": ALL, "test_lattice": ALL, "test_kinetics": ALL,
+    "test_params": ALL, "test_cli_misc": ALL, "test_io": ALL, "test_lattice": ALL, "test_kinetics": ALL,
     "test_tissue_render": ALL, "test_bifurcation": ALL, "test_tissue_mesh": ALL,
     "test_transport_hopping": {
         "test_at_large_counts_the_step_approaches_the_deterministic_flux",
