@@ -61,8 +61,8 @@ def pytest_addoption(parser):
 # (docs/development.md): the whole modules and the named tests of QUICK (a name is a test
 # function, or one parametrisation of it). ``integration``: everything else (whole runs through
 # the command line, the drivers, files and processes, long compilations, statistical
-# ensembles), and any test that starts interpreters through INTEGRATION_FIXTURES. ``slow`` is
-# set by the tests themselves and comes on top of the tier.
+# ensembles), and any test that starts interpreters through INTEGRATION_FIXTURES. ``slow`` comes
+# on top of the tier: set by the tests themselves, or here for the tests listed in heavy.txt.
 ALL = None
 QUICK = {
     "test_params": ALL, "test_cli_misc": ALL, "test_io": ALL, "test_lattice": ALL, "test_kinetics": ALL,
@@ -192,14 +192,23 @@ def tier(item) -> str:
 
 
 def pytest_collection_modifyitems(config, items):
+    heavy = _heavy()
     for item in items:
         item.add_marker(tier(item))
+        if item.nodeid in heavy:
+            item.add_marker(pytest.mark.slow)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+def _heavy() -> set[str]:
+    """The node ids of tests/heavy.txt: tests too long for the default run, marked slow."""
+    lines = (Path(__file__).with_name("heavy.txt").read_text().splitlines())
+    return {line.strip() for line in lines if line.strip() and not line.startswith("#")}
 
 
 def _every_core():
