@@ -719,7 +719,10 @@ def solve_interpolated(f: Field, history: Callable | PyTree, t1: float, dt: floa
         tau_max: the largest delay the ring holds (static).
         history: y(t) for t <= t0, a function of t (traced, so a history that depends on
             ``args`` or tau is differentiated too) or a constant pytree.
-        The rest as in :func:`solve`. Returns a :class:`Solution` whose ``state`` is None.
+        f, t1, dt, args, t0, method, saveat, throw: as in :func:`solve`.
+
+    Returns:
+        A :class:`Solution` whose ``state`` is None.
     """
     check_option("method", method, METHODS)
     dt = _concrete_float("dt", dt)
