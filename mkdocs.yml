@@ -87,6 +87,7 @@ nav:
       - jaxtissue.ssa: api/ssa.md
       - jaxtissue.tissue: api/tissue.md
       - jaxtissue.coupled: api/coupled.md
+      - jaxtissue.fit: api/fit.md
       - Workflows, drivers, files: api/workflows.md
   - Development: development.md
   - Changelog: changelog.md

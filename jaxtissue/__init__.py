@@ -13,7 +13,8 @@ Each engine has its own namespace, so a name says whose it is:
 The documentation (docs/, a site built by mkdocs) has a page per engine and the API reference.
 """
 
-from . import analysis, bifurcation, coupled, dde, kinetics, neighbours, patterns, ssa, tissue
+from . import (analysis, bifurcation, coupled, dde, fit, kinetics, neighbours, patterns, ssa,
+               tissue)
 from .analysis import (detrend, find_peaks, lna_spectrum, null_order, order_parameters,
                        oscillation, phases, welch, window_phases)
 from importlib import metadata as _metadata
@@ -56,6 +57,8 @@ __all__ = [
     "linear_noise",
     "neighbours",
     "patterns",
+    # likelihood fits of the delay and rates to stationary traces (jaxtissue.fit.fit, ...)
+    "fit",
     # the CPU setting of a process (called by its owner, never at import)
     "configure_cpu",
     # errors

@@ -113,7 +113,9 @@ def slow_noise_covariance(params: KineticParams, mu: Float[Array, " M"] | float 
 
 def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
                          omega: Float[Array, " F"], *, transport_noise: bool = False,
-                         transport_dt: float | None = None) -> Complex[Array, "M F 2 2"]:
+                         transport_dt: float | None = None,
+                         extra_noise: Float[Array, "2 2"] | None = None
+                         ) -> Complex[Array, "M F 2 2"]:
     """One-sided spectral matrix of (x, theta) on each spatial mode of the uniform state.
 
     Per mode the fluctuation obeys ``G d(dz)/dt = G (J0 dz + J1 dz(t - tau) + kappa E dz) + xi``
@@ -136,6 +138,9 @@ def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
         mu: (M,) mode values, eigenvalues <= 0 of ``theta -> sum_j L_ij (theta_j - theta_i)``.
         omega: (F,) angular frequencies >= 0 (radians per unit time).
         transport_noise, transport_dt: see :func:`slow_noise_covariance` and :func:`mode_rate`.
+        extra_noise: a white-noise covariance per unit time of (y, theta) added to Q (in Q's
+            units), for noise sources beyond the slow reactions (e.g. the switching of the
+            single promoter, :func:`jaxtissue.fit.switching_noise`); default none.
 
     Returns:
         (M, F, 2, 2) complex Hermitian matrices.
@@ -149,7 +154,10 @@ def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
     J0, J1, Jc = linearise(params)
     g = 1.0 + 4.0 * params.c * steady_state(params).x
     gi = jnp.stack([1.0 / g, jnp.ones_like(g)])
-    q = slow_noise_covariance(params, mu, transport_noise) * gi[:, None] * gi[None, :]
+    q = slow_noise_covariance(params, mu, transport_noise)
+    if extra_noise is not None:
+        q = q + jnp.asarray(extra_noise)
+    q = q * gi[:, None] * gi[None, :]
     lam = 1j * omega
     m = (lam[None, :, None, None] * jnp.eye(2)
          - J0 - J1 * jnp.exp(-lam * params.tau)[None, :, None, None]
@@ -164,7 +172,8 @@ def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
 
 def mode_noise_spectrum(params: KineticParams, mu: Float[Array, " M"],
                         omega: Float[Array, " F"], *, transport_noise: bool = False,
-                        transport_dt: float | None = None) -> Float[Array, "M F"]:
+                        transport_dt: float | None = None,
+                        extra_noise: Float[Array, "2 2"] | None = None) -> Float[Array, "M F"]:
     """Linear-noise spectrum S(mu, w) of x on each spatial mode of the uniform tissue state.
 
     The x entry of :func:`mode_spectral_matrix`: for a unit-norm mode vector v the projection
@@ -174,7 +183,7 @@ def mode_noise_spectrum(params: KineticParams, mu: Float[Array, " M"],
     :func:`mode_spectral_matrix`. Returns (M, F).
     """
     s = mode_spectral_matrix(params, mu, omega, transport_noise=transport_noise,
-                             transport_dt=transport_dt)
+                             transport_dt=transport_dt, extra_noise=extra_noise)
     return s[..., 0, 0].real
 
 
