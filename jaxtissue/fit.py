@@ -58,7 +58,8 @@ from jaxtyping import Array, Float
 from .errors import ParameterError
 from .kinetics import lna_params, steady_state
 from .linear_noise import mode_noise_spectrum
-from .params import KineticParams, check_finite, check_positive, check_positive_int, plain
+from .params import (OPTION_FIELDS, KineticParams, check_finite, check_positive,
+                     check_positive_int, plain)
 
 # Images of the continuous spectrum summed exactly on each side of the band; beyond them the
 # 1 / w^2 tail in closed form. What is left falls like images^-2.7 (the 1 / w^3 part of S): at
@@ -76,7 +77,7 @@ RCOND = 1e-7
 CHI2_95 = 3.841458820694124
 
 KINETIC = tuple(f.name for f in dataclasses.fields(KineticParams)
-                if f.name not in ("prefactor", "propensity", "signal"))
+                if f.name not in OPTION_FIELDS)
 DERIVED = ("delta", "eps", "sigma")
 # What a free name can be: a kinetic field (N is a count, fixed), a ratio, the measurement
 # noise variance.
@@ -548,7 +549,7 @@ class FitResult(NamedTuple):
                "bins": self.bins, "dt": self.dt, "mu": self.mu, "fast_noise": self.fast_noise,
                "switching": self.switching,
                "params": {f.name: (getattr(self.params, f.name) if f.name in
-                                   ("prefactor", "propensity", "signal")
+                                   OPTION_FIELDS
                                    else float(np.asarray(getattr(self.params, f.name))))
                           for f in dataclasses.fields(self.params)}}
         if self.profile is not None:

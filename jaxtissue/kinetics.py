@@ -48,7 +48,8 @@ def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Arra
                   ) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
     """(dx/dt, dtheta/dt) of cells given the T they exchange with their neighbours, Eqs. 10-11.
 
-    ``y = (x, theta)``, ``y_delayed`` its value at t - tau (only its x is used) and ``exchange``
+    ``y = (x, theta)``, ``y_delayed`` its value at t - tau (its theta is used only with
+    ``repress_at="initiation"``) and ``exchange``
     the transport term ``alpha sum_j L_ij (theta_j - theta_i)``; ``production_scale``
     multiplies the delayed production (the share of a mother's production still in flight
     that a daughter of fixed volume receives, see :mod:`jaxtissue.coupled`). The one place
@@ -58,7 +59,10 @@ def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Arra
     x, theta = y
     production = production_scale * params.A / (1.0 + params.K * y_delayed[0] ** 2)
     if params.signal == "repress":
-        gain = production / (1.0 + params.rho * theta)
+        # At completion the signal of now divides the production completing now; at
+        # initiation the signal of tau ago, when that production started.
+        signal = y_delayed[1] if params.repress_at == "initiation" else theta
+        gain = production / (1.0 + params.rho * signal)
     else:
         gain = production + params.B_T * theta
     dx = (gain - params.B * x) / (1.0 + 4.0 * params.c * x)

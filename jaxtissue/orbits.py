@@ -37,7 +37,7 @@ from jaxtyping import Array, Complex, Float
 from . import dde, kinetics
 from .errors import ParameterError, SolverError
 from .neighbours import Neighbours
-from .params import KineticParams, check_positive_int
+from .params import OPTION_FIELDS, KineticParams, check_positive_int
 
 # Default grid: steps of the solver per delay interval (dt = tau / STEPS_PER_DELAY).
 STEPS_PER_DELAY = 120
@@ -87,10 +87,11 @@ def _variational_field(t, y, y_delayed, args):
     params, kappa = args
     x, th, dx, dth = y
 
-    def f(a, b, c):
-        return kinetics.cell_kinetics(params, (a, b), (c, jnp.zeros_like(c)), jnp.zeros_like(a))
+    def f(a, b, c, d):
+        return kinetics.cell_kinetics(params, (a, b), (c, d), jnp.zeros_like(a))
 
-    (fx, fth), (dfx, dfth) = jax.jvp(f, (x, th, y_delayed[0]), (dx, dth, y_delayed[2]))
+    (fx, fth), (dfx, dfth) = jax.jvp(f, (x, th, y_delayed[0], y_delayed[1]),
+                                     (dx, dth, y_delayed[2], y_delayed[3]))
     return fx, fth, dfx, dfth + kappa * dth
 
 
@@ -465,7 +466,7 @@ def continue_orbit(params: KineticParams, name: str, bounds: tuple[float, float]
     """
     from .bifurcation import continue_curve
 
-    if not hasattr(params, name) or name in ("prefactor", "propensity", "tau", "N"):
+    if not hasattr(params, name) or name in OPTION_FIELDS + ("tau", "N"):
         raise ParameterError(f"name must be a continuous rate of KineticParams other than tau, "
                              f"got {name!r}")
     lo, hi = (float(b) for b in bounds)

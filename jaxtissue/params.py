@@ -25,6 +25,11 @@ PREFACTORS = ("derived", "paper")
 PROPENSITIES = ("mass_action", "combinatorial")
 # The role of T arriving in a cell: converted into X (the paper) or repressing X production.
 SIGNALS = ("convert", "repress")
+# When the repressive signal acts on a production: as it completes (the signal of now) or as
+# it starts (the signal of tau ago; deterministic model only).
+REPRESS_AT = ("completion", "initiation")
+# The fields of KineticParams that are options (text), not numbers.
+OPTION_FIELDS = ("prefactor", "propensity", "signal", "repress_at")
 
 
 def _concrete(value: Any) -> np.ndarray | None:
@@ -170,6 +175,11 @@ class KineticParams(eqx.Module):
             delayed production by ``1 + rho theta``).
         rho: repression strength of T per unit concentration (``signal="repress"`` only).
             Default 0.1.
+        repress_at: when the repressive signal acts on a production (``signal="repress"``
+            only, docs/model.md 10): ``"completion"`` (divided by ``1 + rho theta(t)`` as it
+            completes; default, every engine) or ``"initiation"`` (by ``1 + rho theta(t -
+            tau)``, the signal when it started; the deterministic model and its stability
+            tools only: the stochastic engines refuse it).
 
     Derived quantities: ``delta = kpd/kmd``, ``eps = kp1/km1``, ``sigma = kp2/km2``,
     ``K = eps*delta``, ``c`` (the prefactor coefficient).
@@ -193,6 +203,7 @@ class KineticParams(eqx.Module):
     prefactor: str = eqx.field(default="derived", static=True)
     propensity: str = eqx.field(default="mass_action", static=True)
     signal: str = eqx.field(default="convert", static=True)
+    repress_at: str = eqx.field(default="completion", static=True)
 
     def __check_init__(self):
         for name in ("A", "B", "kpd", "kp1", "kp2", "A_T", "B_T", "alpha", "rho"):
@@ -204,6 +215,7 @@ class KineticParams(eqx.Module):
         check_option("prefactor", self.prefactor, PREFACTORS)
         check_option("propensity", self.propensity, PROPENSITIES)
         check_option("signal", self.signal, SIGNALS)
+        check_option("repress_at", self.repress_at, REPRESS_AT)
 
     @property
     def delta(self):

@@ -235,3 +235,35 @@ def test_synchrony_in_the_stochastic_tissue():
     early, late = np.isfinite(r1) & (t < 100), np.isfinite(r1) & (t > 480)
     assert r1[early].mean() < null + 3 * sd and r1[late].mean() > 0.6, (r1[early].mean(),
                                                                           r1[late].mean())
+
+
+def test_repression_at_initiation_is_stable_at_every_mode_and_long_waves_lose_their_slowness():
+    from jaxtissue.bifurcation import linearise
+
+    completion = setup("sync-repress").kinetic.replace(alpha=0.3)
+    initiation = completion.replace(repress_at="initiation")
+    # The linearisation of the signal's term moves from the present to the delayed Jacobian,
+    # with the same value (the steady state does not change); nothing else moves.
+    (a0, a1, ac), (b0, b1, bc) = linearise(completion), linearise(initiation)
+    assert float(a0[0, 1]) < 0 and float(b0[0, 1]) == 0 and float(a1[0, 1]) == 0
+    np.testing.assert_allclose(float(b1[0, 1]), float(a0[0, 1]), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(b0)[:, 0], np.asarray(a0)[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(b1)[:, 0], np.asarray(a1)[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(bc), np.asarray(ac))
+    mu = [0.0981, 1.0, 8.0]
+    late = _modes("sync-repress", 0.3, mu)
+    early = sync_stability(initiation, kappas=-0.3 * np.asarray(mu), count=4)
+    assert np.all(early.growth < 0)
+    # The longest wave decays over 10x faster than at completion (-1.3e-2 vs -7.4e-4) and
+    # within a factor 2 of the shortest: no slow long waves.
+    assert early.growth[0] < 10 * late.growth[0]
+    assert 0.5 < early.growth[0] / early.growth[-1] < 2
+
+
+def test_the_stochastic_engines_refuse_repression_at_initiation():
+    from jaxtissue import ParameterError
+    from jaxtissue.ssa.network import autorepressor
+
+    params = setup("sync-repress").kinetic.replace(repress_at="initiation")
+    with pytest.raises(ParameterError, match="repress_at='initiation' has no stochastic scheme"):
+        autorepressor(params)

@@ -98,6 +98,7 @@ def read_traces(path: Path, t_drop: float = 0.0):
 
     from ..errors import ParameterError
     from ..io import read_csv, read_fields
+    from ..params import OPTION_FIELDS
 
     if not path.is_file():
         raise ParameterError(f"no such traces file: {path}")
@@ -118,7 +119,7 @@ def read_traces(path: Path, t_drop: float = 0.0):
         series = [(times, c) for c in columns]
         for key, value in ds.attrs.items():
             name = key.partition("kinetic.")[2]
-            if name and name not in ("prefactor", "propensity", "signal"):
+            if name and name not in OPTION_FIELDS:
                 start[name] = float(value)
             elif name:
                 start[name] = str(value)

@@ -373,6 +373,10 @@ def signal_thinning(params: KineticParams, species: str = "T") -> tuple[str, Any
     probability ``1 / (1 + rho T / omega)``), None with ``"convert"``."""
     if params.signal != "repress":
         return None
+    if params.repress_at != "completion":
+        raise ParameterError(f"repress_at={params.repress_at!r} has no stochastic scheme: the "
+                             "SSA engines thin a production as it completes; use "
+                             "repress_at='completion', or the deterministic model")
     return species, params.rho * params.omega ** THINNING_OMEGA_POWER
 
 
