@@ -460,11 +460,16 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
     table, select = _save_table(steps, n_total, state.m, width)
     state, flat, status = _run(f, state, n_total, args, jnp.asarray(table), watch=True)
     ys = tmap(lambda a: a[select], flat)
-    sol = Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys, state=state,
-                   status=status)
-    if not throw or isinstance(status.code, jax.core.Tracer):
+    return _raise_or_return(Solution(ts=jnp.asarray(state.t0 + steps * state.dt), ys=ys,
+                                     state=state, status=status), throw)
+
+
+def _raise_or_return(sol: Solution, throw: bool) -> Solution:
+    """Raise the failure of a solve that has concrete values when ``throw``; else return it
+    (traced values cannot be raised with their time: the caller reads ``sol.status``)."""
+    if not throw or isinstance(sol.status.code, jax.core.Tracer):
         return sol
-    error = status.error()
+    error = sol.status.error()
     if error is not None:
         raise error
     return sol
@@ -793,10 +798,5 @@ def solve_interpolated(f: Field, history: Callable | PyTree, t1: float, dt: floa
     out_of_range = ~((tau >= dt) & (tau <= tau_max))
     status = Status(jnp.where(out_of_range, DELAY_RANGE, status.code).astype(jnp.int32),
                     jnp.where(out_of_range, jnp.nan, status.t), status.cell)
-    sol = Solution(ts=jnp.asarray(t0 + steps * dt), ys=ys, state=None, status=status)
-    if not throw or isinstance(status.code, jax.core.Tracer):
-        return sol
-    error = status.error()
-    if error is not None:
-        raise error
-    return sol
+    return _raise_or_return(Solution(ts=jnp.asarray(t0 + steps * dt), ys=ys, state=None,
+                                     status=status), throw)

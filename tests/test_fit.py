@@ -219,6 +219,17 @@ def test_fit_without_the_fast_noise_is_rejected_by_the_data(ssa_traces):
     assert with_fast.loglik - without > 1000
 
 
+def _tau_covered(x, sets: int, per: int) -> int:
+    """How many of ``sets`` consecutive groups of ``per`` traces give a 95 % interval of tau
+    that holds the truth (6)."""
+    covered = 0
+    for i in range(sets):
+        r = F.fit(x[i * per:(i + 1) * per], DT, TRUTH, free=FREE, profile=None)
+        lo, hi = r.interval("tau")
+        covered += lo <= 6.0 <= hi
+    return covered
+
+
 def test_coverage_of_tau_intervals_on_gaussian_samples():
     # 100 data sets of 16 traces, drawn exactly from the model's spectrum. Under correct
     # standard errors the 95 % intervals of tau hold the truth in Binomial(100, 0.95) of them;
@@ -228,11 +239,7 @@ def test_coverage_of_tau_intervals_on_gaussian_samples():
     # section 13.)
     sets, per = 100, 16
     x = F.synthetic_traces(TRUTH, DT, SAMPLES, sets * per, jax.random.key(11))
-    covered = 0
-    for i in range(sets):
-        r = F.fit(x[i * per:(i + 1) * per], DT, TRUTH, free=FREE, profile=None)
-        lo, hi = r.interval("tau")
-        covered += lo <= 6.0 <= hi
+    covered = _tau_covered(x, sets, per)
     lo, hi = _binomial_region(sets, 0.95, 0.01)
     assert lo <= covered <= hi, (covered, lo, hi)
 
@@ -422,11 +429,7 @@ def test_coverage_on_many_gaussian_sets_and_ssa_sets():
     sets = 40
     x = F.synthetic_traces(TRUTH, DT, SAMPLES, sets * per, jax.random.key(13), method="ssa",
                            burn=60.0)
-    hits = 0
-    for i in range(sets):
-        r = F.fit(x[i * per:(i + 1) * per], DT, TRUTH, free=FREE, profile=None)
-        lo_t, hi_t = r.interval("tau")
-        hits += lo_t <= 6.0 <= hi_t
+    hits = _tau_covered(x, sets, per)
     lo, hi = _binomial_region(sets, 0.95, 0.01)
     assert lo <= hits <= hi, (hits, lo, hi)
 
