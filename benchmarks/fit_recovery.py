@@ -68,45 +68,52 @@ def row_values(r, z):
     return out
 
 
+def _table(tables: Tables, key: str, title: str, cols: list[str]) -> None:
+    """Open a table of the JSON record and print its header."""
+    tables.table(key, title, cols)
+    print(" | ".join(cols))
+
+
+def _row(tables: Tables, key: str, values: list) -> None:
+    """Add a row to the record and print it as it comes."""
+    tables.row(key, *values)
+    print(" | ".join(str(v) for v in values), flush=True)
+
+
 def recovery(tables: Tables, traces: int) -> None:
     key = "recovery"
     cols = ["tau", "Re lambda at truth", "tau est", "z", "A est", "z", "B est", "z",
             "Re lambda at est", "status", "SSA s"]
-    tables.table(key, f"recovery across the Hopf point: A = 100, B = 5, omega = 10, "
-                 f"{traces} exact-SSA traces of {SAMPLES} samples, dt = {DT}", cols)
-    print(" | ".join(cols))
+    _table(tables, key, f"recovery across the Hopf point: A = 100, B = 5, omega = 10, "
+           f"{traces} exact-SSA traces of {SAMPLES} samples, dt = {DT}", cols)
     for tau in (2.0, 4.0, 6.0, 8.0, 12.0):
         truth = jt.preset("fig2b", A=100.0, tau=tau, omega=10.0, **FAST)
         r, z, sim = recover(truth, traces, int(10 * tau))
         values = [tau, round(F.growth_rate(truth), 4), *row_values(r, z),
                   round(r.growth_rate, 4), r.status, round(sim, 1)]
-        tables.row(key, *values)
-        print(" | ".join(str(v) for v in values), flush=True)
+        _row(tables, key, values)
 
 
 def system_size(tables: Tables, traces: int) -> None:
     key = "omega"
     cols = ["omega", "X* (molecules)", "tau est", "z", "A est", "z", "B est", "z", "status",
             "SSA s"]
-    tables.table(key, f"system size: fig2b (A = 20, B = 5, tau = 6), {traces} exact-SSA traces "
-                 f"of {SAMPLES} samples, dt = {DT}", cols)
-    print(" | ".join(cols))
+    _table(tables, key, f"system size: fig2b (A = 20, B = 5, tau = 6), {traces} exact-SSA traces "
+           f"of {SAMPLES} samples, dt = {DT}", cols)
     for omega in (1.0, 3.0, 10.0, 30.0):
         truth = jt.preset("fig2b", omega=omega, **FAST)
         r, z, sim = recover(truth, traces, int(omega) + 100)
         x_star = float(jt.steady_state(truth).x) * omega
         values = [omega, round(x_star, 1), *row_values(r, z), r.status, round(sim, 1)]
-        tables.row(key, *values)
-        print(" | ".join(str(v) for v in values), flush=True)
+        _row(tables, key, values)
 
 
 def near_hopf(tables: Tables, traces: int) -> None:
     key = "hopf"
     cols = ["tau", "omega", "Re lambda", "X* (molecules)", "tau est", "z", "A est", "z",
             "B est", "z", "SSA s"]
-    tables.table(key, f"near the Hopf point against system size: A = 100, B = 5, {traces} "
-                 f"exact-SSA traces of {SAMPLES} samples, dt = {DT}", cols)
-    print(" | ".join(cols))
+    _table(tables, key, f"near the Hopf point against system size: A = 100, B = 5, {traces} "
+           f"exact-SSA traces of {SAMPLES} samples, dt = {DT}", cols)
     for tau in (4.0, 6.0):
         for omega in (1.0, 3.0, 10.0, 30.0):
             truth = jt.preset("fig2b", A=100.0, tau=tau, omega=omega, **FAST)
@@ -114,25 +121,22 @@ def near_hopf(tables: Tables, traces: int) -> None:
             x_star = float(jt.steady_state(truth).x) * omega
             values = [tau, omega, round(F.growth_rate(truth), 4), round(x_star, 1),
                       *row_values(r, z), round(sim, 1)]
-            tables.row(key, *values)
-            print(" | ".join(str(v) for v in values), flush=True)
+            _row(tables, key, values)
 
 
 def coverage(tables: Tables, sets: int, ssa_sets: int, profile_sets: int) -> None:
     key = "coverage"
     cols = ["data", "traces per set", "sets", "interval", "parameter", "covered", "fraction",
             "accepted at 1 %"]
-    tables.table(key, f"coverage of 95 % intervals: fig2b at omega = 10, traces of {SAMPLES} "
-                 f"samples, dt = {DT}", cols)
-    print(" | ".join(cols))
+    _table(tables, key, f"coverage of 95 % intervals: fig2b at omega = 10, traces of {SAMPLES} "
+           f"samples, dt = {DT}", cols)
     truth = jt.preset("fig2b", omega=10.0, **FAST)
     values = np.array([6.0, 20.0, 5.0])
 
     def report(data, per, n, interval, name, hits):
         lo, hi = binomial_region(n, 0.95, 0.01)
         row = [data, per, n, interval, name, int(hits), round(hits / n, 3), f"{lo}..{hi}"]
-        tables.row(key, *row)
-        print(" | ".join(str(v) for v in row), flush=True)
+        _row(tables, key, row)
 
     for per, seed in ((4, 12), (8, 14)):
         x = F.synthetic_traces(truth, DT, SAMPLES, sets * per, jax.random.key(seed))

@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import statistics
 from typing import Any, NamedTuple, Sequence
 
 import jax
@@ -125,29 +126,15 @@ class Periodograms(NamedTuple):
         return float(self.weight.sum())
 
 
-def _trigamma(x: np.ndarray) -> np.ndarray:
-    """psi'(x) for x > 0 (host): shifted above 12 by psi'(x) = psi'(x + 1) + 1 / x^2, then
-    the asymptotic series, which is exact to rounding there."""
-    x = np.asarray(x, float).copy()
-    out = np.zeros_like(x)
-    while np.any(x < 12.0):
-        low = x < 12.0
-        out[low] += 1.0 / x[low] ** 2
-        x[low] += 1.0
-    y = 1.0 / x
-    y2 = y * y
-    # psi'(x) ~ 1/x + 1/(2 x^2) + sum_k B_2k / x^(2k+1): 1/6, -1/30, 1/42, -1/30, 5/66.
-    series = y + y2 / 2 + y * y2 * (1 / 6 - y2 * (1 / 30 - y2 * (1 / 42 - y2 * (
-        1 / 30 - y2 * 5 / 66))))
-    return out + series
-
-
 def alias_tail(omega: np.ndarray, dt: float, images: int) -> np.ndarray:
     """``sum_{|j| > images} 1 / (omega + j W)^2`` with ``W = 2 pi / dt``, for 0 <= omega <= W / 2
     (host): ``(psi'(J + 1 + omega / W) + psi'(J + 1 - omega / W)) / W^2``."""
     w_s = 2.0 * np.pi / dt
     u = np.asarray(omega, float) / w_s
-    return (_trigamma(images + 1 + u) + _trigamma(images + 1 - u)) / w_s**2
+    with jax.enable_x64(True):
+        psi1 = np.asarray(jax.scipy.special.polygamma(1, jnp.stack(
+            [images + 1 + u, images + 1 - u]).astype(jnp.float64)))
+    return psi1.sum(axis=0) / w_s**2
 
 
 def _as_traces(traces) -> list[np.ndarray]:
@@ -532,7 +519,7 @@ class FitResult(NamedTuple):
         if not 0 < level < 1:
             raise ParameterError(f"level must be in (0, 1), got {plain(level)}")
         i = self._index(name)
-        z = math.sqrt(2.0) * _erfinv(level)
+        z = statistics.NormalDist().inv_cdf(0.5 + 0.5 * level)
         return (float(self.estimates[i] * np.exp(-z * self.log_errors[i])),
                 float(self.estimates[i] * np.exp(z * self.log_errors[i])))
 
@@ -558,15 +545,6 @@ class FitResult(NamedTuple):
                               "interval": list(self.profile.interval),
                               "level": self.profile.level}
         return out
-
-
-def _erfinv(level: float) -> float:
-    """erf^-1 by bisection (host; for the normal quantile of an interval)."""
-    lo, hi = 0.0, 10.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if math.erf(mid) < level else (lo, mid)
-    return 0.5 * (lo + hi)
 
 
 @jax.jit

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-# The test session owns its processes and runs them as the command does
+# The test run owns its processes and runs them as the command does
 # (jaxtissue.configure_cpu): worker k of ``pytest -n N`` takes core k of the machine (round
 # robin; workers started at the same instant could otherwise both pick the same core), with
 # no intra-op threads. Before any jax array: the backend reads the setting once.
@@ -41,7 +41,7 @@ jaxtissue.configure_cpu()
 @pytest.fixture(autouse=True, scope="module")
 def _clear_jax_caches():
     """Drop every compiled program after each test module: a worker otherwise keeps all of
-    them for its whole session, and XLA's CPU compiler has crashed late in such sessions."""
+    them for its whole run, and XLA's CPU compiler has crashed late in such long runs."""
     yield
     import gc
 
