@@ -58,7 +58,8 @@ from jaxtyping import Array, Float
 
 from .errors import ParameterError
 from .kinetics import lna_params, steady_state
-from .linear_noise import mode_noise_spectrum
+from .linear_noise import mode_noise_spectrum, project_modes, spatial_modes
+from .neighbours import Neighbours
 from .params import (OPTION_FIELDS, KineticParams, check_finite, check_positive,
                      check_positive_int, plain)
 
@@ -109,6 +110,8 @@ class Periodograms(NamedTuple):
         images: images summed exactly on each side (static).
         lengths: (R,) the samples of each trace, in the order given.
         means: (R,) each trace's mean (not used by the likelihood).
+        mu: (F,) the spatial mode of each entry (<= 0), for the traces of a tissue projected
+            on its modes (:func:`tissue_periodograms`); None for independent lone cells.
     """
 
     dt: float
@@ -119,6 +122,7 @@ class Periodograms(NamedTuple):
     images: int
     lengths: np.ndarray
     means: np.ndarray
+    mu: np.ndarray | None = None
 
     @property
     def bins(self) -> float:
@@ -137,16 +141,16 @@ def alias_tail(omega: np.ndarray, dt: float, images: int) -> np.ndarray:
     return psi1.sum(axis=0) / w_s**2
 
 
-def _as_traces(traces) -> list[np.ndarray]:
-    """A list of 1-D float arrays, checked: finite, long enough (ParameterError names the
-    trace and the sample)."""
-    if isinstance(traces, np.ndarray) or isinstance(traces, jax.Array):
+def _array_list(traces, ndim: int, forms: str, one: str) -> list[np.ndarray]:
+    """``traces`` as a list of float arrays of ``ndim`` dimensions: an array of ``ndim`` (one
+    item) or ``ndim + 1`` dimensions (items along the first), or a sequence of arrays;
+    ParameterError otherwise (``forms``: the accepted forms in words; ``one``: an item)."""
+    if isinstance(traces, (np.ndarray, jax.Array)):
         arr = np.asarray(traces, float)
-        if arr.ndim == 1:
+        if arr.ndim == ndim:
             arr = arr[None]
-        if arr.ndim != 2:
-            raise ParameterError(f"traces must be one trace (n,), a (traces, n) array or a list "
-                                 f"of 1-D traces, got an array of shape {arr.shape}")
+        if arr.ndim != ndim + 1:
+            raise ParameterError(f"traces must be {forms}, got an array of shape {arr.shape}")
         out = list(arr)
     else:
         try:
@@ -154,7 +158,15 @@ def _as_traces(traces) -> list[np.ndarray]:
         except (TypeError, ValueError) as err:
             raise ParameterError(f"traces must be arrays of numbers: {err}") from err
     if not out:
-        raise ParameterError("traces is empty: give at least one trace")
+        raise ParameterError(f"traces is empty: give at least one {one}")
+    return out
+
+
+def _as_traces(traces) -> list[np.ndarray]:
+    """A list of 1-D float arrays, checked: finite, long enough (ParameterError names the
+    trace and the sample)."""
+    out = _array_list(traces, 1, "one trace (n,), a (traces, n) array or a list of 1-D traces",
+                      "trace")
     for i, t in enumerate(out):
         if t.ndim != 1:
             raise ParameterError(f"traces[{i}] must be 1-D (samples), got shape {t.shape}")
@@ -169,6 +181,40 @@ def _as_traces(traces) -> list[np.ndarray]:
     return out
 
 
+def _check_images(images) -> int:
+    if isinstance(images, (bool, np.bool_)) or not isinstance(images, (int, np.integer)) \
+            or images < 0:
+        raise ParameterError(f"images must be an integer >= 0, got {plain(images)}")
+    return int(images)
+
+
+def _collect(series: Sequence[np.ndarray], labels: np.ndarray, dt: float, images: int,
+             label_mu: np.ndarray | None, means: np.ndarray) -> Periodograms:
+    """The Periodograms of zero-mean ``series`` (their means given apart), those of equal
+    length and label summed (labels: the mode bin of each series, with mode value
+    ``label_mu[label]``; all 0 for lone cells), entries ordered by length, then label."""
+    lengths = np.array([t.size for t in series])
+    omega, weight, power, mu = [], [], [], []
+    for n in np.unique(lengths):
+        for label in np.unique(labels[lengths == n]):
+            group = np.stack([t for t, m, b in zip(series, lengths, labels)
+                              if m == n and b == label])
+            spec = np.abs(np.fft.rfft(group, axis=1)[:, 1:]) ** 2 / n
+            w = np.ones(spec.shape[1])
+            if n % 2 == 0:
+                w[-1] = 0.5
+            omega.append(2.0 * np.pi * np.arange(1, spec.shape[1] + 1) / (n * dt))
+            weight.append(w * group.shape[0])
+            power.append(w * spec.sum(axis=0))
+            if label_mu is not None:
+                mu.append(np.full(spec.shape[1], float(label_mu[label])))
+    omega = np.concatenate(omega)
+    return Periodograms(dt=dt, omega=omega, weight=np.concatenate(weight),
+                        power=np.concatenate(power), tail=alias_tail(omega, dt, images),
+                        images=images, lengths=lengths, means=np.asarray(means, float),
+                        mu=None if label_mu is None else np.concatenate(mu))
+
+
 def periodograms(traces, dt: float, images: int = IMAGES) -> Periodograms:
     """The :class:`Periodograms` of ``traces`` (host, numpy).
 
@@ -180,28 +226,74 @@ def periodograms(traces, dt: float, images: int = IMAGES) -> Periodograms:
         images: images of the continuous spectrum summed exactly (>= 0).
     """
     check_positive("dt", dt)
-    if isinstance(images, (bool, np.bool_)) or not isinstance(images, (int, np.integer)) \
-            or images < 0:
-        raise ParameterError(f"images must be an integer >= 0, got {plain(images)}")
-    dt = float(dt)
+    images = _check_images(images)
     series = _as_traces(traces)
-    lengths = np.array([t.size for t in series])
-    omega, weight, power = [], [], []
-    for n in np.unique(lengths):
-        group = np.stack([t for t in series if t.size == n])
-        centred = group - group.mean(axis=1, keepdims=True)
-        spec = np.abs(np.fft.rfft(centred, axis=1)[:, 1:]) ** 2 / n
-        w = np.ones(spec.shape[1])
-        if n % 2 == 0:
-            w[-1] = 0.5
-        omega.append(2.0 * np.pi * np.arange(1, spec.shape[1] + 1) / (n * dt))
-        weight.append(w * group.shape[0])
-        power.append(w * spec.sum(axis=0))
-    omega = np.concatenate(omega)
-    return Periodograms(dt=dt, omega=omega, weight=np.concatenate(weight),
-                        power=np.concatenate(power), tail=alias_tail(omega, dt, int(images)),
-                        images=int(images), lengths=lengths,
-                        means=np.array([t.mean() for t in series]))
+    means = np.array([t.mean() for t in series])
+    return _collect([t - m for t, m in zip(series, means)], np.zeros(len(series), int),
+                    float(dt), images, None, means)
+
+
+def _as_recordings(traces, cells: int) -> list[np.ndarray]:
+    """The recordings of a tissue as a list of (n, C) float arrays, checked."""
+    out = _array_list(traces, 2, "(samples, cells), (recordings, samples, cells) or a list of "
+                      "(samples, cells) arrays for a tissue", "recording")
+    for r, x in enumerate(out):
+        if x.ndim != 2 or x.shape[1] != cells:
+            raise ParameterError(f"recording {r} of the traces has shape {x.shape}; it must be "
+                                 f"(samples, cells) with the {cells} cells of nbrs")
+        if x.shape[0] < MIN_SAMPLES:
+            raise ParameterError(f"recording {r} has {x.shape[0]} samples; a trace needs at "
+                                 f"least {MIN_SAMPLES}")
+        bad = ~np.isfinite(x)
+        if bad.any():
+            t, c = np.argwhere(bad)[0]
+            raise ParameterError(f"recording {r} has {plain(x[t, c])} at sample {t} of cell "
+                                 f"{c} (every sample must be a finite number)")
+    return out
+
+
+def tissue_periodograms(traces, nbrs: Neighbours, dt: float, images: int = IMAGES, *,
+                        decimals: int = 6) -> Periodograms:
+    """The :class:`Periodograms` of the cells of a static tissue, projected on its spatial
+    modes (host, numpy).
+
+    For cells coupled through the symmetric neighbour table ``nbrs`` the linear-noise
+    fluctuations of the C cells form a C-variate stationary process whose cross-spectral
+    matrix is ``F(w) = V diag(f(mu_k, w)) V^T`` (V the orthonormal eigenvectors of the
+    coupling, :func:`jaxtissue.linear_noise.spatial_modes`): the cross-spectra of neighbours
+    and of every other pair are all in it. So the multivariate Whittle likelihood
+    ``- sum_w (log det F + tr F^{-1} I)``, with ``I`` the cross-periodogram matrix, is the sum
+    over modes of the univariate one of each mode's projection ``a_k = v_k . dx``. Modes of one
+    degenerate eigenvalue share a spectrum, so their periodograms are summed (one entry per
+    bin and frequency, weight the bin's size).
+
+    Args:
+        traces: the x of every cell over time: (n, C), (R, n, C) for R independent recordings
+            of the same tissue, or a list of (n_r, C) arrays (lengths may differ), sampled
+            every ``dt``, stationary (transient dropped). Cell c is row c of ``nbrs``.
+        nbrs: the tissue's neighbour table (weights L_ij, symmetric), fixed over the records.
+        dt, images: as for :func:`periodograms`.
+        decimals: mode values equal to this many places form one bin.
+
+    Returns:
+        Periodograms with ``mu`` set (``lengths`` and ``means``: one entry per recording and
+        mode).
+    """
+    check_positive("dt", dt)
+    images = _check_images(images)
+    cells = int(np.asarray(nbrs.idx).shape[0])
+    if cells < 2:
+        raise ParameterError(f"nbrs has {cells} cell; a tissue fit needs at least 2")
+    recordings = _as_recordings(traces, cells)
+    modes = spatial_modes(nbrs, decimals)
+    series, labels, means = [], [], []
+    for x in recordings:
+        a = project_modes(x, modes)
+        series += list(a.T)
+        labels.append(modes.bin)
+        means.append(x.mean(axis=0) @ modes.vectors)
+    return _collect(series, np.concatenate(labels), float(dt), images, modes.bin_mu,
+                    np.concatenate(means))
 
 
 # --- the model's spectrum of a sampled trace -----------------------------------------------
@@ -271,10 +363,18 @@ def fold(spectrum, omega: Float[Array, " F"], dt: Any, c_tail: Any, *,
     return (jnp.pi / dt) * (s + c_tail * jnp.asarray(tail))
 
 
+def _entry_spectrum(p: KineticParams, mu, omega, **options):
+    """:func:`~jaxtissue.linear_noise.mode_noise_spectrum` at pairs (mu[i], omega[i])."""
+    return jax.vmap(lambda m, w: mode_noise_spectrum(p, m[None], w[None], **options)[0, 0])(
+        mu, omega)
+
+
 def sampled_spectrum(params: KineticParams, omega: Float[Array, " F"], dt: Any, *,
                      noise: Any = 0.0, mu: Any = 0.0, fast_noise: bool = True,
                      switching: bool = True, images: int = IMAGES,
-                     tail: Float[Array, " F"] | None = None) -> Float[Array, " F"]:
+                     tail: Float[Array, " F"] | None = None,
+                     transport_dt: float | None = None,
+                     transport_noise: bool = False) -> Float[Array, " F"]:
     """Discrete spectrum ``f`` of x sampled every ``dt`` at angular frequencies ``omega`` in
     [0, pi / dt]: ``E I_k = f`` for the periodogram of :class:`Periodograms` (concentration^2
     per unit of ``l = omega dt``; ``(1 / 2 pi) integral_{-pi}^{pi} f dl`` is the variance).
@@ -283,9 +383,14 @@ def sampled_spectrum(params: KineticParams, omega: Float[Array, " F"], dt: Any, 
     beyond (:func:`fold`; ``C`` is the limit of ``w^2 S``, the x noise over ``pi g^2``) plus
     the white parts: the fast equilibrium (:func:`fast_variance`, with ``fast_noise``) and
     ``noise``. ``S`` is :func:`~jaxtissue.linear_noise.mode_noise_spectrum` on mode ``mu``
-    (<= 0; 0: a lone cell), driven by the slow reactions' noise and, with ``switching``, by
-    that of the genes (:func:`switching_noise`). Pure JAX in ``params``, ``noise``, ``mu`` and
-    ``dt`` (jit, vmap, grad; ``tail`` must then be given).
+    (<= 0; 0: a lone cell; an array of omega's shape: the mode of each frequency, as in
+    :func:`tissue_periodograms`), driven by the slow reactions' noise and, with
+    ``switching``, by that of the genes (:func:`switching_noise`). ``transport_dt`` and
+    ``transport_noise``: how T moves between cells (:func:`jaxtissue.linear_noise.mode_rate`,
+    :func:`~jaxtissue.linear_noise.slow_noise_covariance`; default the continuous transport
+    of Eq. 11). The white parts are those of one cell, and also of each orthonormal mode,
+    since every cell's are independent. Pure JAX in ``params``, ``noise``, ``mu`` and ``dt``
+    (jit, vmap, grad; ``tail`` must then be given).
     """
     p = _model_params(params)
     omega = jnp.asarray(omega)
@@ -294,29 +399,51 @@ def sampled_spectrum(params: KineticParams, omega: Float[Array, " F"], dt: Any, 
     g = 1.0 + 4.0 * p.c * x
     extra = _switching(p, x, ss.theta) if switching else None
     # The x entry of the slow noise covariance is 2 B x* / omega for either signal
-    # (docs/model.md section 12); at high frequency H ~ 1 / (i w).
+    # (docs/model.md section 12); at high frequency H ~ 1 / (i w), whatever the mode.
     q_x = 2.0 * p.B * x / p.omega + (extra[0, 0] if switching else 0.0)
     c_tail = q_x / (jnp.pi * g**2)
-    mu_arr = jnp.reshape(jnp.asarray(mu, omega.dtype), (1,))
-    f = fold(lambda w: mode_noise_spectrum(p, mu_arr, w, extra_noise=extra)[0], omega, dt,
-             c_tail, images=images, tail=tail)
+    options = dict(extra_noise=extra, transport_dt=transport_dt,
+                   transport_noise=transport_noise)
+    if jnp.ndim(mu) == 0:
+        mu_arr = jnp.reshape(jnp.asarray(mu, omega.dtype), (1,))
+        spectrum = lambda w: mode_noise_spectrum(p, mu_arr, w, **options)[0]  # noqa: E731
+    else:
+        # One mode per frequency: the images of entry i all have mode mu[i].
+        per_image = jnp.tile(jnp.broadcast_to(jnp.asarray(mu, omega.dtype), omega.shape),
+                             2 * images + 1)
+        spectrum = lambda w: _entry_spectrum(p, per_image, w, **options)  # noqa: E731
+    f = fold(spectrum, omega, dt, c_tail, images=images, tail=tail)
     if fast_noise:
         f = f + _fast_variance(p, x)
     return f + noise
 
 
+def _data_mu(data: Periodograms, mu):
+    """The mode of the likelihood: the data's own modes for a tissue (then ``mu`` must be
+    left at 0), else ``mu``."""
+    if data.mu is None:
+        return mu
+    if np.ndim(mu) != 0 or float(mu) != 0.0:
+        raise ParameterError("mu must be left at 0 for the periodograms of a tissue: each "
+                             "entry has its own mode (data.mu)")
+    return jnp.asarray(data.mu)
+
+
 def log_likelihood(params: KineticParams, data: Periodograms, *, noise: Any = 0.0,
-                   mu: Any = 0.0, fast_noise: bool = True,
-                   switching: bool = True) -> Float[Array, ""]:
-    """Whittle log-likelihood of the traces in ``data`` (:func:`periodograms`) under the model
-    at ``params`` (up to a constant that does not depend on the parameters):
+                   mu: Any = 0.0, fast_noise: bool = True, switching: bool = True,
+                   transport_dt: float | None = None,
+                   transport_noise: bool = False) -> Float[Array, ""]:
+    """Whittle log-likelihood of the traces in ``data`` (:func:`periodograms`, or
+    :func:`tissue_periodograms`: then each entry has its mode and ``mu`` stays 0) under the
+    model at ``params`` (up to a constant that does not depend on the parameters):
     ``- sum w (log f + I / f)`` over every trace and Fourier frequency, ``f`` from
     :func:`sampled_spectrum` (options as there). Pure JAX in ``params`` and ``noise``
     (measurement noise variance, concentration^2): jit, vmap and grad in every kinetic
     parameter, tau and omega; call inside ``jax.enable_x64(True)`` for float64."""
-    f = sampled_spectrum(params, data.omega, data.dt, noise=noise, mu=mu,
+    f = sampled_spectrum(params, data.omega, data.dt, noise=noise, mu=_data_mu(data, mu),
                          fast_noise=fast_noise, switching=switching, images=data.images,
-                         tail=data.tail)
+                         tail=data.tail, transport_dt=transport_dt,
+                         transport_noise=transport_noise)
     return -jnp.sum(data.weight * jnp.log(f) + data.power / f)
 
 
@@ -332,10 +459,11 @@ def _has_t(params: KineticParams) -> bool:
     return bool(np.asarray(params.N) > 0 and np.asarray(params.A_T) > 0)
 
 
-def check_free(free: Sequence[str], params: KineticParams, noise: float, mu: float) -> tuple:
+def check_free(free: Sequence[str], params: KineticParams, noise: float, mu) -> tuple:
     """The free names as a tuple, or ParameterError for a name that is unknown, fixed by
-    nature (N), absent from the spectrum at these options, a second one of a ratio, or whose
-    start value cannot be fitted in logarithms (<= 0)."""
+    nature (N), absent from the spectrum at these options (``mu``: the mode, or the modes of
+    a tissue's data), a second one of a ratio, or whose start value cannot be fitted in
+    logarithms (<= 0)."""
     if isinstance(free, str):
         free = tuple(s.strip() for s in free.split(",") if s.strip())
     free = tuple(free)
@@ -364,7 +492,7 @@ def check_free(free: Sequence[str], params: KineticParams, noise: float, mu: flo
                    for n in free if n in T_LOOP]
     if params.signal != "repress" and "rho" in free:
         absent.append(("rho", "signal is 'convert' (rho acts only with signal='repress')"))
-    if mu == 0 and "alpha" in free:
+    if np.all(np.asarray(mu) == 0) and "alpha" in free:
         absent.append(("alpha", "mu = 0 (a lone cell, or the uniform mode, exchanges nothing)"))
     if absent:
         name, why = absent[0]
@@ -475,8 +603,10 @@ class FitResult(NamedTuple):
             linear-noise spectrum describes a stationary process only where it is < 0.
         profile: :class:`Profile` of tau, or None (tau fixed, or not asked for).
         traces, bins: number of traces, and of periodogram ordinates (weights summed).
-        dt: sampling interval; mu: the spatial mode; fast_noise, switching: whether the fast
-            equilibrium noise and the genes' switching noise were in the model.
+        dt: sampling interval; mu: the spatial mode (a float), or for a tissue the distinct
+            mode values of its data (an array, descending); fast_noise, switching: whether
+            the fast equilibrium noise and the genes' switching noise were in the model.
+        transport_dt, transport_noise: the transport's form (see :func:`sampled_spectrum`).
     """
 
     names: tuple
@@ -496,9 +626,11 @@ class FitResult(NamedTuple):
     traces: int
     bins: float
     dt: float
-    mu: float
+    mu: float | np.ndarray
     fast_noise: bool
     switching: bool
+    transport_dt: float | None = None
+    transport_noise: bool = False
 
     def _index(self, name: str) -> int:
         if name not in self.names:
@@ -533,8 +665,9 @@ class FitResult(NamedTuple):
                "correlation": self.correlation.tolist(), "loglik": self.loglik,
                "status": self.status, "message": self.message, "steps": self.steps,
                "noise": self.noise, "growth_rate": self.growth_rate, "traces": self.traces,
-               "bins": self.bins, "dt": self.dt, "mu": self.mu, "fast_noise": self.fast_noise,
-               "switching": self.switching,
+               "bins": self.bins, "dt": self.dt, "mu": np.asarray(self.mu).tolist(),
+               "fast_noise": self.fast_noise, "switching": self.switching,
+               "transport_dt": self.transport_dt, "transport_noise": self.transport_noise,
                "params": {f.name: (getattr(self.params, f.name) if f.name in
                                    OPTION_FIELDS
                                    else float(np.asarray(getattr(self.params, f.name))))
@@ -555,20 +688,23 @@ def _lone_root(p: KineticParams):
 
 
 @jax.jit
-def _mode_root(p: KineticParams, mu):
+def _mode_roots(p: KineticParams, mu):
     from .bifurcation import mode_rightmost_roots
 
-    return mode_rightmost_roots(p, jnp.reshape(-mu, (1,)))[0]
+    return mode_rightmost_roots(p, -mu)
 
 
-def growth_rate(params: KineticParams, mu: float = 0.0) -> float:
-    """Real part of the rightmost characteristic root of the steady state on mode ``mu``
-    (< 0: stable, where the linear-noise spectrum is that of a stationary process)."""
+def growth_rate(params: KineticParams, mu=0.0) -> float:
+    """Real part of the rightmost characteristic root of the steady state on mode ``mu``, or
+    the largest over an array of modes (< 0: stable, where the linear-noise spectrum is that
+    of a stationary process)."""
     p = _model_params(params)
     with jax.enable_x64(True):
         p = _to64(p)
-        root = _mode_root(p, jnp.asarray(float(mu))) if _has_t(p) else _lone_root(p)
-        return float(np.real(root))
+        if not _has_t(p):
+            return float(np.real(_lone_root(p)))
+        modes = jnp.atleast_1d(jnp.asarray(mu, jnp.float64))
+        return float(np.real(np.asarray(_mode_roots(p, modes))).max())
 
 
 def _to64(params: KineticParams) -> KineticParams:
@@ -582,6 +718,7 @@ class _Arrays(NamedTuple):
     weight: Any
     power: Any
     tail: Any
+    mu: Any      # the mode of each entry (zeros for lone cells, where the operators use args)
 
 
 def _arrays(data: Periodograms, power=None) -> _Arrays:
@@ -591,9 +728,10 @@ def _arrays(data: Periodograms, power=None) -> _Arrays:
     def padded(a, fill):
         return jnp.asarray(np.concatenate([a, np.full(pad, fill)]), jnp.float64)
 
+    mu = np.zeros(data.omega.size) if data.mu is None else data.mu
     return _Arrays(padded(data.omega, data.omega[-1]), padded(data.weight, 0.0),
                    padded(data.power if power is None else power, 0.0),
-                   padded(data.tail, data.tail[-1]))
+                   padded(data.tail, data.tail[-1]), padded(mu, 0.0))
 
 
 class _Operators(NamedTuple):
@@ -605,15 +743,29 @@ class _Operators(NamedTuple):
     spectrum: Any    # (theta, args) -> f at arrays.omega
 
 
-# One compilation per (images, fast_noise, switching) and padded data size serves every set of free
-# parameters, every profile point and every later fit of the same size.
+class _Model(NamedTuple):
+    """The static options of the spectrum: one compilation of the operators per value."""
+    images: int
+    fast_noise: bool
+    switching: bool
+    tissue: bool                  # each entry has its own mode (arrays.mu), else args' mu
+    transport_dt: float | None
+    transport_noise: bool
+
+
+# One compilation per _Model and padded data size serves every set of free parameters, every
+# profile point and every later fit of the same size.
 @functools.lru_cache(maxsize=16)
-def _operators(images: int, fast_noise: bool, switching: bool) -> _Operators:
+def _operators(model: _Model) -> _Operators:
     def spectrum(theta, args):
         base, values, mask, arrays, dt, mu = args
         p, s2 = _assemble(base, values, mask, theta)
-        return sampled_spectrum(p, arrays.omega, dt, noise=s2, mu=mu, fast_noise=fast_noise,
-                                switching=switching, images=images, tail=arrays.tail)
+        return sampled_spectrum(p, arrays.omega, dt, noise=s2,
+                                mu=arrays.mu if model.tissue else mu,
+                                fast_noise=model.fast_noise, switching=model.switching,
+                                images=model.images, tail=arrays.tail,
+                                transport_dt=model.transport_dt,
+                                transport_noise=model.transport_noise)
 
     def loglik(theta, args):
         arrays = args[3]
@@ -711,14 +863,16 @@ def _maximise(ops: _Operators, theta, args, index, max_steps: int, xtol: float,
 
 
 def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = ("tau", "A", "B"),
-        *, noise: float = 0.0, mu: float = 0.0, fast_noise: bool = True,
-        switching: bool = True,
+        *, noise: float = 0.0, mu: float = 0.0, nbrs: Neighbours | None = None,
+        fast_noise: bool = True, switching: bool = True, transport_dt: float | None = None,
+        transport_noise: bool = False,
         profile: int | Sequence[float] | None = 21, max_steps: int = 100, xtol: float = 1e-8,
         images: int = IMAGES, throw: bool = True) -> FitResult:
     """Maximum-likelihood estimates of the ``free`` parameters from stationary traces.
 
     Args:
-        traces: stationary traces of x (see :func:`periodograms`), or their
+        traces: stationary traces of x (see :func:`periodograms`), with ``nbrs`` the cells of
+            a tissue over time (see :func:`tissue_periodograms`), or their
             :class:`Periodograms` (then ``dt`` may be None, and must agree if given).
         dt: sampling interval (> 0).
         params0: the kinetic parameters: start values of the free ones, values of the rest.
@@ -730,11 +884,19 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
             start is singular (the message names the combination the spectrum cannot fix).
         noise: measurement noise variance (concentration^2): the start value when
             ``"noise"`` is free (> 0 then), else its fixed value (>= 0).
-        mu: spatial mode (<= 0) whose spectrum the traces have; 0: lone cells.
+        mu: spatial mode (<= 0) whose spectrum the traces have; 0: lone cells. Left at 0
+            for a tissue, whose modes come from ``nbrs``.
+        nbrs: the neighbour table of a static tissue whose cells the traces are: the cells
+            are fitted together, through the cross-spectra of all pairs (the multivariate
+            Whittle likelihood, exact on the spatial modes), which is what fixes ``alpha`` and
+            sharpens the T loop's parameters.
         fast_noise: include the white noise of the monomers' fast equilibrium with the dimers
             (True for traces of X; False for a variable without it).
         switching: include the noise of the switching of the promoter and the T sites
             (:func:`switching_noise`; True for the stochastic model's traces).
+        transport_dt, transport_noise: how T moves between cells (see
+            :func:`sampled_spectrum`): ``transport_dt`` for the jumps of Eq. 12 once per
+            mechanics step, as the stochastic tissue applies them (``TissueParams.dt``).
         profile: grid of the tau profile: a number of points (spanning the estimate times
             ``exp(+-s)``, s the larger of 4 standard errors of log tau and 0.2, wide enough to
             show the secondary maxima that few traces leave), the tau values themselves, or
@@ -749,7 +911,15 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
         :class:`FitResult`. The first fit of a kind compiles for a while (tens of seconds on
         a CPU); later fits with the same free names, options and a similar data size do not.
     """
-    data = traces if isinstance(traces, Periodograms) else periodograms(traces, dt, images)
+    if isinstance(traces, Periodograms):
+        if nbrs is not None:
+            raise ParameterError("nbrs is for traces; periodograms already hold their modes "
+                                 "(tissue_periodograms)")
+        data = traces
+    elif nbrs is not None:
+        data = tissue_periodograms(traces, nbrs, dt, images)
+    else:
+        data = periodograms(traces, dt, images)
     if isinstance(traces, Periodograms) and dt is not None and float(dt) != data.dt:
         raise ParameterError(f"dt={plain(dt)} differs from the periodograms' dt={plain(data.dt)}")
     if not isinstance(params0, KineticParams):
@@ -761,7 +931,15 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
     if mu > 0:
         raise ParameterError(f"mu must be <= 0 (a mode of the neighbour Laplacian), got "
                              f"{plain(mu)}")
-    free = check_free(free, params0, noise, mu)
+    tissue = data.mu is not None
+    if tissue and mu != 0:
+        raise ParameterError(f"mu={plain(mu)}: leave mu at 0 for a tissue, whose modes come "
+                             "from its neighbour table")
+    modes = np.unique(data.mu)[::-1] if tissue else float(mu)
+    if transport_dt is not None:
+        check_positive("transport_dt", transport_dt)
+        transport_dt = float(transport_dt)
+    free = check_free(free, params0, noise, modes)
     max_steps = check_positive_int("max_steps", max_steps)
     check_positive("xtol", xtol)
 
@@ -772,7 +950,8 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
         ALIAS[n]]) if n in ALIAS else 1.0 for n in free])
 
     with jax.enable_x64(True):
-        ops = _operators(data.images, bool(fast_noise), bool(switching))
+        ops = _operators(_Model(data.images, bool(fast_noise), bool(switching), tissue,
+                                transport_dt, bool(transport_noise)))
         base = _to64(params0)
         values = np.array([_value(params0, noise, n) for n in COORDS])
         mask = np.zeros(len(COORDS), bool)
@@ -830,7 +1009,7 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
                     notes.append(f"{free[i]} and {free[j]} are {corr[i, j]:+.3f} correlated: "
                                  "the data fix mainly a combination of them")
         p_hat = jax.tree_util.tree_map(lambda v: np.asarray(v).item(), p_hat)
-        rate = growth_rate(p_hat, mu)
+        rate = growth_rate(p_hat, modes)
         if rate >= 0:
             notes.append(f"at the estimate the steady state is unstable (rightmost root "
                          f"Re = {rate:.3g} >= 0): the linear-noise spectrum there is not that of "
@@ -846,7 +1025,8 @@ def fit(traces, dt: float | None, params0: KineticParams, free: Sequence[str] = 
                        status=status, message="; ".join(notes) or "converged",
                        steps=steps, params=p_hat, noise=s2_hat, growth_rate=rate, profile=prof,
                        traces=int(data.lengths.size), bins=data.bins, dt=data.dt,
-                       mu=float(mu), fast_noise=bool(fast_noise), switching=bool(switching))
+                       mu=modes, fast_noise=bool(fast_noise), switching=bool(switching),
+                       transport_dt=transport_dt, transport_noise=bool(transport_noise))
     if throw and status != "success":
         raise ParameterError(f"fit of {', '.join(free)} did not succeed ({status}): "
                              f"{result.message}")
@@ -907,17 +1087,19 @@ METHODS = ("gaussian", "ssa", "slow-scale")
 
 
 @functools.lru_cache(maxsize=8)
-def _spectrum_fn(images: int, fast_noise: bool, switching: bool):
+def _spectrum_fn(images: int, fast_noise: bool, switching: bool,
+                 transport_dt: float | None = None, transport_noise: bool = False):
     """:func:`sampled_spectrum` compiled, a function of (params, omega, dt, tail, mu, noise)."""
     return jax.jit(lambda p, w, dt, tail, mu, s2: sampled_spectrum(
         p, w, dt, noise=s2, mu=mu, fast_noise=fast_noise, switching=switching, images=images,
-        tail=tail))
+        tail=tail, transport_dt=transport_dt, transport_noise=transport_noise))
 
 
 def autocovariance(params: KineticParams, dt: float, lags: int, *, noise: float = 0.0,
                    mu: float = 0.0, fast_noise: bool = True, switching: bool = True,
-                   images: int = IMAGES,
-                   oversample: int = 8) -> np.ndarray:
+                   images: int = IMAGES, oversample: int = 8,
+                   transport_dt: float | None = None,
+                   transport_noise: bool = False) -> np.ndarray:
     """Autocovariance ``c_h = cov(x_m, x_{m+h})`` of the sampled trace, h = 0..lags-1 (host):
     the inverse Fourier transform of :func:`sampled_spectrum` on ``oversample * lags`` points
     of the band (its error is the autocovariance beyond that many lags, folded back)."""
@@ -925,11 +1107,42 @@ def autocovariance(params: KineticParams, dt: float, lags: int, *, noise: float 
     size = 2 * oversample * max(lags, 16)
     omega = 2.0 * np.pi * np.arange(size // 2 + 1) / (size * dt)
     with jax.enable_x64(True):
-        f = np.asarray(_spectrum_fn(images, bool(fast_noise), bool(switching))(
+        f = np.asarray(_spectrum_fn(images, bool(fast_noise), bool(switching), transport_dt,
+                                    bool(transport_noise))(
             _to64(params), jnp.asarray(omega), jnp.asarray(float(dt)),
             jnp.asarray(alias_tail(omega, dt, images)), jnp.asarray(float(mu)),
             jnp.asarray(float(noise))))
     return np.fft.irfft(f, size)[:lags]
+
+
+def _gaussian_samples(c: np.ndarray, count: int, key) -> np.ndarray:
+    """``count`` exact zero-mean samples (count, len(c)) of the stationary Gaussian process
+    with autocovariance ``c`` (circulant embedding)."""
+    samples = c.size
+    m = 2 * (samples - 1)
+    eig = np.fft.fft(np.concatenate([c, c[-2:0:-1]])).real
+    if eig.min() < -1e-8 * eig.max():
+        raise ParameterError(f"the autocovariance over {samples} samples is not "
+                             "embeddable (a negative circulant eigenvalue): the correlation "
+                             "time is too long for the trace; use more samples")
+    eig = np.maximum(eig, 0.0)
+    pairs = -(-count // 2)
+    z = np.asarray(jax.random.normal(key, (pairs, 2, m), jnp.float64)
+                   if jax.config.read("jax_enable_x64") else
+                   jax.random.normal(key, (pairs, 2, m)), float)
+    y = np.fft.fft(np.sqrt(eig / m) * (z[:, 0] + 1j * z[:, 1]), axis=1)[:, :samples]
+    return np.concatenate([y.real, y.imag])[:count]
+
+
+def _steady_x(params: KineticParams) -> float:
+    with jax.enable_x64(True):
+        return float(steady_state(_model_params(_to64(params))).x)
+
+
+def _check_noise(noise) -> None:
+    check_finite("noise", noise)
+    if noise < 0:
+        raise ParameterError(f"noise must be >= 0 (a variance), got {plain(noise)}")
 
 
 def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int, key, *,
@@ -967,29 +1180,12 @@ def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int,
     if method not in METHODS:
         raise ParameterError(f"method must be one of {', '.join(map(repr, METHODS))}, got "
                              f"{method!r}")
-    check_finite("noise", noise)
-    if noise < 0:
-        raise ParameterError(f"noise must be >= 0 (a variance), got {plain(noise)}")
+    _check_noise(noise)
     key_data, key_noise = jax.random.split(key)
     p = params
     if method == "gaussian":
         c = autocovariance(p, dt, samples, mu=mu, fast_noise=fast_noise, switching=switching)
-        m = 2 * (samples - 1)
-        eig = np.fft.fft(np.concatenate([c, c[-2:0:-1]])).real
-        if eig.min() < -1e-8 * eig.max():
-            raise ParameterError(f"the autocovariance over {samples} samples is not "
-                                 "embeddable (a negative circulant eigenvalue): the correlation "
-                                 "time is too long for the trace; use more samples")
-        eig = np.maximum(eig, 0.0)
-        pairs = -(-count // 2)
-        z = np.asarray(jax.random.normal(key_data, (pairs, 2, m), jnp.float64)
-                       if jax.config.read("jax_enable_x64") else
-                       jax.random.normal(key_data, (pairs, 2, m)), float)
-        y = np.fft.fft(np.sqrt(eig / m) * (z[:, 0] + 1j * z[:, 1]), axis=1)[:, :samples]
-        x = np.concatenate([y.real, y.imag])[:count]
-        with jax.enable_x64(True):
-            x_star = float(steady_state(_model_params(_to64(p))).x)
-        x = x + x_star
+        x = _gaussian_samples(c, count, key_data) + _steady_x(p)
     else:
         lm = _model_params(p)
         with jax.enable_x64(True):
@@ -1016,7 +1212,40 @@ def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int,
     return x
 
 
+def synthetic_tissue_traces(params: KineticParams, nbrs: Neighbours, dt: float, samples: int,
+                            count: int, key, *, noise: float = 0.0, fast_noise: bool = True,
+                            switching: bool = True, transport_dt: float | None = None,
+                            transport_noise: bool = False, decimals: int = 6) -> np.ndarray:
+    """``count`` independent stationary recordings of every cell of a static tissue: exact
+    samples (host) of the Gaussian process whose cross-spectral matrix is that of the linear
+    noise, ``V diag(f(mu_k)) V^T`` (see :func:`tissue_periodograms`).
+
+    Each mode's projection is drawn independently with its own spectrum
+    (:func:`sampled_spectrum` on mode mu_k, options as there; ``noise`` is each cell's white
+    measurement noise) and the cells are ``x* + V a``. For recordings of the stochastic tissue
+    itself, run :func:`jaxtissue.coupled.run_coupled` (or ``jaxtissue run``) on a static mesh.
+
+    Returns:
+        (count, samples, C) array, cell c being row c of ``nbrs``.
+    """
+    check_positive("dt", dt)
+    samples = check_positive_int("samples", samples, least=2)
+    count = check_positive_int("count", count)
+    _check_noise(noise)
+    modes = spatial_modes(nbrs, decimals)
+    keys = jax.random.split(key, modes.bin_mu.size)
+    a = np.empty((count, samples, modes.mu.size))
+    for b, mu in enumerate(modes.bin_mu):
+        members = np.flatnonzero(modes.bin == b)
+        c = autocovariance(params, dt, samples, noise=noise, mu=float(mu),
+                           fast_noise=fast_noise, switching=switching,
+                           transport_dt=transport_dt, transport_noise=transport_noise)
+        draw = _gaussian_samples(c, count * members.size, keys[b])
+        a[:, :, members] = draw.reshape(count, members.size, samples).transpose(0, 2, 1)
+    return _steady_x(params) + a @ modes.vectors.T
+
+
 __all__ = ["FREE_NAMES", "IMAGES", "FitResult", "Periodograms", "Profile", "alias_tail",
            "autocovariance", "check_free", "fast_variance", "fit", "fold", "growth_rate",
            "log_likelihood", "periodograms", "sampled_spectrum", "switching_noise",
-           "synthetic_traces"]
+           "synthetic_tissue_traces", "synthetic_traces", "tissue_periodograms"]

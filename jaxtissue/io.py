@@ -366,14 +366,20 @@ def read_fields(path: str | Path):
 
 def mesh_from_frame(frame: Mapping[str, Any], box, periodic):
     """The :class:`~jaxtissue.tissue.Mesh` of a recorded frame (a dict of host arrays with
-    ``vertices, rings, sides, alive, vertex_alive``), for drawing: neighbours and pinning are
-    not recorded."""
-    from .tissue.mesh import Mesh
+    ``vertices, rings, sides, alive, vertex_alive``); its neighbours follow from the rings
+    (cells that share an edge), pinning is not recorded (none)."""
+    from .tissue.mesh import Mesh, ring_neighbours
 
     rings = np.asarray(frame["rings"])
+    sides = np.asarray(frame["sides"])
     vertices = np.nan_to_num(np.asarray(frame["vertices"], float))
-    return Mesh(vertices=vertices, cell_vertices=np.maximum(rings, 0),
-                cell_sides=np.asarray(frame["sides"]), cell_neighbours=np.full(rings.shape, -1),
+    # Slots past a cell's sides repeat its first vertex, as in a built mesh (the closing edge
+    # of the geometry runs from the last side to that slot).
+    ring = np.where(np.arange(rings.shape[-1]) < sides[:, None], rings, rings[:, :1])
+    ring = np.maximum(ring, 0)
+    nbrs, _ = ring_neighbours(ring, sides, vertices.shape[0])
+    return Mesh(vertices=vertices, cell_vertices=ring, cell_sides=sides,
+                cell_neighbours=nbrs.astype(np.int32),
                 cell_alive=np.asarray(frame["alive"]).astype(bool),
                 vertex_alive=np.asarray(frame["vertex_alive"]).astype(bool),
                 pinned=np.zeros(vertices.shape[0], bool), box=np.asarray(box, float),
@@ -385,3 +391,32 @@ def frame_mesh(ds, i: int):
     frame = {name: np.asarray(ds[name][i]) for name in
              ("vertices", "rings", "sides", "alive", "vertex_alive")}
     return mesh_from_frame(frame, json.loads(ds.attrs["box"]), json.loads(ds.attrs["periodic"]))
+
+
+def static_neighbours(ds, frames) -> tuple[np.ndarray, Any]:
+    """The cells alive in every one of ``frames`` (indices into a fields Dataset) and their
+    neighbour table (:class:`~jaxtissue.neighbours.Neighbours`, weights the shared-edge
+    lengths, rows in the order of those cells), for analyses that need a tissue whose
+    neighbours do not change. ParameterError when they do (a T1, a division or a death within
+    the frames), naming the first frame where they differ."""
+    from .neighbours import Neighbours
+    from .tissue.geometry import neighbour_table
+
+    frames = np.asarray(frames)
+    if frames.size == 0:
+        raise ParameterError("no frames to take the neighbours from")
+    alive = np.asarray(ds["alive"][frames]).astype(bool)
+    rings = np.asarray(ds["rings"][frames])
+    for k in range(1, frames.size):
+        if not (np.array_equal(alive[k], alive[0]) and np.array_equal(rings[k], rings[0])):
+            raise ParameterError(
+                f"the tissue's cells or neighbours change at t = "
+                f"{float(ds['time'][frames[k]]):g} (a T1, division or death): a fit of the "
+                "cells together needs a static tissue; drop the frames before the last change "
+                "(--t-drop) or fit the cells as lone cells")
+    cells = np.flatnonzero(alive[0])
+    table = neighbour_table(frame_mesh(ds, int(frames[0])))
+    idx, weight = np.asarray(table.idx)[cells], np.asarray(table.weight)[cells]
+    position = np.full(alive.shape[1], -1)
+    position[cells] = np.arange(cells.size)
+    return cells, Neighbours(position[idx].astype(np.int32), weight)

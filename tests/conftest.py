@@ -175,6 +175,10 @@ QUICK = {
     "test_ssa_checkpoint": {"test_unreadable_checkpoint_and_bad_interval_are_errors"},
     "test_fit": {"test_images_converge", "test_unidentifiable_sets_are_refused_by_name",
                  "test_bad_traces_are_refused", "test_fit_command_bad_input_is_one_line_exit_2"},
+    "test_fit_tissue": {
+        "test_mode_likelihood_is_the_multivariate_whittle_likelihood_of_all_cells",
+        "test_alpha_is_refused_where_no_data_carry_it",
+        "test_a_recorded_static_mesh_gives_the_lattice_neighbour_table"},
 }
 NOTEBOOK_MODULES = {"test_notebooks"}
 INTEGRATION_FIXTURES = {"one_and_two_processes"}

@@ -23,7 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      "95 % intervals, the correlation matrix, the log-likelihood, the status, "
                      "the tau profile, the options and versions; fit.png the data's mean "
                      "periodogram against the fitted spectrum, and the tau profile. The fit "
-                     "treats the traces as independent lone cells (docs/model.md section 13).")
+                     "treats the traces as independent lone cells (docs/model.md section 13); "
+                     "with --tissue, the cells of a fields.nc are fitted together through their "
+                     "neighbour table (which fixes alpha), and fit.png shows each mode's "
+                     "variance and the neighbours' co-spectrum against the fit.")
     parser.add_argument("traces", type=Path, help="a CSV file (t, cell, value) or a fields.nc")
     parser.add_argument("--dt", type=float, default=None,
                         help="sampling interval (default: the spacing of the times in the "
@@ -44,14 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-switching", dest="switching", action="store_false",
                         help="leave out the noise of the promoter's and T sites' switching "
                         "(for data of the slow-scale SSA, which averages it out)")
+    parser.add_argument("--tissue", action="store_true",
+                        help="fit the cells of a fields.nc together, through the cross-spectra "
+                        "of neighbours (the tissue must not change over the frames used; the "
+                        "transport's form is read from the file)")
     parser.add_argument("--profile", type=int, default=21,
                         help="points of the tau profile (default 21; 0: none)")
     add_out_option(parser, "fit_results")
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from ..errors import ParameterError
-    from ..fit import fit, periodograms
+    from ..fit import fit, periodograms, tissue_periodograms
     from ..io import prepare_out_dir, provenance, write_json
     from ..params import plain, preset
 
@@ -59,7 +68,11 @@ def run(args: argparse.Namespace) -> int:
     if args.profile < 0 or args.profile in (1, 2):
         raise ParameterError(f"--profile must be 0 (none) or at least 3 points, got "
                              f"{args.profile}")
-    traces, labels, step, start = read_traces(args.traces, args.t_drop)
+    tissue = read_tissue(args.traces, args.t_drop) if args.tissue else None
+    if tissue is None:
+        traces, labels, step, start = read_traces(args.traces, args.t_drop)
+    else:
+        traces, labels, step, start, nbrs, transport = tissue
     dt = step if args.dt is None else args.dt
     if args.dt is not None:
         if not args.dt > 0:
@@ -70,21 +83,29 @@ def run(args: argparse.Namespace) -> int:
     sets = parse_assignments(args.set)
     params0 = preset(args.preset, **{**start, **sets}) if start else \
         preset(args.preset, **sets)
-    data = periodograms(traces, dt)
+    if tissue is None:
+        data = periodograms(traces, dt)
+        options = {}
+    else:
+        data = tissue_periodograms(traces, nbrs, dt)
+        options = transport
     result = fit(data, dt, params0, free=args.free, noise=args.noise,
                  fast_noise=args.fast_noise, switching=args.switching,
-                 profile=args.profile or None, throw=False)
+                 profile=args.profile or None, throw=False, **options)
     record = {"command": NAME, **result.record(), "cells": labels,
-              "samples": [int(n) for n in data.lengths], "options": options_record(args),
-              "provenance": provenance()}
+              "samples": [int(n) for n in np.unique(data.lengths)],
+              "options": options_record(args), "provenance": provenance()}
     write_json(out / "fit.json", record)
-    plot_fit(out / "fit.png", data, result)
+    if tissue is None:
+        plot_fit(out / "fit.png", data, result)
+    else:
+        plot_tissue_fit(out / "fit.png", traces, nbrs, dt, result)
     for name in result.names:
         lo, hi = result.interval(name)
         print(f"{name} = {result.estimate(name):.6g} +- {result.error(name):.3g} "
               f"(95% {lo:.6g} .. {hi:.6g})")
-    print(f"log-likelihood {result.loglik:.6g}; {len(traces)} traces, dt = {dt:g}; "
-          f"status {result.status}")
+    print(f"log-likelihood {result.loglik:.6g}; {len(labels)} "
+          f"{'cells together' if tissue else 'traces'}, dt = {dt:g}; status {result.status}")
     if result.status != "success" or result.message != "converged":
         print(f"warning: {result.message}")
     print(f"wrote {out / 'fit.json'} and {out / 'fit.png'}")
@@ -98,7 +119,6 @@ def read_traces(path: Path, t_drop: float = 0.0):
 
     from ..errors import ParameterError
     from ..io import read_csv, read_fields
-    from ..params import OPTION_FIELDS
 
     if not path.is_file():
         raise ParameterError(f"no such traces file: {path}")
@@ -117,12 +137,7 @@ def read_traces(path: Path, t_drop: float = 0.0):
             raise ParameterError(f"{path}: no cell is alive in every frame from t = {t_drop:g}")
         labels = [str(c) for c in range(values.shape[1]) if np.isfinite(values[:, c]).all()]
         series = [(times, c) for c in columns]
-        for key, value in ds.attrs.items():
-            name = key.partition("kinetic.")[2]
-            if name and name not in OPTION_FIELDS:
-                start[name] = float(value)
-            elif name:
-                start[name] = str(value)
+        start = _start_values(ds)
     else:
         try:
             table = read_csv(path)
@@ -172,6 +187,54 @@ def read_traces(path: Path, t_drop: float = 0.0):
     return [v for _, v in series], labels, step, start
 
 
+def _start_values(ds) -> dict:
+    """The kinetic parameters a fields.nc records (its ``kinetic.*`` attributes)."""
+    from ..params import OPTION_FIELDS
+
+    start = {}
+    for key, value in ds.attrs.items():
+        name = key.partition("kinetic.")[2]
+        if name:
+            start[name] = str(value) if name in OPTION_FIELDS else float(value)
+    return start
+
+
+def read_tissue(path: Path, t_drop: float = 0.0):
+    """(x (samples, cells), cell labels, sampling interval, kinetic start values, neighbour
+    table, transport options of the fit) of the cells of a fields.nc from ``t_drop`` on."""
+    import numpy as np
+
+    from ..errors import ParameterError
+    from ..io import read_fields, static_neighbours
+
+    if path.suffix != ".nc":
+        raise ParameterError(f"--tissue needs a fields.nc (its mesh gives the neighbour table), "
+                             f"got {path}")
+    if not path.is_file():
+        raise ParameterError(f"no such traces file: {path}")
+    ds = read_fields(path)
+    times = np.asarray(ds["time"], float)
+    frames = np.flatnonzero(times >= t_drop)
+    if frames.size < 2:
+        raise ParameterError(f"{path}: fewer than two frames from t = {t_drop:g}")
+    cells, nbrs = static_neighbours(ds, frames)
+    x = np.asarray(ds["x"], float)[frames][:, cells]
+    d = np.diff(times[frames])
+    step = float(np.median(d))
+    off = np.abs(d - step) > 1e-6 * step
+    if off.any():
+        k = int(np.argmax(off))
+        raise ParameterError(f"{path}: frames are not every {step:g} (the step from t = "
+                             f"{times[frames][k]:g} is {d[k]:g}); the fit needs one interval")
+    # The stochastic tissue moves T once per mechanics step (by hopping, with its own noise,
+    # or by Eq. 12's rounded jumps); the deterministic one continuously.
+    stochastic = ds.attrs.get("kinetics") == "stochastic"
+    transport = {"transport_dt": float(ds.attrs["tissue.dt"]) if stochastic else None,
+                 "transport_noise": stochastic and ds.attrs.get("coupling.transport")
+                 == "hopping"}
+    return x, [str(c) for c in cells], step, _start_values(ds), nbrs, transport
+
+
 def _is_number(text) -> bool:
     try:
         float(text)
@@ -212,10 +275,7 @@ def plot_fit(path: Path, data, result) -> Path:
                 mean[:blocks * width].reshape(blocks, width).mean(1), "-", color="0.3", lw=1,
                 label=f"means over {width} bins")
     ax.semilogy(omega, model, "r-", lw=2, label="fitted spectrum (aliased)")
-    ax.set_xlabel(r"angular frequency $\omega$")
-    ax.set_ylabel(r"$f(\omega\,dt)$ (concentration$^2$)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    _label(ax, r"angular frequency $\omega$", r"$f(\omega\,dt)$ (concentration$^2$)")
     if result.profile is not None:
         ax = axes[0, 1]
         prof = result.profile
@@ -225,11 +285,74 @@ def plot_fit(path: Path, data, result) -> Path:
         for edge in prof.interval:
             if np.isfinite(edge):
                 ax.axvline(edge, color="grey", ls=":", lw=1)
-        ax.set_xlabel(r"$\tau$")
-        ax.set_ylabel("profile log-likelihood - maximum")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    text = ", ".join(f"{nm} = {v:.4g} +- {e:.2g}" for nm, v, e in
+        _label(ax, r"$\tau$", "profile log-likelihood - maximum")
+    fig.suptitle(_estimates_text(result), fontsize=9)
+    return save_figure(fig, path)
+
+
+def _label(ax, xlabel: str, ylabel: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def _estimates_text(result) -> str:
+    return ", ".join(f"{nm} = {v:.4g} +- {e:.2g}" for nm, v, e in
                      zip(result.names, result.estimates, result.errors))
-    fig.suptitle(text, fontsize=9)
+
+
+def plot_tissue_fit(path: Path, x, nbrs, dt: float, result) -> Path:
+    """fit.png of a tissue: each spatial mode's variance (data: sample variance of its
+    projection; model: the integral of the fitted sampled spectrum) against its mode value,
+    and the co-spectrum of neighbours (data: the mean over neighbour pairs of their
+    cross-periodogram's real part, in frequency bands; model: its expectation, ``sum_k c_k
+    f(mu_k)`` with ``c_k = v_k' A v_k / pairs``)."""
+    import jax
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..fit import sampled_spectrum
+    from ..linear_noise import project_modes, spatial_modes
+    from ..plotting import save_figure
+
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    modes = spatial_modes(nbrs)
+    a = project_modes(x, modes)
+    omega = 2.0 * np.pi * np.arange(1, n // 2 + 1) / (n * dt)
+    with jax.enable_x64(True):
+        f = np.stack([np.asarray(sampled_spectrum(
+            result.params, omega, dt, noise=result.noise, mu=float(m),
+            fast_noise=result.fast_noise, switching=result.switching,
+            transport_dt=result.transport_dt, transport_noise=result.transport_noise))
+            for m in modes.bin_mu])
+    # Variance of a series with its mean removed: the sum of its periodogram over the band.
+    weight = np.ones(omega.size)
+    if n % 2 == 0:
+        weight[-1] = 0.5
+    model_var = 2.0 * (f * weight).sum(axis=1) / n
+    idx, w = np.asarray(nbrs.idx), np.asarray(nbrs.weight)
+    rows, slots = np.nonzero(w > 0)
+    adj = np.zeros((x.shape[1],) * 2)
+    adj[rows, idx[rows, slots]] = 1.0
+    coeff = np.einsum("ik,ij,jk->k", modes.vectors, adj, modes.vectors) / rows.size
+    per_bin = np.array([coeff[modes.bin == b].sum() for b in range(modes.bin_mu.size)])
+    X = np.fft.rfft(x - x.mean(axis=0), axis=0)[1:]
+    cross = (X[:, rows] * X[:, idx[rows, slots]].conj()).real.mean(axis=1) / n
+    bands = np.array_split(np.arange(omega.size), min(40, omega.size))
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0))
+    ax = axes[0]
+    ax.plot(-modes.mu, a.var(axis=0), ".", color="0.5", ms=4, label="data (each mode)")
+    ax.plot(-modes.bin_mu, model_var, "r-", lw=2, label="fitted model")
+    _label(ax, r"mode $-\mu$ (eigenvalue of the neighbour Laplacian)",
+           "variance of the mode's projection")
+    ax = axes[1]
+    ax.plot([omega[b].mean() for b in bands], [cross[b].mean() for b in bands], "o",
+            color="0.4", ms=3, label=f"data, mean over {rows.size} neighbour pairs")
+    ax.plot(omega, per_bin @ f, "r-", lw=1.5, label="fitted model")
+    ax.axhline(0.0, color="grey", lw=0.8)
+    ax.set_xscale("log")
+    _label(ax, r"angular frequency $\omega$", "co-spectrum of neighbours")
+    fig.suptitle(f"{x.shape[1]} cells together: {_estimates_text(result)}", fontsize=9)
     return save_figure(fig, path)
