@@ -284,3 +284,33 @@ def check_remaining(what: str, seconds: float, done: int, total: int, unit: str)
         raise ParameterError(f"{what} would need about {duration(seconds)} more (measured over "
                              f"{done} of its {total} {unit}s); refused above {hours:g} h: "
                              f"{fix}, or --max-hours H to allow it")
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new run (MemAvailable of /proc/meminfo), or None where
+    the system does not say."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _size(nbytes: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB", "PB"):
+        if nbytes < 1000 or unit == "PB":
+            return f"{nbytes:.0f} {unit}" if unit == "bytes" else f"{nbytes:.3g} {unit}"
+        nbytes /= 1000
+    raise AssertionError
+
+
+def check_memory(what: str, nbytes: float) -> None:
+    """Refuse a run whose estimated memory ``nbytes`` exceeds what is available, before it
+    starts (no check where the system does not report its free memory)."""
+    free = available_memory()
+    if free is not None and nbytes > free:
+        raise ParameterError(f"{what} would need about {_size(nbytes)} of memory, "
+                             f"{_size(free)} available; make the run smaller")

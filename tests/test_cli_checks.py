@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from jaxtissue import ParameterError, cli
+from jaxtissue import ParameterError, cli, cost
 from jaxtissue.cli import main
 
 # Small runs of every command that computes (run and draw have tests of their own).
@@ -41,7 +41,7 @@ def test_out_that_is_a_file_or_unwritable_fails_first(tmp_path, capsys, command)
 @pytest.mark.parametrize("command", ["dde", "hopf", "stability", "spectrum", "tissue"])
 def test_runs_bigger_than_the_memory_are_refused_up_front(tmp_path, capsys, monkeypatch,
                                                            command):
-    monkeypatch.setattr(cli, "available_memory", lambda: 1000)
+    monkeypatch.setattr(cost, "available_memory", lambda: 1000)
     assert main(SMALL[command] + ["--out", str(tmp_path)]) == 2
     err = _one_line_error(capsys, command)
     assert "would need about" in err and "1 kB available" in err
@@ -53,12 +53,12 @@ def test_memory_check_passes_where_the_system_does_not_say(monkeypatch):
         raise OSError("no /proc")
 
     monkeypatch.setattr("builtins.open", no_meminfo)
-    assert cli.available_memory() is None
-    cli.check_memory("anything", 1e30)
+    assert cost.available_memory() is None
+    cost.check_memory("anything", 1e30)
 
 
 def test_available_memory_reads_meminfo():
-    free = cli.available_memory()
+    free = cost.available_memory()
     assert free is None or free > 0
 
 

@@ -12,7 +12,6 @@ state their false-alarm rate; seeds are fixed.
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

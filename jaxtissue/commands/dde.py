@@ -11,8 +11,8 @@ import numpy as np
 
 from .. import dde, kinetics, lattice
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
-                   add_progress_option, add_set_option, check_memory, options_record,
-                   parse_assignments)
+                   add_progress_option, add_set_option, options_record, parse_assignments)
+from ..cost import check_memory
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
 from ..params import (KineticParams, check_positive, check_positive_int, check_time_step, plain,

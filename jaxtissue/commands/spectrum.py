@@ -6,8 +6,9 @@ import argparse
 import math
 
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
-                   add_process_options, add_progress_option, add_set_option, check_memory,
-                   options_record, parse_assignments)
+                   add_process_options, add_progress_option, add_set_option, options_record,
+                   parse_assignments)
+from ..cost import check_memory
 
 NAME = "spectrum"
 HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "

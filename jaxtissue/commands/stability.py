@@ -7,8 +7,9 @@ import argparse
 
 import numpy as np
 
-from ..cli import (add_out_option, add_preset_option, add_set_option, check_memory, check_range,
-                   options_record, parse_assignments)
+from ..cli import (add_out_option, add_preset_option, add_set_option, check_range, options_record,
+                   parse_assignments)
+from ..cost import check_memory
 from ..errors import ParameterError
 from ..params import check_positive_int, preset
 

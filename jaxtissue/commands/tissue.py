@@ -7,7 +7,8 @@ import argparse
 import numpy as np
 
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
-                   add_set_option, check_memory, options_record, parse_assignments)
+                   add_set_option, options_record, parse_assignments)
+from ..cost import check_memory
 from ..errors import ParameterError
 from ..params import TissueParams, check_positive, check_positive_int
 

@@ -327,7 +327,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     record: dict[str, Any] = {"scenario": name, "description": s.scenario.description,
                               "seed": seed, "rows": s.rows, "cols": s.cols, "t1": t_end,
                               "frame_every": frame_every}
-    from ..cli import check_memory
+    from ..cost import check_memory
 
     check_memory(f"scenario {name!r} with {s.rows} x {s.cols} cells and {n_frames} frames",
                  memory_need(s, n_frames))

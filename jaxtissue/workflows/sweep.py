@@ -627,7 +627,7 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     batch = batch or max(1, min(64, int(1e9 // per_point)))
     # The points of a call: a multiple of the devices.
     width = batch if mesh is None else dv.padded_size(batch, mesh)
-    from ..cli import check_memory
+    from ..cost import check_memory
 
     check_memory(f"a sweep batch of {width} points on {s.rows} x {s.cols} cells",
                  width * per_point)
