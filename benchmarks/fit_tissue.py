@@ -19,10 +19,10 @@ kp1 = 300 (rightmost root -0.072 on every mode); the stochastic tissue moves T o
 mechanics step (TissueParams.dt), which the fit takes into account (``transport_dt``; with
 hopping also the exchange's own noise, ``transport_noise``). Eq. 12 rounded moves nothing
 across an edge whose counts differ by less than 1 / (dt alpha L) = 67 molecules here (the
-T counts are ~600 per cell, their spread ~25), so that
+T counts are ~165 per cell at omega = 20, their spread ~13), so that
 tissue's cells barely exchange T, and its fit says so.
 
-Run: ``.venv/bin/python benchmarks/fit_tissue.py [--part coverage ssa] [--sets 200]
+Run: ``.venv/bin/python benchmarks/fit_tissue.py [--part coverage ssa slow] [--sets 100]
 [--seeds 4] [--omega 20 100] [--exact] [--transport hopping conservative] [--json FILE]``.
 """
 
@@ -68,8 +68,12 @@ def _row(tables: Tables, key: str, values: list) -> None:
     print(" | ".join(str(v) for v in values), flush=True)
 
 
+# The fits run in float64 (fit enables it); the SSA's counts are integers, its times float32.
+PRECISION = "float64 (likelihood and fits); the SSA's clocks float32"
+
+
 def _table(tables: Tables, key: str, title: str, cols: list[str]) -> None:
-    tables.table(key, title, cols)
+    tables.table(key, title, cols, precision=PRECISION)
     print(title)
     print(" | ".join(cols))
 
@@ -143,7 +147,8 @@ def ssa_recovery(tables: Tables, seeds: int, omegas, exact: bool, transports) ->
     cols += ["loglik", "status", "SSA s", "fit s"]
     _table(tables, key, f"recovery from the stochastic tissue ({ssa} SSA, {ROWS} x {COLS} "
            f"static stripe, {seeds} recordings of {SAMPLES} samples every {DT} after "
-           f"t = {BURN:g}); truth alpha = 0.3, A_T = 20, B_T = 0.5", cols)
+           f"t = {BURN:g}); truth alpha = {CELL['alpha']:g}, A_T = {CELL['A_T']:g}, B_T = "
+           f"{CELL['B_T']:g}", cols)
     step = float(jt.TissueParams().dt)
     options = dict(switching=exact, fast_noise=exact, profile=None, throw=False, images=IMAGES)
     nbrs = jt.hex_neighbours(ROWS, COLS)

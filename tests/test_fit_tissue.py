@@ -293,8 +293,10 @@ def test_coverage_of_the_transport_and_t_loop_intervals_on_gaussian_tissues():
 def test_fit_recovers_the_transport_from_the_stochastic_tissue():
     # The slow-scale SSA on the static 6 x 8 stripe with T hopping between cells (omega = 20,
     # ~76 X per cell), 4 recordings of 2000 samples after t = 100: alpha, A_T and B_T within 3
-    # standard errors of the truth (false alarm < 0.8 %), alpha determined to ~25 %. The same
-    # cells fitted as lone cells put B_T far off (the transport is mistaken for loss of T).
+    # standard errors of the truth (false alarm < 0.8 %), alpha determined to ~7 % (measured:
+    # 0.3002 +- 0.021; A_T 2.4 standard errors high, the linear-noise approximation at 76
+    # molecules). The same cells fitted as lone cells put A_T and B_T far off (measured z -18
+    # and -5): the exchange with the neighbours is mistaken for the T loop's own rates.
     import types
 
     from jaxtissue import coupled as cp
@@ -311,7 +313,8 @@ def test_fit_recovers_the_transport_from_the_stochastic_tissue():
               transport_noise=True, **options)
     z = (r.estimates - VALUES) / r.errors
     assert np.all(np.abs(z) < 3), (r.estimates, r.errors)
-    assert r.errors[0] < 0.25 * 0.3
+    assert r.errors[0] < 0.15 * 0.3
     lone = F.fit(x.transpose(0, 2, 1).reshape(-1, SAMPLES), DT, TRUTH, free=FREE[1:],
                  **options)
-    assert abs(lone.estimate("B_T") - 1.0) > 10 * lone.error("B_T")
+    assert abs(lone.estimate("A_T") - 30.0) > 10 * lone.error("A_T")
+    assert abs(lone.estimate("B_T") - 1.0) > 4 * lone.error("B_T")
