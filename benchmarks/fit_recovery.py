@@ -68,9 +68,10 @@ def row_values(r, z):
     return out
 
 
-def _table(tables: Tables, key: str, title: str, cols: list[str]) -> None:
-    """Open a table of the JSON record and print its header."""
-    tables.table(key, title, cols)
+def _table(tables: Tables, key: str, title: str, cols: list[str], **settings: str) -> None:
+    """Open a table of the JSON record (``settings`` as for Tables.table) and print its
+    header."""
+    tables.table(key, title, cols, **settings)
     print(" | ".join(cols))
 
 

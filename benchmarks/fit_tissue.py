@@ -43,6 +43,8 @@ from jaxtissue.tissue import stripe
 from jaxtissue.workflows.sweep import stochastic_frames
 
 from _record import Tables, add_json_option
+from fit_recovery import _row, binomial_region
+from fit_recovery import _table as recovery_table
 
 DT, SAMPLES, BURN = 0.5, 2000, 100.0
 ROWS, COLS = 6, 8
@@ -56,26 +58,13 @@ def truth(omega: float):
     return jt.preset("fig4", **CELL, omega=omega)
 
 
-def binomial_region(n: int, p: float, alpha: float) -> tuple[int, int]:
-    pmf = [math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)]
-    lo = next(k for k in range(n + 1) if sum(pmf[:k + 1]) > alpha / 2)
-    hi = next(k for k in range(n, -1, -1) if sum(pmf[k:]) > alpha / 2)
-    return lo, hi
-
-
-def _row(tables: Tables, key: str, values: list) -> None:
-    tables.row(key, *values)
-    print(" | ".join(str(v) for v in values), flush=True)
-
-
 # The fits run in float64 (fit enables it); the SSA's counts are integers, its times float32.
 PRECISION = "float64 (likelihood and fits); the SSA's clocks float32"
 
 
 def _table(tables: Tables, key: str, title: str, cols: list[str]) -> None:
-    tables.table(key, title, cols, precision=PRECISION)
     print(title)
-    print(" | ".join(cols))
+    recovery_table(tables, key, title, cols, precision=PRECISION)
 
 
 def coverage(tables: Tables, sets: int) -> None:

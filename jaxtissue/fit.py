@@ -197,8 +197,8 @@ def _collect(series: Sequence[np.ndarray], labels: np.ndarray, dt: float, images
     omega, weight, power, mu = [], [], [], []
     for n in np.unique(lengths):
         for label in np.unique(labels[lengths == n]):
-            group = np.stack([t for t, m, b in zip(series, lengths, labels)
-                              if m == n and b == label])
+            group = np.stack([series[i] for i in
+                              np.flatnonzero((lengths == n) & (labels == label))])
             spec = np.abs(np.fft.rfft(group, axis=1)[:, 1:]) ** 2 / n
             w = np.ones(spec.shape[1])
             if n % 2 == 0:

@@ -177,14 +177,23 @@ def read_traces(path: Path, t_drop: float = 0.0):
     if not steps:
         raise ParameterError(f"{path}: no trace has two samples")
     step = float(np.median(steps[0][2]))
-    for label, t, d in steps:
-        off = np.abs(d - step) > 1e-6 * max(step, 1e-300)
-        if step <= 0 or off.any():
-            k = int(np.argmax(off)) if off.any() else 0
-            raise ParameterError(f"{path}: cell {label} is not sampled every {step:g} (the step "
-                                 f"from t = {t[k]:g} is {d[k]:g}); traces need one interval "
-                                 "and no gaps")
+    for label, t, _ in steps:
+        _check_interval(path, f"cell {label}", t, step)
     return [v for _, v in series], labels, step, start
+
+
+def _check_interval(path: Path, what: str, t, step: float) -> None:
+    """ParameterError unless the times ``t`` are spaced ``step`` apart, without gaps."""
+    import numpy as np
+
+    from ..errors import ParameterError
+
+    d = np.diff(t)
+    off = np.abs(d - step) > 1e-6 * max(step, 1e-300)
+    if step <= 0 or off.any():
+        k = int(np.argmax(off)) if off.any() else 0
+        raise ParameterError(f"{path}: {what} is not sampled every {step:g} (the step from "
+                             f"t = {t[k]:g} is {d[k]:g}); traces need one interval and no gaps")
 
 
 def _start_values(ds) -> dict:
@@ -219,13 +228,8 @@ def read_tissue(path: Path, t_drop: float = 0.0):
         raise ParameterError(f"{path}: fewer than two frames from t = {t_drop:g}")
     cells, nbrs = static_neighbours(ds, frames)
     x = np.asarray(ds["x"], float)[frames][:, cells]
-    d = np.diff(times[frames])
-    step = float(np.median(d))
-    off = np.abs(d - step) > 1e-6 * step
-    if off.any():
-        k = int(np.argmax(off))
-        raise ParameterError(f"{path}: frames are not every {step:g} (the step from t = "
-                             f"{times[frames][k]:g} is {d[k]:g}); the fit needs one interval")
+    step = float(np.median(np.diff(times[frames])))
+    _check_interval(path, "the tissue", times[frames], step)
     # The stochastic tissue moves T once per mechanics step (by hopping, with its own noise,
     # or by Eq. 12's rounded jumps); the deterministic one continuously.
     stochastic = ds.attrs.get("kinetics") == "stochastic"
