@@ -17,7 +17,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .errors import ParameterError
 from .kinetics import steady_state
-from .params import KineticParams, check_nonnegative, check_positive
+from .params import KineticParams
+from .validation import check_nonnegative, check_positive
 
 
 def _segment_samples(dt: float, segment_length: float, n: int, overlap: float) -> tuple[int, int]:

@@ -28,7 +28,8 @@ from jaxtyping import Array, Complex, Float
 from . import kinetics
 from .errors import ParameterError
 from .neighbours import Neighbours, laplacian
-from .params import KineticParams, check_nonnegative, check_positive
+from .params import KineticParams
+from .validation import check_nonnegative, check_positive
 
 # Most points a continuation traces in each direction from its start.
 MAX_POINTS = 2000

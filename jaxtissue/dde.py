@@ -44,7 +44,7 @@ from . import devices as dv
 from .driver import Checkpoint, Overflow, run_chunks
 from .errors import ParameterError, SolverError
 from .io import fingerprint
-from .params import check_option, check_positive, check_positive_int
+from .validation import check_option, check_positive, check_positive_int
 
 METHODS = ("euler", "rk4")
 

@@ -301,7 +301,7 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
     core take turns, and the group runs slower than fewer processes would.
     Process 0 prints and writes the files; the others are silent unless they fail. Returns the
     largest exit code (0 when every process succeeded)."""
-    from .params import check_positive_int
+    from .validation import check_positive_int
 
     check_positive_int("processes", processes)
     cores = config.allowed_cores()

@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable, Iterator, TypeVar
 from .cost import check_remaining, phase
 from .errors import CapacityError, Interrupted, ParameterError
 from .io import load_checkpoint, save_checkpoint
-from .params import check_nonnegative
+from .validation import check_nonnegative
 
 T = TypeVar("T")
 

@@ -60,8 +60,8 @@ from .errors import ParameterError
 from .kinetics import lna_params, steady_state
 from .linear_noise import mode_noise_spectrum, project_modes, spatial_modes
 from .neighbours import Neighbours
-from .params import (OPTION_FIELDS, KineticParams, check_finite, check_positive,
-                     check_positive_int, plain)
+from .params import OPTION_FIELDS, KineticParams
+from .validation import check_finite, check_positive, check_positive_int, plain
 
 # Images of the continuous spectrum summed exactly on each side of the band; beyond them the
 # 1 / w^2 tail in closed form. What is left falls like images^-2.7 (the 1 / w^3 part of S): at

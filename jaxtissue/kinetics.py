@@ -27,7 +27,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .neighbours import Neighbours, neighbour_sum
-from .params import KineticParams, check_positive
+from .params import KineticParams
+from .validation import check_positive
 
 
 def cell_rhs(t: Any, x: Float[ArrayLike, "*C"], x_delayed: Float[ArrayLike, "*C"],

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .neighbours import Neighbours
-from .params import check_positive_int
+from .validation import check_positive_int
 
 
 def hex_neighbours(rows: int = 24, cols: int = 65, periodic_rows: bool = False) -> Neighbours:

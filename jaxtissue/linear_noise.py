@@ -29,7 +29,8 @@ from jaxtyping import Array, Complex, Float, Int
 from .errors import ParameterError
 from .kinetics import steady_state
 from .neighbours import Neighbours, laplacian
-from .params import KineticParams, _concrete, check_finite, check_positive
+from .params import KineticParams
+from .validation import _concrete, check_finite, check_positive
 
 # Frequency samples of mode_variance's Simpson rule below its split point (an odd number).
 N_QUADRATURE = 32769

@@ -37,7 +37,8 @@ from jaxtyping import Array, Complex, Float
 from . import dde, kinetics
 from .errors import ParameterError, SolverError
 from .neighbours import Neighbours
-from .params import OPTION_FIELDS, KineticParams, check_positive_int
+from .params import OPTION_FIELDS, KineticParams
+from .validation import check_positive_int
 
 # Default grid: steps of the solver per delay interval (dt = tau / STEPS_PER_DELAY).
 STEPS_PER_DELAY = 120

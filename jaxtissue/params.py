@@ -3,16 +3,21 @@
 Conventions are those of ``docs/model.md``: rate names follow its section 2
 (``kpd = k_{+d}``, ``kmd = k_{-d}``, ...), the reduced model is that of its section 3.
 
-Parameters are immutable equinox Modules. Numeric fields are pytree leaves, so a
-parameter set can be passed through ``jit``, stacked for ``vmap`` and differentiated with
-``grad``; options (strings) are static fields. Validation runs when a parameter set is built
-from concrete numbers; inside ``jit``/``vmap``/``grad`` (traced values) it is skipped, because
-the values were validated when the concrete parameters were built.
+Parameters are immutable equinox Modules. Numeric fields are stored as arrays (a Python
+number becomes a 0-d numpy array of its own type, float64, int64 or bool), so they are pytree
+leaves that every transformation traces: a parameter set can be passed through ``jit`` and
+``eqx.filter_jit`` (a new value is a new input, never a new compilation), stacked for ``vmap``
+and differentiated with ``grad``; options (strings) are static fields. numpy rather than jax
+arrays, so that host-side code (steady states, Hopf points, cost estimates) keeps float64
+whatever jax's precision. Validation (:mod:`jaxtissue.validation`) runs when a parameter set is
+built from concrete numbers; inside ``jit``/``vmap``/``grad`` (traced values) it is skipped,
+because the values were validated when the concrete parameters were built.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Mapping
 
 import equinox as eqx
@@ -20,6 +25,8 @@ import jax
 import numpy as np
 
 from .errors import ParameterError
+from .validation import (_concrete, check_count, check_nonnegative, check_option, check_positive,
+                         plain)
 
 PREFACTORS = ("derived", "paper")
 PROPENSITIES = ("mass_action", "combinatorial")
@@ -30,78 +37,6 @@ SIGNALS = ("convert", "repress")
 REPRESS_AT = ("completion", "initiation")
 # The fields of KineticParams that are options (text), not numbers.
 OPTION_FIELDS = ("prefactor", "propensity", "signal", "repress_at")
-
-
-def _concrete(value: Any) -> np.ndarray | None:
-    """The value as a numpy array, or None when it is traced (inside jit/vmap/grad)."""
-    if isinstance(value, jax.core.Tracer):
-        return None
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise ParameterError(f"parameter value {value!r} is not a number") from err
-
-
-def plain(value: Any) -> str:
-    """A number as a user typed it (``0``, ``1e+30``), not an array repr; arrays as lists."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        return repr(value)
-    if arr.dtype.kind not in "biuf":
-        return repr(value)
-    # str of a numpy scalar is its shortest round-trip text in its own precision.
-    if arr.ndim == 0:
-        return str(arr[()])
-    return "[" + ", ".join(str(v) for v in arr.ravel()) + "]"
-
-
-def check_finite(name: str, value: Any) -> None:
-    """Raise ParameterError if a concrete value is NaN or infinite."""
-    arr = _concrete(value)
-    if arr is not None and not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{name} must be finite, got {plain(value)}")
-
-
-def check_nonnegative(name: str, value: Any) -> None:
-    """Raise ParameterError if a concrete value is NaN, infinite or negative."""
-    check_finite(name, value)
-    arr = _concrete(value)
-    if arr is not None and np.any(arr < 0):
-        raise ParameterError(f"{name} must be >= 0, got {plain(value)}")
-
-
-def check_positive(name: str, value: Any) -> None:
-    """Raise ParameterError if a concrete value is NaN, infinite or <= 0."""
-    check_finite(name, value)
-    arr = _concrete(value)
-    if arr is not None and np.any(arr <= 0):
-        raise ParameterError(f"{name} must be > 0, got {plain(value)}")
-
-
-def check_count(name: str, value: Any) -> None:
-    """Raise ParameterError unless a concrete value is a non-negative integer."""
-    check_nonnegative(name, value)
-    arr = _concrete(value)
-    if arr is not None and np.any(arr != np.round(arr)):
-        raise ParameterError(f"{name} must be a non-negative integer, got {plain(value)}")
-
-
-def check_positive_int(name: str, value: Any, least: int = 1) -> int:
-    """``value`` as an int, or ParameterError unless it is a Python or numpy integer (not a
-    bool) of at least ``least``: for sizes, counts and capacities (a float such as 2.0 is
-    refused, since it is the mark of a mistyped or computed size)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
-            or value < least:
-        need = "a positive integer" if least == 1 else f"an integer >= {least}"
-        raise ParameterError(f"{name} must be {need}, got {plain(value)}")
-    return int(value)
-
-
-def check_option(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    """Raise ParameterError unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
-        raise ParameterError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
 
 
 def format_fields(module: eqx.Module, width: int = 88) -> str:
@@ -141,6 +76,29 @@ def _format_value(value: Any) -> str:
             and np.ndim(value) == 0:
         return repr(np.asarray(value).item())
     return eqx.tree_pformat(value)
+
+
+def _as_leaf(value: Any, real: bool) -> Any:
+    """A numeric field's value as an array: Python and numpy numbers (and nested lists of
+    them) become numpy arrays, of float64 where the field is ``real`` and the value an integer
+    (a rate typed as ``10`` is the rate 10.0: integer arrays would overflow and refuse negative
+    powers) and of their own dtype otherwise; jax arrays, tracers and anything that is not a
+    number are kept as given, for validation to name."""
+    if isinstance(value, (jax.Array, np.ndarray)):
+        return value
+    if isinstance(value, (bool, int, float, np.generic, list, tuple)):
+        arr = np.asarray(value)
+        if arr.dtype.kind in "biu" and real:
+            return arr.astype(np.float64)
+        if arr.dtype.kind in "biuf":
+            return arr
+    return value
+
+
+def _number(default: Any, real: bool = True) -> Any:
+    """A numeric parameter field with ``default``, stored as an array (see the module's doc):
+    ``real`` (float) unless the field is a count or a switch."""
+    return eqx.field(default=default, converter=functools.partial(_as_leaf, real=real))
 
 
 class KineticParams(eqx.Module):
@@ -185,21 +143,21 @@ class KineticParams(eqx.Module):
     ``K = eps*delta``, ``c`` (the prefactor coefficient).
     """
 
-    A: Any = 500.0
-    B: Any = 5.0
-    tau: Any = 6.0
-    kpd: Any = 200.0
-    kmd: Any = 1000.0
-    kp1: Any = 100.0
-    km1: Any = 1000.0
-    kp2: Any = 100.0
-    km2: Any = 1000.0
-    A_T: Any = 500.0
-    B_T: Any = 1.0
-    N: Any = 1
-    alpha: Any = 0.05
-    omega: Any = 1.0
-    rho: Any = 0.1
+    A: Any = _number(500.0)
+    B: Any = _number(5.0)
+    tau: Any = _number(6.0)
+    kpd: Any = _number(200.0)
+    kmd: Any = _number(1000.0)
+    kp1: Any = _number(100.0)
+    km1: Any = _number(1000.0)
+    kp2: Any = _number(100.0)
+    km2: Any = _number(1000.0)
+    A_T: Any = _number(500.0)
+    B_T: Any = _number(1.0)
+    N: Any = _number(1, real=False)
+    alpha: Any = _number(0.05)
+    omega: Any = _number(1.0)
+    rho: Any = _number(0.1)
     prefactor: str = eqx.field(default="derived", static=True)
     propensity: str = eqx.field(default="mass_action", static=True)
     signal: str = eqx.field(default="convert", static=True)
@@ -300,21 +258,21 @@ class TissueParams(eqx.Module):
             area be, so a confined tissue becomes denser).
     """
 
-    kappa: Any = 1.0
-    eta: Any = 1.0
-    S0: Any = S0_HEXAGON
-    F0: Any = 0.02
-    noise: Any = 0.01
-    dt: Any = 0.05
-    t1_threshold: Any = 0.1
-    t1_new_length: Any = 0.15
+    kappa: Any = _number(1.0)
+    eta: Any = _number(1.0)
+    S0: Any = _number(S0_HEXAGON)
+    F0: Any = _number(0.02)
+    noise: Any = _number(0.01)
+    dt: Any = _number(0.05)
+    t1_threshold: Any = _number(0.1)
+    t1_new_length: Any = _number(0.15)
     boundary: str = eqx.field(default="pinned", static=True)
     division: bool = eqx.field(default=False, static=True)
-    growth_rate: Any = 0.02 * S0_HEXAGON
-    division_area: Any = 2.0 * S0_HEXAGON
+    growth_rate: Any = _number(0.02 * S0_HEXAGON)
+    division_area: Any = _number(2.0 * S0_HEXAGON)
     division_trigger: str = eqx.field(default="area", static=True)
-    step_guard: Any = True
-    step_limit: Any = 0.25
+    step_guard: Any = _number(True, real=False)
+    step_limit: Any = _number(0.25)
 
     def __check_init__(self):
         for name in ("kappa", "eta", "S0", "dt", "t1_threshold", "division_area"):
@@ -327,31 +285,32 @@ class TissueParams(eqx.Module):
         # (the step guard can only shorten it, and the tissue would show the noise).
         if noise is not None and dt is not None and np.any(noise * dt > MAX_NOISE_STEP):
             raise ParameterError(
-                f"noise={self.noise!r} moves a vertex by ~noise * dt = {float(np.max(noise * dt)):.3g} "
+                f"noise={plain(self.noise)} moves a vertex by ~noise * dt = {float(np.max(noise * dt)):.3g} "
                 f"per step (one standard deviation), more than {MAX_NOISE_STEP:g} of the initial "
-                f"edge; at dt={self.dt!r} use noise <= {MAX_NOISE_STEP / float(np.min(dt)):.3g}")
+                f"edge; at dt={plain(self.dt)} use noise <= {MAX_NOISE_STEP / float(np.min(dt)):.3g}")
         new, old = _concrete(self.t1_new_length), _concrete(self.t1_threshold)
         # A new edge at or below the threshold would be flipped back at once.
         if new is not None and old is not None and np.any(new <= old):
-            raise ParameterError(f"t1_new_length must be > t1_threshold={self.t1_threshold!r}, "
-                                 f"got {self.t1_new_length!r}")
+            raise ParameterError(f"t1_new_length must be > t1_threshold={plain(self.t1_threshold)}, "
+                                 f"got {plain(self.t1_new_length)}")
         check_option("boundary", self.boundary, BOUNDARIES)
         check_option("division_trigger", self.division_trigger, DIVISION_TRIGGERS)
         check_positive("step_limit", self.step_limit)
         limit = _concrete(self.step_limit)
         # Two ends of an edge moving towards each other by more than half of it could cross.
         if limit is not None and np.any(limit > 0.5):
-            raise ParameterError(f"step_limit must be in (0, 0.5], got {self.step_limit!r}")
+            raise ParameterError(f"step_limit must be in (0, 0.5], got {plain(self.step_limit)}")
         s0, area = _concrete(self.S0), _concrete(self.division_area)
         # The daughters restart at S0: a clock that starts at or past its end never stops.
         if (self.division_trigger == "reference" and s0 is not None and area is not None
                 and np.any(area <= s0)):
-            raise ParameterError(f"division_area must be > S0={self.S0!r} with "
-                                 f"division_trigger='reference', got {self.division_area!r}")
-        for name in ("division", "step_guard"):
-            value = getattr(self, name)
-            if not isinstance(value, (bool, np.bool_, jax.core.Tracer, jax.Array)):
-                raise ParameterError(f"{name} must be true or false, got {value!r}")
+            raise ParameterError(f"division_area must be > S0={plain(self.S0)} with "
+                                 f"division_trigger='reference', got {plain(self.division_area)}")
+        if not isinstance(self.division, (bool, np.bool_)):
+            raise ParameterError(f"division must be true or false, got {self.division!r}")
+        guard = self.step_guard
+        if not (isinstance(guard, jax.Array) or np.asarray(guard).dtype == bool):
+            raise ParameterError(f"step_guard must be true or false, got {plain(guard)}")
 
     def __repr__(self) -> str:
         return format_fields(self)

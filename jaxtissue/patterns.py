@@ -25,7 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .analysis import (MAX_DRIFT, MIN_CELLS, MIN_PERIODS, PEAK_FACTOR, REASONS, null_order,
                        order_parameters, window_phases)
 from .errors import ParameterError
-from .params import check_positive, check_positive_int
+from .validation import check_positive, check_positive_int
 from .tissue.mesh import Mesh
 
 Box = tuple[float | None, float | None]

@@ -2,12 +2,13 @@
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtissue import KineticParams, ParameterError, preset
+from jaxtissue import KineticParams, ParameterError, TissueParams, preset
 
 
 def test_derived_quantities_of_fig3_caption():
@@ -76,3 +77,42 @@ def test_is_a_pytree_under_jit_vmap_grad():
     np.testing.assert_allclose(jax.vmap(f)(stacked), 20 * 0.02 / 5 * np.asarray(scales), rtol=1e-6)
     g = jax.grad(lambda a: f(p.replace(A=a)))(20.0)
     assert np.isclose(g, 0.02 / 5)
+
+
+@pytest.mark.parametrize("make, field, values", [
+    (KineticParams, "A", (20.0, 30.0, 500.0)),
+    (KineticParams, "N", (0, 1, 8)),
+    (TissueParams, "noise", (0.0, 0.01, 0.1)),
+    (TissueParams, "step_guard", (True, False, True)),
+])
+def test_a_new_number_is_a_new_input_not_a_new_compilation_under_filter_jit(make, field, values):
+    # eqx.filter_jit traces array leaves and compiles anew for every other leaf (a Python
+    # float is static to it): numbers must be stored as arrays for one trace to serve.
+    traces = []
+
+    @eqx.filter_jit
+    def f(q):
+        traces.append(1)
+        return getattr(q, field) * 2
+
+    out = [f(make(**{field: v})) for v in values]
+    assert len(traces) == 1
+    np.testing.assert_allclose(np.asarray(out, float), 2 * np.asarray(values, float), rtol=1e-6)
+
+
+def test_numbers_are_kept_in_float64_on_the_host_whatever_jax_precision():
+    # Host-side code (steady states, Hopf points, cost estimates) reads the fields with numpy:
+    # a number given as a Python float keeps its float64 value, not a float32 rounding of it.
+    p = KineticParams(A=0.1, N=3)
+    assert isinstance(p.A, np.ndarray) and p.A.dtype == np.float64 and float(p.A) == 0.1
+    assert p.N.dtype.kind == "i" and range(p.N) == range(3)
+    assert KineticParams(A=jnp.float32(0.5)).A.dtype == np.float32
+    stacked = jnp.array([1.0, 2.0])
+    assert KineticParams(A=stacked).A is stacked  # a jax array is kept as given
+
+
+def test_a_rate_typed_as_an_integer_is_a_real_number():
+    p = KineticParams(A=10, omega=2, N=2)
+    assert p.A.dtype == np.float64 and p.omega.dtype == np.float64 and p.N.dtype.kind == "i"
+    assert p.omega ** -1 == 0.5  # an integer array would refuse the negative power
+    assert TissueParams(step_guard=False).step_guard.dtype == bool

@@ -15,8 +15,8 @@ from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, ad
 from ..cost import check_memory
 from ..errors import ParameterError
 from ..io import prepare_out_dir, write_csv, write_run_json
-from ..params import (KineticParams, check_positive, check_positive_int, check_time_step, plain,
-                      preset)
+from ..params import KineticParams, check_time_step, preset
+from ..validation import check_positive, check_positive_int, plain
 from ..plotting import plot_trajectory
 
 NAME = "dde"

@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
     from ..fit import fit, periodograms, tissue_periodograms
     from ..io import prepare_out_dir, provenance, write_json
-    from ..params import plain, preset
+    from ..params import preset
+    from ..validation import plain
 
     out = prepare_out_dir(args.out)
     if args.profile < 0 or args.profile in (1, 2):

@@ -11,7 +11,8 @@ from ..cli import (add_out_option, add_preset_option, add_set_option, check_rang
                    parse_assignments)
 from ..cost import check_memory
 from ..errors import ParameterError
-from ..params import check_positive_int, preset
+from ..params import preset
+from ..validation import check_positive_int
 
 NAME = "stability"
 HELP = ("rightmost characteristic roots of the uniform tissue state, per spatial mode, against "

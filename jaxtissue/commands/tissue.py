@@ -10,7 +10,8 @@ from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, ad
                    add_set_option, options_record, parse_assignments)
 from ..cost import check_memory
 from ..errors import ParameterError
-from ..params import TissueParams, check_positive, check_positive_int
+from ..params import TissueParams
+from ..validation import check_positive, check_positive_int
 
 NAME = "tissue"
 HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "

@@ -240,8 +240,6 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                                                      slow.get("y_max"))}
     most = max(1, min(int(max_frames_per_chunk), n_frames))
     n_sub = coupling.substeps(tissue)
-    # Numbers as arrays, once: a new value does not compile the chunk again.
-    kinetic_in, tissue_in = jax.tree.map(jnp.asarray, (kinetic, tissue))
 
     def frame_of(f):
         """The recorded frame of a frame's host arrays, and its lanes' event counters (every
@@ -256,7 +254,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     events = [0]
 
     def advance(s, c, k):
-        new, recs, arrays = _frames_chunk(s, kinetic_in, tissue_in, coupling, net["network"],
+        new, recs, arrays = _frames_chunk(s, kinetic, tissue, coupling, net["network"],
                                           k_run, jnp.int32(k), most, per_frame, n_sub,
                                           net["sharing"])
         # Only the first k frames of the call are the run's (the rest are its padding).

@@ -32,7 +32,8 @@ from .. import ssa
 from ..errors import ParameterError
 from ..kinetics import cell_kinetics, tissue_rhs
 from ..neighbours import neighbour_sum
-from ..params import KineticParams, TissueParams, check_option, check_positive_int
+from ..params import KineticParams, TissueParams
+from ..validation import check_option, check_positive_int
 from ..ssa.network import at_system_size
 from ..ssa import slow_scale
 from ..ssa.slow_scale import default_y_max, slow_variable
@@ -249,11 +250,8 @@ def run_chunk(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
               ) -> tuple[CoupledState, StepRecord]:
     """``n_steps`` (static) coupled steps in one jitted ``lax.scan``; the records stacked
     (n_steps, ...). ``sharing``: see :func:`step`.
-
-    Float parameters go in as arrays, so a new value does not compile the chunk again.
     """
     n_sub = coupling.substeps(tissue)
-    kinetic, tissue = jax.tree.map(jnp.asarray, (kinetic, tissue))
     return _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing)
 
 

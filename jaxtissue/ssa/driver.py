@@ -30,7 +30,7 @@ from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
-from ..params import check_positive_int
+from ..validation import check_positive_int
 from . import queue as q
 from .engine import SSAState, advance_grid, default_tuning
 from .network import Network

@@ -72,7 +72,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, UInt32
 
 from ..errors import ParameterError
-from ..params import check_count, check_finite, check_positive_int
+from ..validation import check_count, check_finite, check_positive_int
 from . import queue as q
 from .network import Network
 from .rng import next_uniform_words, seed_lanes

@@ -39,8 +39,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..errors import ParameterError
-from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
-                      check_positive_int)
+from ..params import KineticParams
+from ..validation import check_nonnegative, check_option, check_positive, check_positive_int
 
 CONVENTIONS = ("mass_action", "combinatorial")
 

@@ -44,7 +44,8 @@ from jax.scipy.special import gammaln, logsumexp, xlogy
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..errors import CapacityError, ParameterError
-from ..params import KineticParams, check_count, check_positive_int
+from ..params import KineticParams
+from ..validation import check_count, check_positive_int
 from .driver import Record, simulate
 from .engine import SSAState, init_state
 from .engine import divide as divide_lanes

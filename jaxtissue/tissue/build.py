@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ParameterError
-from ..params import BOUNDARIES, check_option, check_positive_int
+from ..params import BOUNDARIES
+from ..validation import check_option, check_positive_int
 from .mesh import DEFAULT_K_MAX, Mesh, ring_neighbours
 from .topology import validate_mesh
 

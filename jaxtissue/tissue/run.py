@@ -23,7 +23,8 @@ from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
-from ..params import TissueParams, check_positive
+from ..params import TissueParams
+from ..validation import check_positive
 from .mechanics import tissue_step
 from .mesh import Mesh, grow_mesh
 from .proliferation import Divisions, proliferate
@@ -128,12 +129,12 @@ def run_chunk(state: TissueState, params: TissueParams, key: PRNGKeyArray, n_ste
     (n_steps, ...).
 
     Same key, same result, however a run is cut into chunks (step t uses fold_in(key, t)).
-    Batch over states or keys with ``vmap``. The numeric fields of ``params`` enter as
-    arrays, so a new value of one (``noise``, ``kappa``, ...) runs the compiled chunk again;
-    only the static fields (``boundary``, ``division``, ``division_trigger``), the shapes
+    Batch over states or keys with ``vmap``. The numeric fields of ``params`` are arrays
+    (:mod:`jaxtissue.params`), so a new value of one (``noise``, ``kappa``, ...) runs the
+    compiled chunk again; only the static fields (``boundary``, ``division``, ``division_trigger``), the shapes
     and ``n_steps`` compile anew.
     """
-    return _run_chunk(state, jax.tree.map(jnp.asarray, params), key, n_steps, max_divisions)
+    return _run_chunk(state, params, key, n_steps, max_divisions)
 
 
 def _steps(state, params, key, n_steps, max_divisions):

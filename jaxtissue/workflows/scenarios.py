@@ -23,7 +23,8 @@ import numpy as np
 from ..cost import check_cost, phase, phase_record, ssa_cost
 from ..errors import ParameterError
 from ..io import prepare_out_dir as check_out_dir
-from ..params import S0_HEXAGON, KineticParams, TissueParams, check_positive_int, preset
+from ..params import S0_HEXAGON, KineticParams, TissueParams, preset
+from ..validation import check_positive_int
 
 
 

@@ -26,8 +26,8 @@ from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..cost import phase
 from ..errors import ParameterError
-from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
-                      check_positive_int, plain)
+from ..params import KineticParams
+from ..validation import check_nonnegative, check_option, check_positive, check_positive_int, plain
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
 from ..ssa.engine import init_state

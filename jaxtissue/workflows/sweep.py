@@ -58,7 +58,7 @@ from ..analysis import null_order
 from ..cost import Cost, check_cost, event_rate, phase, phase_record, ssa_cost
 from ..errors import ParameterError
 from ..io import fingerprint, write_netcdf
-from ..params import check_option
+from ..validation import check_option
 
 # --- the classification: thresholds fixed before any sweep, the same for every point ---
 
@@ -427,7 +427,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
         return dv.shares(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
                        spread)
 
-    kinetic = dv.shares(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
+    kinetic = dv.shares(_stack([k for k, _ in runs]), spread)
     lane_keys = dv.shares(jnp.stack([k[1] for k in keys]), spread)
     net = {"network": networks()}
     n_chunks = -(-n_frames // STOCH_FRAMES_PER_CHUNK)
