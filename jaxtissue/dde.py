@@ -129,7 +129,7 @@ class Status(eqx.Module):
         batch = f" (batch member {int(i)})" if code.size > 1 else ""
         return SolverError(f"the solution became non-finite (NaN or infinite) at t = "
                            f"{float(t[i]):.6g} in cell {int(cell[i])}{batch}; try a smaller "
-                           "dt, RK4, or float64 (--x64)", float(t[i]), int(cell[i]))
+                           "dt, RK4, or float64 (jax_enable_x64)", float(t[i]), int(cell[i]))
 
 
 def _no_failure() -> Status:
@@ -444,9 +444,9 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
         saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
         throw: raise a :class:`~jaxtissue.errors.SolverError` naming the time and the cell
             when y becomes non-finite (default); False returns the failed solve. Under jit
-            (traced values) nothing can be raised with the time: the solve returns its
-            ``status`` to read (a check by ``eqx.error_if`` there slows the solve markedly
-            and could not name the time either).
+            (traced values) the failure is raised when the result is computed, by one
+            ``eqx.error_if`` on the final status (its message cannot carry the time and the
+            cell, which are traced: call with ``throw=False`` and read ``status`` for them).
 
     Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)), the final
     state, from which :func:`advance` continues, and the :class:`Status`. Pure: works under
@@ -464,11 +464,24 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
                                      state=state, status=status), throw)
 
 
+# The messages of a failure raised under jit (by code - 1), where the time and the cell are
+# traced values and cannot be named.
+_TRACED_FAILURES = (
+    "the delay solver's state became NaN or infinite (under jit the time and the cell cannot "
+    "be named: solve with throw=False and read status.t and status.cell)",
+    "the delay lies outside [dt, tau_max]: the solve's ring does not hold it; raise tau_max")
+
+
 def _raise_or_return(sol: Solution, throw: bool) -> Solution:
-    """Raise the failure of a solve that has concrete values when ``throw``; else return it
-    (traced values cannot be raised with their time: the caller reads ``sol.status``)."""
-    if not throw or isinstance(sol.status.code, jax.core.Tracer):
+    """Raise the failure of a solve when ``throw``, else return it: with concrete values a
+    SolverError naming the time and the cell; with traced ones (under jit or vmap) an
+    ``eqx.error_if`` on the final status, raised when the result is computed."""
+    if not throw:
         return sol
+    if isinstance(sol.status.code, jax.core.Tracer):
+        code = sol.status.code
+        return eqx.branched_error_if(sol, code != SUCCESS, jnp.clip(code - 1, 0, 1),
+                                     _TRACED_FAILURES)
     error = sol.status.error()
     if error is not None:
         raise error

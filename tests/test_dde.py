@@ -11,7 +11,7 @@ import pytest
 from numpy.polynomial import Polynomial
 
 from jaxtissue import dde, kinetics, lattice, params
-from jaxtissue.errors import ParameterError
+from jaxtissue.errors import ParameterError, SolverError
 
 
 def negative_feedback(t, y, y_delayed, args):
@@ -150,6 +150,37 @@ def test_jit_and_vmap_over_parameters_and_histories():
     single = jax.jit(run_phase)
     for i in range(3):
         np.testing.assert_allclose(batched[i], single(phases[i]), rtol=2e-5, atol=1e-5)
+
+
+def test_a_failed_solve_raises_under_jit_and_vmap_unless_throw_is_false():
+    # A = NaN is not validated under tracing (the values are traced), so the solve itself must
+    # say it failed: eqx.error_if on the final status, as diffrax does.
+    p = params.preset("fig2b")
+
+    def run(A, throw=True):
+        return dde.solve(lone_cell, 1.0, 6.0, 0.05, 6.0, p.replace(A=A), throw=throw).ys
+
+    good = jax.jit(run)(20.0)
+    np.testing.assert_allclose(good, run(20.0), rtol=1e-6)  # a success is returned unchanged
+    with pytest.raises(Exception, match="became NaN or infinite"):
+        jax.block_until_ready(jax.jit(run)(jnp.nan))
+    with pytest.raises(Exception, match="became NaN or infinite"):
+        jax.block_until_ready(jax.jit(jax.vmap(run))(jnp.array([20.0, jnp.nan])))
+    assert np.isnan(jax.jit(lambda a: run(a, throw=False))(jnp.nan)).all()
+    # Outside jit the concrete failure names its time and cell.
+    with pytest.raises(SolverError, match=r"non-finite .* at t = 0.05 in cell 0"):
+        dde.solve(lambda t, y, y_delayed, args: y * y, 1e30, 6.0, 0.05, 6.0)
+
+
+def test_a_delay_outside_the_ring_raises_under_jit():
+    p = params.preset("fig2b")
+
+    def run(tau):
+        return dde.solve_interpolated(lone_cell, 1.0, 6.0, 0.05, tau, p, tau_max=7.0).ys
+
+    assert np.isfinite(jax.jit(run)(6.5)).all()
+    with pytest.raises(Exception, match="outside \\[dt, tau_max\\]"):
+        jax.block_until_ready(jax.jit(run)(9.0))
 
 
 @pytest.mark.parametrize("method", ["euler", "rk4"])

@@ -223,8 +223,10 @@ class _Group:
         def lone(v):
             p = _at(base, v)
             x_star = steady_state(p, lone=True).x
+            # throw=False: a point whose cell blows up is read from its values, not raised
+            # (under vmap it would stop the whole map).
             sol = dde.solve(cell_rhs, 1.5 * x_star, float(self.lone_t[-1]), 0.01, tau, p,
-                            method="rk4", saveat=self.lone_t)
+                            method="rk4", saveat=self.lone_t, throw=False)
             return x_star, sol.ys
 
         nbrs, centres, box, mesh = lattice
