@@ -90,18 +90,20 @@ def parts(rows, cols, steps):
     s0 = jnp.where(big.cell_alive, tp.S0, 0.0)
     sec = best(scan(lambda c: proliferate(c[0], c[1], tpd, 8)[:2], (big, s0), steps))
     out.append(("growth and division (none due)", sec / steps))
+    on, guard_off = cp.CoupledModel.build(kp3, tp, det), cp.CoupledModel.build(kp3, off, det)
     for full, name in ((None, "cheap check"), (st, "full topology check")):
         per_frame = []
         for _ in range(3):
             t = time.perf_counter()
-            check_frame(_frame(st, kp3, tp, det, 0.05), full)
+            check_frame(_frame(st, on), full)
             per_frame.append(time.perf_counter() - t)
         out.append((f"one frame recorded alone + {name} (host)", min(per_frame[1:])))
-    sec = best(lambda: cp.run_chunk(st, kp3, tp, det, None, key, steps)[0])
+    sec = best(lambda: cp.run_chunk(on, st, key, steps)[0])
     out.append(("full step, deterministic", sec / steps))
-    sec = best(lambda: cp.run_chunk(st, kp3, off, det, None, key, steps)[0])
+    sec = best(lambda: cp.run_chunk(guard_off, st, key, steps)[0])
     out.append(("full step, deterministic, step guard off", sec / steps))
-    sec = best(lambda: cp.run_chunk(ss, demo.kinetic, tp, sto, net, key, steps)[0], repeats=1)
+    demo_model = cp.CoupledModel.build(demo.kinetic, tp, sto, network=net)
+    sec = best(lambda: cp.run_chunk(demo_model, ss, key, steps)[0], repeats=1)
     out.append(("full step, stochastic (demo numbers)", sec / steps))
     return out
 
@@ -139,11 +141,12 @@ def events_rate(rows, cols, steps, name="small", ssa_method="exact"):
     def events(a, b):
         return int(((np.asarray(b.events).astype(np.int64) - np.asarray(a.events)) % 2**32).sum())
 
+    still = cp.CoupledModel.build(sc.kinetic, tp, frozen, network=net, y_max=y_max)
+    moving = cp.CoupledModel.build(sc.kinetic, tp, sto, network=net, y_max=y_max)
     fns = {"engine alone": lambda: alone(net, st.kinetics),
-           "coupled, frozen tissue": lambda: cp.run_chunk(st, sc.kinetic, tp, frozen, net,
-                                                          jax.random.key(1), steps)[0].kinetics,
-           "coupled step": lambda: cp.run_chunk(st, sc.kinetic, tp, sto, net,
-                                                jax.random.key(1), steps)[0].kinetics}
+           "coupled, frozen tissue": lambda: cp.run_chunk(still, st, jax.random.key(1),
+                                                          steps)[0].kinetics,
+           "coupled step": lambda: cp.run_chunk(moving, st, jax.random.key(1), steps)[0].kinetics}
     for fn in fns.values():
         jax.block_until_ready(fn())
     secs = {k: [] for k in fns}

@@ -90,7 +90,7 @@ def test_deterministic_coupled_run_on_a_frozen_tissue_equals_the_static_lattice_
     c = cp.Coupling(method="euler", dt=0.005)
     mesh = stripe(4, 6)
     state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
-    new, rec = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), 120)
+    new, rec = cp.run_chunk(cp.CoupledModel.build(kp, tp, c), state, jax.random.key(1), 120)
     ref = dde.advance(jt.tissue_rhs, state.kinetics, 1200, (kp, jt.hex_neighbours(4, 6)))
     assert int(rec.t1.sum()) == 0
     np.testing.assert_allclose(np.asarray(new.tissue.mesh.vertices),
@@ -109,10 +109,11 @@ def test_dead_cells_are_inert_and_reach_no_living_cell():
     state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
     garbage = state.kinetics.y[0].at[24:].set(1e6)
     state = eqx_set(state, garbage)
-    new, _ = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), 40)
+    new, _ = cp.run_chunk(cp.CoupledModel.build(kp, tp, c), state, jax.random.key(1), 40)
     np.testing.assert_array_equal(np.asarray(new.kinetics.y[0][24:]), 1e6)
-    clean, _ = cp.run_chunk(cp.init_state(stripe(4, 6), kp, tp, c, jax.random.key(0)), kp, tp,
-                            c, None, jax.random.key(1), 40)
+    clean, _ = cp.run_chunk(cp.CoupledModel.build(kp, tp, c),
+                            cp.init_state(stripe(4, 6), kp, tp, c, jax.random.key(0)),
+                            jax.random.key(1), 40)
     np.testing.assert_allclose(np.asarray(new.kinetics.y[0][:24]),
                                np.asarray(clean.kinetics.y[0]), rtol=1e-6)
 
@@ -148,8 +149,8 @@ def test_a_new_parameter_value_does_not_compile_the_chunk_again(monkeypatch):
     state = cp.init_state(stripe(3, 4), jt.preset("fig3"), jt.TissueParams(), c,
                           jax.random.key(0))
     for A, noise in ((500.0, 0.01), (400.0, 0.02), (300.0, 0.05)):
-        cp.run_chunk(state, jt.preset("fig3", A=A), jt.TissueParams(noise=noise), c, None,
-                     jax.random.key(1), 3)
+        model = cp.CoupledModel.build(jt.preset("fig3", A=A), jt.TissueParams(noise=noise), c)
+        cp.run_chunk(model, state, jax.random.key(1), 3)
     assert len(traces) == 1
 
 
@@ -297,7 +298,7 @@ def test_fixed_volume_daughters_share_the_production_in_flight():
     mesh = stripe(3, 4, cell_capacity=64, vertex_capacity=160)
     state = cp.init_state(mesh, kp, tp, c, jax.random.key(0))
     steps, sub = 200, 10                                  # t = 10 > tau = 6
-    new, rec = cp.run_chunk(state, kp, tp, c, None, jax.random.key(1), steps)
+    new, rec = cp.run_chunk(cp.CoupledModel.build(kp, tp, c), state, jax.random.key(1), steps)
     born = np.asarray(rec.divisions.count)
     assert born.sum() >= 12
     alive_now = np.asarray(new.tissue.mesh.cell_alive)
@@ -402,3 +403,24 @@ def test_slow_scale_division_needs_the_fixed_volume():
     with pytest.raises(jt.ParameterError, match="volume='fixed'"):
         cp.Coupling(kinetics="stochastic", ssa="slow-scale").check(
             jt.preset("fig4"), jt.TissueParams(division=True))
+
+
+def test_the_options_name_one_engine_type_and_the_model_derives_its_parts_once():
+    kp, tp = jt.preset("fig3", A=20.0), jt.TissueParams()
+    det = cp.CoupledModel.build(kp, tp, cp.Coupling(dt=0.005))
+    assert isinstance(det.engine, cp.Deterministic) and det.n_sub == 10
+    assert det.engine.species == () and det.engine.tables == 0
+    exact = cp.CoupledModel.build(kp, tp, cp.Coupling(kinetics="stochastic"))
+    assert isinstance(exact.engine, cp.ExactSSA)
+    assert exact.engine.species == tuple(exact.engine.network.species)
+    slow = cp.CoupledModel.build(kp, tp, cp.Coupling(kinetics="stochastic", ssa="slow-scale"),
+                                 y_max=40)
+    assert isinstance(slow.engine, cp.SlowScaleSSA) and slow.engine.tables == 40
+    # Growing the tables gives the model of a run that started with them.
+    grown = slow.with_tables(80)
+    fresh = cp.CoupledModel.build(kp, tp, slow.coupling, y_max=80)
+    for a, b in zip(jax.tree.leaves(grown), jax.tree.leaves(fresh)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # Every engine type answers the whole interface (no abstract method left).
+    for engine in (cp.Deterministic, cp.ExactSSA, cp.SlowScaleSSA):
+        assert not getattr(engine, "__abstractmethods__", set()), engine

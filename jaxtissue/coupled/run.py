@@ -18,7 +18,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import dde, ssa
 from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import ParameterError, SolverError, TissueError
@@ -27,10 +26,8 @@ from ..params import KineticParams, TissueParams
 from ..tissue.geometry import cell_areas, cell_centroids, self_intersecting
 from ..tissue import run as tissue_run
 from ..tissue.topology import check_topology
-from ..ssa.network import AUTOREPRESSOR_SPECIES
-from ..ssa.slow_scale import default_y_max
-from .step import Coupling, CoupledState, init_state, network_of, sharing_of, steps
-from .transport import check_transport_step
+from .engines import Engine, engine_type
+from .step import CoupledModel, CoupledState, Coupling, init_state, steps
 
 
 class CoupledRun(NamedTuple):
@@ -54,7 +51,7 @@ class CoupledRun(NamedTuple):
 
 
 @eqx.filter_jit
-def _frame_arrays(state: CoupledState, deterministic: bool) -> dict:
+def _frame_arrays(state: CoupledState, engine: Engine) -> dict:
     """A frame's arrays on the device, in one call (eager geometry would dispatch many small
     kernels per frame)."""
     mesh = state.tissue.mesh
@@ -68,25 +65,19 @@ def _frame_arrays(state: CoupledState, deterministic: bool) -> dict:
     broken = mesh.cell_alive & ((out["area"] <= 0) | self_intersecting(mesh))
     out["broken"] = jnp.where(broken.any(), jnp.argmax(broken), -1)
     out["negative"] = state.negative
-    if deterministic:
-        out.update(x=state.kinetics.y[0], theta=state.kinetics.y[1])
-    else:
-        out.update(counts=state.kinetics.counts, lane_events=state.kinetics.events)
+    out.update(engine.fields(state.kinetics))
     return out
 
 
 @eqx.filter_jit
-def _frames_chunk(state, kinetic, tissue, coupling, network, key, n, most, per_frame, n_sub,
-                  sharing):
+def _frames_chunk(model, state, key, n, most, per_frame):
     """``n`` frames of ``per_frame`` steps in one call, ``n <= most`` (``most`` static, ``n``
     an argument: the host sizes the call by its wall time without compiling again): the final
     state, the step records (most, per_frame, ...) and the frames' arrays (most, ...), of
     which the first ``n`` are the run's (the others are zeros)."""
-    deterministic = coupling.kinetics == "deterministic"
-
     def run(s):
-        s, rec = steps(s, kinetic, tissue, coupling, network, key, per_frame, n_sub, sharing)
-        return s, (rec, _frame_arrays(s, deterministic))
+        s, rec = steps(model, s, key, per_frame)
+        return s, (rec, _frame_arrays(s, model.engine))
 
     unused = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(run, state)[1])
 
@@ -97,63 +88,40 @@ def _frames_chunk(state, kinetic, tissue, coupling, network, key, n, most, per_f
     return state, recs, frames
 
 
-def _frame(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
-           coupling: Coupling, dt: float) -> dict:
-    """What a frame keeps of the state (host arrays); x is X / omega_i for stochastic runs,
-    with omega_i = omega S_i / S0 under ``volume="area"`` with division."""
-    return _host_frame(jax.device_get(_frame_arrays(state, coupling.kinetics == "deterministic")),
-                       kinetic, tissue, coupling, dt)
+def _frame(state: CoupledState, model: CoupledModel) -> dict:
+    """What a frame keeps of the state (host arrays; see :func:`_host_frame`)."""
+    return _host_frame(jax.device_get(_frame_arrays(state, model.engine)), model)
 
 
-def _host_frame(out: dict, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-                dt: float) -> dict:
-    """A frame from the host copy of its arrays (see :func:`_frame`)."""
-    out["t"] = np.asarray(int(out["step"]) * dt)
-    alive = out["alive"]
-    if coupling.kinetics == "deterministic":
-        out["T_total"] = np.asarray(float(kinetic.omega) * out["theta"][alive].sum())
-    else:
-        counts = out["counts"]
-        omega = float(kinetic.omega)
-        if coupling.volume == "area" and tissue.division:
-            omega = omega * np.where(alive, out["reference_area"], 1.0) / float(tissue.S0)
-        iT = 1 if coupling.slow_scale else AUTOREPRESSOR_SPECIES.index("T")
-        out.update(x=counts[:, 0] / omega, T_total=np.asarray(counts[:, iT].sum()))
+def _host_frame(out: dict, model: CoupledModel) -> dict:
+    """A frame from the host copy of its arrays: its time, and x (X / omega_i for stochastic
+    runs, with omega_i = omega S_i / S0 under ``volume="area"`` with division) and the total
+    T from the engine."""
+    out["t"] = np.asarray(int(out["step"]) * float(model.tissue.dt))
+    out.update(model.engine.host_fields(model, out))
     return out
 
 
-def _overflow(new: CoupledState, rec, coupling: Coupling, network) -> Overflow | None:
+def _overflow(new: CoupledState, rec, model: CoupledModel) -> Overflow | None:
     """The first buffer a chunk found full, or None."""
-    full = tissue_run.overflow(new.tissue, rec, coupling.max_divisions)
-    if full is not None:
-        return full
-    if coupling.slow_scale:
-        over = np.asarray(new.kinetics.counts[:, 2])
-        if over.any():
-            return Overflow("table", int(np.asarray(new.kinetics.counts[:, 0]).max()) + 1,
-                            f"cell {int(np.argmax(over))}")
-    if coupling.kinetics == "stochastic":
-        return ssa.overflow(network, new.kinetics)
-    return None
+    full = tissue_run.overflow(new.tissue, rec, model.coupling.max_divisions)
+    return full if full is not None else model.engine.overflow(new.kinetics)
 
 
-def _grow(state: CoupledState, full: Overflow, coupling: Coupling, k_limit: int
-          ) -> CoupledState:
-    """The state with room for ``full`` (host): each engine grows its own buffer, and new cell
-    slots get as many kinetic cells (DDE) or lanes (SSA)."""
+def _grow(state: CoupledState, full: Overflow, engine: Engine, k_limit: int) -> CoupledState:
+    """The state with room for ``full`` (host): each part grows its own buffer, and new cell
+    slots get as many kinetic cells (DDE) or lanes (SSA). The slow-scale tables live in the
+    model (:meth:`CoupledModel.with_tables`), not in the state."""
     if full.buffer == "table":
-        return state                # the tables live in the network: see run_coupled
-    if full.buffer == "queue":
-        return eqx.tree_at(lambda s: s.kinetics, state, ssa.grow(state.kinetics, full))
+        return state
+    if full.buffer not in tissue_run.BUFFERS:
+        return eqx.tree_at(lambda s: s.kinetics, state, engine.grow(state.kinetics, full))
     tissue = tissue_run.grow(state.tissue, full, k_limit=k_limit)
     if full.buffer == "k_max":
         return eqx.tree_at(lambda s: s.tissue, state, tissue)
     cells = tissue.mesh.cell_sides.shape[0]
     extra = cells - state.tissue.mesh.cell_sides.shape[0]
-    if coupling.kinetics == "deterministic":
-        kinetics = dde.grow(state.kinetics, Overflow("cells", cells))
-    else:
-        kinetics = ssa.grow(state.kinetics, Overflow("lanes", cells))
+    kinetics = engine.grow_cells(state.kinetics, cells)
     mother = jnp.pad(state.mother, (0, extra), constant_values=-1)
     return CoupledState(tissue, kinetics, mother, state.drift, state.negative)
 
@@ -225,54 +193,41 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
             and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)):
         raise ParameterError(f"key must be a jax.random key (e.g. jax.random.key(0)), got "
                              f"{key!r}")
-    if coupling.kinetics == "stochastic":
-        check_transport_step(mesh, kinetic.alpha, dt)
+    engine = engine_type(coupling)
+    engine.check_run(mesh, kinetic, tissue)
     k_start, k_run = jax.random.split(key)
     state = init_state(mesh, kinetic, tissue, coupling, k_start, cycle=cycle,
                        queue_capacity=queue_capacity)
-    slow = {}
-    if coupling.slow_scale:
-        slow["y_max"] = default_y_max(kinetic, np.asarray(state.kinetics.counts[:, 0]))
-        slow["key"] = jax.random.fold_in(k_run, 2)
-    if network is None:
-        network = network_of(kinetic, coupling, slow.get("y_max"))
-    net = {"network": network, "sharing": sharing_of(kinetic, tissue, coupling,
-                                                     slow.get("y_max"))}
+    model = CoupledModel.build(kinetic, tissue, coupling, network=network,
+                               y_max=engine.start_tables(kinetic, state.kinetics))
+    # The key of the fast species drawn for a slow-scale frame.
+    frame_key = jax.random.fold_in(k_run, 2)
     most = max(1, min(int(max_frames_per_chunk), n_frames))
-    n_sub = coupling.substeps(tissue)
 
     def frame_of(f):
         """The recorded frame of a frame's host arrays, and its lanes' event counters (every
         frame, the one at t = 0 too, has the same fields: a checkpoint's structure is the
         frames')."""
         lane_events = f.pop("lane_events", np.zeros(0)).astype(np.int64)
-        f = _host_frame(f, kinetic, tissue, coupling, dt)
-        return (_full_counts(f, kinetic, slow) if coupling.slow_scale else f), lane_events
+        return model.engine.complete_frame(model, _host_frame(f, model), frame_key), lane_events
 
-    frames = [frame_of(jax.device_get(_frame_arrays(state,
-                                                    coupling.kinetics == "deterministic")))[0]]
+    frames = [frame_of(jax.device_get(_frame_arrays(state, model.engine)))[0]]
     events = [0]
 
     def advance(s, c, k):
-        new, recs, arrays = _frames_chunk(s, kinetic, tissue, coupling, net["network"],
-                                          k_run, jnp.int32(k), most, per_frame, n_sub,
-                                          net["sharing"])
+        new, recs, arrays = _frames_chunk(model, s, k_run, jnp.int32(k), most, per_frame)
         # Only the first k frames of the call are the run's (the rest are its padding).
         return new, jax.tree.map(lambda a: a[:k], jax.device_get((recs, arrays)))
 
-    def tables(y_max):
-        slow["y_max"] = y_max
-        net["network"] = network_of(kinetic, coupling, y_max)
-        net["sharing"] = sharing_of(kinetic, tissue, coupling, y_max)
-
     def grow_run(s, full):
+        nonlocal model
         if full.buffer == "table":
-            tables(max(2 * slow["y_max"], full.needed))
-        return _grow(s, full, coupling, k_limit)
+            model = model.with_tables(max(2 * model.engine.tables, full.needed))
+        return _grow(s, full, model.engine, k_limit)
 
     def record(start, s, out, c, k):
         arrays = out[1]
-        before = _lane_events(start, coupling)
+        before = model.engine.lane_events(start.kinetics)
         for i in range(k):
             frame, now = frame_of({name: v[i] for name, v in arrays.items()})
             frames.append(frame)
@@ -295,14 +250,15 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     # The slow-scale tables' size is part of the carry: a resumed run needs the tables it
     # had grown to (the fast law drawn for a frame depends on their size).
     def snapshot(s):
-        return (s, frames, np.array(events, np.int64), np.int64(slow.get("y_max", 0)))
+        return (s, frames, np.array(events, np.int64), np.int64(model.engine.tables))
 
     def restore(tree):
+        nonlocal model
         s, saved, ev, y_max = tree
         frames[:] = [dict(f) for f in saved]
         events[:] = [int(e) for e in ev]
-        if coupling.slow_scale:
-            tables(int(y_max))
+        if int(y_max):
+            model = model.with_tables(int(y_max))
         return s
 
     def like(done):
@@ -314,35 +270,9 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
         return dv.shard_cells(s, split, s.tissue.mesh.slots)
 
     state = run_chunks(state, n_frames, advance,
-                       overflow=lambda s, out: _overflow(s, out[0], coupling, net["network"]),
+                       overflow=lambda s, out: _overflow(s, out[0], model),
                        grow=grow_run if grow else None,
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
                        like=like, place=place, batch=most, desc="run", unit="frame",
                        progress=progress)
-    species = () if network is None else (
-        AUTOREPRESSOR_SPECIES if coupling.slow_scale else tuple(network.species))
-    return CoupledRun(state, frames, species, np.array(events, np.int64))
-
-
-def _full_counts(frame: dict, kinetic: KineticParams, slow: dict) -> dict:
-    """A slow-scale frame with every species: X, XD, D1, D1T drawn from the fast law given Y
-    (the key of a frame is fold_in of the run's by its step, so a resume draws the same)."""
-    from ..ssa.slow_scale import fast_law, full_counts, law_params, sample_fast_state
-
-    if slow.get("law_y_max") != slow["y_max"]:
-        slow["law"] = fast_law(law_params(kinetic, True), slow["y_max"])
-        slow["law_y_max"] = slow["y_max"]
-    Y, T = frame["counts"][:, 0], frame["counts"][:, 1]
-    fast = sample_fast_state(slow["law"], jnp.asarray(Y),
-                             jax.random.fold_in(slow["key"], int(frame["step"])))
-    counts = full_counts(int(np.asarray(kinetic.N)), Y, T, fast) * frame["alive"][:, None]
-    out = dict(frame, counts=counts, Y=Y)
-    out["x"] = counts[:, 0] / float(kinetic.omega)
-    return out
-
-
-def _lane_events(state: CoupledState, coupling: Coupling) -> np.ndarray:
-    """Each lane's event counter (stochastic), or an empty array."""
-    if coupling.kinetics != "stochastic":
-        return np.zeros(0, np.int64)
-    return np.asarray(state.kinetics.events).astype(np.int64)
+    return CoupledRun(state, frames, model.engine.species, np.array(events, np.int64))

@@ -27,20 +27,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Int, PRNGKeyArray
 
-from .. import dde
-from .. import ssa
+from .. import dde, ssa
 from ..errors import ParameterError
-from ..kinetics import cell_kinetics, tissue_rhs
-from ..neighbours import neighbour_sum
 from ..params import KineticParams, TissueParams
-from ..validation import check_option, check_positive_int
-from ..ssa.network import at_system_size
-from ..ssa import slow_scale
-from ..ssa.slow_scale import default_y_max, slow_variable
-from ..tissue.geometry import neighbour_table
+from ..tissue import run as tissue_run
 from ..tissue.run import StepRecord, TissueState, no_divisions
 from ..tissue.run import step as tissue_step
-from .transport import TRANSPORT, transport
+from ..validation import check_option, check_positive_int
+from . import start
+from .engines import Engine, engine_type
+from .transport import TRANSPORT
 
 KINETICS = ("deterministic", "stochastic")
 SSA_METHODS = ("exact", "slow-scale")
@@ -100,11 +96,6 @@ class Coupling(eqx.Module):
                                  f"step {float(tissue.dt)!r}")
         return n
 
-    def carries_share(self, tissue: TissueParams) -> bool:
-        """Whether the deterministic state carries each cell's share of the production in
-        flight, ``y = (x, theta, v)`` (fixed volume with division), instead of ``(x, theta)``."""
-        return self.kinetics == "deterministic" and self.volume == "fixed" and tissue.division
-
     def check(self, kinetic: KineticParams, tissue: TissueParams) -> None:
         """Refuse combinations that are not defined (clear errors, before any work)."""
         self.substeps(tissue)
@@ -136,97 +127,74 @@ class CoupledState(eqx.Module):
     """
 
     tissue: TissueState
-    kinetics: Any
+    kinetics: dde.DDEState | ssa.SSAState
     mother: Int[Array, " C"]
     drift: Int[Array, ""]
     negative: Bool[Array, ""]
 
 
-def _kinetics(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
-              coupling: Coupling, network, n_sub: int, key: PRNGKeyArray | None):
-    """Step 1 (and 2): the kinetics over one mechanics step on the frozen geometry; ``key``
-    draws the hops of T (hopping transport; None otherwise)."""
-    mesh = state.tissue.mesh
-    if coupling.kinetics == "deterministic":
-        args = (mesh.cell_alive, (kinetic, neighbour_table(mesh)))
-        field = shared_rhs if coupling.carries_share(tissue) else tissue_rhs
-        return dde.advance(dde.masked(field), state.kinetics, n_sub, args), 0, False
-    t_end = (state.tissue.step + 1).astype(state.kinetics.t.dtype) * tissue.dt
-    if coupling.slow_scale:
-        # The slow network has no gene to lose: a dead slot is made inert by its rates.
-        alive = mesh.cell_alive.astype(network.rates.dtype)
-        network = eqx.tree_at(lambda n: n.rates, network, network.rates[None, :] * alive[:, None])
-    elif coupling.volume == "area" and tissue.division:
-        # Each cell's system size follows its reference area: omega_i = omega S_i / S0, in
-        # the rates and, with the repressive signal, in its thinning factor rho / omega_i.
-        scale = jnp.where(mesh.cell_alive, state.tissue.target_area / tissue.S0, 1.0)
-        network = at_system_size(network, scale)
-    lanes = ssa.advance(network, state.kinetics, t_end)
-    iT = network.index("T")
-    moved = transport(mesh, lanes.counts[:, iT], kinetic.alpha, tissue.dt, coupling.transport,
-                      key)
-    lanes = eqx.tree_at(lambda s: s.counts, lanes, lanes.counts.at[:, iT].set(moved.T))
-    return lanes, moved.drift, moved.negative
+class CoupledModel(eqx.Module):
+    """Everything a coupled step needs beside its state and key, derived once: the
+    parameters, the options, the kinetics engine (:mod:`.engines`: the network of one cell,
+    the slow-scale tables) and the delay-solver steps per mechanics step.
+
+    Build it with :meth:`build`; the numbers (parameters, rates, tables) are array leaves, so
+    a new value runs the compiled step again, and the options, shapes and ``n_sub`` are static.
+
+    Attributes:
+        kinetic, tissue, coupling: the run's parameters and options.
+        engine: the kinetics engine, of the type the options name (:func:`.engines.engine_type`).
+        n_sub: delay-solver steps per mechanics step (:meth:`Coupling.substeps`).
+    """
+
+    kinetic: KineticParams
+    tissue: TissueParams
+    coupling: Coupling = eqx.field(static=True)
+    engine: Engine
+    n_sub: int = eqx.field(static=True)
+
+    @classmethod
+    def build(cls, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling, *,
+              network: Any = None, y_max: int | None = None) -> "CoupledModel":
+        """The model of a run (host function): ``network`` replaces the default SSA network
+        of one cell (stochastic kinetics), ``y_max`` sizes the slow-scale tables."""
+        engine = engine_type(coupling).build(kinetic, tissue, coupling, network=network,
+                                             y_max=y_max)
+        return cls(kinetic, tissue, coupling, engine, coupling.substeps(tissue))
+
+    @classmethod
+    def stepping(cls, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
+                 network: Any, y_max: int | None = None) -> "CoupledModel":
+        """The model of runs that only step, from a network that may be traced (a vmapped
+        batch of runs): see :meth:`.engines.Engine.stepping`."""
+        engine = engine_type(coupling).stepping(tissue, coupling, network, y_max)
+        return cls(kinetic, tissue, coupling, engine, coupling.substeps(tissue))
+
+    def with_tables(self, y_max: int) -> "CoupledModel":
+        """The slow-scale model with tables up to ``y_max`` (the default network)."""
+        engine = type(self.engine).build(self.kinetic, self.tissue, self.coupling, y_max=y_max)
+        return CoupledModel(self.kinetic, self.tissue, self.coupling, engine, self.n_sub)
 
 
-def shared_rhs(t, y, y_delayed, args):
-    """Eqs. 10-11 for ``y = (x, theta, v)``: the delayed production of a cell is scaled by its
-    share v(t - tau) of the production initiated then (1, or 1/2 per division since; v itself
-    is constant, so a share enters the history at a division and leaves it tau later)."""
-    params, nbrs = args
-    x, theta, v = y
-    dx, dtheta = cell_kinetics(params, (x, theta), y_delayed[:2],
-                               params.alpha * neighbour_sum(theta, nbrs), y_delayed[2])
-    return dx, dtheta, jnp.zeros_like(v)
-
-
-def _divide(kinetics, coupling: Coupling, tissue: TissueParams, network, mother, daughter,
-            key, sharing):
-    """Step 4's kinetic part: each daughter slot gets its share of the mother's state."""
-    if coupling.slow_scale:
-        return slow_scale.divide(sharing, kinetics, mother, daughter, key)
-    if coupling.kinetics == "stochastic":
-        return ssa.divide(network, kinetics, mother, daughter, key)
-    kinetics = dde.divide(kinetics, mother, daughter)
-    if not coupling.carries_share(tissue):
-        return kinetics         # volume "area": concentrations are intensive, both copy
-    # Fixed volume: each daughter holds half the mother's molecules now and receives half of
-    # her production still in flight; her history of x (the repression) stays the mother's.
-    n = kinetics.y[0].shape[0]
-    both = jnp.concatenate([jnp.where(daughter >= 0, mother, n),
-                            jnp.where(daughter >= 0, daughter, n)])
-    x, theta, v = kinetics.y
-    y = (x.at[both].multiply(0.5, mode="drop"), theta.at[both].multiply(0.5, mode="drop"), v)
-
-    def halve_share(past):
-        return (*past[:2], past[2].at[:, both].multiply(0.5, mode="drop"))
-
-    return eqx.tree_at(lambda k: (k.y, k.past), kinetics, (y, halve_share(kinetics.past))) \
-        if kinetics.past_mid is None else eqx.tree_at(
-            lambda k: (k.y, k.past, k.past_mid), kinetics,
-            (y, halve_share(kinetics.past), halve_share(kinetics.past_mid)))
-
-
-def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-         network, key: PRNGKeyArray, n_sub: int, sharing=None) -> tuple[CoupledState, StepRecord]:
+def step(model: CoupledModel, state: CoupledState, key: PRNGKeyArray
+         ) -> tuple[CoupledState, StepRecord]:
     """One mechanics step dt of the coupled tissue (jittable; see the module docstring).
 
-    ``network`` is the SSA network of the stochastic kinetics (None for deterministic);
-    ``n_sub`` (static) the delay-solver steps per mechanics step (``coupling.substeps``);
-    ``sharing`` the :class:`~jaxtissue.ssa.slow_scale.Sharing` of a slow-scale run that divides
-    (:func:`sharing_of`; None otherwise). The
-    random force of step n comes from ``fold_in(key_mech, n)`` and the division draws from
+    The random force of step n comes from ``fold_in(key_mech, n)`` and the division draws from
     ``fold_in(key_div, n)``, with ``key_mech, key_div = split(key)``, and the hops of T
     (``transport="hopping"``) from ``fold_in(fold_in(key, 3), n)``, so a run does not depend
     on how it is cut into chunks.
     """
+    tissue, coupling = model.tissue, model.coupling
     k_mech, k_div = jax.random.split(key)
     # A stream of its own, made only where it is used, so the other modes draw as they did;
     # 3, since run_coupled takes fold_in(key, 2), the same key as split(key, 3)[2].
     k_hop = jax.random.fold_in(jax.random.fold_in(key, 3), state.tissue.step) \
         if coupling.transport == "hopping" else None
-    kinetics, drift, negative = _kinetics(state, kinetic, tissue, coupling, network, n_sub,
-                                          k_hop)
+    # Step 1 (and 2): the kinetics over one mechanics step on the frozen geometry.
+    kinetics, drift, negative = model.engine.advance(
+        model, state.kinetics, state.tissue.mesh, state.tissue.target_area, state.tissue.step,
+        k_hop)
     if coupling.mechanics:
         new_tissue, rec = tissue_step(state.tissue, tissue, k_mech, coupling.max_divisions)
     else:
@@ -236,8 +204,8 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     mother = state.mother
     if tissue.division:
         div = rec.divisions
-        kinetics = _divide(kinetics, coupling, tissue, network, div.mother, div.daughter,
-                           jax.random.fold_in(k_div, state.tissue.step), sharing)
+        kinetics = model.engine.divide(model, kinetics, div.mother, div.daughter,
+                                       jax.random.fold_in(k_div, state.tissue.step))
         slots = jnp.where(div.daughter >= 0, div.daughter, mother.shape[0])
         mother = mother.at[slots].set(div.mother, mode="drop")
     new = CoupledState(new_tissue, kinetics, mother, state.drift + drift,
@@ -245,52 +213,22 @@ def step(state: CoupledState, kinetic: KineticParams, tissue: TissueParams, coup
     return new, rec
 
 
-def run_chunk(state: CoupledState, kinetic: KineticParams, tissue: TissueParams,
-              coupling: Coupling, network, key: PRNGKeyArray, n_steps: int, sharing=None
+def run_chunk(model: CoupledModel, state: CoupledState, key: PRNGKeyArray, n_steps: int
               ) -> tuple[CoupledState, StepRecord]:
     """``n_steps`` (static) coupled steps in one jitted ``lax.scan``; the records stacked
-    (n_steps, ...). ``sharing``: see :func:`step`.
-    """
-    n_sub = coupling.substeps(tissue)
-    return _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing)
+    (n_steps, ...)."""
+    return _run_chunk(model, state, key, n_steps)
 
 
 @eqx.filter_jit
-def _run_chunk(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing):
-    return steps(state, kinetic, tissue, coupling, network, key, n_steps, n_sub, sharing)
+def _run_chunk(model, state, key, n_steps):
+    return steps(model, state, key, n_steps)
 
 
-def steps(state, kinetic, tissue, coupling, network, key, n_steps: int, n_sub: int, sharing):
+def steps(model: CoupledModel, state: CoupledState, key: PRNGKeyArray, n_steps: int):
     """The scan of ``n_steps`` steps (traced; shared by :func:`run_chunk` and the frame chunks
     of :func:`~jaxtissue.coupled.run_coupled`)."""
-    return jax.lax.scan(
-        lambda s, _: step(s, kinetic, tissue, coupling, network, key, n_sub, sharing),
-        state, None, length=n_steps)
-
-
-def network_of(kinetic: KineticParams, coupling: Coupling, y_max: int | None = None):
-    """The SSA network of one cell (stochastic kinetics), or None (deterministic); the
-    slow-scale network needs its table size ``y_max``."""
-    if coupling.kinetics != "stochastic":
-        return None
-    if coupling.slow_scale:
-        return ssa.slow_scale_network(kinetic, y_max, with_T=True)
-    return ssa.autorepressor(kinetic, with_T=True)
-
-
-def sharing_of(kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-               y_max: int | None):
-    """The :class:`~jaxtissue.ssa.slow_scale.Sharing` of a slow-scale run that divides (tables
-    up to ``y_max``), or None."""
-    if not (coupling.slow_scale and tissue.division):
-        return None
-    return slow_scale.Sharing(slow_scale.fast_law(slow_scale.law_params(kinetic, True), y_max),
-                              ssa.autorepressor(kinetic, with_T=True))
-
-
-def start_y_max(kinetic: KineticParams, counts) -> int:
-    """The slow-scale table size for a start with these full counts (C, 7)."""
-    return default_y_max(kinetic, slow_variable(counts))
+    return jax.lax.scan(lambda s, _: step(model, s, key), state, None, length=n_steps)
 
 
 def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
@@ -303,24 +241,14 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
     in its cycle (reference areas uniform between ``S0`` and ``division_area``).
     ``cycle``: a precomputed :func:`~jaxtissue.coupled.start.lone_cycle` (computed if None).
     """
-    from ..tissue.run import init_state as tissue_init
-    from . import start
-
     coupling.check(kinetic, tissue)
     alive = np.asarray(mesh.cell_alive)
     k_hist, k_counts, k_lanes = jax.random.split(key, 3)
-    grid_dt = coupling.dt if coupling.kinetics == "deterministic" else float(kinetic.tau) / 600
-    x, theta0 = start.history_table(kinetic, alive, k_hist, grid_dt, cycle)
-    if coupling.kinetics == "deterministic":
-        kinetics = start.deterministic_state(x, theta0, kinetic.tau, coupling.dt,
-                                             coupling.method, coupling.carries_share(tissue))
-    else:
-        counts, pending = start.stochastic_counts(kinetic, x, theta0, alive, k_counts)
-        network = network_of(kinetic, coupling, start_y_max(kinetic, counts))
-        if coupling.slow_scale:
-            counts = np.stack([slow_variable(counts), counts[:, 4], 0 * counts[:, 4]], axis=1)
-        kinetics = ssa.init_state(network, counts, k_lanes, capacity=queue_capacity,
-                                  pending={"production": pending})
+    engine = engine_type(coupling)
+    x, theta0 = start.history_table(kinetic, alive, k_hist, engine.grid_dt(kinetic, coupling),
+                                    cycle)
+    kinetics = engine.start(kinetic, tissue, coupling, x, theta0, alive, k_counts, k_lanes,
+                            queue_capacity)
     n = alive.shape[0]
     target = None
     if tissue.division and tissue.division_trigger == "reference":
@@ -328,6 +256,6 @@ def init_state(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Cou
         # at the same instant, once per cycle. A stream of the key the other draws never use.
         u = jax.random.uniform(jax.random.fold_in(key, 7), (n,), mesh.vertices.dtype)
         target = tissue.S0 + u * (tissue.division_area - tissue.S0)
-    return CoupledState(tissue_init(mesh, tissue, target), kinetics,
+    return CoupledState(tissue_run.init_state(mesh, tissue, target), kinetics,
                         jnp.full((n,), -1, jnp.int32), jnp.zeros((), jnp.int32),
                         jnp.zeros((), bool))

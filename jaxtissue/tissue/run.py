@@ -336,6 +336,10 @@ def _check_chunk(before: TissueState, after: TissueState, params: TissueParams, 
     raise TissueError(f"the tissue broke in step {step} (t = {t:g}): {error}", step, t) from error
 
 
+# The tissue's own buffers, which a chunk may find full.
+BUFFERS = ("k_max", "cells")
+
+
 def overflow(state: TissueState, rec: StepRecord, max_divisions: int) -> Overflow | None:
     """The first buffer a chunk found full (``rec``: its stacked step records, ``state``: its
     result), or None: ``"k_max"`` when a T1 or a division needed a longer vertex ring,
@@ -376,7 +380,8 @@ def grow(state: TissueState, full: Overflow, *, k_limit: int | None = None,
         if cell_limit is not None and cells > cell_limit:
             raise CapacityError(f"{full}; the cells are limited to {cell_limit}")
         return grow_state(state, cells=cells, vertices=n_verts + 2 * (cells - n_cells))
-    raise ParameterError(f"a tissue state has no {full.buffer!r} buffer (it has k_max, cells)")
+    raise ParameterError(f"a tissue state has no {full.buffer!r} buffer (it has "
+                         f"{', '.join(BUFFERS)})")
 
 
 _grow = grow    # run_tissue's flag of the same name hides it there

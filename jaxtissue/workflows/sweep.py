@@ -389,10 +389,10 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     :mod:`jaxtissue.devices`), which does not change them either.
     """
     from .. import ssa
-    from ..coupled import check_transport_step, init_state, lone_cycle, network_of
+    from ..coupled import CoupledModel, check_transport_step, engine_type, init_state, lone_cycle
+    from ..coupled import network_of
     from ..coupled.run import _grow, _overflow
     from ..driver import run_chunks
-    from ..ssa.slow_scale import default_y_max
 
     coupling, tissue = setup.coupling, setup.tissue
     per_frame = int(round(save_dt / float(tissue.dt)))
@@ -421,7 +421,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     slow = {}
     if coupling.slow_scale:
         slow["y_max"] = y_max if y_max is not None else max(
-            default_y_max(k, np.asarray(st.kinetics.counts[:, 0]))
+            engine_type(coupling).start_tables(k, st.kinetics)
             for (k, _), st in zip(runs, states))
 
     # Each device runs its share of the runs (state, kinetics, networks and keys alike).
@@ -439,7 +439,8 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
 
     def advance(shares, c):
         # Every share is dispatched before any result is read: the devices run at once.
-        out = [_runs_chunk(s, k, tissue, coupling, n, key, length(c), per_frame)
+        out = [_runs_chunk(s, k, tissue, coupling, n, key, length(c), per_frame,
+                           slow.get("y_max"))
                for s, k, n, key in zip(shares, kinetic, net["network"], lane_keys)]
         return [o[0] for o in out], [o[1:] for o in out]
 
@@ -448,7 +449,9 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
         host, recs, network = (dv.join_shares(jax.device_get(t)) for t in
                                (new, [o[0] for o in out], net["network"]))
         for r in range(len(runs)):
-            full = _overflow(_member(host, r), _member(recs, r), coupling, _member(network, r))
+            model = CoupledModel.stepping(runs[r][0], tissue, coupling, _member(network, r),
+                                          slow.get("y_max"))
+            full = _overflow(_member(host, r), _member(recs, r), model)
             if full is not None:
                 return dataclasses.replace(full, where=f"run {r} (point {r // len(seeds)}, "
                                            f"seed {runs[r][1]}): {full.where}")
@@ -459,7 +462,8 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = networks()
         # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
-        return [_stack([_grow(_member(s, r), full, coupling, None)
+        engine = engine_type(coupling).stepping(tissue, coupling, None, slow.get("y_max"))
+        return [_stack([_grow(_member(s, r), full, engine, None)
                         for r in range(dv.batch_size(s))]) for s in shares]
 
     frames = []
@@ -497,16 +501,18 @@ def _member(tree, r: int):
 
 @eqx.filter_jit
 def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
-                per_frame: int):
+                per_frame: int, y_max: int | None):
     """``n_frames`` frames of ``per_frame`` coupled steps for every run (vmapped over the
     state, the kinetics, the network's rates and the key): the final states, the step records
     (runs, n_frames, per_frame, ...) and the counts (runs, n_frames, C, species) at the
     frames."""
-    from ..coupled import run_chunk
+    from ..coupled import CoupledModel, run_chunk
 
     def one(st, kin, net, key):
+        model = CoupledModel.stepping(kin, tissue, coupling, net, y_max)
+
         def frame(s, _):
-            s, rec = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
+            s, rec = run_chunk(model, s, key, per_frame)
             return s, (rec, s.kinetics.counts)
 
         st, (recs, counts) = jax.lax.scan(frame, st, None, length=n_frames)
