@@ -28,7 +28,7 @@ from jaxtyping import Array, Complex, Float
 from . import kinetics
 from .errors import ParameterError
 from .neighbours import Neighbours, laplacian
-from .params import KineticParams
+from .params import KineticParams, as_float64
 from .validation import check_nonnegative, check_positive
 
 # Most points a continuation traces in each direction from its start.
@@ -333,11 +333,6 @@ def lone_cell_rightmost_root(params: KineticParams, n_nodes: int = N_NODES,
     return rightmost_root(J0, J1, params.tau, n_nodes, newton_steps=newton_steps)
 
 
-def _float64(params: KineticParams) -> KineticParams:
-    """The parameters as float64 arrays (call inside ``jax.enable_x64(True)``)."""
-    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
-
-
 def _at_tau_ab(params: KineticParams, log_ta, log_tb) -> KineticParams:
     """Parameters with tau*A = exp(log_ta), tau*B = exp(log_tb), tau unchanged."""
     return params.replace(A=jnp.exp(log_ta) / params.tau, B=jnp.exp(log_tb) / params.tau)
@@ -398,7 +393,7 @@ def lone_cell_hopf_curve(params: KineticParams, tau_A_range: tuple[float, float]
         if not a < b:
             raise ParameterError(f"{name} must be increasing, got {(a, b)!r}")
     with jax.enable_x64(True):
-        p = _float64(params)
+        p = as_float64(params)
 
         def char_fn(lam, q):
             return lone_cell_characteristic(lam, _at_tau_ab(p, q[0], q[1]))
@@ -525,7 +520,7 @@ def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
         mu = np.atleast_1d(np.asarray(modes, dtype=float))
         check_nonnegative("mu", mu)
     with jax.enable_x64(True):
-        p = _float64(params)
+        p = as_float64(params)
 
         @jax.jit
         @jax.vmap
@@ -546,7 +541,7 @@ def steady_state_summary(params: KineticParams, lone: bool = False) -> dict[str,
     equation's numerator vanishes at the steady state, ``J0_xx = -B/g`` and ``J1_xx = -p/g``.
     """
     with jax.enable_x64(True):
-        x, theta, p_over_b, g = (float(v) for v in _summary(_float64(params), lone))
+        x, theta, p_over_b, g = (float(v) for v in _summary(as_float64(params), lone))
     return {"x_star": x, "theta_star": theta, "p_over_B": p_over_b, "g": g}
 
 

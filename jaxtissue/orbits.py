@@ -37,17 +37,13 @@ from jaxtyping import Array, Complex, Float
 from . import dde, kinetics
 from .errors import ParameterError, SolverError
 from .neighbours import Neighbours
-from .params import OPTION_FIELDS, KineticParams
+from .params import OPTION_FIELDS, KineticParams, as_float64
 from .validation import check_positive_int
 
 # Default grid: steps of the solver per delay interval (dt = tau / STEPS_PER_DELAY).
 STEPS_PER_DELAY = 120
 # Delay intervals the guessing simulation runs before its tail is read.
 SETTLE_DELAYS = 60
-
-
-def _float64(params: KineticParams) -> KineticParams:
-    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
 
 
 def _lagrange(phi):
@@ -253,7 +249,7 @@ def _setup(params: KineticParams, lone: bool, steps_per_delay: int, periods: flo
 
 def _model(params: KineticParams, lone: bool) -> KineticParams:
     # The lone cell makes no T: with N = 0 and theta(0) = 0 theta stays exactly 0.
-    return _float64(params.replace(N=0) if lone else params)
+    return as_float64(params.replace(N=0) if lone else params)
 
 
 _JITS: dict = {}
@@ -563,7 +559,7 @@ def floquet_multipliers(orbit: PeriodicOrbit, params: KineticParams, kappa: floa
         raise ParameterError(f"method must be one of ('dense', 'arnoldi'), got {method!r}")
     s = _orbit_setup(orbit)
     with jax.enable_x64(True):
-        p, nodes, theta0, period = _orbit_args(orbit, _float64(params))
+        p, nodes, theta0, period = _orbit_args(orbit, as_float64(params))
         k = jnp.asarray(kappa)
         if method == "dense":
             dense = _cached(("dense", s), lambda: jax.jit(
@@ -760,7 +756,7 @@ def ring_growth(params: KineticParams, orbit: PeriodicOrbit, n_cells: int, k: in
     dt, tau, m, T = orbit.dt, orbit.tau, orbit.m, orbit.period
     n_steps = int(np.ceil(periods * T / dt)) + 3
     with jax.enable_x64(True):
-        p = _float64(params)
+        p = as_float64(params)
         if shape == "phase":
             slope_x = np.gradient(orbit.x_grid, dt)
             scale = eps * orbit.x_star / np.max(np.abs(slope_x))

@@ -368,6 +368,14 @@ def preset(name: str, **overrides: Any) -> KineticParams:
     return KineticParams(**PRESETS[name]).replace(**overrides)
 
 
+def as_float64(params: eqx.Module) -> eqx.Module:
+    """The parameters' numbers as float64 jax arrays, for code that runs inside
+    ``jax.enable_x64(True)``: a numpy number given to jit there may reach the program as a
+    float32 copy made by an earlier call outside the context (an executable compiled for
+    float64 then refuses it)."""
+    return jax.tree_util.tree_map(lambda v: jax.numpy.asarray(v, jax.numpy.float64), params)
+
+
 # --- time steps of the fixed-step solvers ---
 
 def working_precision() -> tuple[str, float]:

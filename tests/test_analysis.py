@@ -218,7 +218,7 @@ def test_lna_spectrum_against_simulated_linear_noise():
         x_star = jt.steady_state(p, lone=True).x
         noise = float(jnp.sqrt(2 * p.B * x_star / p.omega) * J0[0, 0] / -p.B)  # / g
     run = jax.jit(_linear_sde, static_argnums=(2, 3, 4, 5, 6, 8))
-    y = run(float(J0[0, 0]), float(J1[0, 0]), p.tau, noise, 0.01, 400, 64,
+    y = run(float(J0[0, 0]), float(J1[0, 0]), float(p.tau), noise, 0.01, 400, 64,
             jax.random.PRNGKey(7), 10)[:, 1000:]
     omega, power = an.welch(y, 0.1, 64.0, average=True)
     om = np.asarray(omega)

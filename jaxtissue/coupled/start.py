@@ -48,10 +48,11 @@ def lone_cycle(params: KineticParams, dt: float = 0.01, delays: int = 60) -> Cyc
     Hopf point (the steady state's rightmost root has Re <= 0) the steady state, with period
     None (host function)."""
     from ..bifurcation import lone_cell_rightmost_root
-    from ..orbits import _float64, periodic_orbit
+    from ..orbits import periodic_orbit
+    from ..params import as_float64
 
     with jax.enable_x64(True):
-        root = complex(jax.jit(lone_cell_rightmost_root)(_float64(params)))
+        root = complex(jax.jit(lone_cell_rightmost_root)(as_float64(params)))
     if not root.real > 0:
         x_star = float(steady_state(params, lone=True).x)
         return Cycle(np.array([0.0, dt]), np.full(2, x_star), None, True)

@@ -26,7 +26,7 @@ from ..analysis import find_peaks, lna_spectrum, welch
 from ..bifurcation import steady_state_summary
 from ..cost import phase
 from ..errors import ParameterError
-from ..params import KineticParams
+from ..params import KineticParams, as_float64
 from ..validation import check_nonnegative, check_option, check_positive, check_positive_int, plain
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
@@ -207,8 +207,8 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         power_slow = power_total.mean(0) / g ** 2
         mean = power.mean(0)
         fine = np.linspace(omega[1], omega[-1], 20 * omega.size)
-        lna_p = lna_params(p)
         with jax.enable_x64(True):
+            lna_p = as_float64(lna_params(p))
             lna = np.asarray(_lna_spectrum(lna_p, omega), float)
             lna_fine = np.asarray(_lna_spectrum(lna_p, fine), float)
         pk = spectrum_peaks(omega, power, groups, min_prominence=min_prominence, peak_k=peak_k)
