@@ -5,7 +5,7 @@ JAX's thread flags, the processor affinity and the precision):
   ssa      the auto-repressor with T (preset fig4) from X = 5, capacity 256, advanced in
            dt_mech = 0.05 windows (ssa_bench.py case (iii)); events/s over ``--steps``
            windows after one compiling window, lanes split over ``--devices`` devices
-           (jaxtissue.devices.shard_lanes; the counts are checked to equal one device's).
+           (jaxtissue.devices.shard_batch; the counts are checked to equal one device's).
   dde      the Fig. 3 tissue (preset fig3, hexagonal stripe, 65 columns), Euler dt = 0.005,
            float32: seconds per step and, at 1560 cells, the run to t = 340.
   mech     the vertex model on the 65-column stripe (float32): one force evaluation and one
@@ -53,7 +53,7 @@ def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
     """(events, seconds, compile seconds, equal to one device) of ``steps`` windows."""
     net, start = ssa_start(lanes)
     mesh = dv.batch_mesh(devices)
-    sharded = dv.shard_lanes(start, mesh)
+    sharded = dv.shard_batch(start, mesh, jt.ssa.lane_axes(start))
     windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
     run = jax.jit(lambda s: jax.lax.scan(lambda s, t: (jt.ssa.advance(net, s, t), None), s,
                                          windows)[0])
@@ -62,7 +62,7 @@ def ssa_rate(lanes: int, steps: int, devices: int, repeats: int):
     first = time.perf_counter() - t
     sec = min(_timed(lambda: run(sharded)) for _ in range(repeats))
     assert not np.asarray(end.overflow).any()
-    end = dv.unpad(end, lanes, dv.ssa_lane_axes(end))
+    end = dv.unpad(end, lanes, jt.ssa.lane_axes(end))
     events = int(((np.asarray(end.events).astype(np.int64) - np.asarray(start.events))
                   % 2 ** 32).sum())
     same = None
@@ -82,7 +82,7 @@ def ssa_worker(lanes: int, steps: int, repeats: int, rank: int, size: int, barri
 
     net, start = ssa_start(lanes)
     share = dv.process_share(lanes, size, rank)
-    mine = dv.take(start, share.start, share.stop, dv.ssa_lane_axes(start))
+    mine = dv.take(start, share.start, share.stop, jt.ssa.lane_axes(start))
     windows = jnp.arange(1, steps + 1, dtype=start.t.dtype) * 0.05
     run = jax.jit(lambda s: jax.lax.scan(lambda s, t: (jt.ssa.advance(net, s, t), None), s,
                                          windows)[0])

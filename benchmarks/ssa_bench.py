@@ -343,9 +343,9 @@ def case_tissue(lanes: int, steps: int, rows: list):
     all lanes step together, so a window costs as many steps as its busiest lane needs."""
     p = jt.preset("fig4")
     net = jt.ssa.autorepressor(p, with_T=True)
-    start = dv.shard_lanes(jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5),
-                                             jax.random.key(3), lanes=lanes, capacity=256),
-                           dv.batch_mesh())
+    start = jt.ssa.init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3),
+                              lanes=lanes, capacity=256)
+    start = dv.shard_batch(start, dv.batch_mesh(), jt.ssa.lane_axes(start))
     step = jax.jit(lambda s, t: jt.ssa.advance(net, s, t))
     jax.block_until_ready(step(start, 0.05))                  # compile
     state, log = start, []

@@ -1,6 +1,6 @@
 """Batches spread over the devices JAX sees: one-axis meshes and sharded batch axes.
 
-A batch of independent problems (SSA lanes = cells x seeds, seed ensembles, sweep points) is
+A batch of independent problems (stochastic lanes, seed ensembles, sweep points) is
 split along its batch axis over a :class:`jax.sharding.Mesh` of devices with
 :class:`jax.sharding.NamedSharding`; jitted code that takes the sharded batch runs each
 device's share on that device. On a CPU, host devices come from
@@ -27,6 +27,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -112,21 +113,14 @@ def shard(tree, mesh: Mesh, axis: Any = 0):
     return jax.tree.map(put, tree, _axes_like(tree, axis))
 
 
-def ssa_lane_axes(state):
-    """The lane axis of each field of an :class:`~jaxtissue.ssa.SSAState` (its queues and
-    ring counters hold channels first)."""
-    from .ssa.engine import SSAState
-
-    by_channel = {"queue", "head", "tail", "overflow"}
-    return SSAState(**{f: 1 if f in by_channel else 0 for f in SSAState.__dataclass_fields__})
-
-
-def shard_lanes(state, mesh: Mesh):
-    """An SSA state padded to a multiple of the mesh's devices and split over them by lane;
-    runs of it give each real lane exactly what one device gives (a lane's trajectory depends
-    on its own stream only). Drop the padding with ``unpad(x, lanes, ssa_lane_axes(x))``."""
-    axes = ssa_lane_axes(state)
-    return shard(pad(state, padded_size(state.n_lanes, mesh), axes), mesh, axes)
+def shard_batch(tree, mesh: Mesh, axis: Any = 0):
+    """``tree`` padded to a multiple of the mesh's devices along its batch axis (:func:`pad`)
+    and split over them (:func:`shard`); ``axis`` as for :func:`pad`. Members are independent,
+    so runs of it give each real member exactly what one device gives. Drop the padding with
+    ``unpad(x, size, axis)``."""
+    leaves, axes = jax.tree.leaves(tree), jax.tree.leaves(_axes_like(tree, axis))
+    size = leaves[0].shape[axes[0]]
+    return shard(pad(tree, padded_size(size, mesh), axis), mesh, axis)
 
 
 def split_mesh(devices: int | None = None) -> Mesh | None:
@@ -246,23 +240,20 @@ def process_share(size: int, count: int | None = None, index: int | None = None)
     return slice(start, start + base + (i < extra))
 
 
-# How long a process waits for the others at a barrier: long enough for any share of work. A
-# process that dies is noticed sooner, by the coordination service's heartbeats (~100 s).
-BARRIER_TIMEOUT_MS = 7 * 24 * 3600 * 1000
-
-
 def barrier(tag: str) -> None:
     """Wait until every process of the group has reached the barrier ``tag`` (one process:
-    return at once). It waits on the coordination service, not on a collective: processes
-    whose shares of work end minutes apart would time out a collective's transport."""
+    return at once); every process must name the same ``tag``. It is a collective
+    (:func:`jax.experimental.multihost_utils.sync_global_devices`): on a CPU a process waits
+    for the others up to XLA's collective timeout, ``--xla_cpu_collective_timeout_seconds``
+    (30 min by default; raise it in ``XLA_FLAGS`` for shares of work that end farther apart).
+    A process that dies is noticed sooner, by the coordination service's heartbeats (~100 s),
+    which end the group."""
     if jax.process_count() == 1:
         return
-    from jax._src import distributed
-
-    distributed.global_state.client.wait_at_barrier(tag, BARRIER_TIMEOUT_MS)
+    multihost_utils.sync_global_devices(tag)
 
 
-_gathers = [0]     # barrier names must be unique within a group's life
+_gathers = [0]     # numbers the gathers: processes at different gathers fail the barrier
 
 
 def gather(local: np.ndarray) -> np.ndarray:
@@ -271,8 +262,6 @@ def gather(local: np.ndarray) -> np.ndarray:
     local = np.asarray(local)
     if jax.process_count() == 1:
         return local
-    from jax.experimental import multihost_utils
-
     _gathers[0] += 1
     barrier(f"jaxtissue gather {_gathers[0]}")      # every process ready before the exchange
 

@@ -32,7 +32,7 @@ from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
 from ..params import check_positive_int
 from . import queue as q
-from .engine import SSAState, advance_grid, default_tuning
+from .engine import SSAState, advance_grid, default_tuning, lane_axes
 from .network import Network
 
 
@@ -141,14 +141,14 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
             The resumed result equals the uninterrupted one exactly.
         checkpoint_every: seconds between checkpoint writes (0: after every chunk).
         devices: the lanes are split over this many of the local devices (None: all of them;
-            :func:`jaxtissue.devices.shard_lanes`, padded with copies of the last lane, which
+            :func:`jaxtissue.devices.shard_batch`, padded with copies of the last lane, which
             the record leaves out). Each lane gives the same bits on any number of devices.
     """
     grid = check_grid(times, float(np.max(np.asarray(state.t))))
     lanes, split = state.n_lanes, dv.split_mesh(devices)
     run_id = (network, state)
     if split is not None:
-        state = dv.shard_lanes(state, split)
+        state = dv.shard_batch(state, split, lane_axes(state))
         run_id += (state.n_lanes,)      # a checkpoint holds the padded lanes
     T = grid.size
     if chunk is None:
@@ -203,10 +203,11 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
     state = run_chunks(state, n_chunks, advance_chunk, overflow=lambda s, _: overflow(network, s),
                        grow=_grow if grow else None, record=record, checkpoint=ckpt,
                        snapshot=snapshot, restore=restore, like=like,
-                       place=None if split is None else (lambda s: dv.shard_lanes(s, split)),
+                       place=None if split is None
+                       else (lambda s: dv.shard_batch(s, split, lane_axes(s))),
                        desc="ssa", progress=progress)
     if split is not None:
-        state = dv.unpad(state, lanes, dv.ssa_lane_axes(state))
+        state = dv.unpad(state, lanes, lane_axes(state))
     return Record(times=grid, counts=np.concatenate(out)[:T, :lanes], state=state,
                   events=events[:lanes])
 

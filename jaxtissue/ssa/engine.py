@@ -117,6 +117,14 @@ class SSAState(eqx.Module):
         return int(self.t.shape[0])
 
 
+def lane_axes(state: SSAState) -> SSAState:
+    """The lane axis of each field of ``state`` (its queues and ring counters hold channels
+    first): the ``axis`` tree of :func:`jaxtissue.devices.pad`, :func:`~jaxtissue.devices.take`
+    and :func:`~jaxtissue.devices.shard_batch`."""
+    by_channel = {"queue", "head", "tail", "overflow"}
+    return SSAState(**{f: 1 if f in by_channel else 0 for f in SSAState.__dataclass_fields__})
+
+
 def _pending_times(network: Network, pending: Mapping[str, Any] | None, lanes: int,
                    t0: Any) -> list[np.ndarray]:
     """Validated (L, n_c) completion times per delayed channel, inf-padded (host)."""

@@ -30,7 +30,7 @@ from ..params import (KineticParams, check_nonnegative, check_option, check_posi
                       check_positive_int, plain)
 from ..kinetics import lna_params
 from ..ssa.driver import simulate
-from ..ssa.engine import init_state
+from ..ssa.engine import init_state, lane_axes
 from ..ssa.network import AUTOREPRESSOR_SPECIES, autorepressor, autorepressor_counts
 from ..ssa.slow_scale import simulate_slow_scale
 
@@ -183,7 +183,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         with phase("set-up"):
             state = init_state(net, start, key, lanes=seeds, capacity=capacity)
             share = dv.process_share(seeds)
-            state = dv.take(state, share.start, share.stop, dv.ssa_lane_axes(state))
+            state = dv.take(state, share.start, share.stop, lane_axes(state))
         if checkpoint is not None and jax.process_count() > 1:
             path = Path(checkpoint)
             checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
