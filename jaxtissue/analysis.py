@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .bifurcation import characteristic, linearise
 from .errors import ParameterError
 from .kinetics import steady_state
 from .params import KineticParams, check_nonnegative, check_positive
@@ -112,8 +113,6 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
     white at the frequencies that matter and small. For counts X multiply by Omega^2.
     Works under jit, vmap and grad; call inside ``jax.enable_x64(True)`` for float64.
     """
-    from .bifurcation import characteristic, linearise
-
     x_star = steady_state(params, lone=True).x
     J0, J1, _ = linearise(params, lone=True)
     g = -params.B / J0[0, 0]

@@ -28,8 +28,14 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+import jax
+
 from . import __version__, commands, config, cost
+from .cost import MAX_HOURS
+from .devices import launch_local
 from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
+from .io import checkpoint_meta
+from .params import PRESETS
 
 
 def add_set_option(parser: argparse.ArgumentParser, what: str = "model parameter") -> None:
@@ -68,8 +74,6 @@ def parse_assignments(items: list[str] | None) -> dict[str, Any]:
 
 def add_preset_option(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """``--preset NAME``: start from one of the paper's parameter sets."""
-    from .params import PRESETS
-
     parser.add_argument("--preset", choices=sorted(PRESETS), default=default,
                         help="start from the paper's parameter set (then --set overrides)"
                         + (f"; default {default}" if default else ""))
@@ -99,8 +103,6 @@ def add_max_hours_option(parser: argparse.ArgumentParser) -> None:
     """``--max-hours H``: allow a run whose estimated wall time exceeds the default limit
     (the estimate before the work, :func:`jaxtissue.cost.check_cost`, and the rate of a
     chunked run's first timed chunk, :func:`jaxtissue.cost.limit`)."""
-    from .cost import MAX_HOURS
-
     parser.add_argument("--max-hours", type=float, default=None, metavar="H",
                         help="refuse the run when its estimated wall time (measured on this "
                         f"machine before it starts) exceeds H hours (default {MAX_HOURS:g})")
@@ -200,15 +202,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             config.configure_cpu()
         # A file that is not a checkpoint is found by the run only after it compiled.
         if getattr(args, "checkpoint", None) is not None and args.checkpoint.exists():
-            from .io import checkpoint_meta
-
             checkpoint_meta(args.checkpoint)
     except ParameterError as err:
         print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
         return 2
     if getattr(args, "processes", 1) != 1 and args.process_id is None:
-        from .devices import launch_local
-
         if args.coordinator is not None or args.num_processes is not None:
             print(f"jaxtissue {args.command}: error: --processes starts its own group; it does "
                   "not go with --coordinator or --num-processes", file=sys.stderr)
@@ -225,11 +223,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ParameterError as err:
             print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
             return 2
+    # matplotlib (~0.3 s) only once a command runs: --help, --list and refused options skip it
     import matplotlib
 
     matplotlib.use("Agg")
-    import jax
-
     # In-process callers (tests, notebooks) keep their own precision after the command.
     before = jax.config.read("jax_enable_x64")
     if args.x64:

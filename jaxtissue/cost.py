@@ -22,7 +22,11 @@ import sys
 import time
 from typing import Callable, Iterator
 
+import jax
+import numpy as np
+
 from .errors import ParameterError
+from .kinetics import lna_params, steady_state
 
 MAX_HOURS = 1.0
 """A run expected to take longer than this is refused unless the caller allows more."""
@@ -97,9 +101,7 @@ def ssa_rate(network, counts, lanes: int, window: float, pending=None,
     Start the lanes near the state the run spends its time in (its steady state): the rate
     depends on the counts. ``capacity``: the queues' size; give what the delayed events in
     flight need, since a full queue is grown and the engine compiled again."""
-    import jax
-    import numpy as np
-
+    # deferred: cost -> ssa -> ssa.driver -> driver -> cost (the driver checks these limits)
     from . import ssa
 
     counts = np.broadcast_to(np.asarray(counts), (lanes, np.shape(counts)[-1]))
@@ -129,10 +131,6 @@ def event_rate(params, slow_scale: bool = False, lone: bool = False) -> float:
     removes it, and under ``"repress"`` a production's completion is an event whether it
     yields its X or is dropped (x* and theta* are the signal's own steady state). ``lone``:
     the lone cell of the spectrum (no T, its own steady state)."""
-    import numpy as np
-
-    from .kinetics import lna_params, steady_state
-
     p = lna_params(params)
     x, theta = (float(v) for v in steady_state(p, lone=lone))
     w = float(p.omega)
@@ -166,10 +164,8 @@ def ssa_cost(kinetic, lanes: int, t1: float, window: float, *, slow_scale: bool 
     (the run's step) or shorter ones of :data:`CALL_EVENTS` events. The slow-scale SSA is
     timed on the exact engine: its events are fewer, not much cheaper, so the event count
     makes the difference. Runs of at most :data:`QUICK_EVENTS` are not timed (rate NaN)."""
-    import numpy as np
-
+    # deferred: cost -> ssa -> ssa.driver -> driver -> cost (the driver checks these limits)
     from . import ssa
-    from .kinetics import lna_params, steady_state
 
     work = event_rate(kinetic, slow_scale, lone) * lanes * t1
     if work <= QUICK_EVENTS:

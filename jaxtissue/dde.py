@@ -46,6 +46,9 @@ from .errors import ParameterError, SolverError
 from .io import fingerprint
 from .params import check_option, check_positive, check_positive_int
 
+# diffrax is imported by the reference solver alone: at the top it would add ~1 s to
+# `import jaxtissue` (which imports this module) and to every command line.
+
 METHODS = ("euler", "rk4")
 
 Field = Callable[[Any, PyTree, PyTree, Any], PyTree]

@@ -33,6 +33,7 @@ from jax.sharding import PartitionSpec as P
 
 from . import config
 from .errors import ParameterError
+from .params import check_positive_int
 
 BATCH = "batch"
 """Name of the mesh axis over which batches are split."""
@@ -290,8 +291,6 @@ def launch_local(argv: Sequence[str], processes: int) -> int:
     core take turns, and the group runs slower than fewer processes would.
     Process 0 prints and writes the files; the others are silent unless they fail. Returns the
     largest exit code (0 when every process succeeded)."""
-    from .params import check_positive_int
-
     check_positive_int("processes", processes)
     cores = config.allowed_cores()
     if processes > len(cores):

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, TypeVar
 
+from tqdm.auto import tqdm
+
 from .cost import check_remaining, phase
 from .errors import CapacityError, Interrupted, ParameterError
 from .io import load_checkpoint, save_checkpoint
@@ -60,8 +62,6 @@ class _Meter:
             print(f"{desc}: {total} {unit}s", file=sys.stderr, flush=True)
         elif enabled or (enabled is None and sys.stderr.isatty()
                          and (total is None or total > 1)):
-            from tqdm.auto import tqdm
-
             self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr, unit=unit)
         self.clock = self.started = time.monotonic()
 

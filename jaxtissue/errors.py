@@ -3,6 +3,8 @@
 Every error a user can cause names the parameter (or cell, lane, queue) and the offending value.
 """
 
+import signal as signals
+
 
 class ParameterError(ValueError):
     """A parameter, option or input array is invalid; the message names it and its value."""
@@ -69,8 +71,6 @@ class Interrupted(KeyboardInterrupt):
     """
 
     def __init__(self, signal: int, checkpoint, done: int, total: int, unit: str = "chunk"):
-        import signal as signals
-
         self.signal, self.checkpoint = int(signal), checkpoint
         self.done, self.total, self.unit = int(done), int(total), unit
         self.name = signals.Signals(self.signal).name

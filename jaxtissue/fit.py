@@ -56,12 +56,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .bifurcation import lone_cell_rightmost_root, mode_rightmost_roots
 from .errors import ParameterError
 from .kinetics import lna_params, steady_state
 from .linear_noise import mode_noise_spectrum, project_modes, spatial_modes
 from .neighbours import Neighbours
 from .params import (OPTION_FIELDS, KineticParams, check_finite, check_positive,
                      check_positive_int, plain)
+from .ssa import autorepressor, autorepressor_counts, init_state, simulate
+from .ssa.slow_scale import simulate_slow_scale
 
 # Images of the continuous spectrum summed exactly on each side of the band; beyond them the
 # 1 / w^2 tail in closed form. What is left falls like images^-2.7 (the 1 / w^3 part of S): at
@@ -682,15 +685,11 @@ class FitResult(NamedTuple):
 
 @jax.jit
 def _lone_root(p: KineticParams):
-    from .bifurcation import lone_cell_rightmost_root
-
     return lone_cell_rightmost_root(p)
 
 
 @jax.jit
 def _mode_roots(p: KineticParams, mu):
-    from .bifurcation import mode_rightmost_roots
-
     return mode_rightmost_roots(p, -mu)
 
 
@@ -1171,9 +1170,6 @@ def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int,
     Returns:
         (count, samples) array.
     """
-    from .ssa import autorepressor, autorepressor_counts, init_state, simulate
-    from .ssa.slow_scale import simulate_slow_scale
-
     check_positive("dt", dt)
     samples = check_positive_int("samples", samples, least=2)
     count = check_positive_int("count", count)

@@ -15,8 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import config
 from .cost import phase_record
 from .errors import ParameterError
+from .neighbours import Neighbours
+
+# xarray is imported by the netCDF readers and writers alone: at the top it would add ~0.8 s
+# to `import jaxtissue` (which imports this module) and to every command line.
 
 
 def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]]) -> Path:
@@ -219,7 +224,8 @@ def provenance() -> dict[str, Any]:
     the CPU setting in force, read back from the process and jax
     (:func:`jaxtissue.config.applied`).
     """
-    from . import __version__, config
+    # deferred: the package sets __version__ after it has imported its modules, this one too
+    from . import __version__
 
     x64 = jax.dtypes.canonicalize_dtype(np.float64) == np.float64
     threads = config.applied()
@@ -368,6 +374,7 @@ def mesh_from_frame(frame: Mapping[str, Any], box, periodic):
     """The :class:`~jaxtissue.tissue.Mesh` of a recorded frame (a dict of host arrays with
     ``vertices, rings, sides, alive, vertex_alive``); its neighbours follow from the rings
     (cells that share an edge), pinning is not recorded (none)."""
+    # deferred: io -> tissue -> tissue.run -> driver -> io (the driver's checkpoints are files)
     from .tissue.mesh import Mesh, ring_neighbours
 
     rings = np.asarray(frame["rings"])
@@ -399,7 +406,7 @@ def static_neighbours(ds, frames) -> tuple[np.ndarray, Any]:
     lengths, rows in the order of those cells), for analyses that need a tissue whose
     neighbours do not change. ParameterError when they do (a T1, a division or a death within
     the frames), naming the first frame where they differ."""
-    from .neighbours import Neighbours
+    # deferred: io -> tissue -> tissue.run -> driver -> io (the driver's checkpoints are files)
     from .tissue.geometry import neighbour_table
 
     frames = np.asarray(frames)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Int
 
+from .bifurcation import linearise
 from .errors import ParameterError
 from .kinetics import steady_state
 from .neighbours import Neighbours, laplacian
@@ -145,8 +146,6 @@ def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
     Returns:
         (M, F, 2, 2) complex Hermitian matrices.
     """
-    from .bifurcation import linearise
-
     mu = jnp.atleast_1d(jnp.asarray(mu))
     omega = jnp.atleast_1d(jnp.asarray(omega))
     _check_omega(omega)
@@ -199,8 +198,6 @@ def mode_variance(params: KineticParams, mu: Float[Array, " M"], *,
     rates, resolves spectral peaks down to half-widths of ~0.05 (the real part of the
     rightmost root); closer to a Hopf point, raise ``n_quadrature``.
     """
-    from .bifurcation import linearise
-
     if n_quadrature < 3 or n_quadrature % 2 == 0:
         raise ParameterError(f"n_quadrature must be an odd integer >= 3, got {n_quadrature!r}")
     mu = jnp.atleast_1d(jnp.asarray(mu))
@@ -373,8 +370,6 @@ def sample_variance_prediction(params: KineticParams, mu: Float[Array, " M"], wi
     window) integral_0^inf S^2 dw`` (Parseval), both to leading order in the correlation time
     over the window. ``options`` go to :func:`mode_noise_spectrum`. Returns two (M,) arrays.
     """
-    from .bifurcation import linearise
-
     check_positive("window", window)
     var = np.asarray(mode_variance(params, mu, **options))
     J0, J1, _ = linearise(params)

@@ -35,9 +35,14 @@ import numpy as np
 from jaxtyping import Array, Complex, Float
 
 from . import dde, kinetics
+from .bifurcation import continue_curve, laplacian_modes, linearise, rightmost_root
 from .errors import ParameterError, SolverError
+from .kinetics import tissue_rhs
 from .neighbours import Neighbours
-from .params import OPTION_FIELDS, KineticParams, check_positive_int
+from .params import OPTION_FIELDS, KineticParams, check_positive_int, stable_step_bound
+
+# scipy is imported by the Floquet solver alone: at the top it would add ~0.4 s to
+# `import jaxtissue` (which imports this module) and to every command line.
 
 # Default grid: steps of the solver per delay interval (dt = tau / STEPS_PER_DELAY).
 STEPS_PER_DELAY = 120
@@ -267,8 +272,6 @@ def _cached(key, build):
 
 def _rightmost(params: KineticParams, lone: bool) -> complex:
     """Rightmost characteristic root of the steady state (lone cell, or cell with T loop)."""
-    from .bifurcation import linearise, rightmost_root
-
     def root(p):
         J0, J1, _ = linearise(p, lone)
         return rightmost_root(J0, J1, p.tau)
@@ -464,8 +467,6 @@ def continue_orbit(params: KineticParams, name: str, bounds: tuple[float, float]
     period must stay below the room the start's grid gives it (the run's length), past which
     the corrector fails and the branch ends with ``"min_step"``.
     """
-    from .bifurcation import continue_curve
-
     if not hasattr(params, name) or name in OPTION_FIELDS + ("tau", "N"):
         raise ParameterError(f"name must be a continuous rate of KineticParams other than tau, "
                              f"got {name!r}")
@@ -631,8 +632,6 @@ def _check_step(orbit: PeriodicOrbit, params: KineticParams, kappas: np.ndarray)
     """ParameterError where the orbit's RK4 step is unstable on the stiffest mode: theta's
     perturbation decays at B_T - kappa there, and a step past RK4's bound would turn that
     decay into a spurious growth."""
-    from .params import stable_step_bound
-
     fastest = float(params.B_T) - float(np.min(kappas, initial=0.0))
     bound = stable_step_bound(np.array([-fastest]), "rk4")
     if orbit.dt > bound:
@@ -664,8 +663,6 @@ def sync_stability(params: KineticParams, kappas: Float[Array, " k"] | None = No
     Returns:
         A :class:`SyncStability`.
     """
-    from .bifurcation import laplacian_modes
-
     alpha = float(params.alpha)
     if kappas is None:
         check_positive_int("points", points, 2)
@@ -744,8 +741,6 @@ def ring_growth(params: KineticParams, orbit: PeriodicOrbit, n_cells: int, k: in
     the shooting), whose roots are the two leading Floquet multipliers: the fit does not need
     the start to lie on the leading Floquet vector, nor the leading multiplier to be real.
     """
-    from .kinetics import tissue_rhs
-
     n = check_positive_int("n_cells", n_cells, 3)
     if not 1 <= k <= n // 2:
         raise ParameterError(f"k must be in 1..{n // 2} (a non-uniform mode of the ring), "

@@ -6,10 +6,16 @@ returns the path it wrote. The command line selects the non-interactive Agg back
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+
+# matplotlib.pyplot is imported by the functions that draw: the package imports this module,
+# and at the top pyplot would add ~1 s to `import jaxtissue` and to every command line.
+
+from .errors import ParameterError
 
 
 def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
@@ -165,8 +171,6 @@ def plot_order_parameters(t: np.ndarray, R1: np.ndarray, R2: np.ndarray, path: s
 
 def _note(ax, text: str) -> None:
     """A wrapped text box in the middle of the axes."""
-    import textwrap
-
     ax.text(0.5, 0.5, "\n".join(textwrap.wrap(text, 70)), transform=ax.transAxes,
             ha="center", va="center", fontsize=8,
             bbox=dict(boxstyle="round", facecolor="white", alpha=0.9))
@@ -223,8 +227,6 @@ def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarr
         note: text drawn on the axes (e.g. why the phases are not defined).
     """
     import matplotlib.pyplot as plt
-
-    from .errors import ParameterError
 
     times, edges, density = (np.asarray(a, dtype=float) for a in (times, edges, density))
     if times.ndim != 1 or edges.ndim != 1 or density.shape != (times.size, edges.size - 1):

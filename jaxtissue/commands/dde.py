@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dde, kinetics, lattice
+from ..bifurcation import linearise
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
                    add_progress_option, add_set_option, options_record, parse_assignments)
 from ..cost import check_memory
@@ -75,8 +76,6 @@ def _save_stride(t1: float, dt: float, save_dt: float | None) -> tuple[int, int]
 def _step_rates(p: KineticParams, lone: bool) -> np.ndarray:
     """Eigenvalues of the instantaneous Jacobian at the steady state, over the spatial modes
     (Laplacian eigenvalues -mu, 0 <= mu <= 12 on the hexagonal lattice with L_ij = 1)."""
-    from ..bifurcation import linearise
-
     J0, _, Jc = (np.asarray(a, float) for a in linearise(p, lone=lone))
     mus = (0.0,) if lone else (0.0, 12.0)
     return np.concatenate([np.linalg.eigvals(J0 - float(p.alpha) * mu * Jc) for mu in mus])

@@ -5,6 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from ..errors import ParameterError
+from ..io import frame_mesh, prepare_out_dir, read_fields
+from ..tissue.render import Frame, save_frames_png
+
 NAME = "draw"
 HELP = "redraw frames of a saved run (fields.nc) at given times into a PNG"
 
@@ -19,12 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from ..errors import ParameterError
-    from ..io import frame_mesh, prepare_out_dir, read_fields
-    from ..tissue.render import Frame, save_frames_png
-
     if args.out.is_dir():
         raise ParameterError(f"--out {args.out} is a folder; name the PNG file to write")
     if args.out.suffix.lower() != ".png":

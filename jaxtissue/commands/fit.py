@@ -5,8 +5,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..cli import add_out_option, add_preset_option, add_set_option, options_record, \
-    parse_assignments
+import jax
+import numpy as np
+
+from ..cli import (add_out_option, add_preset_option, add_set_option, options_record,
+                   parse_assignments)
+from ..errors import ParameterError
+from ..fit import fit, periodograms, sampled_spectrum, tissue_periodograms
+from ..io import prepare_out_dir, provenance, read_csv, read_fields, static_neighbours, write_json
+from ..linear_noise import project_modes, spatial_modes
+from ..params import OPTION_FIELDS, plain, preset
+from ..plotting import save_figure
+
+# matplotlib.pyplot is imported by the figures alone: at the top it would add ~1 s to
+# `jaxtissue --help` and to every command line, which import every command module.
 
 NAME = "fit"
 HELP = ("fit tau, A, B (or other parameters) to stationary traces of x (a CSV with columns t, "
@@ -57,13 +69,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from ..errors import ParameterError
-    from ..fit import fit, periodograms, tissue_periodograms
-    from ..io import prepare_out_dir, provenance, write_json
-    from ..params import plain, preset
-
     out = prepare_out_dir(args.out)
     if args.profile < 0 or args.profile in (1, 2):
         raise ParameterError(f"--profile must be 0 (none) or at least 3 points, got "
@@ -115,11 +120,6 @@ def run(args: argparse.Namespace) -> int:
 def read_traces(path: Path, t_drop: float = 0.0):
     """(traces, cell labels, sampling interval, kinetic start values) from a CSV with columns
     t, cell, value or from a fields.nc (its x per cell, its kinetic.* attributes)."""
-    import numpy as np
-
-    from ..errors import ParameterError
-    from ..io import read_csv, read_fields
-
     if not path.is_file():
         raise ParameterError(f"no such traces file: {path}")
     start: dict = {}
@@ -184,10 +184,6 @@ def read_traces(path: Path, t_drop: float = 0.0):
 
 def _check_interval(path: Path, what: str, t, step: float) -> None:
     """ParameterError unless the times ``t`` are spaced ``step`` apart, without gaps."""
-    import numpy as np
-
-    from ..errors import ParameterError
-
     d = np.diff(t)
     off = np.abs(d - step) > 1e-6 * max(step, 1e-300)
     if step <= 0 or off.any():
@@ -198,8 +194,6 @@ def _check_interval(path: Path, what: str, t, step: float) -> None:
 
 def _start_values(ds) -> dict:
     """The kinetic parameters a fields.nc records (its ``kinetic.*`` attributes)."""
-    from ..params import OPTION_FIELDS
-
     start = {}
     for key, value in ds.attrs.items():
         name = key.partition("kinetic.")[2]
@@ -211,11 +205,6 @@ def _start_values(ds) -> dict:
 def read_tissue(path: Path, t_drop: float = 0.0):
     """(x (samples, cells), cell labels, sampling interval, kinetic start values, neighbour
     table, transport options of the fit) of the cells of a fields.nc from ``t_drop`` on."""
-    import numpy as np
-
-    from ..errors import ParameterError
-    from ..io import read_fields, static_neighbours
-
     if path.suffix != ".nc":
         raise ParameterError(f"--tissue needs a fields.nc (its mesh gives the neighbour table), "
                              f"got {path}")
@@ -250,13 +239,7 @@ def _is_number(text) -> bool:
 def plot_fit(path: Path, data, result) -> Path:
     """fit.png: the mean periodogram of the traces of the commonest length against the fitted
     discrete spectrum, and the profile log-likelihood of tau."""
-    import jax
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from ..fit import sampled_spectrum
-    from ..plotting import save_figure
-
     n = np.bincount(data.lengths).argmax()
     omega = 2.0 * np.pi * np.arange(1, n // 2 + 1) / (n * data.dt)
     # periodograms() lays out the lengths in ascending order, each as one block.
@@ -312,14 +295,7 @@ def plot_tissue_fit(path: Path, x, nbrs, dt: float, result) -> Path:
     and the co-spectrum of neighbours (data: the mean over neighbour pairs of their
     cross-periodogram's real part, in frequency bands; model: its expectation, ``sum_k c_k
     f(mu_k)`` with ``c_k = v_k' A v_k / pairs``)."""
-    import jax
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from ..fit import sampled_spectrum
-    from ..linear_noise import project_modes, spatial_modes
-    from ..plotting import save_figure
-
     x = np.asarray(x, float)
     n = x.shape[0]
     modes = spatial_modes(nbrs)

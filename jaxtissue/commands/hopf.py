@@ -6,10 +6,13 @@ import argparse
 
 import numpy as np
 
+from ..bifurcation import hopf_curve_memory, lone_cell_hopf_curve
 from ..cli import (add_out_option, add_preset_option, add_set_option, check_range, options_record,
                    parse_assignments)
 from ..cost import check_memory
+from ..io import prepare_out_dir, write_csv, write_run_json
 from ..params import PREFACTORS, preset
+from ..plotting import plot_hopf_curve
 
 NAME = "hopf"
 HELP = ("continue the lone cell's Hopf neutral curve in the (tau*A, tau*B) plane (Fig. 2a); "
@@ -38,10 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bifurcation import hopf_curve_memory, lone_cell_hopf_curve
-    from ..io import prepare_out_dir, write_csv, write_run_json
-    from ..plotting import plot_hopf_curve
-
     out = prepare_out_dir(args.out)
     tau_a = check_range("--tau-a", args.tau_a)
     tau_b = check_range("--tau-b", args.tau_b)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option, add_set_option, parse_assignments)
-from ..workflows.scenarios import SCENARIOS
+from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
+                   add_set_option, parse_assignments)
+from ..errors import ParameterError
+from ..workflows.scenarios import SCENARIOS, run_scenario, setup
 
 NAME = "run"
 HELP = (f"run a coupled-tissue scenario ({', '.join(SCENARIOS)}; --list); write fields.nc, "
@@ -37,8 +39,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def list_scenarios() -> str:
     """One paragraph per scenario: its line, kinetics, stripe, end time and parameters."""
-    from ..workflows.scenarios import setup
-
     lines = []
     for name, sc in SCENARIOS.items():
         s = setup(name)
@@ -67,9 +67,6 @@ def _tissue_line(t, coupling) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import ParameterError
-    from ..workflows.scenarios import run_scenario
-
     if args.list:
         print(list_scenarios())
         return 0

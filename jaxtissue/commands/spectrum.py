@@ -5,10 +5,17 @@ from __future__ import annotations
 import argparse
 import math
 
+import jax
+
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
                    add_process_options, add_progress_option, add_set_option, options_record,
                    parse_assignments)
-from ..cost import check_memory
+from ..cost import check_cost, check_memory, ssa_cost
+from ..devices import init_processes
+from ..io import prepare_out_dir, write_csv, write_json, write_run_json
+from ..params import preset
+from ..plotting import plot_spectrum
+from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 
 NAME = "spectrum"
 HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "
@@ -53,15 +60,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import jax
-
-    from ..cost import check_cost, ssa_cost
-    from ..devices import init_processes
-    from ..io import prepare_out_dir, write_csv, write_json, write_run_json
-    from ..params import preset
-    from ..plotting import plot_spectrum
-    from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
-
     # Before any array: a group of processes must be joined before JAX starts its backend.
     init_processes(args.coordinator, args.num_processes, args.process_id)
     writer = jax.process_index() == 0           # every process holds the result; one writes

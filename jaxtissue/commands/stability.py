@@ -7,11 +7,16 @@ import argparse
 
 import numpy as np
 
+from ..bifurcation import steady_state_summary, tissue_stability
 from ..cli import (add_out_option, add_preset_option, add_set_option, check_range, options_record,
                    parse_assignments)
 from ..cost import check_memory
 from ..errors import ParameterError
+from ..io import prepare_out_dir, write_csv, write_run_json
+from ..lattice import hex_neighbours
+from ..orbits import sync_stability
 from ..params import check_positive_int, preset
+from ..plotting import plot_sync_stability, plot_tissue_stability
 
 NAME = "stability"
 HELP = ("rightmost characteristic roots of the uniform tissue state, per spatial mode, against "
@@ -50,11 +55,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.sync:
         return _run_sync(args)
-    from ..bifurcation import steady_state_summary, tissue_stability
-    from ..io import prepare_out_dir, write_csv, write_run_json
-    from ..lattice import hex_neighbours
-    from ..plotting import plot_tissue_stability
-
     out = prepare_out_dir(args.out)
     args.points = 9 if args.points is None else args.points
     check_positive_int("--points", args.points)
@@ -93,11 +93,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_sync(args: argparse.Namespace) -> int:
-    from ..io import prepare_out_dir, write_csv, write_run_json
-    from ..lattice import hex_neighbours
-    from ..orbits import sync_stability
-    from ..plotting import plot_sync_stability
-
     out = prepare_out_dir(args.out)
     args.points = 31 if args.points is None else args.points
     check_positive_int("--points", args.points, 2)

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+import jax
+
 from ..cli import (add_devices_option, add_out_option, add_process_options, add_progress_option,
                    add_set_option, options_record, parse_assignments)
+from ..devices import init_processes
+from ..errors import ParameterError
+from ..io import write_run_json
+from ..workflows.sweep import EXACT_EVENTS, SWEEPABLE, sweep
 
 NAME = "sweep"
 HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
@@ -14,8 +20,6 @@ HELP = ("map a scenario's regimes over one to three parameters on the static lat
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ..workflows.sweep import EXACT_EVENTS, SWEEPABLE
-
     parser.add_argument("scenario", help="the scenario whose kinetics is the base "
                         "(jaxtissue run --list)")
     parser.add_argument("--param", nargs=3, action="append", default=[],
@@ -54,12 +58,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import jax
-
-    from ..devices import init_processes
-    from ..errors import ParameterError
-    from ..workflows.sweep import sweep
-
     # Before any array: a group of processes must be joined before JAX starts its backend.
     # Each process runs its share of the batches; process 0 writes the files.
     init_processes(args.coordinator, args.num_processes, args.process_id)
@@ -80,8 +78,6 @@ def run(args: argparse.Namespace) -> int:
                stochastic_seeds=args.stochastic_seeds, ssa=args.ssa, devices=args.devices)
     if jax.process_index() != 0:
         return 0
-    from ..io import write_run_json
-
     write_run_json(args.out / "run.json", {"command": NAME, **options_record(args),
                                            "wall_time_s": ds.attrs["wall_time_s"]})
     stoch = (f" with {args.stochastic_seeds} stochastic seeds each ({ds.attrs['ssa']} SSA)"

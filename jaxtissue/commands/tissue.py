@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+import jax
 import numpy as np
 
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
                    add_set_option, options_record, parse_assignments)
 from ..cost import check_memory
 from ..errors import ParameterError
+from ..io import prepare_out_dir, write_csv, write_run_json
 from ..params import TissueParams, check_positive, check_positive_int
+from ..tissue import run_tissue, save_animation, save_tissue_png, stripe
+from ..tissue.render import Frame
 
 NAME = "tissue"
 HELP = ("run the vertex-model mechanics alone (T1, optional division); write tissue.png, "
@@ -41,12 +45,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import jax
-
-    from ..io import prepare_out_dir, write_csv, write_run_json
-    from ..tissue import run_tissue, save_animation, save_tissue_png, stripe
-    from ..tissue.render import Frame
-
     out = prepare_out_dir(args.out)
     check_positive("--t1", args.t1)
     check_positive_int("--frames", args.frames)

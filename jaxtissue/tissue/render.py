@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
+import imageio_ffmpeg
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
@@ -18,6 +19,9 @@ from ..errors import ParameterError
 from ..plotting import save_figure
 from .geometry import cell_polygons
 from .mesh import Mesh
+
+# matplotlib is imported by the functions that draw: `import jaxtissue` imports this module,
+# and at the top pyplot and its animation writers would add ~1 s to it.
 
 
 class Frame(NamedTuple):
@@ -163,8 +167,6 @@ def save_animation(path: str | Path, frames: Sequence[Frame], *, fps: int = 10,
     path = Path(path)
     ffmpeg = {}
     if path.suffix == ".mp4":
-        import imageio_ffmpeg
-
         # The packaged binary, so that MP4 does not depend on what the system has installed.
         ffmpeg = {"animation.ffmpeg_path": imageio_ffmpeg.get_ffmpeg_exe()}
         writer = FFMpegWriter(fps=fps, codec="h264")

@@ -24,10 +24,12 @@ from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import TissueParams, check_positive
+from .geometry import cell_areas
 from .mechanics import tissue_step
 from .mesh import Mesh, grow_mesh
 from .proliferation import Divisions, proliferate
 from .render import Frame
+from .topology import check_topology
 
 SIDE_COLUMNS = ("sides_3", "sides_4", "sides_5", "sides_6", "sides_7", "sides_8", "sides_more")
 # Columns of the topology table (TissueRun.topology).
@@ -213,8 +215,6 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     ``devices``: the cell and vertex axes are split over this many of the local devices (None:
     all of them; :func:`jaxtissue.devices.shard_cells`); the same run to rounding.
     """
-    from .geometry import cell_areas
-
     if n_steps < 0 or chunk < 1:
         raise ParameterError(f"n_steps must be >= 0 and chunk >= 1, got {n_steps}, {chunk}")
     if target_area is not None:
@@ -314,8 +314,6 @@ def _check_chunk(before: TissueState, after: TissueState, params: TissueParams, 
                  max_divisions: int) -> None:
     """Raise TissueError naming the first step between ``before`` (valid) and ``after`` after
     which the mesh is invalid; nothing when ``after`` is valid."""
-    from .topology import check_topology
-
     try:
         check_topology(after.mesh)
         return

@@ -20,10 +20,19 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
-from ..cost import check_cost, phase, phase_record, ssa_cost
+from .. import coupled
+from ..bifurcation import tissue_stability
+from ..cost import check_cost, check_memory, phase, phase_record, ssa_cost
+from ..coupled import Coupling
 from ..errors import ParameterError
+from ..io import mesh_from_frame, provenance, write_csv, write_fields, write_json
 from ..io import prepare_out_dir as check_out_dir
+from ..lattice import hex_neighbours
 from ..params import S0_HEXAGON, KineticParams, TissueParams, check_positive_int, preset
+from ..patterns import order_summary, phase_distribution
+from ..plotting import plot_order_parameters, plot_phase_distribution
+from ..tissue import stripe
+from ..tissue.render import Frame, save_animation, save_frames_png
 
 
 
@@ -195,8 +204,6 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
           kinetics: str | None = None) -> Setup:
     """Resolve a scenario with overrides; every name of ``overrides`` is a KineticParams,
     TissueParams or Coupling field (ParameterError naming an unknown one)."""
-    from ..coupled import Coupling
-
     if name not in SCENARIOS:
         raise ParameterError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})")
     sc = SCENARIOS[name]
@@ -246,9 +253,6 @@ def memory_need(s: Setup, n_frames: int) -> float:
 def stability_verdict(params: KineticParams, rows: int, cols: int) -> dict[str, Any]:
     """The linear stability of the uniform state on the static stripe (every spatial mode),
     for run.json and the figure titles."""
-    from ..bifurcation import tissue_stability
-    from ..lattice import hex_neighbours
-
     table = tissue_stability(params, [float(params.B_T)], hex_neighbours(rows, cols))
     max_real = float(table.max_real[0])
     return {"max_real": max_real, "x_star": float(table.x_star[0]),
@@ -278,8 +282,6 @@ def pattern_summary(frames, relaxation_rate: float | None = None, start: float |
     ``relaxation_rate``: the slowest decay rate of the stable uniform state, if any (the
     window starts after :data:`jaxtissue.patterns.SETTLE_TIMES` such times); ``start``: the
     window's start (default: the middle of the run)."""
-    from ..patterns import order_summary
-
     t, x, alive = frame_series(frames)
     masked = np.where(alive, x, np.nan)
     cells = alive.sum(axis=1)
@@ -312,10 +314,6 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     :func:`jaxtissue.coupled.run_coupled`. A stochastic run is refused before any work when
     its estimated wall time exceeds ``max_hours`` (None: :data:`jaxtissue.cost.MAX_HOURS`),
     and its estimate is printed otherwise (:func:`jaxtissue.cost.ssa_cost`)."""
-    from .. import coupled
-    from ..io import provenance, write_csv, write_fields, write_json
-    from ..tissue import stripe
-
     s = setup(name, overrides=overrides, t1=t1, rows=rows, cols=cols, kinetics=kinetics)
     out = check_out_dir(out)
     dt = float(s.tissue.dt)
@@ -327,8 +325,6 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     record: dict[str, Any] = {"scenario": name, "description": s.scenario.description,
                               "seed": seed, "rows": s.rows, "cols": s.cols, "t1": t_end,
                               "frame_every": frame_every}
-    from ..cost import check_memory
-
     check_memory(f"scenario {name!r} with {s.rows} x {s.cols} cells and {n_frames} frames",
                  memory_need(s, n_frames))
     cells = s.rows * s.cols
@@ -392,8 +388,6 @@ def _fields(module) -> dict[str, Any]:
 def _control(s: Setup, overrides, seed: int, mesh, t_end: float, frame_every: float, progress,
              devices) -> tuple[dict[str, np.ndarray], Any]:
     """The control run of ``s`` (see :class:`Scenario`): its pattern summary and order."""
-    from .. import coupled
-
     own = SCENARIOS[s.scenario.control]
     kept = {k: v for k, v in (overrides or {}).items() if k not in own.kinetic and k not in
             own.tissue}
@@ -409,10 +403,6 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
              gif_frames: int, control=None) -> None:
     """frames.png, tissue.gif, order.png (with the control's R1, if any) and, where asked,
     phase_distribution.png."""
-    from ..io import mesh_from_frame
-    from ..plotting import plot_order_parameters
-    from ..tissue.render import Frame, save_animation, save_frames_png
-
     # The verdict is about the deterministic uniform state, not about the run shown.
     verdict = record["stability"]["verdict"].replace("uniform state ", "")
     label = "x = X / omega" if s.coupling.kinetics == "stochastic" else "x"
@@ -448,9 +438,6 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
 
 def _phase_figure(out: Path, t: np.ndarray, frames, order, title: str) -> None:
     """The distribution of the window's phases over its last two periods (Fig. 5)."""
-    from ..patterns import phase_distribution
-    from ..plotting import plot_phase_distribution
-
     _, _, alive = frame_series(frames)
     period = 2 * np.pi / order.omega if order.omega > 0 else t[-1] - t[0]
     keep = t >= min(max(order.window[0], t[-1] - 2 * period), t[-1])

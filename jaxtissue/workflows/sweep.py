@@ -53,12 +53,34 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from .. import dde
 from .. import devices as dv
-from ..analysis import null_order
-from ..cost import Cost, check_cost, event_rate, phase, phase_record, ssa_cost
+from ..analysis import null_order, order_parameters, oscillation, window_phases
+from ..bifurcation import (laplacian_modes, linearise, lone_cell_rightmost_root,
+                           mode_rightmost_roots)
+from ..cost import Cost, check_cost, check_memory, event_rate, phase, phase_record, ssa_cost
+from ..coupled import check_transport_step, init_state, lone_cycle, network_of, run_chunk
+from ..coupled.run import _grow, _overflow
+from ..coupled.start import deterministic_state, history_table, settled_cycle
+from ..coupled.step import SSA_METHODS
+from ..dde import steps_per_delay
+from ..devices import barrier
+from ..driver import run_chunks
+from ..driver import progress as progress_bar
 from ..errors import ParameterError
-from ..io import fingerprint, write_netcdf
-from ..params import check_option
+from ..io import fingerprint, prepare_out_dir, provenance, write_netcdf
+from ..kinetics import cell_rhs, steady_state, tissue_rhs
+from ..lattice import hex_centres, hex_neighbours
+from ..params import check_option, stable_step_bound
+from ..patterns import (correlation_length, count_cores, dominant_wavelength, spatial_correlation,
+                        winding_numbers)
+from ..ssa import grow_capacity
+from ..ssa.slow_scale import default_y_max, fast_law, law_params
+from ..tissue import stripe
+from .scenarios import _fields, setup
+
+# xarray and matplotlib are imported by the dataset and the figure alone: at the top they
+# would add ~2 s to every command line (the sweep command imports this module to parse).
 
 # --- the classification: thresholds fixed before any sweep, the same for every point ---
 
@@ -174,9 +196,6 @@ def _at(base, values: dict[str, Any]):
 def static_lattice(rows: int, cols: int, boundary: str = "pinned"):
     """(neighbour table, centres (C, 2), periodic box, mesh) of the static rows x cols stripe
     (the mesh only serves the windings of the cell phases)."""
-    from ..lattice import hex_centres, hex_neighbours
-    from ..tissue import stripe
-
     periodic = boundary == "periodic"
     nbrs = hex_neighbours(rows, cols, periodic_rows=periodic)
     box = (math.sqrt(3.0) * cols, 1.5 * rows if periodic else None)
@@ -184,8 +203,6 @@ def static_lattice(rows: int, cols: int, boundary: str = "pinned"):
 
 
 def _mode_values(nbrs) -> np.ndarray:
-    from ..bifurcation import laplacian_modes
-
     mu = laplacian_modes(nbrs)
     if mu.size > MAX_MODES:
         mu = mu[np.unique(np.round(np.linspace(0, mu.size - 1, MAX_MODES)).astype(int))]
@@ -197,11 +214,6 @@ class _Group:
     values are their arguments, the rest of the parameters constants)."""
 
     def __init__(self, base, mu, lattice, *, t1, dt, window, save_dt):
-        from .. import dde
-        from ..bifurcation import linearise, lone_cell_rightmost_root, mode_rightmost_roots
-        from ..coupled.start import deterministic_state
-        from ..kinetics import cell_rhs, steady_state, tissue_rhs
-
         self.base, self.dt = base, dt
         self.n_cells = lattice[0].idx.shape[0]
         tau = float(base.tau)
@@ -263,8 +275,6 @@ class _Group:
     def histories(self, values, seeds, mesh):
         """Random-phase starts (x table (P, M+1, C), theta0 (P, C)) of the points, seed
         ``seeds[i]`` for point i: the lone cells solved together, each cycle on the host."""
-        from ..coupled.start import history_table, settled_cycle
-
         x_star, xs = (np.asarray(a)
                       for a in dv.on_each_device(self._lone, mesh, _device(values)))
         alive = np.ones(self.n_cells, bool)
@@ -298,10 +308,6 @@ def measure(ts, x, tau, nbrs, centres, box, mesh) -> dict[str, Array]:
     spaced times ``ts`` (S,), on the static lattice: neighbour table ``nbrs``, cell centres
     (C, 2), periodic ``box`` (:mod:`jaxtissue.patterns`) and the lattice's ``mesh`` (for the
     windings). Pure JAX (vmapped over points in a sweep)."""
-    from ..analysis import order_parameters, window_phases
-    from ..patterns import (correlation_length, count_cores, dominant_wavelength,
-                            spatial_correlation, winding_numbers)
-
     dt = ts[1] - ts[0]
     mean = jnp.mean(x)
     amplitude = jnp.median(0.5 * (x.max(0) - x.min(0))) / mean
@@ -364,8 +370,6 @@ def network_shape(kinetic, coupling):
     """What must agree between points that share one compiled stochastic run: the structure
     of their SSA networks (static fields, the slow-scale tables among them) at a common table
     size; points that differ only in rates (A, B, A_T, B_T, alpha) agree."""
-    from ..coupled import network_of
-
     return jax.tree.structure(network_of(kinetic, coupling, 64 if coupling.slow_scale else None))
 
 
@@ -386,12 +390,6 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     the frames. ``devices``: the runs are split over that many local devices (None: all;
     :mod:`jaxtissue.devices`), which does not change them either.
     """
-    from .. import ssa
-    from ..coupled import check_transport_step, init_state, lone_cycle, network_of
-    from ..coupled.run import _grow, _overflow
-    from ..driver import run_chunks
-    from ..ssa.slow_scale import default_y_max
-
     coupling, tissue = setup.coupling, setup.tissue
     per_frame = int(round(save_dt / float(tissue.dt)))
     n_frames = int(round(t1 / save_dt))
@@ -414,7 +412,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
               for i, ((k, _), key) in enumerate(zip(runs, keys))]
     # One queue capacity and one table size for all: the runs are stacked.
     capacity = max(st.kinetics.capacity for st in states)
-    states = [eqx.tree_at(lambda st: st.kinetics, st, ssa.grow_capacity(st.kinetics, capacity))
+    states = [eqx.tree_at(lambda st: st.kinetics, st, grow_capacity(st.kinetics, capacity))
               for st in states]
     slow = {}
     if coupling.slow_scale:
@@ -477,8 +475,6 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     x = x.reshape(len(kinetics), len(seeds), *x.shape[1:])
     if not coupling.slow_scale:
         return x / np.array([float(k.omega) for k in kinetics])[:, None, None, None]
-    from ..ssa.slow_scale import fast_law, law_params
-
     return np.stack([np.asarray(fast_law(law_params(k, True), slow["y_max"]).mean_X)[f]
                      / float(k.omega) for k, f in zip(kinetics, x)])
 
@@ -500,8 +496,6 @@ def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
     state, the kinetics, the network's rates and the key): the final states, the step records
     (runs, n_frames, per_frame, ...) and the counts (runs, n_frames, C, species) at the
     frames."""
-    from ..coupled import run_chunk
-
     def one(st, kin, net, key):
         def frame(s, _):
             s, rec = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
@@ -530,8 +524,6 @@ def stochastic_points(setup, kinetics: Sequence, lattice, seeds: Sequence[int], 
     tau = float(kinetics[0].tau)
     key = fingerprint(nbrs, box, ts, tau)
     if key not in _SEED_MEASURES:
-        from ..analysis import oscillation
-
         def one(xs):
             m = measure(ts, xs, tau, nbrs, centres, box, mesh)
             osc = oscillation(xs.T, save_dt)
@@ -579,10 +571,6 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             this many local devices (None: all; :mod:`jaxtissue.devices`), padded to a
             multiple of them with copies of its last point; the map does not depend on it.
     """
-    from ..driver import progress as progress_bar
-    from ..io import prepare_out_dir
-    from .scenarios import setup
-
     s = setup(scenario, overrides=overrides, rows=rows, cols=cols)
     base = s.kinetic
     axes = make_axes(params, points, log)
@@ -596,13 +584,9 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         raise ParameterError(f"--stochastic-seeds must be a non-negative integer, got "
                              f"{stochastic_seeds!r}")
     if ssa is not None:
-        from ..coupled.step import SSA_METHODS
-
         check_option("--ssa", ssa, SSA_METHODS)
     mesh = dv.split_mesh(devices)
     tau = float(base.tau)
-    from ..dde import steps_per_delay
-
     m = steps_per_delay(tau, dt)
     window = min(t1 / 2, 10 * tau) if window is None else float(window)
     for name, value in (("--t1", t1), ("window", window), ("save_dt", save_dt)):
@@ -627,8 +611,6 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     batch = batch or max(1, min(64, int(1e9 // per_point)))
     # The points of a call: a multiple of the devices.
     width = batch if mesh is None else dv.padded_size(batch, mesh)
-    from ..cost import check_memory
-
     check_memory(f"a sweep batch of {width} points on {s.rows} x {s.cols} cells",
                  width * per_point)
 
@@ -654,8 +636,6 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
     clock = time.monotonic()
     todo = [(j, n_value, idx) for j, (n_value, idx) in enumerate(jobs)
             if not _load(folder / f"batch_{j:04d}.npz", run_id, results, idx)]
-    from ..params import stable_step_bound
-
     for j, n_value, idx in progress_bar(_share(todo), total=len(_share(todo)), desc="sweep",
                                         enabled=progress):
         kin = base if n_value is None else base.replace(N=int(n_value))
@@ -729,8 +709,6 @@ def _gather(tag: str, files, run_id: str, results: dict) -> None:
     wrote (``files``: (path, index) pairs) into ``results``. One process: nothing to do."""
     if jax.process_count() == 1:
         return
-    from ..devices import barrier
-
     barrier(tag)
     for path, idx in files:
         if not _load(path, run_id, results, idx):
@@ -769,9 +747,6 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
     """The stochastic seeds of every point (see :func:`sweep`), each point's per-seed numbers
     saved in ``folder`` as it finishes and read back on a rerun: ({name: (points..., S)},
     the SSA method, the number of points run)."""
-    from ..driver import progress as progress_bar
-    from .scenarios import setup
-
     flat, kinetics, method = _stochastic_points_of(base, axes, s.rows * s.cols, n_seeds, t1, ssa)
     st = setup(scenario, overrides={**(overrides or {}), "mechanics": False, "ssa": method},
                rows=s.rows, cols=s.cols, kinetics="stochastic")
@@ -804,9 +779,6 @@ def _stochastic(scenario, overrides, s, base, axes, lattice, n_seeds, ssa, run_i
 def _dataset(axes, seeds, shape, results, regime, base, s, t1, dt, window, wall, todo,
              stoch, method, n_stoch, stoch_run):
     import xarray as xr
-
-    from ..io import provenance
-    from .scenarios import _fields
 
     dims = tuple(a.name for a in axes) + (("seed",) if seeds > 1 else ())
     coords = {a.name: a.values for a in axes}
