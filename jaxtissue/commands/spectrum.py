@@ -7,6 +7,7 @@ import math
 
 import jax
 
+from .. import plotting
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_preset_option,
                    add_process_options, add_progress_option, add_set_option, options_record,
                    parse_assignments)
@@ -14,7 +15,6 @@ from ..cost import check_cost, check_memory, ssa_cost
 from ..devices import init_processes
 from ..io import prepare_out_dir, write_csv, write_json, write_run_json
 from ..params import preset
-from ..plotting import plot_spectrum
 from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 
 NAME = "spectrum"
@@ -91,11 +91,12 @@ def run(args: argparse.Namespace) -> int:
         "dt": args.dt, "segment": args.segment,
         "params": {f: getattr(p, f) for f in type(p).__dataclass_fields__},
     })
-    plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png", peaks=res.peaks,
-                  marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
-                  title=f"lone cell, {args.ssa} SSA, {p.propensity}, "
-                  f"system size Omega = {float(p.omega):g}, "
-                  f"{args.seeds} seeds", power_slow=res.power_slow)
+    plotting.plot_spectrum(res.omega, res.power, res.power_lna, out / "spectrum.png",
+                           peaks=res.peaks,
+                           marks={r"$\pi/\tau$": pi_tau, "LNA peak": res.lna_peak},
+                           title=f"lone cell, {args.ssa} SSA, {p.propensity}, "
+                           f"system size Omega = {float(p.omega):g}, "
+                           f"{args.seeds} seeds", power_slow=res.power_slow)
     print(f"omega_1 = {res.omega1:.4f} +- {res.omega1_err:.4f} ({args.groups} groups); "
           f"pi/tau = {pi_tau:.4f}; LNA peak = {res.lna_peak:.4f}; peaks: "
           + (", ".join(f"{w:.3f}" for w in res.peaks) or "none listed"))

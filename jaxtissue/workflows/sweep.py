@@ -53,14 +53,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .. import dde
+from .. import coupled, dde
 from .. import devices as dv
 from ..analysis import null_order, order_parameters, oscillation, window_phases
 from ..bifurcation import (laplacian_modes, linearise, lone_cell_rightmost_root,
                            mode_rightmost_roots)
 from ..cost import Cost, check_cost, check_memory, event_rate, phase, phase_record, ssa_cost
-from ..coupled import check_transport_step, init_state, lone_cycle, network_of, run_chunk
-from ..coupled.run import _grow, _overflow
+from ..coupled import run as coupled_run
 from ..coupled.start import deterministic_state, history_table, settled_cycle
 from ..coupled.step import SSA_METHODS
 from ..dde import steps_per_delay
@@ -370,7 +369,8 @@ def network_shape(kinetic, coupling):
     """What must agree between points that share one compiled stochastic run: the structure
     of their SSA networks (static fields, the slow-scale tables among them) at a common table
     size; points that differ only in rates (A, B, A_T, B_T, alpha) agree."""
-    return jax.tree.structure(network_of(kinetic, coupling, 64 if coupling.slow_scale else None))
+    return jax.tree.structure(coupled.network_of(kinetic, coupling,
+                                                 64 if coupling.slow_scale else None))
 
 
 def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1: float,
@@ -402,13 +402,13 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     # Before any run, as run_coupled does: past the bound hopping draws a wrong law without a
     # negative count to show it.
     for k in kinetics:
-        check_transport_step(mesh, k.alpha, tissue.dt)
+        coupled.check_transport_step(mesh, k.alpha, tissue.dt)
     spread = dv.split_mesh(devices)
     runs = [(k, seed) for k in kinetics for seed in seeds]
     keys = [jax.random.split(jax.random.key(int(seed))) for _, seed in runs]
-    cycles = [lone_cycle(k) for k in kinetics]
-    states = [init_state(mesh, k, tissue, coupling, key[0], cycle=cycles[i // len(seeds)],
-                         queue_capacity=queue_capacity)
+    cycles = [coupled.lone_cycle(k) for k in kinetics]
+    states = [coupled.init_state(mesh, k, tissue, coupling, key[0],
+                                 cycle=cycles[i // len(seeds)], queue_capacity=queue_capacity)
               for i, ((k, _), key) in enumerate(zip(runs, keys))]
     # One queue capacity and one table size for all: the runs are stacked.
     capacity = max(st.kinetics.capacity for st in states)
@@ -422,8 +422,8 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
 
     # Each device runs its share of the runs (state, kinetics, networks and keys alike).
     def networks():
-        return dv.shares(_stack([network_of(k, coupling, slow.get("y_max")) for k, _ in runs]),
-                       spread)
+        return dv.shares(_stack([coupled.network_of(k, coupling, slow.get("y_max"))
+                                 for k, _ in runs]), spread)
 
     kinetic = dv.shares(_stack([jax.tree.map(jnp.asarray, k) for k, _ in runs]), spread)
     lane_keys = dv.shares(jnp.stack([k[1] for k in keys]), spread)
@@ -444,7 +444,8 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
         host, recs, network = (dv.join_shares(jax.device_get(t)) for t in
                                (new, [o[0] for o in out], net["network"]))
         for r in range(len(runs)):
-            full = _overflow(_member(host, r), _member(recs, r), coupling, _member(network, r))
+            full = coupled_run._overflow(_member(host, r), _member(recs, r), coupling,
+                                         _member(network, r))
             if full is not None:
                 return dataclasses.replace(full, where=f"run {r} (point {r // len(seeds)}, "
                                            f"seed {runs[r][1]}): {full.where}")
@@ -455,7 +456,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = networks()
         # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
-        return [_stack([_grow(_member(s, r), full, coupling, None)
+        return [_stack([coupled_run._grow(_member(s, r), full, coupling, None)
                         for r in range(dv.batch_size(s))]) for s in shares]
 
     frames = []
@@ -498,7 +499,7 @@ def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
     frames."""
     def one(st, kin, net, key):
         def frame(s, _):
-            s, rec = run_chunk(s, kin, tissue, coupling, net, key, per_frame)
+            s, rec = coupled.run_chunk(s, kin, tissue, coupling, net, key, per_frame)
             return s, (rec, s.kinetics.counts)
 
         st, (recs, counts) = jax.lax.scan(frame, st, None, length=n_frames)
