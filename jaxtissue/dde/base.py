@@ -1,0 +1,223 @@
+"""What the delay solvers share: the state, the status of a solve and its solution, the checks
+of a grid and of the output times."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int, PyTree
+
+from ..errors import ParameterError, SolverError
+from ..params import check_positive
+
+
+METHODS = ("euler", "rk4")
+
+Field = Callable[[Any, PyTree, PyTree, Any], PyTree]
+
+tmap = jax.tree_util.tree_map
+
+
+class DDEState(eqx.Module):
+    """Resumable state of the fixed-step delay solver at time ``t0 + n dt``.
+
+    Attributes:
+        n: () int32, number of steps taken since t0.
+        y: pytree of arrays, the current value y(t).
+        past: pytree like ``y`` with a leading axis of m = tau/dt slots; slot ``k mod m`` holds
+            y at step k, for the m steps k = n - m .. n - 1 (the history for k < 0).
+        past_mid: like ``past``, y at the midpoints ``t0 + (k + 1/2) dt`` (RK4); None for Euler.
+        t0: start time (static, dimensionless time units).
+        dt: step (static).
+        tau: the delay (static), an integer multiple of ``dt``.
+        method: ``"euler"`` or ``"rk4"`` (static).
+    """
+
+    n: Int[Array, ""]
+    y: PyTree
+    past: PyTree
+    past_mid: PyTree | None
+    t0: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    tau: float = eqx.field(static=True)
+    method: str = eqx.field(static=True)
+
+    @property
+    def m(self) -> int:
+        """Steps per delay interval, tau/dt."""
+        return int(round(self.tau / self.dt))
+
+    @property
+    def t(self) -> Float[Array, ""]:
+        """Current time t0 + n dt."""
+        return self.t0 + self.n * self.dt
+
+
+SUCCESS, NONFINITE, DELAY_RANGE = 0, 1, 2
+STATUS_NAMES = {SUCCESS: "success", NONFINITE: "non-finite", DELAY_RANGE: "delay out of range"}
+
+
+class Status(eqx.Module):
+    """How a solve went, a value computed inside the jitted solve (no host check per step).
+
+    Attributes:
+        code: () int32, :data:`SUCCESS` (0), :data:`NONFINITE` (1): y became NaN or
+            infinite (values saved after that time are not meaningful), or
+            :data:`DELAY_RANGE` (2): a traced delay of :func:`solve_interpolated` outside
+            ``[dt, tau_max]`` (no value is meaningful).
+        t: () float, the first step time at which y was not finite; NaN on success.
+        cell: () int32, where: the index on the leading axis of the first leaf of y that was
+            not finite (the cell of a tissue state; 0 for a scalar y); -1 on success.
+    """
+
+    code: Int[Array, ""]
+    t: Float[Array, ""]
+    cell: Int[Array, ""]
+
+    @property
+    def ok(self) -> bool:
+        """True when the solve succeeded (host; needs concrete values)."""
+        return bool(np.all(np.asarray(self.code) == SUCCESS))
+
+    def error(self) -> SolverError | None:
+        """The :class:`~jaxtissue.errors.SolverError` that describes a failure, or None (host;
+        under vmap, the failed member with the earliest time)."""
+        code, t, cell = (np.ravel(np.asarray(a)) for a in (self.code, self.t, self.cell))
+        failed = np.flatnonzero(code != SUCCESS)
+        if not failed.size:
+            return None
+        batch = f" (batch member {int(failed[0])})" if code.size > 1 else ""
+        if code[failed[0]] == DELAY_RANGE:
+            return SolverError(f"the delay lies outside [dt, tau_max]{batch}: the solve's "
+                               "ring does not hold it; raise tau_max", float("nan"), -1)
+        i = failed[np.argmin(t[failed])]
+        batch = f" (batch member {int(i)})" if code.size > 1 else ""
+        return SolverError(f"the solution became non-finite (NaN or infinite) at t = "
+                           f"{float(t[i]):.6g} in cell {int(cell[i])}{batch}; try a smaller "
+                           "dt, RK4, or float64 (--x64)", float(t[i]), int(cell[i]))
+
+
+def _no_failure() -> Status:
+    return Status(jnp.asarray(SUCCESS, jnp.int32), jnp.asarray(jnp.nan, jnp.result_type(float)),
+                  jnp.asarray(-1, jnp.int32))
+
+
+def _first_failure(earlier: Status, later: Status) -> Status:
+    return tmap(lambda a, b: jnp.where(earlier.code != SUCCESS, a, b), earlier, later)
+
+
+def _watch(ys: PyTree, t_first: Float[Array, ""], dt: float) -> Status:
+    """The status of the values ``ys`` (leading axis: consecutive steps, the first at
+    ``t_first``): the first step with a value that is not finite, and its cell."""
+    rows, cells = [], []
+    for leaf in jax.tree.leaves(ys):
+        bad = ~jnp.isfinite(leaf.reshape(leaf.shape[:2] + (-1,)) if leaf.ndim > 1
+                            else leaf[:, None, None])
+        per_cell = bad.any(axis=2)                      # (steps, cells)
+        rows.append(per_cell.any(axis=1))
+        cells.append(per_cell)
+    bad_step = jnp.stack(rows).any(axis=0)              # (steps,)
+    i = jnp.argmax(bad_step)
+    leaf = jnp.argmax(jnp.stack([r[i] for r in rows]))
+    cell = jnp.stack([jnp.argmax(c[i]) for c in cells])[leaf]
+    failed = bad_step.any()
+    return Status(jnp.where(failed, NONFINITE, SUCCESS).astype(jnp.int32),
+                  jnp.where(failed, t_first + i * dt, jnp.nan).astype(jnp.result_type(float)),
+                  jnp.where(failed, cell, -1).astype(jnp.int32))
+
+
+class Solution(eqx.Module):
+    """Output of :func:`solve`: ``ys`` at times ``ts`` (leading axis of each leaf), the final
+    state, and the :class:`Status` of the solve (``status.code == SUCCESS`` unless y became
+    non-finite: with ``throw=False`` a failed solve is returned, not raised). ``state`` is None
+    for :func:`solve_interpolated`, which does not resume."""
+
+    ts: Float[Array, " S"]
+    ys: PyTree
+    state: DDEState | None
+    status: Status
+
+
+def _concrete_float(name: str, value: Any) -> float:
+    if isinstance(value, jax.core.Tracer):
+        raise ParameterError(f"{name} must be a concrete number (it fixes array shapes), got a "
+                             "traced value; pass it as a static argument")
+    if name in ("tau", "dt"):
+        check_positive(name, value)
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim:
+        raise ParameterError(f"{name} must be a scalar, got shape {arr.shape}")
+    return float(arr)
+
+
+def steps_per_delay(tau: float, dt: float) -> int:
+    """m = tau/dt, checked to be a positive integer (to 1e-9 relative)."""
+    tau = _concrete_float("tau", tau)
+    dt = _concrete_float("dt", dt)
+    ratio = tau / dt
+    m = int(round(ratio))
+    if m < 1 or abs(ratio - m) > 1e-9 * max(1.0, ratio):
+        raise ParameterError(f"tau/dt must be a positive integer, got tau={tau!r}, dt={dt!r} "
+                             f"(tau/dt = {ratio!r})")
+    return m
+
+
+def _as_history(history: Any) -> Callable[[Any], PyTree]:
+    if callable(history):
+        return history
+    constant = tmap(jnp.asarray, history)
+    return lambda t: constant
+
+
+def _axpy(y: PyTree, h, k: PyTree) -> PyTree:
+    return tmap(lambda a, b: a + h * b, y, k)
+
+
+def _save_steps(saveat: Any, t0: float, t1: float, dt: float) -> tuple[np.ndarray, int]:
+    """Validated step indices of the save times, and the total number of steps to t1."""
+    total = (t1 - t0) / dt
+    n_total = int(round(total))
+    if not t1 > t0:
+        raise ParameterError(f"t1 must be > t0, got t1={t1!r}, t0={t0!r}")
+    if abs(total - n_total) > 1e-9 * max(1.0, total):
+        raise ParameterError(f"t1 - t0 must be a multiple of dt, got t1={t1!r}, t0={t0!r}, "
+                             f"dt={dt!r}")
+    if saveat is None:
+        return np.array([n_total]), n_total
+    if isinstance(saveat, jax.core.Tracer):
+        raise ParameterError("saveat must be concrete (it fixes the output's shape)")
+    ts = np.asarray(saveat, dtype=float)
+    if ts.ndim != 1 or ts.size == 0 or not np.all(np.isfinite(ts)):
+        raise ParameterError(f"saveat must be a non-empty 1-D array of finite times, "
+                             f"got {saveat!r}")
+    tol = 1e-9 * max(1.0, abs(t1), abs(t0))
+    bad = (ts < t0 - tol) | (ts > t1 + tol)
+    if bad.any():
+        raise ParameterError(f"saveat times must lie in [t0, t1] = [{t0!r}, {t1!r}], got "
+                             f"{float(ts[bad][0])!r}")
+    if np.any(np.diff(ts) <= 0):
+        i = int(np.argmax(np.diff(ts) <= 0))
+        raise ParameterError(f"saveat times must be strictly increasing, got {float(ts[i])!r} then "
+                             f"{float(ts[i + 1])!r}")
+    steps = (ts - t0) / dt
+    k = np.round(steps).astype(np.int64)
+    off = np.abs(steps - k) > 1e-6
+    if off.any():
+        raise ParameterError(f"saveat times must be on the step grid t0 + k*dt (dt={dt!r}), "
+                             f"got {float(ts[off][0])!r}")
+    return k, n_total
+
+
+def _raise_or_return(sol: Solution, throw: bool) -> Solution:
+    """Raise the failure of a solve that has concrete values when ``throw``; else return it
+    (traced values cannot be raised with their time: the caller reads ``sol.status``)."""
+    if not throw or isinstance(sol.status.code, jax.core.Tracer):
+        return sol
+    error = sol.status.error()
+    if error is not None:
+        raise error
+    return sol

@@ -1,0 +1,83 @@
+"""The reference solver: diffrax's adaptive method of steps, for validation."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import PyTree
+
+from ..errors import ParameterError
+from .base import Field, _as_history, _concrete_float, tmap
+
+# diffrax is imported by the reference solver alone: at the top it would add ~1 s to
+# `import jaxtissue` (which imports this package) and to every command line.
+
+
+class _HistoryInterp(eqx.Module):
+    """The history function seen as a dense interpolant (for the reference solver)."""
+
+    fn: Callable
+
+    def evaluate(self, t):
+        return self.fn(t)
+
+
+def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float, args: Any = None,
+                    *, t0: float = 0.0, saveat: Any = None, rtol: float = 1e-10,
+                    atol: float = 1e-10, max_steps: int = 4096, solver: Any = None
+                    ) -> tuple[np.ndarray, PyTree]:
+    """Adaptive reference solution by the method of steps with diffrax (Dopri8, dense output).
+
+    One adaptive solve per delay interval [t0 + k tau, t0 + (k+1) tau] (the breakpoints, where
+    derivatives jump, are interval ends); the delayed value is the previous interval's dense
+    interpolant (7th order for Dopri8), or the history on the first interval. Run it under
+    ``jax.enable_x64(True)`` for tight tolerances. ``solver`` is any diffrax solver with dense
+    output (default ``diffrax.Dopri8()``; ``Tsit5()`` compiles faster). ``max_steps`` bounds the
+    adaptive steps of one interval (diffrax allocates the dense output for all of them: memory
+    ~ 7 * max_steps * the size of y). Returns (ts, ys) at ``saveat`` (any increasing times in
+    [t0, t1]; default (t1,)).
+    """
+    tau = _concrete_float("tau", tau)
+    t0, t1 = float(t0), float(t1)
+    if not t1 > t0:
+        raise ParameterError(f"t1 must be > t0, got t1={t1!r}, t0={t0!r}")
+    ts = np.array([t1]) if saveat is None else np.asarray(saveat, dtype=float)
+    if ts.ndim != 1 or np.any(np.diff(ts) <= 0) or ts[0] < t0 or ts[-1] > t1:
+        raise ParameterError(f"saveat must be increasing times in [t0, t1], got {saveat!r}")
+    if solver is None:
+        import diffrax
+
+        solver = diffrax.Dopri8()
+    past: Any = _HistoryInterp(_as_history(history))
+    y = past.evaluate(jnp.asarray(t0))
+    outputs = []
+    n_intervals = math.ceil((t1 - t0) / tau - 1e-12)
+    for k in range(n_intervals):
+        a, b = t0 + k * tau, min(t0 + (k + 1) * tau, t1)
+        sol = _reference_solve(f, solver, past, y, jnp.asarray(a), jnp.asarray(b), tau, args,
+                               rtol, atol, max_steps)
+        inside = ts[(ts >= a) & ((ts < b) | (k == n_intervals - 1))]
+        if inside.size:
+            outputs.append(jax.vmap(sol.evaluate)(jnp.asarray(inside)))
+        y = tmap(lambda leaf: leaf[-1], sol.ys)
+        past = sol
+    return ts, tmap(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outputs)
+
+
+@eqx.filter_jit
+def _reference_solve(f, solver, past, y0, a, b, tau, args, rtol, atol, max_steps):
+    import diffrax
+
+    def field(t, y, args):
+        return f(t, y, past.evaluate(t - tau), args)
+
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(field), solver, a, b, None, y0, args,
+        saveat=diffrax.SaveAt(t1=True, dense=True),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps)
