@@ -350,7 +350,8 @@ def test_slow_scale_division_shares_Y_T_and_the_queue_and_loses_nothing():
     state = ssa.init_state(net, counts, jax.random.key(0), capacity=16,
                               pending={"production": times})
     mother, daughter = jnp.arange(k), jnp.arange(k, 2 * k)
-    out = jax.jit(slow_scale.divide)(cp.sharing_of(kp, tp, c, y_max), state, mother, daughter,
+    sharing = cp.CoupledModel.build(kp, tp, c, y_max=y_max).engine.sharing
+    out = jax.jit(slow_scale.divide)(sharing, state, mother, daughter,
                                      jax.random.key(1))
     Y, T = np.asarray(out.counts[:, 0]), np.asarray(out.counts[:, 1])
     np.testing.assert_array_equal(Y[:k] + Y[k:], 300)

@@ -1,5 +1,6 @@
 """The host side of chunked runs: progress, the chunk loop, and one compilation per driver."""
 
+import importlib
 import re
 
 import jax
@@ -128,7 +129,8 @@ def test_run_tissue_does_not_compile_again_for_new_parameters(monkeypatch):
 @pytest.mark.slow
 def test_run_coupled_does_not_compile_again_for_new_parameters(monkeypatch):
     from jaxtissue import coupled
-    from jaxtissue.coupled import step as coupled_step
+    # The module, not the function of the same name that jaxtissue.coupled exports.
+    coupled_step = importlib.import_module("jaxtissue.coupled.step")
 
     traces = _counting(monkeypatch, coupled_step, "step")
     counts = []

@@ -164,11 +164,12 @@ class CoupledModel(eqx.Module):
 
     @classmethod
     def stepping(cls, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-                 network: Any, y_max: int | None = None) -> "CoupledModel":
-        """The model of runs that only step, from a network that may be traced (a vmapped
-        batch of runs): see :meth:`.engines.Engine.stepping`."""
+                 network: Any, y_max: int | None, n_sub: int) -> "CoupledModel":
+        """The model of runs that only step, from parameters and a network that may be traced
+        (a vmapped batch of runs; ``n_sub`` from :meth:`Coupling.substeps` on the host): see
+        :meth:`.engines.Engine.stepping`."""
         engine = engine_type(coupling).stepping(tissue, coupling, network, y_max)
-        return cls(kinetic, tissue, coupling, engine, coupling.substeps(tissue))
+        return cls(kinetic, tissue, coupling, engine, n_sub)
 
     def with_tables(self, y_max: int) -> "CoupledModel":
         """The slow-scale model with tables up to ``y_max`` (the default network)."""

@@ -111,6 +111,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     lane_keys = dv.shares(jnp.stack([k[1] for k in keys]), spread)
     net = {"network": networks()}
     n_chunks = -(-n_frames // STOCH_FRAMES_PER_CHUNK)
+    n_sub = coupling.substeps(tissue)
 
     def length(c):          # frames of chunk c: the last one may be shorter
         return min(STOCH_FRAMES_PER_CHUNK, n_frames - c * STOCH_FRAMES_PER_CHUNK)
@@ -118,7 +119,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
     def advance(shares, c):
         # Every share is dispatched before any result is read: the devices run at once.
         out = [_runs_chunk(s, k, tissue, coupling, n, key, length(c), per_frame,
-                           slow.get("y_max"))
+                           slow.get("y_max"), n_sub)
                for s, k, n, key in zip(shares, kinetic, net["network"], lane_keys)]
         return [o[0] for o in out], [o[1:] for o in out]
 
@@ -128,7 +129,7 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
                                (new, [o[0] for o in out], net["network"]))
         for r in range(len(runs)):
             model = coupled.CoupledModel.stepping(runs[r][0], tissue, coupling,
-                                                  _member(network, r), slow.get("y_max"))
+                                                  _member(network, r), slow.get("y_max"), n_sub)
             full = coupled_run._overflow(_member(host, r), _member(recs, r), model)
             if full is not None:
                 return dataclasses.replace(full, where=f"run {r} (point {r // len(seeds)}, "
@@ -178,13 +179,13 @@ def _member(tree, r: int):
 
 @eqx.filter_jit
 def _runs_chunk(state, kinetic, tissue, coupling, network, keys, n_frames: int,
-                per_frame: int, y_max: int | None):
+                per_frame: int, y_max: int | None, n_sub: int):
     """``n_frames`` frames of ``per_frame`` coupled steps for every run (vmapped over the
     state, the kinetics, the network's rates and the key): the final states, the step records
     (runs, n_frames, per_frame, ...) and the counts (runs, n_frames, C, species) at the
     frames."""
     def one(st, kin, net, key):
-        model = coupled.CoupledModel.stepping(kin, tissue, coupling, net, y_max)
+        model = coupled.CoupledModel.stepping(kin, tissue, coupling, net, y_max, n_sub)
 
         def frame(s, _):
             s, rec = coupled.run_chunk(model, s, key, per_frame)
