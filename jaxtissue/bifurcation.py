@@ -18,12 +18,13 @@ cell ``J0 = -B/g``, ``J1 = -p/g``, i.e. the roots of ``g lambda = -B - p exp(-la
 from __future__ import annotations
 
 from functools import partial
-from typing import Callable, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Complex, Float
+from jaxtyping import Array, ArrayLike, Complex, Float, Inexact
 
 from . import kinetics
 from .errors import ParameterError
@@ -87,8 +88,9 @@ def _tangent(jac: np.ndarray, t_prev: np.ndarray) -> np.ndarray:
 
 
 def continue_curve(F: Callable[[Float[Array, " n1"]], Float[Array, " n"]],
-                   u0: Float[Array, " n1"], lower: Float[Array, " n1"],
-                   upper: Float[Array, " n1"], *, fix: int | None = None, step: float = 0.02,
+                   u0: Float[ArrayLike, " n1"] | Sequence[float],
+                   lower: Float[ArrayLike, " n1"] | Sequence[float],
+                   upper: Float[ArrayLike, " n1"] | Sequence[float], *, fix: int | None = None, step: float = 0.02,
                    min_step: float = 1e-7, max_step: float = 0.1, max_points: int = MAX_POINTS,
                    tol: float = 1e-12, max_iter: int = 12) -> Curve:
     """Pseudo-arclength continuation of the curve ``F(u) = 0`` through ``u0``, inside a box.
@@ -184,8 +186,8 @@ def _trace(newton: _Corrector, u, t, lo, hi, h, min_step, max_step, max_points):
 # ---------------------------------------------------------------------------------------------
 
 
-def characteristic(lam: Complex[Array, ""], J0: Float[Array, "m m"], J1: Float[Array, "m m"],
-                   tau: Float[Array, ""]) -> Complex[Array, ""]:
+def characteristic(lam: Complex[Array, ""], J0: Inexact[Array, "m m"], J1: Inexact[Array, "m m"],
+                   tau: Float[ArrayLike, ""]) -> Complex[Array, ""]:
     """``det(lambda I - J0 - J1 exp(-lambda tau))`` of ``y' = J0 y(t) + J1 y(t - tau)``."""
     m = J0.shape[0]
     return jnp.linalg.det(lam * jnp.eye(m) - J0 - J1 * jnp.exp(-lam * tau))
@@ -203,7 +205,7 @@ def _cheb(n: int) -> tuple[np.ndarray, np.ndarray]:
     return x, d
 
 
-def generator_matrix(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[Array, ""],
+def generator_matrix(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[ArrayLike, ""],
                      n_nodes: int = N_NODES) -> Float[Array, "mM mM"]:
     """Pseudospectral discretisation of the DDE's infinitesimal generator (Breda, Maset &
     Vermiglio, SIAM J. Sci. Comput. 27 (2005) 482).
@@ -221,7 +223,7 @@ def generator_matrix(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Floa
     return jnp.concatenate([first, dmat], axis=0)
 
 
-def rightmost_root(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[Array, ""],
+def rightmost_root(J0: Float[Array, "m m"], J1: Float[Array, "m m"], tau: Float[ArrayLike, ""],
                    n_nodes: int = N_NODES, n_candidates: int = 6,
                    newton_steps: int = 8) -> Complex[Array, ""]:
     """The characteristic root of ``y' = J0 y + J1 y(t - tau)`` with the largest real part.
@@ -342,7 +344,7 @@ def _at_tau_ab(params: KineticParams, log_ta, log_tb) -> KineticParams:
     return params.replace(A=jnp.exp(log_ta) / params.tau, B=jnp.exp(log_tb) / params.tau)
 
 
-def lone_cell_neutral_curve(params: KineticParams, x_star: Float[Array, " P"]
+def lone_cell_neutral_curve(params: KineticParams, x_star: Float[ArrayLike, " P"]
                             ) -> tuple[Float[Array, " P"], Float[Array, " P"], Float[Array, " P"]]:
     """Closed form of the lone cell's neutral curve, parametrised by the steady state x*.
 
@@ -458,7 +460,7 @@ def _hopf_start(p: KineticParams, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def mode_rightmost_roots(params: KineticParams, mu: Float[Array, " k"],
+def mode_rightmost_roots(params: KineticParams, mu: Float[ArrayLike, " k"],
                          n_nodes: int = N_NODES) -> Complex[Array, " k"]:
     """Rightmost characteristic root of each spatial mode of the uniform tissue state.
 
@@ -506,8 +508,9 @@ class TissueStability(NamedTuple):
         return self.roots.real.max(axis=1)
 
 
-def tissue_stability(params: KineticParams, B_T: Float[Array, " n"],
-                     modes: Neighbours | Float[Array, " k"], n_nodes: int = N_NODES) -> TissueStability:
+def tissue_stability(params: KineticParams, B_T: Float[ArrayLike, " n"] | Sequence[float],
+                     modes: Neighbours | Float[ArrayLike, " k"] | Sequence[float],
+                     n_nodes: int = N_NODES) -> TissueStability:
     """Tabulate the stability of the uniform tissue state against B_T, mode by mode (float64).
 
     Args:
