@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .errors import ParameterError
 from .kinetics import steady_state
@@ -48,7 +48,7 @@ def check_finite_signal(name: str, x) -> None:
                              f"index {where}: {np.asarray(x)[where]!r}")
 
 
-def welch(x: Float[Array, "... T"], dt: float, segment_length: float, overlap: float = 0.5,
+def welch(x: Float[ArrayLike, "... T"], dt: float, segment_length: float, overlap: float = 0.5,
           axis: int = -1, average: bool = False
           ) -> tuple[Float[Array, " F"], Float[Array, "... F"]]:
     """Welch power spectrum in angular frequency.
@@ -95,7 +95,7 @@ def welch(x: Float[Array, "... T"], dt: float, segment_length: float, overlap: f
     return jnp.asarray(omega, power.dtype), power.astype(seg.dtype)
 
 
-def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Array, " F"]:
+def lna_spectrum(params: KineticParams, omega: Float[ArrayLike, "*F"]) -> Float[Array, "*F"]:
     """Linear-noise spectrum of the lone cell's monomer concentration x = X / omega_size.
 
     About the steady state x* (theta = 0, no T), the slow variable is the total protein
@@ -123,9 +123,9 @@ def lna_spectrum(params: KineticParams, omega: Float[Array, " F"]) -> Float[Arra
     return (level / jnp.abs(d) ** 2).reshape(omega.shape)
 
 
-def find_peaks(omega: Float[Array, " F"], power: Float[Array, " F"], min_prominence: float = 0.5,
-               log: bool = True, max_peaks: int | None = None,
-               error: Float[Array, " F"] | None = None, k: float = 4.0) -> np.ndarray:
+def find_peaks(omega: Float[ArrayLike, " F"], power: Float[ArrayLike, " F"],
+               min_prominence: float = 0.5, log: bool = True, max_peaks: int | None = None,
+               error: Float[ArrayLike, " F"] | None = None, k: float = 4.0) -> np.ndarray:
     """Frequencies of the peaks of a spectrum, ascending (host code, numpy).
 
     A peak is a strict local maximum whose prominence (its height above the higher of the two
@@ -220,7 +220,7 @@ REASONS = {
 }
 
 
-def detrend(x: Float[Array, "... T"]) -> Float[Array, "... T"]:
+def detrend(x: Float[ArrayLike, "... T"]) -> Float[Array, "... T"]:
     """Each signal minus its least-squares straight line (mean and slope) along the last axis."""
     x = jnp.asarray(x)
     n = x.shape[-1]
@@ -246,7 +246,7 @@ class Oscillation(NamedTuple):
     code: Int[Array, ""]
 
 
-def oscillation(x: Float[Array, "... T"], dt: float, peak_factor: float = PEAK_FACTOR
+def oscillation(x: Float[ArrayLike, "... T"], dt: float, peak_factor: float = PEAK_FACTOR
                 ) -> Oscillation:
     """The oscillatory peak of the mean periodogram of detrended signals (time last).
 
@@ -297,7 +297,7 @@ def _analytic(x: Float[Array, "... T"], dt: float, band) -> Array:
     return jnp.fft.ifft(jnp.where(keep, 2.0 * spec, 0.0), axis=-1)
 
 
-def phases(x: Float[Array, "... T"], dt: float,
+def phases(x: Float[ArrayLike, "... T"], dt: float,
            band: tuple[float, float] | None = None,
            peak_factor: float = PEAK_FACTOR) -> Float[Array, "... T"]:
     """Oscillation phase of each signal (docs/model.md section 6), in radians in (-pi, pi].
@@ -355,7 +355,7 @@ class WindowPhases(NamedTuple):
     code: Int[Array, ""]
 
 
-def window_phases(x: Float[Array, "... W"], dt: float, peak_factor: float = PEAK_FACTOR,
+def window_phases(x: Float[ArrayLike, "... W"], dt: float, peak_factor: float = PEAK_FACTOR,
                   max_drift: float = MAX_DRIFT) -> WindowPhases:
     """Phases of signals over one window (time last), band-passed around their common
     oscillatory peak, with the checks that say whether they are defined: an oscillatory peak
@@ -377,8 +377,8 @@ def window_phases(x: Float[Array, "... W"], dt: float, peak_factor: float = PEAK
     return WindowPhases(jnp.where(code == 0, jnp.angle(z), jnp.nan), osc, drift, code)
 
 
-def order_parameters(phi: Float[Array, "C ..."], axis: int = 0,
-                     alive: Bool[Array, "..."] | None = None
+def order_parameters(phi: Float[ArrayLike, "..."], axis: int = 0,
+                     alive: Bool[ArrayLike, "..."] | None = None
                      ) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
     """Kuramoto order parameters over cells: ``R1 = |<e^{i phi}>|``, ``R2 = |<e^{2 i phi}>|``.
 

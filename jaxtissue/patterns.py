@@ -20,8 +20,9 @@ from typing import NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, Real
 
+from ._typing import Count
 from .analysis import (MAX_DRIFT, MIN_CELLS, MIN_PERIODS, PEAK_FACTOR, REASONS, null_order,
                        order_parameters, window_phases)
 from .errors import ParameterError
@@ -109,7 +110,8 @@ def _removed_mean(x: Float[Array, "T C"], alive: Bool[Array, "T C"]) -> Float[Ar
 # --- phases: synchrony and densities ---
 
 
-def order_parameter_series(phi: Float[Array, "T C"], alive: Bool[Array, "*T C"] | None = None
+def order_parameter_series(phi: Float[ArrayLike, "..."],
+                           alive: Bool[ArrayLike, "*_T _C"] | None = None
                            ) -> tuple[Float[Array, " T"], Float[Array, " T"]]:
     """Kuramoto order parameters of every frame over its alive cells.
 
@@ -175,8 +177,8 @@ class OrderSummary(NamedTuple):
                 "peak_factor": PEAK_FACTOR, "max_drift": MAX_DRIFT}
 
 
-def order_summary(t: Float[Array, " T"], x: Float[Array, "T C"],
-                  alive: Bool[Array, "*T C"] | None = None, *, start: float | None = None,
+def order_summary(t: Float[ArrayLike, " _T"], x: Float[ArrayLike, "_T _C"],
+                  alive: Bool[ArrayLike, "*_T _C"] | None = None, *, start: float | None = None,
                   relaxation_rate: float | None = None, peak_factor: float = PEAK_FACTOR,
                   max_drift: float = MAX_DRIFT, min_cells: int = MIN_CELLS) -> OrderSummary:
     """Order parameters of frames ``x`` (T, C) at evenly spaced times ``t`` over a stationary
@@ -260,9 +262,9 @@ def _check_bins(name: str, bins) -> int:
     return check_positive_int(name, bins)
 
 
-def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
-                       alive: Bool[Array, "*T C"] | None = None
-                       ) -> tuple[Float[Array, " B+1"], Float[Array, "T B"]]:
+def phase_distribution(phi: Real[ArrayLike, "*_T _C"], bins: Count = 36,
+                       alive: Bool[ArrayLike, "*_T _C"] | None = None
+                       ) -> tuple[Float[Array, " E"], Float[Array, "T B"]]:
     """Density of the cell phases in every frame (the paper's Fig. 5, one column per frame).
 
     Phases are wrapped into (-pi, pi] and counted in ``bins`` equal bins ``(e_k, e_{k+1}]``.
@@ -273,8 +275,9 @@ def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
         alive: optional (T, C) or (C,) mask of the cells counted.
 
     Returns:
-        (edges, density): edges (bins + 1,) from -pi to pi; density (T, bins), per radian,
-        so that ``density.sum(-1) * (2 pi / bins) = 1`` (0 in a frame with no alive cell).
+        (edges, density): edges (E,) = (bins + 1,) from -pi to pi; density (T, B) = (T, bins)
+        per radian (T = 1 for (C,) phases), so that ``density.sum(-1) * (2 pi / bins) = 1``
+        (0 in a frame with no alive cell).
     """
     bins = _check_bins("bins", bins)
     phi = _frames("phi", phi)
@@ -293,9 +296,9 @@ def phase_distribution(phi: Float[Array, "*T C"], bins: int = 36,
 # --- spatial structure ---
 
 
-def spatial_correlation(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"],
-                        box: Sequence[float | None] | None = None, bins: int = 32,
-                        r_max: float | None = None, alive: Bool[Array, "*T C"] | None = None
+def spatial_correlation(x: Real[ArrayLike, "*_T _C"], centres: Real[ArrayLike, "*_T _C 2"],
+                        box: Sequence[float | None] | None = None, bins: Count = 32,
+                        r_max: float | None = None, alive: Bool[ArrayLike, "*_T _C"] | None = None
                         ) -> tuple[Float[Array, " B"], Float[Array, " B"]]:
     """Pair correlation of a field against separation, normalised so that C(0) = 1.
 
@@ -359,7 +362,7 @@ def _correlation(x, mask, pos, width, box: Box, bins: int):
     return r, jnp.where(cnt > 0, num / jnp.where(cnt > 0, cnt, 1.0), jnp.nan)
 
 
-def correlation_length(r: Float[Array, " B"], c: Float[Array, " B"]) -> Float[Array, ""]:
+def correlation_length(r: Float[ArrayLike, " _B"], c: Float[ArrayLike, " _B"]) -> Float[Array, ""]:
     """Separation where a correlation curve first drops below 1/e (length units).
 
     Linear interpolation between the last sample above 1/e and the first below it; before the
@@ -392,10 +395,10 @@ def _wavenumbers(length: float | None, lambda_min: float, n_k: int) -> np.ndarra
     return np.linspace(-k_max, k_max, 2 * n_k + 1)
 
 
-def dominant_wavelength(x: Float[Array, "*T C"], centres: Float[Array, "*T C 2"],
+def dominant_wavelength(x: Real[ArrayLike, "*_T _C"], centres: Real[ArrayLike, "*_T _C 2"],
                         box: Sequence[float | None] | None = None,
-                        alive: Bool[Array, "*T C"] | None = None, lambda_min: float = 3.0,
-                        n_k: int = 128) -> Float[Array, ""]:
+                        alive: Bool[ArrayLike, "*_T _C"] | None = None, lambda_min: float = 3.0,
+                        n_k: Count = 128) -> Float[Array, ""]:
     """Wavelength of the strongest spatial Fourier mode of a field (length units).
 
     The structure factor ``S(k) = <|sum_i (x_i - <x>) e^{-i k.r_i}|^2>``, averaged over frames
@@ -495,7 +498,7 @@ def _winding_one(phi: Float[Array, " C"], mesh: Mesh) -> Int[Array, " V"]:
     return jnp.where(closed, jnp.round(total / (2.0 * np.pi)), 0).astype(jnp.int32)
 
 
-def winding_numbers(phi: Float[Array, "*T C"], mesh: Mesh) -> Int[Array, "*T V"]:
+def winding_numbers(phi: Float[ArrayLike, "*_T _C"], mesh: Mesh) -> Int[Array, "*T V"]:
     """Topological charge of the cell phases around every vertex (spiral cores).
 
     For each vertex, the wrapped phase differences (into [-pi, pi)) between consecutive cells
@@ -523,7 +526,7 @@ def winding_numbers(phi: Float[Array, "*T C"], mesh: Mesh) -> Int[Array, "*T V"]
     return jax.vmap(_winding_one, in_axes=(0, None))(phi, mesh)
 
 
-def count_cores(winding: Int[Array, "*T V"]) -> tuple[Int[Array, "*T"], Int[Array, "*T"]]:
+def count_cores(winding: Int[ArrayLike, "*T V"]) -> tuple[Int[Array, "*T"], Int[Array, "*T"]]:
     """(n_plus, n_minus): the number of vertices of positive and of negative winding (per
     frame for (T, V) input)."""
     w = jnp.asarray(winding)

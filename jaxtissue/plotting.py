@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 
 def plot_tissue_stability(B_T: np.ndarray, max_real: np.ndarray, uniform: np.ndarray,
@@ -209,8 +210,9 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
 # --- patterns ---
 
 
-def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarray,
-                            density: np.ndarray, title: str = "", note: str = "") -> Path:
+def plot_phase_distribution(path: str | Path, times: Float[ArrayLike, " _T"],
+                            edges: Float[ArrayLike, " _E"], density: Float[ArrayLike, "_T _B"],
+                            title: str = "", note: str = "") -> Path:
     """Density of the cell phases against time as an image (paper Fig. 5).
 
     Args:
