@@ -29,15 +29,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
+from jaxtyping import ArrayLike, Shaped
 
 from . import config
+from ._typing import Count
 from .errors import ParameterError
 
 BATCH = "batch"
 """Name of the mesh axis over which batches are split."""
 
 
-def check_devices(devices: int | None, available: int | None = None) -> int:
+def check_devices(devices: Count | None, available: int | None = None) -> int:
     """The number of devices to use: ``devices``, or all local ones where None; a
     ParameterError names a value that is not an integer in 1..available."""
     available = jax.local_device_count() if available is None else available
@@ -50,7 +52,7 @@ def check_devices(devices: int | None, available: int | None = None) -> int:
     return int(devices)
 
 
-def batch_mesh(devices: int | None = None) -> Mesh:
+def batch_mesh(devices: Count | None = None) -> Mesh:
     """A one-axis mesh (axis :data:`BATCH`) over the first ``devices`` local devices (None:
     all of them)."""
     n = check_devices(devices)
@@ -129,7 +131,7 @@ def shard_lanes(state, mesh: Mesh):
     return shard(pad(state, padded_size(state.n_lanes, mesh), axes), mesh, axes)
 
 
-def split_mesh(devices: int | None = None) -> Mesh | None:
+def split_mesh(devices: Count | None = None) -> Mesh | None:
     """The mesh a driver splits its lanes or cells over: :func:`batch_mesh` of ``devices``
     (None: every local device), or None where that is one device (nothing to split)."""
     mesh = batch_mesh(devices)
@@ -265,7 +267,7 @@ def barrier(tag: str) -> None:
 _gathers = [0]     # barrier names must be unique within a group's life
 
 
-def gather(local: np.ndarray) -> np.ndarray:
+def gather(local: Shaped[ArrayLike, "_B ..."] | Sequence[Any]) -> np.ndarray:
     """Every process's share of a batch (axis 0), in process order: the whole batch, on every
     process. One process: ``local`` itself."""
     local = np.asarray(local)

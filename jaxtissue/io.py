@@ -14,12 +14,13 @@ from typing import Any, Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike
 
 from .cost import phase_record
 from .errors import ParameterError
 
 
-def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]]) -> Path:
+def write_csv(path: str | Path, columns: Mapping[str, ArrayLike | Sequence[Any]]) -> Path:
     """Write equal-length columns as a CSV file with a header row; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
