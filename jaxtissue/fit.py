@@ -54,7 +54,7 @@ from typing import Any, NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .errors import ParameterError
 from .kinetics import lna_params, steady_state
@@ -347,8 +347,9 @@ def switching_noise(params: KineticParams) -> Float[Array, "2 2"]:
     return _switching(p, ss.x, ss.theta)
 
 
-def fold(spectrum, omega: Float[Array, " F"], dt: Any, c_tail: Any, *,
-         images: int = IMAGES, tail: Float[Array, " F"] | None = None) -> Float[Array, " F"]:
+def fold(spectrum, omega: Float[ArrayLike, " F"], dt: Any, c_tail: Any, *,
+         images: int = IMAGES, tail: Float[ArrayLike, " F"] | None = None
+         ) -> Float[Array, " F"]:
     """The discrete spectrum of a process with one-sided continuous spectrum ``spectrum``
     (a function of angular frequencies >= 0) sampled every ``dt``, at ``omega`` in [0, pi / dt]:
     ``(pi / dt) (sum_{|j| <= images} S(|omega + j W|) + c_tail tail)``, ``W = 2 pi / dt``, with
@@ -369,10 +370,10 @@ def _entry_spectrum(p: KineticParams, mu, omega, **options):
         mu, omega)
 
 
-def sampled_spectrum(params: KineticParams, omega: Float[Array, " F"], dt: Any, *,
+def sampled_spectrum(params: KineticParams, omega: Float[ArrayLike, " F"], dt: Any, *,
                      noise: Any = 0.0, mu: Any = 0.0, fast_noise: bool = True,
                      switching: bool = True, images: int = IMAGES,
-                     tail: Float[Array, " F"] | None = None,
+                     tail: Float[ArrayLike, " F"] | None = None,
                      transport_dt: float | None = None,
                      transport_noise: bool = False) -> Float[Array, " F"]:
     """Discrete spectrum ``f`` of x sampled every ``dt`` at angular frequencies ``omega`` in

@@ -42,9 +42,10 @@ def cell_rhs(t: Any, x: Float[ArrayLike, "*C"], x_delayed: Float[ArrayLike, "*C"
     return cell_kinetics(params, (x, zero), (x_delayed, zero), zero)[0]
 
 
-def cell_kinetics(params: KineticParams, y: tuple[Float[Array, "*C"], Float[Array, "*C"]],
-                  y_delayed: tuple[Float[Array, "*C"], Any],
-                  exchange: Float[Array, "*C"], production_scale: Any = 1.0
+def cell_kinetics(params: KineticParams,
+                  y: tuple[Float[ArrayLike, "*C"], Float[ArrayLike, "*C"]],
+                  y_delayed: tuple[Float[ArrayLike, "*C"], Any],
+                  exchange: Float[ArrayLike, "*C"], production_scale: Any = 1.0
                   ) -> tuple[Float[Array, "*C"], Float[Array, "*C"]]:
     """(dx/dt, dtheta/dt) of cells given the T they exchange with their neighbours, Eqs. 10-11.
 

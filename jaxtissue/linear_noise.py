@@ -19,12 +19,13 @@ work under jit, vmap and grad; call them inside ``jax.enable_x64(True)`` for flo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Complex, Float, Int
+from jaxtyping import Array, ArrayLike, Complex, Float, Int
 
 from .errors import ParameterError
 from .kinetics import steady_state
@@ -56,8 +57,8 @@ def _check_omega(omega) -> None:
                              f"{arr.min().item()!r} among the frequencies")
 
 
-def mode_rate(params: KineticParams, mu: Float[Array, " M"],
-              transport_dt: float | None = None) -> Float[Array, " M"]:
+def mode_rate(params: KineticParams, mu: Float[ArrayLike, "*M"] | Sequence[float],
+              transport_dt: float | None = None) -> Float[Array, "*M"]:
     """The transport rate kappa of each mode in ``dtheta/dt = ... + kappa theta`` (per unit time).
 
     ``kappa = alpha mu`` for the continuous transport of Eq. 11. With ``transport_dt``, the
@@ -80,7 +81,7 @@ def mode_rate(params: KineticParams, mu: Float[Array, " M"],
     return jnp.log(factor) / transport_dt
 
 
-def slow_noise_covariance(params: KineticParams, mu: Float[Array, " M"] | float = 0.0,
+def slow_noise_covariance(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float] | float = 0.0,
                           transport_noise: bool = False) -> Float[Array, "M 2 2"]:
     """Covariance per unit time of the shot noise of (y, theta) of one cell, per mode.
 
@@ -111,10 +112,10 @@ def slow_noise_covariance(params: KineticParams, mu: Float[Array, " M"] | float 
     return q / params.omega
 
 
-def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
-                         omega: Float[Array, " F"], *, transport_noise: bool = False,
-                         transport_dt: float | None = None,
-                         extra_noise: Float[Array, "2 2"] | None = None
+def mode_spectral_matrix(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float],
+                         omega: Float[ArrayLike, " F"] | Sequence[float], *,
+                         transport_noise: bool = False, transport_dt: float | None = None,
+                         extra_noise: Float[ArrayLike, "2 2"] | None = None
                          ) -> Complex[Array, "M F 2 2"]:
     """One-sided spectral matrix of (x, theta) on each spatial mode of the uniform state.
 
@@ -170,10 +171,11 @@ def mode_spectral_matrix(params: KineticParams, mu: Float[Array, " M"],
     return s / jnp.pi
 
 
-def mode_noise_spectrum(params: KineticParams, mu: Float[Array, " M"],
-                        omega: Float[Array, " F"], *, transport_noise: bool = False,
-                        transport_dt: float | None = None,
-                        extra_noise: Float[Array, "2 2"] | None = None) -> Float[Array, "M F"]:
+def mode_noise_spectrum(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float],
+                        omega: Float[ArrayLike, " F"] | Sequence[float], *,
+                        transport_noise: bool = False, transport_dt: float | None = None,
+                        extra_noise: Float[ArrayLike, "2 2"] | None = None
+                        ) -> Float[Array, "M F"]:
     """Linear-noise spectrum S(mu, w) of x on each spatial mode of the uniform tissue state.
 
     The x entry of :func:`mode_spectral_matrix`: for a unit-norm mode vector v the projection
@@ -187,7 +189,7 @@ def mode_noise_spectrum(params: KineticParams, mu: Float[Array, " M"],
     return s[..., 0, 0].real
 
 
-def mode_variance(params: KineticParams, mu: Float[Array, " M"], *,
+def mode_variance(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float], *,
                   transport_noise: bool = False, transport_dt: float | None = None,
                   n_quadrature: int = N_QUADRATURE) -> Float[Array, " M"]:
     """Variance of x on each spatial mode (concentration^2): ``integral_0^inf S(mu, w) dw``.
@@ -243,8 +245,8 @@ class Amplified(NamedTuple):
     peak_power: Float[Array, " M"]
 
 
-def most_amplified(params: KineticParams, mu: Float[Array, " M"], omega: Float[Array, " F"],
-                   **options) -> Amplified:
+def most_amplified(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float],
+                   omega: Float[ArrayLike, " F"] | Sequence[float], **options) -> Amplified:
     """The spatial mode and frequency at which the linear-noise spectrum of x is highest.
 
     An argmax of :func:`mode_noise_spectrum` over the (M, F) grid of ``mu`` (e.g. a lattice's
@@ -300,7 +302,8 @@ def spatial_modes(nbrs: Neighbours, decimals: int = 6) -> SpatialModes:
     return SpatialModes(mu, vec, inverse.ravel(), -bin_mu, size)
 
 
-def project_modes(x: Float[Array, "... T C"], modes: SpatialModes) -> Float[Array, "... T C"]:
+def project_modes(x: Float[ArrayLike, "... T C"], modes: SpatialModes
+                  ) -> Float[np.ndarray, "... T C"]:
     """Fluctuations of cell signals (time along -2, cells along -1) on the modes (host, numpy).
 
     Each cell's time mean is removed, then ``a_k(t) = sum_i v_ik dx_i(t)`` with ``v_k`` the
@@ -311,7 +314,7 @@ def project_modes(x: Float[Array, "... T C"], modes: SpatialModes) -> Float[Arra
     return (x - x.mean(axis=-2, keepdims=True)) @ modes.vectors
 
 
-def welch_expectation(params: KineticParams, mu: Float[Array, " M"], dt: float,
+def welch_expectation(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float], dt: float,
                       segment_length: float, periods: int = 20, per_bin: int = 32,
                       **options) -> tuple[np.ndarray, np.ndarray]:
     """What :func:`jaxtissue.analysis.welch` gives on average for a signal sampled every ``dt``
@@ -362,7 +365,8 @@ def welch_expectation(params: KineticParams, mu: Float[Array, " M"], dt: float,
         scale[-1] = 1.0
     return wk, power * scale * dt / (2.0 * np.pi * np.sum(win**2))
 
-def sample_variance_prediction(params: KineticParams, mu: Float[Array, " M"], window: float,
+def sample_variance_prediction(params: KineticParams, mu: Float[ArrayLike, " M"] | Sequence[float],
+                               window: float,
                                **options) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation, under the linear noise, of one run's sample variance of a
     mode's projection over a window of length ``window`` with its time mean removed (host).
