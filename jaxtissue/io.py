@@ -379,11 +379,12 @@ def mesh_from_frame(frame: Mapping[str, Any], box, periodic):
     ring = np.where(np.arange(rings.shape[-1]) < sides[:, None], rings, rings[:, :1])
     ring = np.maximum(ring, 0)
     nbrs, _ = ring_neighbours(ring, sides, vertices.shape[0])
-    return Mesh(vertices=vertices, cell_vertices=ring, cell_sides=sides,
-                cell_neighbours=nbrs.astype(np.int32),
-                cell_alive=np.asarray(frame["alive"]).astype(bool),
-                vertex_alive=np.asarray(frame["vertex_alive"]).astype(bool),
-                pinned=np.zeros(vertices.shape[0], bool), box=np.asarray(box, float),
+    return Mesh(vertices=jnp.asarray(vertices), cell_vertices=jnp.asarray(ring, jnp.int32),
+                cell_sides=jnp.asarray(sides, jnp.int32),
+                cell_neighbours=jnp.asarray(nbrs, jnp.int32),
+                cell_alive=jnp.asarray(frame["alive"]).astype(bool),
+                vertex_alive=jnp.asarray(frame["vertex_alive"]).astype(bool),
+                pinned=jnp.zeros(vertices.shape[0], bool), box=jnp.asarray(np.asarray(box, float)),
                 periodic=tuple(bool(p) for p in periodic))
 
 

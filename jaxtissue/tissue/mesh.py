@@ -45,13 +45,15 @@ class Mesh(eqx.Module):
         periodic: (bool, bool), static: whether x and y are periodic.
     """
 
-    vertices: Float[Array, "V 2"]
-    cell_vertices: Int[Array, "C K"]
-    cell_sides: Int[Array, " C"]
-    cell_neighbours: Int[Array, "C K"]
-    cell_alive: Bool[Array, " C"]
-    vertex_alive: Bool[Array, " V"]
-    pinned: Bool[Array, " V"]
+    # The axes are documentation only (a leading _): __check_init__ checks that they agree,
+    # with messages that name the field.
+    vertices: Float[Array, "_V 2"]
+    cell_vertices: Int[Array, "_C _K"]
+    cell_sides: Int[Array, " _C"]
+    cell_neighbours: Int[Array, "_C _K"]
+    cell_alive: Bool[Array, " _C"]
+    vertex_alive: Bool[Array, " _V"]
+    pinned: Bool[Array, " _V"]
     box: Float[Array, " 2"]
     periodic: tuple[bool, bool] = eqx.field(static=True, default=(False, False))
 
