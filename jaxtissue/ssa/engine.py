@@ -69,8 +69,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, UInt32
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray, UInt32
 
+from .._typing import Count
 from ..errors import ParameterError
 from ..params import check_count, check_finite, check_positive_int
 from . import queue as q
@@ -152,8 +153,8 @@ def _pending_times(network: Network, pending: Mapping[str, Any] | None, lanes: i
     return queued
 
 
-def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | None = None,
-               t0: Any = 0.0, capacity: int = 64, dtype=None,
+def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: Count | None = None,
+               t0: Any = 0.0, capacity: Count = 64, dtype=None,
                pending: Mapping[str, Any] | None = None) -> SSAState:
     """Initial state, with empty queues or with delayed events already under way.
 
@@ -627,7 +628,7 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     return new, rec[:, None]
 
 
-def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], **tuning):
+def advance_grid(network: Network, state: SSAState, times: Float[ArrayLike, " T"], **tuning):
     """Advance every lane to each of ``times`` in turn and record the counts there:
     ``(state, counts (T, L, S))``, the same as a ``lax.scan`` of :func:`advance`. A single
     lane runs the whole grid in one loop (:func:`_one_lane`); ``tuning`` is passed on to
@@ -646,9 +647,9 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
     return jax.lax.scan(one, state, times)
 
 
-def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
-            block: int | None = None, inner: int | None = None,
-            tail: int | None = None, compact: bool = True) -> SSAState:
+def advance(network: Network, state: SSAState, t_end: Float[ArrayLike, "*L"], *,
+            block: Count | None = None, inner: Count | None = None,
+            tail: Count | None = None, compact: bool = True) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)), which must not be before any lane's
     clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
     time leaves the state as it is. Lanes with no gene copy (free slots, see

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._typing import Count
 from ..errors import ParameterError
 from ..params import (KineticParams, check_nonnegative, check_option, check_positive,
                       check_positive_int)
@@ -78,7 +79,7 @@ class Reaction(eqx.Module):
     thinned_by: str | None = eqx.field(default=None, static=True)
     thinning: Any = 0.0
 
-    def __init__(self, name: str, reactants: Mapping[str, int], products: Mapping[str, int],
+    def __init__(self, name: str, reactants: Mapping[str, Count], products: Mapping[str, Count],
                  rate: Any, delay: Any = None, consuming: bool = False,
                  propensity: PropensityFn | None = None,
                  thinning: tuple[str, Any] | None = None):
@@ -120,7 +121,7 @@ class Reaction(eqx.Module):
             self.thinned_by, self.thinning = thinning
 
 
-def _stoich(reaction: str, what: str, mapping: Mapping[str, int]) -> tuple[tuple[str, int], ...]:
+def _stoich(reaction: str, what: str, mapping: Mapping[str, Count]) -> tuple[tuple[str, int], ...]:
     if not isinstance(mapping, Mapping):
         raise ParameterError(f"{what} of reaction {reaction!r} must be a mapping species -> "
                              f"coefficient, got {mapping!r}")
