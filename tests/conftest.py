@@ -67,7 +67,7 @@ ALL = None
 QUICK = {
     "test_params": ALL, "test_cli_misc": ALL, "test_io": ALL, "test_lattice": ALL,
     "test_kinetics": ALL, "test_tissue_render": ALL, "test_bifurcation": ALL,
-    "test_tissue_mesh": ALL,
+    "test_tissue_mesh": ALL, "test_annotations": ALL,
     "test_transport_hopping": {
         "test_at_large_counts_the_step_approaches_the_deterministic_flux",
         "test_a_step_past_its_bound_is_refused_with_alpha_dt_and_the_value",
