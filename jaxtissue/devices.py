@@ -116,11 +116,12 @@ def shard(tree, mesh: Mesh, axis: Any = 0):
 
 def ssa_lane_axes(state):
     """The lane axis of each field of an :class:`~jaxtissue.ssa.SSAState` (its queues and
-    ring counters hold channels first)."""
-    from .ssa.engine import SSAState
-
+    ring counters hold channels first), as a tree of ints of the state's structure."""
     by_channel = {"queue", "head", "tail", "overflow"}
-    return SSAState(**{f: 1 if f in by_channel else 0 for f in SSAState.__dataclass_fields__})
+    # Unflattened, not built: the state's constructor takes arrays, not axis numbers.
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(state)
+    return jax.tree_util.tree_unflatten(
+        treedef, [1 if path[0].name in by_channel else 0 for path, _ in leaves])
 
 
 def shard_lanes(state, mesh: Mesh):

@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .. import devices as dv
+from .._typing import Count
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
@@ -88,7 +89,7 @@ def grow_capacity(state: SSAState, capacity: int) -> SSAState:
     return eqx.tree_at(lambda s: s.queue, state, buf)
 
 
-def grow_lanes(state: SSAState, lanes: int) -> SSAState:
+def grow_lanes(state: SSAState, lanes: Count) -> SSAState:
     """The same state with ``lanes`` lanes in all (host call): the new lanes, appended after
     the existing ones, are dead (zero counts, so no gene copy; empty queues, event counter 0,
     a zero random stream) at the clock of the latest lane. They are free slots for daughters
@@ -114,10 +115,10 @@ def grow_lanes(state: SSAState, lanes: int) -> SSAState:
 
 
 def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
-             chunk: int | None = None, progress: bool | None = None, block: int | None = None,
-             inner: int | None = None, tail: int | None = None,
+             chunk: Count | None = None, progress: bool | None = None,
+             block: Count | None = None, inner: Count | None = None, tail: Count | None = None,
              checkpoint: str | Path | None = None, checkpoint_every: float = 60.0,
-             devices: int | None = None) -> Record:
+             devices: Count | None = None) -> Record:
     """Run all lanes through the output grid ``times`` and record the counts there.
 
     Args:

@@ -50,8 +50,9 @@ def append(times: Float[Array, "L Q1"], first: Int[Array, " L"], count: Int[Arra
 
 
 def regrow(times: Float[Array, "L Q1"], head: Int[Array, " L"], tail: Int[Array, " L"],
-           capacity: int) -> Float[Array, "L Q1"]:
-    """The same pending events in a ring buffer of a new capacity (>= the pending count)."""
+           capacity: int) -> Float[Array, "L Q2"]:
+    """The same pending events in a ring buffer of a new capacity (>= the pending count):
+    (L, Q2) with ``Q2 = capacity + 1``."""
     old = times.shape[1] - 1
     entries = head[:, None] + jnp.arange(capacity, dtype=head.dtype)[None, :]
     src = jnp.take_along_axis(times, entries % old, axis=1)
