@@ -14,7 +14,7 @@ from typing import Any, Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike
+from jaxtyping import ArrayLike, Int
 
 from .cost import phase_record
 from .errors import ParameterError
@@ -278,7 +278,8 @@ def _stack(frames: Sequence[Mapping[str, Any]], name: str, fill: Any) -> np.ndar
 
 
 def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
-                 species: Sequence[str] = (), events: Sequence[int] | None = None,
+                 species: Sequence[str] = (),
+                 events: Int[ArrayLike, " T"] | Sequence[int] | None = None,
                  attrs: Mapping[str, Any] | None = None) -> Path:
     """Write the frames of a coupled run (:class:`jaxtissue.coupled.CoupledRun`) to a netCDF4
     file (via h5netcdf) as an xarray Dataset with dimensions ``(time, cell)``.
@@ -379,12 +380,11 @@ def mesh_from_frame(frame: Mapping[str, Any], box, periodic):
     ring = np.where(np.arange(rings.shape[-1]) < sides[:, None], rings, rings[:, :1])
     ring = np.maximum(ring, 0)
     nbrs, _ = ring_neighbours(ring, sides, vertices.shape[0])
-    return Mesh(vertices=jnp.asarray(vertices), cell_vertices=jnp.asarray(ring, jnp.int32),
-                cell_sides=jnp.asarray(sides, jnp.int32),
-                cell_neighbours=jnp.asarray(nbrs, jnp.int32),
-                cell_alive=jnp.asarray(frame["alive"]).astype(bool),
-                vertex_alive=jnp.asarray(frame["vertex_alive"]).astype(bool),
-                pinned=jnp.zeros(vertices.shape[0], bool), box=jnp.asarray(np.asarray(box, float)),
+    return Mesh(vertices=vertices, cell_vertices=ring, cell_sides=sides,
+                cell_neighbours=nbrs.astype(np.int32),
+                cell_alive=np.asarray(frame["alive"]).astype(bool),
+                vertex_alive=np.asarray(frame["vertex_alive"]).astype(bool),
+                pinned=np.zeros(vertices.shape[0], bool), box=np.asarray(box, float),
                 periodic=tuple(bool(p) for p in periodic))
 
 

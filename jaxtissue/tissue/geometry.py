@@ -34,8 +34,10 @@ def _local_rings(mesh: Mesh) -> _Rings:
     Why: element-wise geometry on (C, K, 2) arrays (slicing the last axis, stacking it back)
     dominated the energy and its gradient; separate x and y arrays avoid that work.
     """
-    x = mesh.vertices[:, 0][mesh.cell_vertices]
-    y = mesh.vertices[:, 1][mesh.cell_vertices]
+    # On the device also for a mesh of host arrays (a recorded frame drawn).
+    vertices, ring = jnp.asarray(mesh.vertices), jnp.asarray(mesh.cell_vertices)
+    x = vertices[:, 0][ring]
+    y = vertices[:, 1][ring]
     ox, oy = x[:, 0], y[:, 0]
     return _Rings(ox, oy, mesh.wrap(x - ox[:, None], 0), mesh.wrap(y - oy[:, None], 1))
 

@@ -45,16 +45,17 @@ class Mesh(eqx.Module):
         periodic: (bool, bool), static: whether x and y are periodic.
     """
 
-    # The axes are documentation only (a leading _): __check_init__ checks that they agree,
-    # with messages that name the field.
-    vertices: Float[Array, "_V 2"]
-    cell_vertices: Int[Array, "_C _K"]
-    cell_sides: Int[Array, " _C"]
-    cell_neighbours: Int[Array, "_C _K"]
-    cell_alive: Bool[Array, " _C"]
-    vertex_alive: Bool[Array, " _V"]
-    pinned: Bool[Array, " _V"]
-    box: Float[Array, " 2"]
+    # Device arrays, or host arrays in the recorded frames that are drawn and read back from
+    # files. The axes are documentation only (a leading _): __check_init__ checks that they
+    # agree, with messages that name the field.
+    vertices: Float[Array | np.ndarray, "_V 2"]
+    cell_vertices: Int[Array | np.ndarray, "_C _K"]
+    cell_sides: Int[Array | np.ndarray, " _C"]
+    cell_neighbours: Int[Array | np.ndarray, "_C _K"]
+    cell_alive: Bool[Array | np.ndarray, " _C"]
+    vertex_alive: Bool[Array | np.ndarray, " _V"]
+    pinned: Bool[Array | np.ndarray, " _V"]
+    box: Float[Array | np.ndarray, " 2"]
     periodic: tuple[bool, bool] = eqx.field(static=True, default=(False, False))
 
     def __check_init__(self):
