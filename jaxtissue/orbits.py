@@ -27,12 +27,13 @@ basis; :func:`floquet_multipliers` can also use ARPACK's Arnoldi on the matrix-f
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Complex, Float
+from jaxtyping import Array, ArrayLike, Complex, Float
 
 from . import dde, kinetics
 from .errors import ParameterError, SolverError
@@ -535,7 +536,7 @@ def _orbit_args(orbit: PeriodicOrbit, params: KineticParams):
     return p, jnp.asarray(orbit.history), jnp.asarray(orbit.theta0), jnp.asarray(orbit.period)
 
 
-def monodromy(orbit: PeriodicOrbit, params: KineticParams, kappa: Float[Array, ""]
+def monodromy(orbit: PeriodicOrbit, params: KineticParams, kappa: Float[ArrayLike, ""]
               ) -> Float[Array, "n n"]:
     """Dense matrix (n = m + 2) of the linearised one-period map of spatial mode ``kappa``.
 
@@ -643,8 +644,9 @@ def _check_step(orbit: PeriodicOrbit, params: KineticParams, kappas: np.ndarray)
             f"{orbit.dt:g}: use steps_per_delay >= {need}")
 
 
-def sync_stability(params: KineticParams, kappas: Float[Array, " k"] | None = None, *,
-                   modes: Neighbours | Float[Array, " q"] | None = None,
+def sync_stability(params: KineticParams,
+                   kappas: Float[ArrayLike, " _k"] | Sequence[float] | None = None, *,
+                   modes: Neighbours | Float[ArrayLike, " _q"] | Sequence[float] | None = None,
                    orbit: PeriodicOrbit | None = None, steps_per_delay: int = STEPS_PER_DELAY,
                    method: str = "dense", count: int = 6, points: int = 31) -> SyncStability:
     """The master stability function Lambda(kappa) of the uniform tissue's synchronous orbit.

@@ -177,7 +177,8 @@ def _note(ax, text: str) -> None:
 
 
 def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, path: str | Path,
-                  peaks: Sequence[float] = (), marks: Mapping[str, float] | None = None,
+                  peaks: Float[ArrayLike, " P"] | Sequence[float] = (),
+                  marks: Mapping[str, float] | None = None,
                   title: str = "", power_slow: np.ndarray | None = None) -> Path:
     """Log power against angular frequency, with the linear-noise curve and marked frequencies.
 
