@@ -25,8 +25,9 @@ import math
 import pkgutil
 import shlex
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from . import __version__, commands, config, cost
 from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError

@@ -20,7 +20,7 @@ import math
 import os
 import sys
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 from .errors import ParameterError
 

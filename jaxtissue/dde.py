@@ -32,7 +32,8 @@ parameter): the delayed value from a cubic Hermite interpolant of the stored ste
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax

@@ -49,7 +49,8 @@ import dataclasses
 import functools
 import math
 import statistics
-from typing import Any, NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

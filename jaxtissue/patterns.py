@@ -14,8 +14,9 @@ pure JAX and works under ``jit`` (pass the static arguments as static).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import partial
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -6,8 +6,8 @@ returns the path it wrote. The command line selects the non-interactive Agg back
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 from jaxtyping import ArrayLike, Float

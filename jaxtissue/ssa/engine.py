@@ -63,7 +63,8 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import equinox as eqx
 import jax

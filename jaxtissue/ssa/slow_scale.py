@@ -34,7 +34,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
-from typing import Any, Mapping, NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax

@@ -8,8 +8,9 @@ is drawn whole, sticking out of the box, instead of smeared across the whole box
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from jaxtyping import ArrayLike, Float

@@ -11,7 +11,8 @@ per chunk, and the topology table of the ``tissue`` command.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
