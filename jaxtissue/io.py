@@ -8,12 +8,14 @@ import hashlib
 import json
 import os
 import subprocess
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Int
 
 from . import config
 from .cost import phase_record
@@ -24,7 +26,7 @@ from .neighbours import Neighbours
 # to `import jaxtissue` (which imports this module) and to every command line.
 
 
-def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]]) -> Path:
+def write_csv(path: str | Path, columns: Mapping[str, ArrayLike | Sequence[Any]]) -> Path:
     """Write equal-length columns as a CSV file with a header row; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -283,7 +285,8 @@ def _stack(frames: Sequence[Mapping[str, Any]], name: str, fill: Any) -> np.ndar
 
 
 def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
-                 species: Sequence[str] = (), events: Sequence[int] | None = None,
+                 species: Sequence[str] = (),
+                 events: Int[ArrayLike, " T"] | Sequence[int] | None = None,
                  attrs: Mapping[str, Any] | None = None) -> Path:
     """Write the frames of a coupled run (:class:`jaxtissue.coupled.CoupledRun`) to a netCDF4
     file (via h5netcdf) as an xarray Dataset with dimensions ``(time, cell)``.

@@ -7,10 +7,11 @@ returns the path it wrote. The command line selects the non-interactive Agg back
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 # matplotlib.pyplot is imported by the functions that draw: the package imports this module,
 # and at the top pyplot would add ~1 s to `import jaxtissue` and to every command line.
@@ -180,7 +181,8 @@ def _note(ax, text: str) -> None:
 
 
 def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, path: str | Path,
-                  peaks: Sequence[float] = (), marks: Mapping[str, float] | None = None,
+                  peaks: Float[ArrayLike, " P"] | Sequence[float] = (),
+                  marks: Mapping[str, float] | None = None,
                   title: str = "", power_slow: np.ndarray | None = None) -> Path:
     """Log power against angular frequency, with the linear-noise curve and marked frequencies.
 
@@ -213,8 +215,9 @@ def plot_spectrum(omega: np.ndarray, power: np.ndarray, power_lna: np.ndarray, p
 # --- patterns ---
 
 
-def plot_phase_distribution(path: str | Path, times: np.ndarray, edges: np.ndarray,
-                            density: np.ndarray, title: str = "", note: str = "") -> Path:
+def plot_phase_distribution(path: str | Path, times: Float[ArrayLike, " _T"],
+                            edges: Float[ArrayLike, " _E"], density: Float[ArrayLike, "_T _B"],
+                            title: str = "", note: str = "") -> Path:
     """Density of the cell phases against time as an image (paper Fig. 5).
 
     Args:

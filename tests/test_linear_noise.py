@@ -14,7 +14,7 @@ import scipy.linalg
 import jaxtissue as jt
 from jaxtissue import coupled as cp
 from jaxtissue import linear_noise as ln
-from jaxtissue.bifurcation import _float64
+from jaxtissue.params import as_float64
 from jaxtissue.errors import ParameterError
 from jaxtissue.tissue import stripe
 
@@ -28,7 +28,7 @@ DELAYED = dict(N=1, A_T=50.0, B_T=1.0, alpha=0.5)
 
 
 def _p(**kw):
-    return _float64(jt.preset("fig4", **kw))
+    return as_float64(jt.preset("fig4", **kw))
 
 
 def _hand_jacobians(p, kappa):
@@ -277,7 +277,7 @@ def mode_power_table(kp, modes, a, window, transport_dt):
     predicted mean and standard error from :func:`ln.sample_variance_prediction` (modes and
     seeds independent)."""
     with jax.enable_x64(True):
-        expect, sd = ln.sample_variance_prediction(_float64(kp), modes.mu, window,
+        expect, sd = ln.sample_variance_prediction(as_float64(kp), modes.mu, window,
                                                    transport_dt=transport_dt)
     meas = (a**2).mean(axis=1).mean(axis=0)
     rows = []

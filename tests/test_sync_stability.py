@@ -62,7 +62,7 @@ def test_neutral_multiplier_jit_and_arnoldi(audited):
     assert np.min(np.abs(mu0 - 1.0)) < 1e-6
     # Dense matrix under jit against ARPACK's Arnoldi on the matrix-free product.
     with jax.enable_x64(True):
-        dense = jax.jit(lambda k: orbits.monodromy(orbit, orbits._float64(p), k))(-0.2)
+        dense = jax.jit(lambda k: orbits.monodromy(orbit, jt.params.as_float64(p), k))(-0.2)
         mu_jit = np.linalg.eigvals(np.asarray(dense))
     mu_jit = mu_jit[np.argsort(-np.abs(mu_jit))][:4]
     mu_arn = jt.floquet_multipliers(orbit, p, -0.2, method="arnoldi", count=4)
@@ -96,7 +96,7 @@ def test_growth_matches_direct_ring_runs(audited):
 def test_period_against_long_simulation(audited):
     p, orbit = audited
     with jax.enable_x64(True):
-        q = orbits._float64(p)
+        q = jt.params.as_float64(p)
         y = jt.steady_state(q)
         # Half the orbit's step: the simulation is not the shooting's discretisation.
         dt = orbit.dt / 2

@@ -37,7 +37,8 @@ the diffrax reference and :mod:`.cells` the cell-slot operations of the coupled 
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp

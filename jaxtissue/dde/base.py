@@ -3,13 +3,14 @@ of a grid and of the output times."""
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int, PyTree
+from jaxtyping import Array, ArrayLike, Float, Int, PyTree
 
 from ..errors import ParameterError, SolverError
 from ..validation import check_positive
@@ -154,7 +155,7 @@ def _concrete_float(name: str, value: Any) -> float:
     return float(arr)
 
 
-def steps_per_delay(tau: float, dt: float) -> int:
+def steps_per_delay(tau: ArrayLike, dt: ArrayLike) -> int:
     """m = tau/dt, checked to be a positive integer (to 1e-9 relative)."""
     tau = _concrete_float("tau", tau)
     dt = _concrete_float("dt", dt)

@@ -4,7 +4,8 @@ value from a cubic Hermite interpolant of the stored steps."""
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp

@@ -63,14 +63,16 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray, UInt32
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray, UInt32
 
+from .._typing import Count
 from ..errors import ParameterError
 from ..validation import check_count, check_finite, check_positive_int
 from . import queue as q
@@ -122,7 +124,10 @@ def lane_axes(state: SSAState) -> SSAState:
     first): the ``axis`` tree of :func:`jaxtissue.devices.pad`, :func:`~jaxtissue.devices.take`
     and :func:`~jaxtissue.devices.shard_batch`."""
     by_channel = {"queue", "head", "tail", "overflow"}
-    return SSAState(**{f: 1 if f in by_channel else 0 for f in SSAState.__dataclass_fields__})
+    # Unflattened, not built: the state's constructor takes arrays, not axis numbers.
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(state)
+    return jax.tree_util.tree_unflatten(
+        treedef, [1 if path[0].name in by_channel else 0 for path, _ in leaves])
 
 
 def _pending_times(network: Network, pending: Mapping[str, Any] | None, lanes: int,
@@ -160,8 +165,8 @@ def _pending_times(network: Network, pending: Mapping[str, Any] | None, lanes: i
     return queued
 
 
-def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: int | None = None,
-               t0: Any = 0.0, capacity: int = 64, dtype=None,
+def init_state(network: Network, counts: Any, key: PRNGKeyArray, lanes: Count | None = None,
+               t0: Any = 0.0, capacity: Count = 64, dtype=None,
                pending: Mapping[str, Any] | None = None) -> SSAState:
     """Initial state, with empty queues or with delayed events already under way.
 
@@ -635,7 +640,7 @@ def _one_lane(network: Network, state: SSAState, times: Float[Array, " T"]):
     return new, rec[:, None]
 
 
-def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], **tuning):
+def advance_grid(network: Network, state: SSAState, times: Float[ArrayLike, " T"], **tuning):
     """Advance every lane to each of ``times`` in turn and record the counts there:
     ``(state, counts (T, L, S))``, the same as a ``lax.scan`` of :func:`advance`. A single
     lane runs the whole grid in one loop (:func:`_one_lane`); ``tuning`` is passed on to
@@ -654,9 +659,9 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
     return jax.lax.scan(one, state, times)
 
 
-def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
-            block: int | None = None, inner: int | None = None,
-            tail: int | None = None, compact: bool = True) -> SSAState:
+def advance(network: Network, state: SSAState, t_end: Float[ArrayLike, "*L"], *,
+            block: Count | None = None, inner: Count | None = None,
+            tail: Count | None = None, compact: bool = True) -> SSAState:
     """Advance every lane to ``t_end`` (scalar or (L,)), which must not be before any lane's
     clock (a ParameterError, or under jit an ``eqx.error_if`` error); advancing to the current
     time leaves the state as it is. Lanes with no gene copy (free slots, see
