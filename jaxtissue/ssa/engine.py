@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import equinox as eqx
 import jax
@@ -654,6 +654,282 @@ def advance_grid(network: Network, state: SSAState, times: Float[Array, " T"], *
     return jax.lax.scan(one, state, times)
 
 
+# Integer rows of each channel's queue in the batched loop (qi): window length, pending past the
+# window, tail-block length, window front offset.
+_N_WIN, _BEYOND, _NPUSH, _WOFF = range(4)
+
+
+class _Batch(NamedTuple):
+    """What the kernels of the batched loop read besides its carry: the decision and update
+    rules of L lanes (with their per-lane tables ``fields``, see :func:`_lane_fields`; None:
+    shared), the loop tuning (window ``W`` and tail block ``M`` per channel, ``inner`` event
+    steps between refills, ``compact``), and per lane the start times t0, the windows s_end
+    and the ring counters head0, tail0 at the call's start.
+
+    The carry of the loop is ``(s, flags, x, rng, qf, qi)``: (L,) clocks from t0, (L,) flags,
+    (S + 1 + 2C, L) counter rows (see :class:`_Events`), (6, L) random rows (see
+    :func:`_draw`), (C, W + M, L) window and tail-block times and (C, 4, L) queue rows."""
+
+    rules: _Rules
+    fields: tuple
+    L: int
+    W: int
+    M: int
+    inner: int
+    compact: bool
+    t0: Float[Array, " L"]
+    s_end: Float[Array, " L"]
+    head0: Int[Array, "C L"]
+    tail0: Int[Array, "C L"]
+
+
+def _batch(rules: _Rules, fields: tuple, L, W, M, inner, compact, t0, s_end, head0,
+           tail0) -> _Batch:
+    """The batch of L lanes, its rules built with its per-lane tables where it has any."""
+    own = rules if all(f is None for f in fields) else _Rules(
+        _with_fields(rules.network, fields), rules.dtype, rules.Q)
+    return _Batch(own, fields, L, W, M, inner, compact, t0, s_end, head0, tail0)
+
+
+# Random rows of the lanes: xoshiro state (4 words) moved past one decision's two draws
+# (``used``), then the next decision's draws ready for use: -log(u1) (an exponential) and u2,
+# float32 bit-cast. Drawn in the update kernel, so that the two decision kernels only read
+# them: computed inside the decision kernels instead, the draws ran 5% faster at 1560 lanes of
+# the fig4 network but 2.4x slower on 2000 birth-death lanes (XLA then fused them into more
+# kernels).
+def _draw(rng, used=True):
+    """The random rows after a decision (``used``): the words past its draws, then the next."""
+    words = tuple(rng[i] for i in range(4))
+    if used:
+        words, _ = next_uniform_words(words, jnp.float32)
+        words, _ = next_uniform_words(words, jnp.float32)
+    nxt, u1 = next_uniform_words(words, jnp.float32)
+    _, u2 = next_uniform_words(nxt, jnp.float32)
+    bits = lambda v: jax.lax.bitcast_convert_type(v, jnp.uint32)
+    return jnp.stack(words + (bits(-jnp.log(u1)), bits(u2)))
+
+
+def _drawn(rng, dtype):
+    """The decision's draws -log(u1) and u2 from the random rows."""
+    return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
+
+
+def _next_completion(b: _Batch, qf, qi):
+    """Each lane's next delayed completion time (from the windows) and its channel."""
+    fronts = []
+    for k in range(b.rules.C):
+        woff = qi[k, _WOFF]
+        front = functools.reduce(lambda acc, i: jnp.where(woff == i, qf[k, i], acc),
+                                 range(1, b.W), qf[k, 0])
+        fronts.append(jnp.where(qi[k, _N_WIN] > 0, front, b.rules.inf))
+    return b.rules.first_completion(fronts, (b.L,))
+
+
+def _next_reaction(b: _Batch, s, x, rng):
+    """Propensities, the draw that picks the reaction, the next reaction time, and u2."""
+    return b.rules.reaction_time(s, x, *_drawn(rng, b.rules.dtype))
+
+
+def _times(b: _Batch, s, x, rng, qf, qi):
+    """Shared part of the decision: next completion, propensities, reaction time."""
+    return _next_completion(b, qf, qi) + _next_reaction(b, s, x, rng)
+
+
+def _decide(b: _Batch, c):
+    """Kernel 1: each lane's event word."""
+    s, flags, x, rng, qf, qi = c
+    return b.rules.event_word(flags, x, *_times(b, s, x, rng, qf, qi), b.s_end,
+                              [qi[k, _N_WIN] + qi[k, _BEYOND] for k in range(b.rules.C)])
+
+
+def _clock(b: _Batch, c, word):
+    """Kernel 2: each lane's clock after its event."""
+    # The reaction time is recomputed here: XLA would split one kernel with two outputs into
+    # two that each compute both.
+    s, flags, x, rng, qf, qi = c
+    t_comp, _, _, _, t_react, _ = _times(b, s, x, rng, qf, qi)
+    return b.rules.event_clock(word, s, t_comp, t_react, b.s_end)
+
+
+def _apply(b: _Batch, c, word, s_new):
+    """Kernels 3+: every state array after the decided events (counters, draws, flags, queues)."""
+    # Each a cheap elementwise update that reads the stored event word and clock.
+    s, flags, x, rng, qf, qi = c
+    ev = b.rules.ev
+    index = ev.index(word)
+    active = index != ev.NOTHING
+    x = x + ev.counter_change(word)
+    rng = jnp.where(active[None], _draw(rng), rng)
+    flags = b.rules.event_flags(flags, index)
+    if b.rules.C:
+        flags, qf, qi = _apply_queues(b, index, flags, qf, qi, s_new)
+    return s_new, flags, x, rng, qf, qi
+
+
+def _apply_queues(b: _Batch, index, flags, qf, qi, s_new):
+    """Flags, windows and tail blocks after the events: completions pop, initiations push."""
+    rules, W, M, L = b.rules, b.W, b.M, b.L
+    C, ev = rules.C, rules.ev
+    pop = jnp.stack([ev.pops(index, k) for k in range(C)])                  # (C, L)
+    push = jnp.stack([rules.any_of([index == r for r in rules.members[k]]) for k in range(C)])
+    n_win = qi[:, _N_WIN] - pop
+    beyond, npush, woff = qi[:, _BEYOND], qi[:, _NPUSH], qi[:, _WOFF]
+    into = push & (beyond == 0) & (n_win < W)
+    # Past the window lies ring or tail-block data: a lane that empties its window with more
+    # pending, or fills its tail block, waits for the refill.
+    stall = (pop & (n_win == 0) & (beyond > 0)) | (push & (npush + 1 == M))
+    for k in range(C):
+        flags = flags | jnp.where(stall[k], _STALLED, 0)
+    absolute = rules.completion_times(b.t0, s_new)
+    # Kept exactly as a refill reads it back from the ring, so a lane's event times do not
+    # depend on when its window is refilled.
+    when = absolute - b.t0[None]
+    # Ring positions without a remainder (slow for vector integers): woff, n_win < W.
+    wrap = lambda v: jnp.where(v >= W, v - W, v)
+    slot = jax.lax.broadcasted_iota(jnp.int32, (C, W + M, L), 1)
+    qf = jnp.where((slot < W) & into[:, None] & (slot == wrap(woff + n_win)[:, None]),
+                   when[:, None], jnp.where(
+                       (slot >= W) & (push[:, None] & (slot - W == npush[:, None])),
+                       absolute[:, None], qf))
+    qi = jnp.stack([n_win + into, beyond + (push & ~into), npush + push,
+                    wrap(woff + pop)], axis=1).astype(qi.dtype)
+    return flags, qf, qi
+
+
+def _merge(b: _Batch, c, buf):
+    """Append each channel's tail block to its ring buffer."""
+    s, flags, x, rng, qf, qi = c
+    ev = b.rules.ev
+    return tuple(q.append(buf[k], b.tail0[k] + x[ev.PUSHES + k] - qi[k, _NPUSH],
+                          qi[k, _NPUSH], qf[k, b.W:].T) for k in range(b.rules.C))
+
+
+def _refill(b: _Batch, c, buf):
+    """Merge the tail blocks into the rings and reload each window from its ring."""
+    buf = _merge(b, c, buf)
+    s, flags, x, rng, qf, qi = c
+    C, W = b.rules.C, b.W
+    if C:
+        pending = qi[:, _N_WIN] + qi[:, _BEYOND]
+        head = b.head0 + x[b.rules.ev.POPS:b.rules.ev.POPS + C]
+        win = [q.head_block(buf[k], head[k], head[k] + pending[k], b.t0, W)[0]
+               for k in range(C)]
+        n_win = jnp.minimum(pending, W)
+        qf = qf.at[:, :W].set(jnp.stack(win))
+        qi = jnp.stack([n_win, pending - n_win, jnp.zeros_like(n_win),
+                        jnp.zeros_like(n_win)], axis=1)
+    return (s, flags & ~_STALLED, x, rng, qf, qi), buf
+
+
+# Software-pipelined inner loop: each iteration applies the event word and clock carried in
+# from the previous iteration and decides the next event. The decision then reaches the update
+# kernels as a loop variable, which XLA stores once; decided in the same iteration, it is fused
+# into every update kernel and recomputed there (measured 3x slower at 1560 lanes). The
+# decision left over at the end of an inner loop is dropped: it drew nothing (random words
+# advance in `_apply`), and is made again after the refill.
+def _decision(b: _Batch, carry):
+    """The next event's word and the clock after it."""
+    word = _decide(b, carry)
+    return word, _clock(b, carry, word)
+
+
+def _inner_cond(b: _Batch, c):
+    """Whether the inner loop goes on (fewer than ``inner`` steps, and some lane has an event)."""
+    i, _, word, _ = c
+    if b.L >= _FIXED_INNER_LANES:
+        return i < b.inner
+    if b.L == 1:                  # a scalar test, not a reduction (two kernels fewer)
+        return (i < b.inner) & (b.rules.ev.index(word[0]) != b.rules.ev.NOTHING)
+    return (i < b.inner) & jnp.any(b.rules.ev.index(word) != b.rules.ev.NOTHING)
+
+
+def _inner_body(b: _Batch, c):
+    """One event step: apply the decided events, then decide the next."""
+    i, carry, word, s_new = c
+    carry = _apply(b, carry, word, s_new)
+    return (i + 1, carry) + _decision(b, carry)
+
+
+def _outer_body(b: _Batch, c):
+    """One refill, then an inner loop of event steps."""
+    carry, buf = _refill(b, *c)
+    _, carry, _, _ = jax.lax.while_loop(functools.partial(_inner_cond, b),
+                                        functools.partial(_inner_body, b),
+                                        (0, carry) + _decision(b, carry))
+    return carry, buf
+
+
+def _outer_cond(stop_at, c):
+    """Whether more than ``stop_at`` lanes are still going (not done or stopped)."""
+    return jnp.sum(((c[0][1] & ~_STALLED) == 0).astype(jnp.int32)) > stop_at
+
+
+def _run(b: _Batch, carry, buf, stop_at):
+    """Outer loop until at most ``stop_at`` lanes are still going."""
+    return jax.lax.while_loop(functools.partial(_outer_cond, stop_at),
+                              functools.partial(_outer_body, b), (carry, buf))
+
+
+def _gather(b: _Batch, idx, L) -> _Batch:
+    """The batch of the L lanes ``idx`` of ``b``."""
+    t0, s_end, head0, tail0 = b.t0[idx], b.s_end[idx], b.head0[:, idx], b.tail0[:, idx]
+    return _batch(b.rules, jax.tree.map(lambda a: a[idx], b.fields), L, b.W, b.M, b.inner,
+                  b.compact, t0, s_end, head0, tail0)
+
+
+def _run_compacting(b: _Batch, carry, buf):
+    """Run the lanes to the end, narrowing the batch to half as lanes finish."""
+    # Once half of the lanes have finished, the others go on gathered into a batch half as wide
+    # (and so on): every step costs time in all lanes of the batch, and the last lanes of a
+    # window often need many more steps than the typical one. The gathered lanes make the same
+    # steps (trajectories are unchanged).
+    half = b.L // 2
+    if not b.compact or half < _COMPACT_MIN_LANES:
+        return _run(b, carry, buf, 0)
+    carry, buf = _run(b, carry, buf, half)
+    going = (carry[1] & ~_STALLED) == 0
+    # At most `half` lanes go on; the rest of the batch repeats a finished lane.
+    idx = jnp.nonzero(going, size=half, fill_value=jnp.argmin(going))[0]
+    sub = tuple(a[..., idx] for a in carry)
+    sub_buf = tuple(a[idx] for a in buf)
+    sub, sub_buf = _run_compacting(_gather(b, idx, half), sub, sub_buf)
+    carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
+    return carry, tuple(a.at[idx].set(v) for a, v in zip(buf, sub_buf))
+
+
+def _start(rules: _Rules, state: SSAState, done0, W, M):
+    """The loop's carry at the call's start (lanes with an empty window are done)."""
+    C, L = rules.C, state.t.shape[0]
+    flags0 = jnp.where(done0 | _dead(rules.network, state.counts), _DONE, 0) | jnp.where(
+        state.negative, _NEGATIVE, 0)
+    for k in range(C):
+        flags0 = flags0 | jnp.where(state.overflow[k] > 0, _OVERFLOW << k, 0)
+    zeros = jnp.zeros((C, L), jnp.int32)
+    counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
+    pending = (state.tail - state.head).astype(jnp.int32)
+    return (jnp.zeros((L,), rules.dtype), flags0.astype(jnp.int32), counters,
+            _draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
+            jnp.full((C, W + M, L), rules.inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
+
+
+def _finish(rules: _Rules, state: SSAState, t_end, done0, carry, buf) -> SSAState:
+    """The state after the loop, from its carry and the ring buffers."""
+    C, S, Q, ev, t0 = rules.C, rules.S, rules.Q, rules.ev, state.t
+    s, flags, x, rng, _, _ = carry
+    done = (flags & _DONE) != 0
+    # Finished lanes sit exactly at t_end; stopped (overflow/negative) lanes keep their clock.
+    t = jnp.where(done & ~done0, t_end, jnp.where(done0, t0, t0 + s))
+    join = lambda parts, like: jnp.stack(parts).astype(like.dtype) if C else like
+    return SSAState(
+        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng[:4].T, queue=join(buf, state.queue),
+        head=join([state.head[k] + x[ev.POPS + k] for k in range(C)], state.head),
+        tail=join([state.tail[k] + x[ev.PUSHES + k] for k in range(C)], state.tail),
+        events=state.events + x[ev.EVENTS].astype(jnp.uint32),
+        overflow=join([jnp.where((flags & (_OVERFLOW << k)) != 0, jnp.maximum(
+            state.overflow[k], Q + 1), state.overflow[k]) for k in range(C)], state.overflow),
+        negative=(flags & _NEGATIVE) != 0)
+
+
 def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
             block: int | None = None, inner: int | None = None,
             tail: int | None = None, compact: bool = True) -> SSAState:
@@ -673,7 +949,6 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     is faster for a single lane than a scan of this function.
     """
     L = state.t.shape[0]
-    C, S, R = network.n_channels, network.n_species, network.n_reactions
     tuning = default_tuning(L)
     W = tuning["block"] if block is None else block
     M = tuning["tail"] if tail is None else tail
@@ -685,213 +960,16 @@ def advance(network: Network, state: SSAState, t_end: Float[Array, "*L"], *,
     t_end = _check_forward(t0, jnp.broadcast_to(jnp.asarray(t_end, dtype), (L,)), "t_end")
     if L == 1:
         return _one_lane(network, state, t_end)[0]
-    Q = state.capacity
     s_end = jnp.maximum(t_end - t0, 0)
-    inf = jnp.asarray(jnp.inf, dtype)
-    members = [[r for r in range(R) if network.channel[r] == k] for k in range(C)]
-    ev = _Events(network)
-    # Integer rows of each channel's queue: window length, pending past the window,
-    # tail-block length, window front offset.
-    N_WIN, BEYOND, NPUSH, WOFF = range(4)
-
-    def draw(rng, used=True):
-        """Random rows of the lanes: xoshiro state (4 words) moved past one decision's two
-        draws (``used``), then the next decision's draws ready for use: -log(u1) (an
-        exponential) and u2, float32 bit-cast. Drawn here, in the update kernel, so that the
-        two decision kernels only read them: computed inside the decision kernels instead,
-        the draws ran 5% faster at 1560 lanes of the fig4 network but 2.4x slower on 2000
-        birth-death lanes (XLA then fused them into more kernels)."""
-        words = tuple(rng[i] for i in range(4))
-        if used:
-            words, _ = next_uniform_words(words, jnp.float32)
-            words, _ = next_uniform_words(words, jnp.float32)
-        nxt, u1 = next_uniform_words(words, jnp.float32)
-        _, u2 = next_uniform_words(nxt, jnp.float32)
-        bits = lambda v: jax.lax.bitcast_convert_type(v, jnp.uint32)
-        return jnp.stack(words + (bits(-jnp.log(u1)), bits(u2)))
-
-    def drawn(rng):
-        return (jax.lax.bitcast_convert_type(rng[i], jnp.float32).astype(dtype) for i in (4, 5))
-
-    rules = _Rules(network, dtype, Q)
-    any_of, first_completion, event_clock, event_flags, completion_times = (
-        rules.any_of, rules.first_completion, rules.event_clock, rules.event_flags,
-        rules.completion_times)
-
-    def lanes_loop(L, t0, s_end, head0, tail0, fields):
-        """The event loop of L lanes with start times t0, windows s_end, ring counters head0,
-        tail0 at the call's start and per-lane tables ``fields`` (see :func:`_lane_fields`;
-        None: shared): returns ``run`` and ``merge``."""
-        own = rules if all(f is None for f in fields) else _Rules(
-            _with_fields(network, fields), dtype, Q)
-        reaction_time, event_word = own.reaction_time, own.event_word
-
-        def times(s, x, rng, qf, qi):
-            """Shared part of the decision: next completion (from the windows), propensities,
-            reaction time."""
-            fronts = []
-            for k in range(C):
-                woff = qi[k, WOFF]
-                front = functools.reduce(lambda acc, i: jnp.where(woff == i, qf[k, i], acc),
-                                         range(1, W), qf[k, 0])
-                fronts.append(jnp.where(qi[k, N_WIN] > 0, front, inf))
-            return first_completion(fronts, (L,)) + reaction_time(s, x, *drawn(rng))
-
-        def decide(c):
-            """Kernel 1: each lane's event word."""
-            s, flags, x, rng, qf, qi = c
-            return event_word(flags, x, *times(s, x, rng, qf, qi), s_end,
-                              [qi[k, N_WIN] + qi[k, BEYOND] for k in range(C)])
-
-        def clock(c, word):
-            """Kernel 2: each lane's clock after its event. The reaction time is recomputed here:
-            XLA would split one kernel with two outputs into two that each compute both."""
-            s, flags, x, rng, qf, qi = c
-            t_comp, _, _, _, t_react, _ = times(s, x, rng, qf, qi)
-            return event_clock(word, s, t_comp, t_react, s_end)
-
-        def apply(c, word, s_new):
-            """Kernels 3+: every state array after the decided events, each a cheap elementwise
-            update that reads the stored event word and clock."""
-            s, flags, x, rng, qf, qi = c
-            index = ev.index(word)
-            active = index != ev.NOTHING
-            x = x + ev.counter_change(word)
-            rng = jnp.where(active[None], draw(rng), rng)
-            flags = event_flags(flags, index)
-            if C:
-                pop = jnp.stack([ev.pops(index, k) for k in range(C)])                  # (C, L)
-                push = jnp.stack([any_of([index == r for r in members[k]]) for k in range(C)])
-                n_win = qi[:, N_WIN] - pop
-                beyond, npush, woff = qi[:, BEYOND], qi[:, NPUSH], qi[:, WOFF]
-                into = push & (beyond == 0) & (n_win < W)
-                # Past the window lies ring or tail-block data: a lane that empties its window
-                # with more pending, or fills its tail block, waits for the refill.
-                stall = (pop & (n_win == 0) & (beyond > 0)) | (push & (npush + 1 == M))
-                for k in range(C):
-                    flags = flags | jnp.where(stall[k], _STALLED, 0)
-                absolute = completion_times(t0, s_new)
-                # Kept exactly as a refill reads it back from the ring, so a lane's event times do
-                # not depend on when its window is refilled.
-                when = absolute - t0[None]
-                # Ring positions without a remainder (slow for vector integers): woff, n_win < W.
-                wrap = lambda v: jnp.where(v >= W, v - W, v)
-                slot = jax.lax.broadcasted_iota(jnp.int32, (C, W + M, L), 1)
-                qf = jnp.where((slot < W) & into[:, None] & (slot == wrap(woff + n_win)[:, None]),
-                               when[:, None], jnp.where(
-                                   (slot >= W) & (push[:, None] & (slot - W == npush[:, None])),
-                                   absolute[:, None], qf))
-                qi = jnp.stack([n_win + into, beyond + (push & ~into), npush + push,
-                                wrap(woff + pop)], axis=1).astype(qi.dtype)
-            return s_new, flags, x, rng, qf, qi
-
-        def merge(c, buf):
-            """Append each channel's tail block to its ring buffer."""
-            s, flags, x, rng, qf, qi = c
-            return tuple(q.append(buf[k], tail0[k] + x[ev.PUSHES + k] - qi[k, NPUSH],
-                                  qi[k, NPUSH], qf[k, W:].T) for k in range(C))
-
-        def refill(c, buf):
-            """Merge the tail blocks into the rings and reload each window from its ring."""
-            buf = merge(c, buf)
-            s, flags, x, rng, qf, qi = c
-            if C:
-                pending = qi[:, N_WIN] + qi[:, BEYOND]
-                head = head0 + x[ev.POPS:ev.POPS + C]
-                win = [q.head_block(buf[k], head[k], head[k] + pending[k], t0, W)[0]
-                       for k in range(C)]
-                n_win = jnp.minimum(pending, W)
-                qf = qf.at[:, :W].set(jnp.stack(win))
-                qi = jnp.stack([n_win, pending - n_win, jnp.zeros_like(n_win),
-                                jnp.zeros_like(n_win)], axis=1)
-            return (s, flags & ~_STALLED, x, rng, qf, qi), buf
-
-        # Software-pipelined inner loop: each iteration applies the event word and clock carried
-        # in from the previous iteration and decides the next event. The decision then reaches
-        # the update kernels as a loop variable, which XLA stores once; decided in the same
-        # iteration, it is fused into every update kernel and recomputed there (measured 3x
-        # slower at 1560 lanes). The decision left over at the end of an inner loop is dropped:
-        # it drew nothing (random words advance in `apply`), and is made again after the refill.
-        def decision(carry):
-            word = decide(carry)
-            return word, clock(carry, word)
-
-        def inner_cond(c):
-            i, _, word, _ = c
-            if L >= _FIXED_INNER_LANES:
-                return i < inner
-            if L == 1:                  # a scalar test, not a reduction (two kernels fewer)
-                return (i < inner) & (ev.index(word[0]) != ev.NOTHING)
-            return (i < inner) & jnp.any(ev.index(word) != ev.NOTHING)
-
-        def inner_body(c):
-            i, carry, word, s_new = c
-            carry = apply(carry, word, s_new)
-            return (i + 1, carry) + decision(carry)
-
-        def outer_body(c):
-            carry, buf = refill(*c)
-            _, carry, _, _ = jax.lax.while_loop(inner_cond, inner_body, (0, carry) + decision(carry))
-            return carry, buf
-
-        def run(carry, buf, stop_at):
-            """Outer loop until at most ``stop_at`` lanes are still going (not done or stopped)."""
-            def outer_cond(c):
-                return jnp.sum(((c[0][1] & ~_STALLED) == 0).astype(jnp.int32)) > stop_at
-
-            return jax.lax.while_loop(outer_cond, outer_body, (carry, buf))
-
-        return run, merge
-
-    def run_compacting(carry, buf, L, t0, s_end, head0, tail0, fields):
-        """Run L lanes to the end; once half of them have finished, go on with the others
-        gathered into a batch half as wide (and so on): every step costs time in all lanes
-        of the batch, and the last lanes of a window often need many more steps than the
-        typical one. The gathered lanes make the same steps (trajectories are unchanged)."""
-        run, _ = lanes_loop(L, t0, s_end, head0, tail0, fields)
-        half = L // 2
-        if not compact or half < _COMPACT_MIN_LANES:
-            return run(carry, buf, 0)
-        carry, buf = run(carry, buf, half)
-        going = (carry[1] & ~_STALLED) == 0
-        # At most `half` lanes go on; the rest of the batch repeats a finished lane.
-        idx = jnp.nonzero(going, size=half, fill_value=jnp.argmin(going))[0]
-        sub = tuple(a[..., idx] for a in carry)
-        sub, sub_buf = run_compacting(sub, tuple(b[idx] for b in buf), half, t0[idx],
-                                      s_end[idx], head0[:, idx], tail0[:, idx],
-                                      jax.tree.map(lambda a: a[idx], fields))
-        carry = tuple(a.at[..., idx].set(v) for a, v in zip(carry, sub))
-        return carry, tuple(b.at[idx].set(v) for b, v in zip(buf, sub_buf))
-
+    rules = _Rules(network, dtype, state.capacity)
     done0 = s_end <= 0
-    flags0 = jnp.where(done0 | _dead(network, state.counts), _DONE, 0) | jnp.where(
-        state.negative, _NEGATIVE, 0)
-    for k in range(C):
-        flags0 = flags0 | jnp.where(state.overflow[k] > 0, _OVERFLOW << k, 0)
-    zeros = jnp.zeros((C, L), jnp.int32)
-    counters = jnp.concatenate([state.counts.T, jnp.zeros((1 + 2 * C, L), jnp.int32)])
-    pending = (state.tail - state.head).astype(jnp.int32)
-    carry = (jnp.zeros((L,), dtype), flags0.astype(jnp.int32), counters,
-             draw(jnp.concatenate([state.rng.T, jnp.zeros((2, L), jnp.uint32)]), used=False),
-             jnp.full((C, W + M, L), inf), jnp.stack([zeros, pending, zeros, zeros], axis=1))
-    fields = _lane_fields(network, L)
-    carry, buf = run_compacting(carry, tuple(state.queue[k] for k in range(C)), L, t0, s_end,
-                                state.head, state.tail, fields)
-    _, merge = lanes_loop(L, t0, s_end, state.head, state.tail, fields)
-    buf = merge(carry, buf)         # the pushes of the last inner loop
-    s, flags, x, rng, _, _ = carry
-    done = (flags & _DONE) != 0
-    # Finished lanes sit exactly at t_end; stopped (overflow/negative) lanes keep their clock.
-    t = jnp.where(done & ~done0, t_end, jnp.where(done0, t0, t0 + s))
-    join = lambda parts, like: jnp.stack(parts).astype(like.dtype) if C else like
-    return SSAState(
-        t=t, counts=x[:S].T.astype(state.counts.dtype), rng=rng[:4].T, queue=join(buf, state.queue),
-        head=join([state.head[k] + x[ev.POPS + k] for k in range(C)], state.head),
-        tail=join([state.tail[k] + x[ev.PUSHES + k] for k in range(C)], state.tail),
-        events=state.events + x[ev.EVENTS].astype(jnp.uint32),
-        overflow=join([jnp.where((flags & (_OVERFLOW << k)) != 0, jnp.maximum(
-            state.overflow[k], Q + 1), state.overflow[k]) for k in range(C)], state.overflow),
-        negative=(flags & _NEGATIVE) != 0)
+    carry = _start(rules, state, done0, W, M)
+    buf = tuple(state.queue[k] for k in range(rules.C))
+    b = _batch(rules, _lane_fields(network, L), L, W, M, inner, compact, t0, s_end, state.head,
+               state.tail)
+    carry, buf = _run_compacting(b, carry, buf)
+    buf = _merge(b, carry, buf)         # the pushes of the last inner loop
+    return _finish(rules, state, t_end, done0, carry, buf)
 
 
 def divide(network: Network, state: SSAState, mother: Int[Array, " k"],
