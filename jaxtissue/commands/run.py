@@ -6,6 +6,7 @@ import argparse
 
 from ..cli import (add_checkpoint_option, add_devices_option, add_out_option, add_progress_option,
                    add_set_option, parse_assignments)
+from ..coupled import engine_type
 from ..errors import ParameterError
 from ..workflows.scenarios import SCENARIOS, run_scenario, setup
 
@@ -43,8 +44,7 @@ def list_scenarios() -> str:
     for name, sc in SCENARIOS.items():
         s = setup(name)
         k = s.kinetic
-        how = s.coupling.kinetics + (f" ({s.coupling.ssa} SSA)"
-                                     if s.coupling.kinetics == "stochastic" else "")
+        how = engine_type(s.coupling).title
         lines.append(f"{name}: {sc.description}\n    {how}, {s.rows} x {s.cols} "
                      f"cells, t1 = {s.t1:g}; A={k.A:g} B={k.B:g} tau={k.tau:g} N={int(k.N)} "
                      f"A_T={k.A_T:g} B_T={k.B_T:g} alpha={k.alpha:g} kpd={k.kpd:g} "

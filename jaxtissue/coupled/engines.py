@@ -18,7 +18,7 @@ Methods that take ``model`` read the parameters from it (a
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax
@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from .. import dde, ssa
+from ..cost import Cost, ssa_cost
 from ..driver import Overflow
 from ..kinetics import cell_kinetics, tissue_rhs
 from ..neighbours import neighbour_sum
@@ -51,7 +52,24 @@ def start_y_max(kinetic: KineticParams, counts) -> int:
 
 
 class Engine(eqx.Module):
-    """The kinetics of every cell slot of a coupled run (see the module docstring)."""
+    """The kinetics of every cell slot of a coupled run (see the module docstring).
+
+    Class attributes: ``title``, the engine in words; ``x_label``, what a frame's ``x`` is.
+    """
+
+    title: ClassVar[str]
+    x_label: ClassVar[str] = "x"
+
+    @classmethod
+    @abc.abstractmethod
+    def state_bytes(cls, kinetic: KineticParams, coupling, cells: int) -> float:
+        """Bytes the kinetic state of ``cells`` cells needs, roughly (host function)."""
+
+    @classmethod
+    def cost(cls, kinetic: KineticParams, cells: int, t1: float, dt: float) -> Cost | None:
+        """The measured cost of ``cells`` cells to ``t1`` in windows ``dt`` where the engine's
+        work is its events (:func:`jaxtissue.cost.ssa_cost`), else None."""
+        return None
 
     @classmethod
     @abc.abstractmethod
@@ -181,6 +199,12 @@ class Deterministic(Engine):
     """
 
     carries_share: bool = eqx.field(static=True)
+    title: ClassVar[str] = "deterministic"
+
+    @classmethod
+    def state_bytes(cls, kinetic, coupling, cells):
+        # The ring buffer: ~3 values per cell and grid point of one delay, float32.
+        return cells * 3 * (float(kinetic.tau) / coupling.dt) * 4.0
 
     @classmethod
     def build(cls, kinetic, tissue, coupling, *, network=None, y_max=None):
@@ -245,6 +269,16 @@ class _Lanes(Engine):
     neighbours after the lanes' kinetics (Eq. 12 or hopping), queues that grow."""
 
     network: Network
+    x_label: ClassVar[str] = "x = X / omega"
+
+    @classmethod
+    def state_bytes(cls, kinetic, coupling, cells):
+        # The queues: ~1.5 A omega tau pending productions per cell, 4 bytes each.
+        return cells * 1.5 * float(kinetic.A) * float(kinetic.omega) * float(kinetic.tau) * 4
+
+    @classmethod
+    def cost(cls, kinetic, cells, t1, dt):
+        return ssa_cost(kinetic, cells, t1, dt, slow_scale=cls is SlowScaleSSA)
 
     @classmethod
     def grid_dt(cls, kinetic, coupling):
@@ -301,6 +335,8 @@ class ExactSSA(_Lanes):
         network: the SSA network of one cell (the auto-repressor with T by default).
     """
 
+    title: ClassVar[str] = "stochastic (exact SSA)"
+
     @classmethod
     def build(cls, kinetic, tissue, coupling, *, network=None, y_max=None):
         return cls(cls.default_network(kinetic) if network is None else network)
@@ -355,6 +391,7 @@ class SlowScaleSSA(_Lanes):
             where the engine only steps (the vmapped runs of a sweep).
     """
 
+    title: ClassVar[str] = "stochastic (slow-scale SSA)"
     network: Network
     y_max: int = eqx.field(static=True)
     sharing: slow_scale.Sharing | None = None

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import coupled
 from ..bifurcation import tissue_stability
-from ..cost import check_cost, check_memory, phase, phase_record, ssa_cost
+from ..cost import check_cost, check_memory, phase, phase_record
 from ..coupled import Coupling
 from ..errors import ParameterError
 from ..io import mesh_from_frame, provenance, write_csv, write_fields, write_json
@@ -245,10 +245,7 @@ def memory_need(s: Setup, n_frames: int) -> float:
     slots)."""
     cells = s.rows * s.cols * (2 if s.tissue.division else 1)
     frame = cells * (12 + 8 + 4) * 8.0
-    if s.coupling.kinetics == "deterministic":
-        state = cells * 3 * (float(s.kinetic.tau) / s.coupling.dt) * 4.0
-    else:
-        state = cells * 1.5 * float(s.kinetic.A) * float(s.kinetic.omega) * float(s.kinetic.tau) * 4
+    state = coupled.engine_type(s.coupling).state_bytes(s.kinetic, s.coupling, cells)
     return 2.0 * (2 * frame * (n_frames + 1) + state)
 
 
@@ -333,10 +330,11 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     spare = cells if s.tissue.division else 0
     mesh = stripe(s.rows, s.cols, s.tissue.boundary, cell_capacity=cells + spare,
                   vertex_capacity=2 * s.cols * (s.rows + 1) + 2 * spare)
-    if s.coupling.kinetics == "stochastic":
-        coupled.check_transport_step(mesh, s.kinetic.alpha, dt)
-        with phase("cost estimate"):
-            cost = ssa_cost(s.kinetic, cells, t_end, dt, slow_scale=s.coupling.slow_scale)
+    engine = coupled.engine_type(s.coupling)
+    engine.check_run(mesh, s.kinetic, s.tissue)
+    with phase("cost estimate"):
+        cost = engine.cost(s.kinetic, cells, t_end, dt)
+    if cost is not None:
         record["expected_events"] = cost.work
         record["expected_seconds"] = cost.seconds
         check_cost(f"scenario {name!r} ({s.rows} x {s.cols} cells, t1 = {t_end:g})", cost,
@@ -407,7 +405,7 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
     phase_distribution.png."""
     # The verdict is about the deterministic uniform state, not about the run shown.
     verdict = record["stability"]["verdict"].replace("uniform state ", "")
-    label = "x = X / omega" if s.coupling.kinetics == "stochastic" else "x"
+    label = coupled.engine_type(s.coupling).x_label
     title = (f"{s.name} ({s.coupling.kinetics}); deterministic uniform state: linearly "
              f"{verdict}")
     times = np.array([float(f["t"]) for f in frames])
