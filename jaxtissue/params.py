@@ -3,9 +3,10 @@
 Conventions are those of ``docs/model.md``: rate names follow its section 2
 (``kpd = k_{+d}``, ``kmd = k_{-d}``, ...), the reduced model is that of its section 3.
 
-Parameters are immutable equinox Modules. Numeric fields are stored as arrays (a Python
-number becomes a 0-d numpy array of its own type, float64, int64 or bool), so they are pytree
-leaves that every transformation traces: a parameter set can be passed through ``jit`` and
+Parameters are immutable equinox Modules. Numeric fields are stored as numpy values (a Python
+number becomes a numpy scalar: ``np.float64`` for a rate, whose type is also a Python float;
+``np.int64`` for the count N, ``np.bool_`` for a switch; a list becomes an array), so they are
+pytree leaves that every transformation traces: a parameter set can be passed through ``jit`` and
 ``eqx.filter_jit`` (a new value is a new input, never a new compilation), stacked for ``vmap``
 and differentiated with ``grad``; options (strings) are static fields. numpy rather than jax
 arrays, so that host-side code (steady states, Hopf points, cost estimates) keeps float64
@@ -79,19 +80,19 @@ def _format_value(value: Any) -> str:
 
 
 def _as_leaf(value: Any, real: bool) -> Any:
-    """A numeric field's value as an array: Python and numpy numbers (and nested lists of
-    them) become numpy arrays, of float64 where the field is ``real`` and the value an integer
-    (a rate typed as ``10`` is the rate 10.0: integer arrays would overflow and refuse negative
-    powers) and of their own dtype otherwise; jax arrays, tracers and anything that is not a
-    number are kept as given, for validation to name."""
+    """A numeric field's value as a numpy value: Python and numpy numbers become numpy scalars
+    (nested lists of them arrays), of float64 where the field is ``real`` and the value an
+    integer (a rate typed as ``10`` is the rate 10.0: integers would overflow and refuse
+    negative powers) and of their own dtype otherwise; jax arrays, tracers and anything that is
+    not a number are kept as given, for validation to name."""
     if isinstance(value, (jax.Array, np.ndarray)):
         return value
     if isinstance(value, (bool, int, float, np.generic, list, tuple)):
         arr = np.asarray(value)
         if arr.dtype.kind in "biu" and real:
-            return arr.astype(np.float64)
+            arr = arr.astype(np.float64)
         if arr.dtype.kind in "biuf":
-            return arr
+            return arr[()] if arr.ndim == 0 else arr
     return value
 
 

@@ -45,8 +45,8 @@ def test_printed_parameters_show_every_field(params):
     assert text == repr(params)
     for f in dataclasses.fields(params):
         value = getattr(params, f.name)
-        # A numeric field is a 0-d array: shown as the Python number it holds.
-        value = value.item() if isinstance(value, np.ndarray) else value
+        # A numeric field is a numpy scalar: shown as the Python number it holds.
+        value = value.item() if isinstance(value, np.generic) else value
         assert f"{f.name}={value!r}" in text, (f.name, text)
     # The text is Python that rebuilds an equal parameter set.
     again = eval(text, {"KineticParams": KineticParams, "TissueParams": TissueParams})

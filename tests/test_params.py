@@ -104,7 +104,8 @@ def test_numbers_are_kept_in_float64_on_the_host_whatever_jax_precision():
     # Host-side code (steady states, Hopf points, cost estimates) reads the fields with numpy:
     # a number given as a Python float keeps its float64 value, not a float32 rounding of it.
     p = KineticParams(A=0.1, N=3)
-    assert isinstance(p.A, np.ndarray) and p.A.dtype == np.float64 and float(p.A) == 0.1
+    assert isinstance(p.A, np.float64) and float(p.A) == 0.1
+    assert isinstance(p.A, float)  # np.float64 is a float: annotations of floats accept it
     assert p.N.dtype.kind == "i" and range(p.N) == range(3)
     assert KineticParams(A=jnp.float32(0.5)).A.dtype == np.float32
     stacked = jnp.array([1.0, 2.0])
