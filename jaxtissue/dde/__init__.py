@@ -50,7 +50,7 @@ from ..driver import Checkpoint, run_chunks
 from ..errors import ParameterError
 from ..io import fingerprint
 from ..validation import check_option, check_positive_int
-from .base import (DELAY_RANGE, METHODS, NONFINITE, STATUS_NAMES, SUCCESS, DDEState, Field,
+from .base import (DELAY_RANGE, METHODS, NONFINITE, NONFINITE_HINT, STATUS_NAMES, SUCCESS, DDEState, Field,
                    Solution, Status, _as_history, _axpy, _concrete_float, _first_failure,
                    _no_failure, _raise_or_return, _save_steps, _watch, steps_per_delay, tmap)
 from .cells import divide, grow, masked
@@ -365,7 +365,7 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
                        progress=progress)
     status = failure[0] if failure else _no_failure()
     if failure and throw:
-        raise status.error()
+        raise status.error(NONFINITE_HINT)
     ys = tmap(lambda *a: np.concatenate(a), *outputs)
     # Saves after a failing chunk were not reached.
     ys = tmap(lambda a: jnp.asarray(np.concatenate(

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int, PyTree
 
-from ..errors import ParameterError, SolverError
+from ..errors import ParameterError
+from ..results import DELAY_RANGE, NONFINITE, STATUS_NAMES, SUCCESS, Result, Status  # noqa: F401
 from ..validation import check_positive
 
 
@@ -58,53 +59,8 @@ class DDEState(eqx.Module):
         return self.t0 + self.n * self.dt
 
 
-SUCCESS, NONFINITE, DELAY_RANGE = 0, 1, 2
-STATUS_NAMES = {SUCCESS: "success", NONFINITE: "non-finite", DELAY_RANGE: "delay out of range"}
-
-
-class Status(eqx.Module):
-    """How a solve went, a value computed inside the jitted solve (no host check per step).
-
-    Attributes:
-        code: () int32, :data:`SUCCESS` (0), :data:`NONFINITE` (1): y became NaN or
-            infinite (values saved after that time are not meaningful), or
-            :data:`DELAY_RANGE` (2): a traced delay of :func:`solve_interpolated` outside
-            ``[dt, tau_max]`` (no value is meaningful).
-        t: () float, the first step time at which y was not finite; NaN on success.
-        cell: () int32, where: the index on the leading axis of the first leaf of y that was
-            not finite (the cell of a tissue state; 0 for a scalar y); -1 on success.
-    """
-
-    code: Int[Array, ""]
-    t: Float[Array, ""]
-    cell: Int[Array, ""]
-
-    @property
-    def ok(self) -> bool:
-        """True when the solve succeeded (host; needs concrete values)."""
-        return bool(np.all(np.asarray(self.code) == SUCCESS))
-
-    def error(self) -> SolverError | None:
-        """The :class:`~jaxtissue.errors.SolverError` that describes a failure, or None (host;
-        under vmap, the failed member with the earliest time)."""
-        code, t, cell = (np.ravel(np.asarray(a)) for a in (self.code, self.t, self.cell))
-        failed = np.flatnonzero(code != SUCCESS)
-        if not failed.size:
-            return None
-        batch = f" (batch member {int(failed[0])})" if code.size > 1 else ""
-        if code[failed[0]] == DELAY_RANGE:
-            return SolverError(f"the delay lies outside [dt, tau_max]{batch}: the solve's "
-                               "ring does not hold it; raise tau_max", float("nan"), -1)
-        i = failed[np.argmin(t[failed])]
-        batch = f" (batch member {int(i)})" if code.size > 1 else ""
-        return SolverError(f"the solution became non-finite (NaN or infinite) at t = "
-                           f"{float(t[i]):.6g} in cell {int(cell[i])}{batch}; try a smaller "
-                           "dt, RK4, or float64 (jax_enable_x64)", float(t[i]), int(cell[i]))
-
-
 def _no_failure() -> Status:
-    return Status(jnp.asarray(SUCCESS, jnp.int32), jnp.asarray(jnp.nan, jnp.result_type(float)),
-                  jnp.asarray(-1, jnp.int32))
+    return Status.success()
 
 
 def _first_failure(earlier: Status, later: Status) -> Status:
@@ -131,7 +87,7 @@ def _watch(ys: PyTree, t_first: Float[Array, ""], dt: float) -> Status:
                   jnp.where(failed, cell, -1).astype(jnp.int32))
 
 
-class Solution(eqx.Module):
+class Solution(Result):
     """Output of :func:`solve`: ``ys`` at times ``ts`` (leading axis of each leaf), the final
     state, and the :class:`Status` of the solve (``status.code == SUCCESS`` unless y became
     non-finite: with ``throw=False`` a failed solve is returned, not raised). ``state`` is None
@@ -213,6 +169,9 @@ def _save_steps(saveat: Any, t0: float, t1: float, dt: float) -> tuple[np.ndarra
     return k, n_total
 
 
+# What to change when a solve becomes non-finite.
+NONFINITE_HINT = "try a smaller dt, RK4, or float64 (jax_enable_x64)"
+
 # The messages of a failure raised under jit (by code - 1), where the time and the cell are
 # traced values and cannot be named.
 _TRACED_FAILURES = (
@@ -231,11 +190,11 @@ def _raise_or_return(sol: Solution, throw: bool) -> Solution:
         code = sol.status.code
         return eqx.branched_error_if(sol, code != SUCCESS, jnp.clip(code - 1, 0, 1),
                                      _TRACED_FAILURES)
-    error = sol.status.error()
+    error = sol.status.error(NONFINITE_HINT)
     if error is not None:
         raise error
     return sol
-    error = sol.status.error()
+    error = sol.status.error(NONFINITE_HINT)
     if error is not None:
         raise error
     return sol
