@@ -114,10 +114,10 @@ def fig3a(t1):
     s = setup("fig3a", t1=t1)
     mesh = stripe(s.rows, s.cols)
     cycle = cp.lone_cycle(s.kinetic)
-    cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), 10.0,
+    cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), t1=10.0,
                    cycle=cycle, progress=False)
     t = time.perf_counter()
-    run = cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), s.t1,
+    run = cp.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(0), t1=s.t1,
                          cycle=cycle, progress=False)
     return time.perf_counter() - t, len(run.frames)
 

@@ -20,6 +20,7 @@ from jaxtyping import ArrayLike, Int
 from . import config
 from .cost import phase_record
 from .errors import ParameterError
+from .frames import Frames
 from .neighbours import Neighbours
 
 # xarray is imported by the netCDF readers and writers alone: at the top it would add ~0.8 s
@@ -274,70 +275,19 @@ def _fmt(v: Any) -> str:
 
 # --- fields.nc: every frame of a coupled run, redrawable from the file alone ---
 
-def _stack(frames: Sequence[Mapping[str, Any]], name: str, fill: Any) -> np.ndarray:
-    """One field over frames, each padded to the largest shape (capacities grow in a run)."""
-    arrays = [np.asarray(f[name]) for f in frames]
-    shape = tuple(max(s) for s in zip(*(a.shape for a in arrays)))
-    out = np.full((len(arrays),) + shape, fill, dtype=np.result_type(arrays[0], type(fill)))
-    for i, a in enumerate(arrays):
-        out[(i,) + tuple(slice(0, n) for n in a.shape)] = a
-    return out
-
-
-def write_fields(path: str | Path, frames: Sequence[Mapping[str, Any]], *,
+def write_fields(path: str | Path, frames: Frames | Sequence[Mapping[str, Any]], *,
                  species: Sequence[str] = (),
                  events: Int[ArrayLike, " T"] | Sequence[int] | None = None,
                  attrs: Mapping[str, Any] | None = None) -> Path:
-    """Write the frames of a coupled run (:class:`jaxtissue.coupled.CoupledRun`) to a netCDF4
-    file (via h5netcdf) as an xarray Dataset with dimensions ``(time, cell)``.
-
-    Variables: the kinetics (``x``, ``theta``, or one per species and ``x`` = X / omega),
-    ``centroid`` (time, cell, xy), ``area``, ``sides``, ``alive``, ``mother``, the mesh
-    (``vertices`` (time, vertex, xy), ``vertex_alive``, ``rings`` (time, cell, k)), and per
-    frame ``T_total``, ``T_drift``, ``t1_events``, ``divisions`` (and ``events``). Cells not
-    alive at a frame are NaN in every float field. ``attrs``: parameters and conventions
-    (values that netCDF cannot hold, such as None or booleans, are written as text)."""
-    import xarray as xr
-
+    """Write the frames of a coupled run (:class:`~jaxtissue.frames.Frames`, or a sequence of
+    one-frame dicts, stacked with ``species``) to a netCDF4 file (via h5netcdf): the Dataset
+    of :meth:`Frames.to_xarray <jaxtissue.frames.Frames.to_xarray>`, with ``events`` per frame
+    and ``attrs``, parameters and conventions (values that netCDF cannot hold, such as None or
+    booleans, are written as text)."""
     path = Path(path)
-    alive = _stack(frames, "alive", False).astype(bool)
-    dead = ~alive
-    sides = np.where(alive, _stack(frames, "sides", 0), 0).astype(np.int32)
-
-    def cell_field(name):
-        a = _stack(frames, name, np.nan).astype(float)
-        a[dead] = np.nan
-        return ("time", "cell"), a
-
-    data = {"alive": (("time", "cell"), alive.astype(np.int8)),
-            "mother": (("time", "cell"), _stack(frames, "mother", -1).astype(np.int32)),
-            "sides": (("time", "cell"), sides),
-            "area": cell_field("area"), "x": cell_field("x")}
-    if "theta" in frames[0]:
-        data["theta"] = cell_field("theta")
-    if "counts" in frames[0]:
-        counts = _stack(frames, "counts", 0).astype(float)
-        counts[dead] = np.nan
-        for k, name in enumerate(species):
-            data[name] = (("time", "cell"), counts[..., k])
-    centroid = _stack(frames, "centroid", np.nan).astype(float)
-    centroid[dead] = np.nan
-    data["centroid"] = (("time", "cell", "xy"), centroid)
-    # Free slots are written as NaN / -1 whatever they hold in memory, so that a file does not
-    # depend on when capacities grew (a resumed run grows them at other chunk boundaries).
-    vertex_alive = _stack(frames, "vertex_alive", False).astype(bool)
-    vertices = _stack(frames, "vertices", np.nan).astype(float)
-    vertices[~vertex_alive] = np.nan
-    data["vertices"] = (("time", "vertex", "xy"), vertices)
-    data["vertex_alive"] = (("time", "vertex"), vertex_alive.astype(np.int8))
-    rings = _stack(frames, "rings", -1).astype(np.int32)
-    rings[np.arange(rings.shape[-1]) >= sides[..., None]] = -1
-    data["rings"] = (("time", "cell", "k"), rings)
-    for name in ("T_total", "T_drift", "t1_events", "divisions"):
-        data[name] = (("time",), np.array([np.asarray(f[name]).item() for f in frames]))
-    if events is not None:
-        data["events"] = (("time",), np.asarray(events, np.int64))
-    ds = xr.Dataset(data, coords={"time": np.array([float(f["t"]) for f in frames])})
+    if not isinstance(frames, Frames):
+        frames = Frames.stack(frames, species)
+    ds = frames.to_xarray(events)
     ds.attrs.update({k: (v if isinstance(v, (int, float, str, np.number)) and
                          not isinstance(v, bool) else json.dumps(v, default=_jsonable))
                      for k, v in (attrs or {}).items()})

@@ -5,15 +5,16 @@
 last field is ``status``, a :class:`Status` computed on the device: success, or the first time
 and cell at which a value was not finite. The drivers and their results:
 
-============================================  ===============================================
-:func:`jaxtissue.dde.solve` and its variants   :class:`jaxtissue.dde.Solution`
-:func:`jaxtissue.ssa.simulate`                 :class:`jaxtissue.ssa.SSARun`
-:func:`jaxtissue.tissue.run_tissue`            :class:`jaxtissue.tissue.TissueRun`
-:func:`jaxtissue.coupled.run_coupled`          :class:`jaxtissue.coupled.CoupledRun`
-============================================  ===============================================
+| driver | result |
+|---|---|
+| :func:`jaxtissue.dde.solve` and its variants | :class:`jaxtissue.dde.Solution` |
+| :func:`jaxtissue.ssa.simulate` | :class:`jaxtissue.ssa.SSARun` |
+| :func:`jaxtissue.tissue.run_tissue` | :class:`jaxtissue.tissue.TissueRun` |
+| :func:`jaxtissue.coupled.run_coupled` | :class:`jaxtissue.coupled.CoupledRun` |
 
-A result is a pytree: it can be returned from ``jit``, stacked by ``vmap``, saved with
-``eqx.tree_serialise_leaves``.
+A result is a pytree (``jax.tree.map`` and ``eqx.tree_serialise_leaves`` take it); a
+:func:`~jaxtissue.dde.solve` can be returned from ``jit`` and stacked by ``vmap``, the others
+are host-driven runs whose saved values are numpy arrays.
 
 **Times.** The time arguments of every driver are keyword-only and mean the same everywhere:
 
@@ -30,6 +31,8 @@ A driver that records only at a regular interval (the tissue and the coupled run
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -136,7 +139,7 @@ def _concrete_times(name: str, value) -> np.ndarray:
 
 
 def save_times(t0: float, *, t1: float | None = None, save_every: float | None = None,
-               ts: ArrayLike | None = None, step: float | None = None,
+               ts: ArrayLike | Sequence[float] | None = None, step: float | None = None,
                default: str = "end") -> tuple[np.ndarray, float]:
     """The saved times and the end time of a run from its keyword-only time arguments (the
     convention of this module), validated, each bad value named.

@@ -148,4 +148,4 @@ def test_run_coupled_asks_for_a_jax_random_key(key):
 
     with pytest.raises(jt.ParameterError, match=r"key must be a jax.random key \(e.g. "
                        r"jax.random.key\(0\)\), got"):
-        run_coupled(stripe(3, 4), jt.preset("fig3"), jt.TissueParams(), Coupling(), key, 2.0)
+        run_coupled(stripe(3, 4), jt.preset("fig3"), jt.TissueParams(), Coupling(), key, t1=2.0)

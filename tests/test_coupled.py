@@ -127,11 +127,11 @@ def eqx_set(state, x):
 def test_same_key_same_run_and_chunking_does_not_change_it():
     kp, tp = jt.preset("fig3"), jt.TissueParams(noise=0.2)
     c = cp.Coupling()
-    a = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), 4.0, frame_every=1.0)
-    b = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), 4.0, frame_every=0.5)
+    a = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), t1=4.0, save_every=1.0)
+    b = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(5), t1=4.0, save_every=0.5)
     for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    other = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(6), 4.0, frame_every=1.0)
+    other = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(6), t1=4.0, save_every=1.0)
     assert not np.array_equal(np.asarray(other.state.kinetics.y[0]),
                               np.asarray(a.state.kinetics.y[0]))
 
@@ -160,7 +160,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
     kp, tp = jt.preset("fig3"), jt.TissueParams(noise=0.2)
     c = cp.Coupling()
     path = tmp_path / "run.npz"
-    ref = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0)
+    ref = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), t1=5.0)
     real, seen = coupled_run._frames_chunk, []
 
     def chunk(*args, **kwargs):
@@ -171,11 +171,11 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
 
     monkeypatch.setattr(coupled_run, "_frames_chunk", chunk)
     with pytest.raises(KeyboardInterrupt):
-        run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path,
+        run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), t1=5.0, checkpoint=path,
                     checkpoint_every=0, max_frames_per_chunk=1)
     monkeypatch.setattr(coupled_run, "_frames_chunk", real)
     assert path.exists()
-    again = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), 5.0, checkpoint=path,
+    again = run_coupled(stripe(4, 6), kp, tp, c, jax.random.key(2), t1=5.0, checkpoint=path,
                         max_frames_per_chunk=1)
     assert len(again.frames) == len(ref.frames) == 6
     for x, y in zip(jax.tree.leaves(again.state), jax.tree.leaves(ref.state)):
@@ -193,7 +193,7 @@ def exact_tissue():
     """The exact stochastic tissue below Hopf with the T loop on, omega = 10, 12 cells."""
     kp = jt.preset("fig4", **OMEGA_KP)
     return run_coupled(stripe(3, 4), kp, jt.TissueParams(), cp.Coupling(kinetics="stochastic"),
-                       jax.random.key(0), 30.0, frame_every=0.5, progress=False)
+                       jax.random.key(0), t1=30.0, save_every=0.5, progress=False)
 
 
 def _settled(run, what=np.mean):
@@ -216,7 +216,7 @@ def test_stochastic_tissue_follows_the_deterministic_one_at_large_omega(exact_ti
     # misread as mass action (delta halved) would move the mean by ~9% and fail.
     kp = jt.preset("fig4", **OMEGA_KP)
     det = run_coupled(stripe(3, 4), kp, jt.TissueParams(), cp.Coupling(), jax.random.key(0),
-                      30.0, frame_every=0.5, progress=False)
+                      t1=30.0, save_every=0.5, progress=False)
     np.testing.assert_array_equal(exact_tissue.frames[0]["alive"], det.frames[0]["alive"])
     xs, xd = _settled(exact_tissue), _settled(det)
     x_star = float(jt.steady_state(kp).x)
@@ -233,7 +233,7 @@ def test_slow_scale_tissue_agrees_with_the_exact_tissue(exact_tissue):
     kp = jt.preset("fig4", **OMEGA_KP)
     slow = run_coupled(stripe(3, 4), kp, jt.TissueParams(),
                        cp.Coupling(kinetics="stochastic", ssa="slow-scale"), jax.random.key(1),
-                       30.0, frame_every=0.5, progress=False)
+                       t1=30.0, save_every=0.5, progress=False)
     assert slow.species == exact_tissue.species
     for what in (np.mean, np.var):
         a, b = _settled(exact_tissue, what), _settled(slow, what)
@@ -264,7 +264,7 @@ def test_transport_divisions_and_t1_lose_no_molecule_over_ten_thousand_steps():
     net = eqx.tree_at(lambda n: n.rates, net, jnp.zeros_like(net.rates))
     # Room for the divisions from the start: growing would compile the chunk again.
     mesh = stripe(4, 6, cell_capacity=128, vertex_capacity=400)
-    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), 500.0, frame_every=50.0,
+    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), t1=500.0, save_every=50.0,
                       network=net, progress=False)
     first, last = run.frames[0], run.frames[-1]
     assert int(last["divisions"]) >= 24 and int(last["t1_events"]) > 0
@@ -316,7 +316,7 @@ def test_fixed_volume_daughters_share_the_production_in_flight():
 def test_growing_the_queues_gives_the_run_of_large_queues():
     kp = jt.preset("fig4", **OMEGA_KP)
     c = cp.Coupling(kinetics="stochastic", ssa="slow-scale")
-    runs = [run_coupled(stripe(3, 4), kp, jt.TissueParams(), c, jax.random.key(3), 2.0,
+    runs = [run_coupled(stripe(3, 4), kp, jt.TissueParams(), c, jax.random.key(3), t1=2.0,
                         queue_capacity=q, progress=False) for q in (8, 4096)]
     small, large = (r.state.kinetics for r in runs)
     assert small.capacity < 4096 == large.capacity             # the small queues grew
@@ -384,7 +384,7 @@ def test_slow_scale_tissue_divides_and_loses_no_molecule():
     net = cp.network_of(kp, c, 1024)
     net = eqx.tree_at(lambda n: n.rates, net, jnp.zeros_like(net.rates))
     mesh = stripe(4, 6, cell_capacity=128, vertex_capacity=400)
-    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), 70.0, frame_every=5.0,
+    run = run_coupled(mesh, kp, tp, c, jax.random.key(4), t1=70.0, save_every=5.0,
                       network=net, progress=False)
     first, last = run.frames[0], run.frames[-1]
     assert int(last["divisions"]) >= 40

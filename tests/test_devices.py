@@ -256,7 +256,7 @@ def test_cell_axes_split_over_two_devices_give_one_devices_runs(tmp_path):
         for n in (1, 2):
             t = run_tissue(mesh, tp, jax.random.key(1), 100, chunk=50, devices=n, progress=False)
             c = cp.run_coupled(mesh, jt.preset("fig3"), tp, cp.Coupling(), jax.random.key(0),
-                               3.0, devices=n, progress=False)
+                               t1=3.0, devices=n, progress=False)
             for name, s in (("tissue", t.state.mesh), ("coupled", c.state.tissue.mesh)):
                 assert len(s.vertices.sharding.device_set) == n, (name, n)
             out[n] = dict(tissue=np.asarray(t.state.mesh.vertices),
@@ -293,7 +293,7 @@ def test_stochastic_coupled_run_on_two_devices_is_one_devices_bit_for_bit(tmp_pa
         s = setup("fig3a", rows=4, cols=10, kinetics="stochastic")
         for n in (1, 2):
             r = cp.run_coupled(stripe(4, 10), s.kinetic, s.tissue, s.coupling,
-                               jax.random.key(3), 2.0, devices=n, progress=False)
+                               jax.random.key(3), t1=2.0, devices=n, progress=False)
             assert len(r.state.kinetics.counts.sharding.device_set) == n
             np.savez(r"{tmp_path}/d" + str(n), counts=np.stack([f["counts"] for f in r.frames]),
                      events=r.events)

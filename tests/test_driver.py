@@ -137,6 +137,6 @@ def test_run_coupled_does_not_compile_again_for_new_parameters(monkeypatch):
     for A, noise in ((500.0, 0.01), (400.0, 0.02)):
         coupled.run_coupled(jt.tissue.stripe(3, 4), jt.preset("fig3", A=A),
                             jt.TissueParams(noise=noise), coupled.Coupling(), jax.random.key(1),
-                            0.2, frame_every=0.1, progress=False)
+                            t1=0.2, save_every=0.1, progress=False)
         counts.append(len(traces))
     assert counts[0] == counts[1] <= 1

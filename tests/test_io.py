@@ -36,3 +36,46 @@ def test_free_slots_are_written_alike_whatever_they_held(tmp_path):
     assert (a["rings"].values[:, 0, 3:] == -1).all() and (a["rings"].values[:, 2:] == -1).all()
     np.testing.assert_array_equal(a["rings"].values[1, 1, :4], [0, 1, 2, 3])
     np.testing.assert_array_equal(a["vertices"].values[1, 4], [2, 0])
+
+
+def test_stacked_frames_pad_to_the_run_s_largest_slots_and_give_back_each_frame(tmp_path):
+    from jaxtissue.frames import Frames
+
+    frames = [_frame(0.0, 0, 0.0), _frame(1.0, 3, 7.0)]
+    stacked = Frames.stack(frames)
+    assert len(stacked) == 2 and stacked.x.shape == (2, 5) and stacked.rings.shape == (2, 5, 7)
+    np.testing.assert_array_equal(stacked.t, [0.0, 1.0])
+    # The early frame is padded with values that read as no cell, the late one kept as given.
+    assert not stacked.alive[0, 2:].any() and (stacked.mother[0, 2:] == -1).all()
+    assert np.isnan(stacked.x[0, 2:]).all() and (stacked.rings[0, :, 4:] == -1).all()
+    for i, f in enumerate(frames):
+        got = stacked[i]
+        for name, value in f.items():
+            value = np.asarray(value)
+            np.testing.assert_array_equal(got[name][tuple(slice(0, n) for n in value.shape)],
+                                          value, err_msg=name)
+    np.testing.assert_array_equal(stacked[1:].x, stacked.x[1:])
+    # The Dataset of the stacked frames is the file's.
+    on_file = read_fields(write_fields(tmp_path / "f.nc", frames))
+    in_memory = stacked.to_xarray()
+    for name in on_file.data_vars:
+        np.testing.assert_array_equal(in_memory[name].values, on_file[name].values,
+                                      err_msg=name)
+
+
+def test_a_run_s_status_names_the_first_non_finite_live_cell_and_ignores_free_slots():
+    from jaxtissue.coupled.run import _status
+    from jaxtissue.frames import Frames
+    from jaxtissue.results import NONFINITE, SUCCESS
+
+    frames = [_frame(t, 2, 0.0) for t in (0.0, 1.0, 2.0)]
+    for f in frames:
+        f["x"] = np.r_[f["x"][:2], np.nan, np.inf]
+    assert int(_status(Frames.stack(frames)).code) == SUCCESS      # NaN only in free slots
+    frames[1]["x"] = frames[1]["x"].copy()
+    frames[1]["x"][1] = np.nan
+    frames[2]["vertices"] = frames[2]["vertices"].copy()
+    frames[2]["vertices"][0] = np.inf                               # a corner of both cells
+    status = _status(Frames.stack(frames))
+    assert (int(status.code), float(status.t), int(status.cell)) == (NONFINITE, 1.0, 1)
+    assert "t = 1 in cell 1" in str(status.error())

@@ -57,8 +57,8 @@ def _run(name: str, alpha: float, rows: int, cols: int, t1: float, seed: int = 0
     s = setup(name, overrides=dict(alpha=alpha), rows=rows, cols=cols, t1=t1)
     mesh = stripe(rows, cols, s.tissue.boundary, cell_capacity=rows * cols,
                   vertex_capacity=2 * cols * (rows + 1))
-    run = run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), s.t1,
-                      frame_every=1.0, progress=False)
+    run = run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t1=s.t1,
+                      save_every=1.0, progress=False)
     t, x, alive = frame_series(run.frames)
     assert int(np.asarray(run.frames[-1]["t1_events"]).item()) == 0  # the lattice is static
     order = order_summary(t, x, alive, start=0.0)

@@ -343,9 +343,9 @@ def test_stochastic_repress_tissue_follows_the_deterministic_one_at_large_omega(
     kp = jt.preset("fig4", N=1, A_T=5.0, alpha=0.5, B_T=1.0, omega=10.0, signal="repress",
                    rho=0.5)
     args = (stripe(3, 4), kp, jt.TissueParams())
-    stoch = run_coupled(*args, cp.Coupling(kinetics="stochastic"), jax.random.key(0), 30.0,
-                        frame_every=0.5, progress=False)
-    det = run_coupled(*args, cp.Coupling(), jax.random.key(0), 30.0, frame_every=0.5,
+    stoch = run_coupled(*args, cp.Coupling(kinetics="stochastic"), jax.random.key(0), t1=30.0,
+                        save_every=0.5, progress=False)
+    det = run_coupled(*args, cp.Coupling(), jax.random.key(0), t1=30.0, save_every=0.5,
                       progress=False)
     settled = lambda run, what="x": np.array([np.mean(f[what][f["alive"]])
                                               for f in run.frames])[20:]

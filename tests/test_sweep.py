@@ -199,7 +199,7 @@ def _coupled_run(name, rows, cols, t1, frame_every, seed=0):
 
     s = setup(name, rows=rows, cols=cols, t1=t1)
     run = coupled.run_coupled(stripe(rows, cols, s.tissue.boundary), s.kinetic, s.tissue,
-                              s.coupling, jax.random.key(seed), t1, frame_every=frame_every,
+                              s.coupling, jax.random.key(seed), t1=t1, save_every=frame_every,
                               progress=False)
     t = np.array([float(f["t"]) for f in run.frames])
     return t, np.stack([np.asarray(f["x"], float) for f in run.frames])
@@ -383,7 +383,7 @@ def test_stochastic_frames_are_run_coupled_s_frames(scenario, ssa, t1):
     omega = float(st.kinetic.omega)
     for seed in (0, 1):
         run = coupled.run_coupled(mesh, st.kinetic, st.tissue, st.coupling,
-                                  jax.random.key(seed), t1, frame_every=0.5, progress=False)
+                                  jax.random.key(seed), t1=t1, save_every=0.5, progress=False)
         if ssa == "exact":
             X = np.stack([f["counts"][:, 0] for f in run.frames[1:]])
             np.testing.assert_array_equal(x[seed], X / omega)

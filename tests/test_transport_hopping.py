@@ -138,8 +138,8 @@ def _zero_rates_run(mode, **options):
     c = cp.Coupling(kinetics="stochastic", transport=mode)
     net = cp.network_of(kp, c)
     net = eqx.tree_at(lambda n: n.rates, net, jnp.zeros_like(net.rates))
-    return run_coupled(stripe(4, 6), kp, jt.TissueParams(noise=0.2), c, jax.random.key(4), 50.0,
-                       frame_every=10.0, network=net, progress=False, **options)
+    return run_coupled(stripe(4, 6), kp, jt.TissueParams(noise=0.2), c, jax.random.key(4), t1=50.0,
+                       save_every=10.0, network=net, progress=False, **options)
 
 
 @pytest.fixture(scope="module")
@@ -287,7 +287,7 @@ def test_a_step_past_its_bound_is_refused_with_alpha_dt_and_the_value():
     kp = jt.preset("fig4", N=2, A_T=5.0, alpha=3.5, B_T=1.0)
     c = cp.Coupling(kinetics="stochastic", transport="hopping")
     with pytest.raises(ParameterError, match=r"alpha=3\.5 .*dt=0\.05.* = 1\.05 must be <= 1"):
-        run_coupled(stripe(3, 4), kp, jt.TissueParams(), c, jax.random.key(0), 1.0,
+        run_coupled(stripe(3, 4), kp, jt.TissueParams(), c, jax.random.key(0), t1=1.0,
                     progress=False)
     assert cp.check_transport_step(stripe(3, 4), 3.3, DT) == pytest.approx(0.99, rel=1e-6)
 

@@ -11,7 +11,8 @@ with an error that names the time.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
+
 
 import equinox as eqx
 import jax
@@ -21,8 +22,10 @@ import numpy as np
 from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import ParameterError, SolverError, TissueError
+from ..frames import Frames
 from ..io import fingerprint
 from ..params import KineticParams, TissueParams
+from ..results import Result, Status, save_times
 from ..tissue.geometry import cell_areas, cell_centroids, self_intersecting
 from ..tissue import run as tissue_run
 from ..tissue.topology import check_topology
@@ -30,24 +33,44 @@ from .engines import Engine, engine_type
 from .step import CoupledModel, CoupledState, Coupling, init_state, steps
 
 
-class CoupledRun(NamedTuple):
+class CoupledRun(Result):
     """Result of :func:`run_coupled`.
 
     Attributes:
+        ts: (F,) the frames' times: t = 0 and every ``save_every`` up to ``t1``.
+        frames: the :class:`~jaxtissue.frames.Frames`, one stacked array per field (per cell
+            slot ``alive, mother, centroid, area, sides``; the kinetics, ``x, theta``
+            (deterministic) or ``counts`` and ``x`` = X / omega (stochastic); the mesh; the
+            counters), with ``.to_xarray()``.
+        events: (F,) SSA events per frame interval, summed over cells (stochastic; zeros
+            else).
         state: the final :class:`~jaxtissue.coupled.CoupledState`.
-        frames: one dict per frame (t = 0 and every ``frame_every``) of host arrays: ``t``;
-            per cell slot ``alive, mother, centroid (C, 2), area, sides`` and the kinetics,
-            ``x, theta`` (deterministic) or ``counts`` (C, S) and ``x`` = X / omega
-            (stochastic); the mesh, ``vertices`` (V, 2), ``vertex_alive``, ``rings`` (C, K);
-            and the counters ``T_total``, ``T_drift``, ``t1_events``, ``divisions``.
-        species: names of the ``counts`` columns (stochastic), else ().
-        events: SSA events per frame interval, summed over cells (stochastic; zeros else).
+        status: a :class:`~jaxtissue.results.Status`: with ``check=True`` a non-finite value
+            stops the run with an error, so a returned run succeeded; with ``check=False`` the
+            first frame time with a non-finite concentration or vertex of a live cell, and the
+            cell.
     """
 
-    state: CoupledState
-    frames: list[dict[str, Any]]
-    species: tuple[str, ...]
+    ts: np.ndarray
+    frames: Frames
     events: np.ndarray
+    state: CoupledState
+    status: Status
+
+    @property
+    def species(self) -> tuple[str, ...]:
+        """Names of the ``counts`` columns (stochastic), else ()."""
+        return self.frames.species
+
+
+def _status(frames: Frames) -> Status:
+    """The first frame with a non-finite concentration or vertex among the live cells."""
+    x = np.where(frames.alive, frames.x, 0.0)
+    corners = np.take_along_axis(frames.vertices[:, :, 0], np.maximum(frames.rings, 0)
+                                 .reshape(len(frames), -1), axis=1).reshape(frames.rings.shape)
+    ring = np.arange(frames.rings.shape[-1]) < frames.sides[..., None]
+    corners = np.where(frames.alive[..., None] & ring, corners, 0.0)
+    return Status.of_values(frames.t, x, corners)
 
 
 @eqx.filter_jit
@@ -153,14 +176,15 @@ def check_frame(frame: dict, state: CoupledState | None = None) -> None:
 
 
 def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Coupling,
-                key, t1: float, *, frame_every: float = 1.0, grow: bool = True,
+                key, *, t1: float, save_every: float = 1.0, grow: bool = True,
                 k_limit: int = 32, cycle=None, network=None, queue_capacity: int = 64,
                 progress: bool | None = None,
                 checkpoint: Any = None, checkpoint_every: float = 60.0,
                 check: bool = True, full_check_every: int = 10,
                 max_frames_per_chunk: int = 10, devices: int | None = None) -> CoupledRun:
     """Run the coupled tissue from the random-phase start to ``t1`` with a frame every
-    ``frame_every`` time units (a multiple of the mechanics step ``tissue.dt``).
+    ``save_every`` time units (a multiple of the mechanics step ``tissue.dt``; the time
+    arguments follow :mod:`jaxtissue.results`).
 
     ``key`` determines the run: the start, the lanes' random streams, the random force and the
     divisions. Same key, same run; growth of a buffer and resuming from ``checkpoint`` (an
@@ -181,14 +205,9 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     :func:`jaxtissue.devices.shard_cells`); the same run to rounding.
     """
     dt = float(tissue.dt)
-    per_frame = int(round(frame_every / dt))
-    if per_frame < 1 or abs(per_frame * dt - frame_every) > 1e-9 * frame_every:
-        raise ParameterError(f"frame_every must be a positive multiple of the mechanics step "
-                             f"{dt:g}, got {frame_every!r}")
-    n_frames = int(round(t1 / frame_every))
-    if n_frames < 1 or abs(n_frames * frame_every - t1) > 1e-9 * t1:
-        raise ParameterError(f"t1 must be a positive multiple of frame_every={frame_every:g}, "
-                             f"got {t1!r}")
+    ts, t1 = save_times(0.0, t1=t1, save_every=save_every, step=dt)
+    per_frame = int(round(save_every / dt))
+    n_frames = ts.size - 1
     if not (isinstance(key, jax.Array) and key.shape == ()
             and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)):
         raise ParameterError(f"key must be a jax.random key (e.g. jax.random.key(0)), got "
@@ -244,7 +263,7 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
     ckpt = None
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.coupled.run_coupled", fingerprint(
-            mesh, kinetic, tissue, coupling, key, t1, frame_every, grow, k_limit,
+            mesh, kinetic, tissue, coupling, key, t1, save_every, grow, k_limit,
             None if cycle is None else tuple(cycle), network), checkpoint_every)
 
     # The slow-scale tables' size is part of the carry: a resumed run needs the tables it
@@ -275,4 +294,5 @@ def run_coupled(mesh, kinetic: KineticParams, tissue: TissueParams, coupling: Co
                        record=record, checkpoint=ckpt, snapshot=snapshot, restore=restore,
                        like=like, place=place, batch=most, desc="run", unit="frame",
                        progress=progress)
-    return CoupledRun(state, frames, model.engine.species, np.array(events, np.int64))
+    stacked = Frames.stack(frames, model.engine.species)
+    return CoupledRun(stacked.t, stacked, np.array(events, np.int64), state, _status(stacked))

@@ -26,6 +26,7 @@ from ..bifurcation import tissue_stability
 from ..cost import check_cost, check_memory, phase, phase_record
 from ..coupled import Coupling
 from ..errors import ParameterError
+from ..frames import Frames
 from ..io import mesh_from_frame, provenance, write_csv, write_fields, write_json
 from ..io import prepare_out_dir as check_out_dir
 from ..lattice import hex_neighbours
@@ -259,17 +260,11 @@ def stability_verdict(params: KineticParams, rows: int, cols: int) -> dict[str, 
             "verdict": "uniform state stable" if max_real < 0 else "uniform state unstable"}
 
 
-def frame_series(frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t (T,), values (T, C), alive (T, C)) of a per-cell field over the frames of a run,
-    padded to the last frame's slots (dead slots: 0 and not alive)."""
-    n = frames[-1]["alive"].shape[0]
-    t = np.array([float(f["t"]) for f in frames])
-    values, alive = np.zeros((len(frames), n)), np.zeros((len(frames), n), bool)
-    for i, f in enumerate(frames):
-        a = np.asarray(f["alive"], bool)
-        values[i, :a.size] = np.where(a, f[name], 0.0)
-        alive[i, :a.size] = a
-    return t, values, alive
+def frame_series(frames: Frames, name: str = "x") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t (T,), values (T, C), alive (T, C)) of a per-cell field over the frames of a run
+    (dead and padded slots: 0 and not alive)."""
+    alive = np.asarray(frames.alive, bool)
+    return frames.t, np.where(alive, getattr(frames, name), 0.0), alive
 
 
 def pattern_summary(frames, relaxation_rate: float | None = None, start: float | None = None
@@ -287,8 +282,8 @@ def pattern_summary(frames, relaxation_rate: float | None = None, start: float |
     with np.errstate(invalid="ignore"):
         mean, std = np.nanmean(masked, axis=1), np.nanstd(masked, axis=1)
     order = order_summary(t, x, alive, start=start, relaxation_rate=relaxation_rate)
-    col = {name: np.array([np.asarray(f[name]).item() for f in frames])
-           for name in ("T_total", "T_drift", "t1_events", "divisions")}
+    col = {name: getattr(frames, name) for name in ("T_total", "T_drift", "t1_events",
+                                                    "divisions")}
     _, sides, _ = frame_series(frames, "sides")
     hexagons = (alive & (sides == 6)).sum(axis=1)
     return ({"t": t, "cells": cells, "x_mean": mean, "x_std": std, "R1": order.R1_series,
@@ -342,9 +337,9 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     with phase("stability of the uniform state"):
         record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
     clock = time.monotonic()
-    run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed), t_end,
-                              frame_every=frame_every, progress=progress, checkpoint=checkpoint,
-                              devices=devices)
+    run = coupled.run_coupled(mesh, s.kinetic, s.tissue, s.coupling, jax.random.key(seed),
+                              t1=t_end, save_every=frame_every, progress=progress,
+                              checkpoint=checkpoint, devices=devices)
     record["wall_time_s"] = time.monotonic() - clock
     record["events"] = int(run.events.sum())
     control = None
@@ -367,8 +362,7 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
              "box": np.asarray(mesh.box).tolist(), "periodic": list(mesh.periodic),
              "stability": record["stability"]["verdict"], **record["provenance"]}
     with phase("files and figures"):
-        write_fields(out / "fields.nc", run.frames, species=run.species, events=run.events,
-                     attrs=attrs)
+        write_fields(out / "fields.nc", run.frames, events=run.events, attrs=attrs)
         write_csv(out / "summary.csv", summary)
         _figures(out, s, run.frames, mesh, summary, order, record, gif_frames, control)
     record["final"] = {k: float(v[-1]) for k, v in summary.items()}
@@ -393,8 +387,9 @@ def _control(s: Setup, overrides, seed: int, mesh, t_end: float, frame_every: fl
             own.tissue}
     c = setup(s.scenario.control, overrides=kept, t1=s.t1, rows=s.rows, cols=s.cols,
               kinetics=s.coupling.kinetics)
-    run = coupled.run_coupled(mesh, c.kinetic, c.tissue, c.coupling, jax.random.key(seed), t_end,
-                              frame_every=frame_every, progress=progress, devices=devices)
+    run = coupled.run_coupled(mesh, c.kinetic, c.tissue, c.coupling, jax.random.key(seed),
+                              t1=t_end, save_every=frame_every, progress=progress,
+                              devices=devices)
     rate = _relaxation_rate(stability_verdict(c.kinetic, c.rows, c.cols))
     return pattern_summary(run.frames, rate, start=0.0 if own.order_from_start else None)
 
@@ -408,21 +403,22 @@ def _figures(out: Path, s: Setup, frames, mesh, summary, order, record,
     label = coupled.engine_type(s.coupling).x_label
     title = (f"{s.name} ({s.coupling.kinetics}); deterministic uniform state: linearly "
              f"{verdict}")
-    times = np.array([float(f["t"]) for f in frames])
+    times = frames.t
 
     def at(t):
-        return frames[int(np.argmin(np.abs(times - t)))]
+        return int(np.argmin(np.abs(times - t)))
 
-    def render(f):
-        return Frame(float(f["t"]), mesh_from_frame(f, mesh.box, mesh.periodic),
-                     np.asarray(f["x"]))
+    def render(i):
+        return Frame(float(times[i]), mesh_from_frame(frames[i], mesh.box, mesh.periodic),
+                     np.asarray(frames.x[i]))
 
     wanted = [t for t in s.scenario.snapshots(float(times[-1]), float(s.kinetic.tau))
               if times[0] <= t <= times[-1]] or [float(times[-1])]
     save_frames_png(out / "frames.png", [render(at(t)) for t in wanted], label=label,
                     title=title)
     step = max(1, -(-len(frames) // gif_frames))
-    save_animation(out / "tissue.gif", [render(f) for f in frames[::step]], label=label)
+    save_animation(out / "tissue.gif", [render(i) for i in range(0, len(frames), step)],
+                   label=label)
     note = f"R1, R2 not defined: {order.reason}" if order.reason else ""
     beside = None
     if control is not None:
