@@ -37,7 +37,7 @@ from .patterns import (OrderSummary, correlation_length, count_cores, dominant_w
                        order_parameter_series, order_summary, periodic_box, phase_distribution,
                        spatial_correlation, winding_numbers)
 from .params import PRESETS, KineticParams, TissueParams, preset, replace_params
-from .workflows.spectrum import SpectrumResult, lone_cell_spectrum
+from .spectrum import SpectrumResult, lone_cell_spectrum
 
 try:  # the version lives in pyproject.toml alone, read back from the installed metadata
     __version__ = _metadata.version("jaxtissue")

@@ -7,12 +7,16 @@ adding a command touches no shared file. A command module defines
     HELP: str                       one line for ``jaxtissue --help``
     add_arguments(parser) -> None   its options (use the helpers below for shared ones)
     run(args) -> int | None         does the work; returns the exit code (None means 0)
+    ARGUMENTS: dict[str, str]       optional: the flags of the library's arguments that the
+                                    command's options give under another name (dest)
 
 Every sub-command also gets ``--x64`` (see :func:`add_precision_option`) and ``--max-hours``
 (:func:`add_max_hours_option`), applied by :func:`main` around the command.
 
 Errors a user can cause (ParameterError, CapacityError, SolverError, TissueError, ValueError)
 are printed as one line, ``jaxtissue <command>: error: ...``, with exit code 2; no traceback.
+The library names its arguments in its messages (``t_drop``); the line names them by the
+command's flags (``--t-drop``, :func:`error_line`), which is why the library never needs to.
 A run stopped by SIGINT or SIGTERM ends with one line saying where its checkpoint is and the
 command that resumes it, with exit code 130 or 143 (128 + the signal's number).
 """
@@ -25,7 +29,7 @@ import math
 import pkgutil
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +37,7 @@ import jax
 
 from . import __version__, commands, config, cost
 from .cost import MAX_HOURS
-from .devices import launch_local
+from .devices import free_port, launch_local
 from .errors import CapacityError, Interrupted, ParameterError, SolverError, TissueError
 from .io import checkpoint_meta
 from .params import PRESETS
@@ -173,6 +177,23 @@ def stopped_line(err: Interrupted, argv: Sequence[str]) -> str:
             f"{shlex.join(argv)}")
 
 
+def argument_flags(parser: argparse.ArgumentParser, renamed: Mapping[str, str]
+                   ) -> dict[str, str]:
+    """A command's flags by the names of the library's arguments they give: each option's
+    dest (``t_drop`` for ``--t-drop``), with ``renamed`` for those given under another name."""
+    flags = {a.dest: next(s for s in a.option_strings if s.startswith("--"))
+             for a in parser._actions if a.default is not argparse.SUPPRESS
+             and any(s.startswith("--") for s in a.option_strings)}
+    return {**flags, **renamed}
+
+
+def error_line(command: str, err: Exception, flags: Mapping[str, str]) -> str:
+    """The line a command's error ends it with, a ParameterError's arguments named by
+    ``flags`` (:func:`argument_flags`)."""
+    text = err.spelled(flags.get) if isinstance(err, ParameterError) else str(err)
+    return f"jaxtissue {command}: error: {text}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxtissue",
@@ -185,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
         module.add_arguments(p)
         add_precision_option(p)
         add_max_hours_option(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run,
+                       _flags=argument_flags(p, getattr(module, "ARGUMENTS", {})))
     return parser
 
 
@@ -205,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, "checkpoint", None) is not None and args.checkpoint.exists():
             checkpoint_meta(args.checkpoint)
     except ParameterError as err:
-        print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
+        print(error_line(args.command, err, args._flags), file=sys.stderr)
         return 2
     if getattr(args, "processes", 1) != 1 and args.process_id is None:
         if args.coordinator is not None or args.num_processes is not None:
@@ -220,9 +242,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     raise ParameterError(f"--processes {args.processes} is more than the "
                                          f"{size} {what} they share; use --processes {size} "
                                          "or fewer")
-            return launch_local(argv, args.processes)
+            port = free_port()
+            return launch_local(lambda i: [
+                sys.executable, "-m", "jaxtissue", *argv, "--coordinator", f"localhost:{port}",
+                "--num-processes", str(args.processes), "--process-id", str(i)], args.processes)
         except ParameterError as err:
-            print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
+            print(error_line(args.command, err, args._flags), file=sys.stderr)
             return 2
     # matplotlib (~0.3 s) only once a command runs: --help, --list and refused options skip it
     import matplotlib
@@ -239,7 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with cost.limit(getattr(args, "max_hours", None)):
             code = args._run(args)
     except (ParameterError, CapacityError, SolverError, TissueError, ValueError) as err:
-        print(f"jaxtissue {args.command}: error: {err}", file=sys.stderr)
+        print(error_line(args.command, err, args._flags), file=sys.stderr)
         return 2
     except Interrupted as err:
         print(f"jaxtissue {args.command}: {stopped_line(err, argv)}", file=sys.stderr)

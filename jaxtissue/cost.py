@@ -191,7 +191,7 @@ def _hours(max_hours: float | None) -> float:
         return MAX_HOURS if _LIMIT[0] is None else _LIMIT[0][0]
     limit = float(max_hours)
     if not limit > 0:
-        raise ParameterError(f"--max-hours must be a positive number, got {max_hours!r}")
+        raise ParameterError(f"`max_hours` must be a positive number, got {max_hours!r}")
     return limit
 
 
@@ -203,7 +203,7 @@ def check_cost(what: str, cost: Cost, max_hours: float | None, fix: str) -> None
     limit = _hours(max_hours)
     if cost.seconds > limit * 3600 or cost.rate == 0:
         raise ParameterError(f"{what} would need about {cost.text()}; refused above "
-                             f"{limit:g} h: {fix}, or --max-hours H to allow it")
+                             f"{limit:g} h: {fix}, or `max_hours`=H to allow it")
     if not math.isnan(cost.rate):       # a run too small to time is not worth a line
         print(f"{what}: expects {cost.text()}", file=sys.stderr, flush=True)
 
@@ -279,7 +279,7 @@ def check_remaining(what: str, seconds: float, done: int, total: int, unit: str)
     if seconds > hours * 3600:
         raise ParameterError(f"{what} would need about {duration(seconds)} more (measured over "
                              f"{done} of its {total} {unit}s); refused above {hours:g} h: "
-                             f"{fix}, or --max-hours H to allow it")
+                             f"{fix}, or `max_hours`=H to allow it")
 
 
 def available_memory() -> int | None:

@@ -21,7 +21,7 @@ import os
 import socket
 import subprocess
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Any
 
 import jax
@@ -286,24 +286,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch_local(argv: Sequence[str], processes: int) -> int:
-    """Run the command ``jaxtissue ARGV`` as a group of ``processes`` processes on this host,
-    each pinned to its own core of the cores this process was started with, joined through a
-    coordinator on a free local port. More processes than cores are refused: two pinned to one
-    core take turns, and the group runs slower than fewer processes would.
-    Process 0 prints and writes the files; the others are silent unless they fail. Returns the
-    largest exit code (0 when every process succeeded)."""
-    check_positive_int("processes", processes)
+def launch_local(command: Callable[[int], Sequence[str]], processes: int) -> int:
+    """Run a group of ``processes`` processes on this host, process ``i`` running
+    ``command(i)`` (its command line, which joins it to the group: :func:`init_processes`),
+    each pinned to its own core of the cores this process was started with. More processes
+    than cores are refused: two pinned to one core take turns, and the group runs slower than
+    fewer processes would. Process 0's output is the user's; the others are silent unless they
+    fail. Returns the largest exit code (0 when every process succeeded)."""
+    check_positive_int("`processes`", processes)
     cores = config.allowed_cores()
     if processes > len(cores):
-        raise ParameterError(f"--processes {processes} is more than the {len(cores)} core(s) "
-                             f"this process may run on; use --processes {len(cores)} or fewer")
-    port = free_port()
+        raise ParameterError(f"`processes`={processes} is more than the {len(cores)} core(s) "
+                             f"this process may run on; use `processes`={len(cores)} or fewer")
     procs = []
     for i in range(processes):
         core = cores[i]
-        cmd = [sys.executable, "-m", "jaxtissue", *argv, "--coordinator", f"localhost:{port}",
-               "--num-processes", str(processes), "--process-id", str(i)]
+        cmd = list(command(i))
         # Process 0's stdout passes through _forward (the gloo transport of JAX's CPU
         # collectives prints its connection report there, from C++, with no switch to turn
         # it off); unbuffered, so its lines still come as they are printed.

@@ -3,11 +3,35 @@
 Every error a user can cause names the parameter (or cell, lane, queue) and the offending value.
 """
 
+import re
 import signal as signals
+from collections.abc import Callable
+
+# An argument's name in a ParameterError's message, marked `name`, or `name`= before a value.
+_NAMED = re.compile(r"`([^`]+)`(=?)")
 
 
 class ParameterError(ValueError):
-    """A parameter, option or input array is invalid; the message names it and its value."""
+    """A parameter, option or input array is invalid; the message names it and its value.
+
+    The message marks the names of a function's arguments with backquotes, as in
+    `` `t1` must be > 0 `` or `` `max_hours`=H `` (a name and its value), so that a caller
+    that gives them under other names (the command line, as its flags) can say them its way
+    (:meth:`spelled`); ``str()`` shows the Python names: ``t1 must be > 0``, ``max_hours=H``.
+    """
+
+    def __str__(self) -> str:
+        return self.spelled(lambda name: None)
+
+    def spelled(self, other: Callable[[str], str | None]) -> str:
+        """The message with each marked argument named ``other(name)`` (a flag, followed by
+        its value after a space), or by its Python name where that returns None."""
+        def say(m: re.Match) -> str:
+            alias = other(m[1])
+            if alias is None:
+                return m[1] + m[2]
+            return alias + (" " if m[2] else "")
+        return _NAMED.sub(say, str(self.args[0]) if self.args else "")
 
 
 class CapacityError(RuntimeError):

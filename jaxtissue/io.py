@@ -70,14 +70,14 @@ def prepare_out_dir(out: str | Path) -> Path:
     """The output folder, created and checked writable before any work (one-line error)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ParameterError(f"--out {out} is a file, not a folder")
+        raise ParameterError(f"`out`={out} is a file, not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".jaxtissue-write-test-{os.getpid()}"  # processes of a group share out
         probe.write_text("")
         probe.unlink()
     except OSError as err:
-        raise ParameterError(f"--out {out} is not writable: {err.strerror}") from err
+        raise ParameterError(f"`out`={out} is not writable: {err.strerror}") from err
     return out
 
 
@@ -423,7 +423,7 @@ def static_neighbours(ds, frames) -> tuple[np.ndarray, Any]:
                 f"the tissue's cells or neighbours change at t = "
                 f"{float(ds['time'][frames[k]]):g} (a T1, division or death): a fit of the "
                 "cells together needs a static tissue; drop the frames before the last change "
-                "(--t-drop) or fit the cells as lone cells")
+                "or fit the cells as lone cells")
     cells = np.flatnonzero(alive[0])
     table = neighbour_table(frame_mesh(ds, int(frames[0])))
     idx, weight = np.asarray(table.idx)[cells], np.asarray(table.weight)[cells]

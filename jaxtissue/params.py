@@ -419,7 +419,7 @@ def grid_step(tau: float, most: float) -> float:
 
 
 def check_time_step(dt: float, t1: float, tau: float, *, method: str, y0: Any, increment: Any,
-                    scale: Any, rates: Any, option: str = "--dt") -> None:
+                    scale: Any, rates: Any) -> None:
     """Refuse a fixed step that cannot give a meaningful answer in the working precision.
 
     Args:
@@ -430,7 +430,7 @@ def check_time_step(dt: float, t1: float, tau: float, *, method: str, y0: Any, i
         scale: per component, the larger of ``|y0|`` and ``|y*|`` (the steady state).
         rates: eigenvalues of the instantaneous Jacobian at the steady state (every mode).
 
-    Raises ParameterError, naming ``option`` and the fix, where (1) ``t + dt == t`` in the
+    Raises ParameterError, naming ``dt`` and the fix, where (1) ``t + dt == t`` in the
     working precision at the end time; (2) the first step is below the rounding of the state,
     which then never moves; (3) a deviation from the steady state changes per step by less than
     the rounding of itself (``dt |lambda| < eps`` for its slowest mode), so it cannot relax;
@@ -440,36 +440,36 @@ def check_time_step(dt: float, t1: float, tau: float, *, method: str, y0: Any, i
     """
     name, eps = working_precision()
     real = np.dtype(name).type
-    more = "use --x64" if name == "float32" else "use a larger step"
+    more = "use `x64` (jax_enable_x64)" if name == "float32" else "use a larger step"
     if real(t1) + real(dt) == real(t1):
-        raise ParameterError(f"{option} {plain(dt)} is below the rounding of t = {plain(t1)} in "
-                             f"{name} (t + dt == t); {more} or a larger {option}")
+        raise ParameterError(f"`dt`={plain(dt)} is below the rounding of t = {plain(t1)} in "
+                             f"{name} (t + dt == t); {more} or a larger `dt`")
     for k, (y, inc) in enumerate(zip(y0, increment)):
         y, inc = np.abs(np.asarray(y, float)), np.asarray(inc, float)
         stuck = (inc > 0) & (inc < 0.5 * eps * y)
         if np.any(stuck):
             i = int(np.argmax(stuck))
-            raise ParameterError(f"{option} {plain(dt)}: the first step changes the state by "
+            raise ParameterError(f"`dt`={plain(dt)}: the first step changes the state by "
                                  f"{inc.flat[i]:.3g}, below the {name} rounding of its value "
                                  f"{y.flat[i]:.6g}, so it never moves; {more} or a larger "
-                                 f"{option}")
+                                 "`dt`")
     lam = np.abs(np.asarray(rates, complex).ravel())
     lam = lam[lam > 0]
     if lam.size and dt * lam.min() < eps:
-        raise ParameterError(f"{option} {plain(dt)}: a deviation from the steady state changes "
+        raise ParameterError(f"`dt`={plain(dt)}: a deviation from the steady state changes "
                              f"by dt*|lambda| = {dt * lam.min():.3g} of itself per step, below "
                              f"the {name} rounding {eps:.3g}, so it cannot relax or grow; {more} "
-                             f"or a larger {option}")
+                             "or a larger `dt`")
     bound = stable_step_bound(rates, method)
     if dt > bound:
-        raise ParameterError(f"{option} {plain(dt)} exceeds the linear stability bound of "
-                             f"{method} at the steady state, dt <= {bound:.4g}; use {option} "
+        raise ParameterError(f"`dt`={plain(dt)} exceeds the linear stability bound of "
+                             f"{method} at the steady state, dt <= {bound:.4g}; use `dt`="
                              f"{grid_step(tau, bound):g} or smaller")
     for inc, sc in zip(increment, scale):
         inc, sc = float(np.max(inc)), float(np.max(sc))
         if sc > 0 and inc > sc:
             raise ParameterError(
-                f"{option} {plain(dt)}: the first {method} step changes the state by {inc:.3g}, "
+                f"`dt`={plain(dt)}: the first {method} step changes the state by {inc:.3g}, "
                 f"more than its scale {sc:.3g} (the larger of the start and the steady state), "
-                f"so the step overshoots; use {option} {grid_step(tau, dt * sc / inc):g} or "
+                f"so the step overshoots; use `dt`={grid_step(tau, dt * sc / inc):g} or "
                 "smaller")

@@ -1,5 +1,6 @@
 """Checks of user input: each raises :class:`~jaxtissue.errors.ParameterError` naming the
-parameter and its value, as the user typed it.
+parameter and its value, as the user typed it. A function checking its own arguments marks
+their names, ``check_positive("`t1`", t1)`` (:class:`~jaxtissue.errors.ParameterError`).
 
 Checks see concrete values only: inside ``jit``/``vmap``/``grad`` a traced value passes, since it
 was checked when the concrete value entered the library.

@@ -9,7 +9,7 @@ import pytest
 import jaxtissue as jt
 from jaxtissue.cli import main
 from jaxtissue.io import read_csv
-from jaxtissue.workflows.spectrum import dominant_peak
+from jaxtissue.spectrum import dominant_peak
 
 
 def test_spectrum_command_writes_csv_peaks_and_plot(tmp_path):
@@ -88,7 +88,7 @@ def test_spectrum_approaches_linear_noise_as_omega_grows():
     # adds ~2 A Omega (1 - D0) / km1 (~6% at Omega = 8) and nonlinear corrections shrink with
     # Omega. The monomer X also carries fast dimerisation noise, aliased to a flat floor, so its
     # spectrum stays above the LNA at every Omega.
-    from jaxtissue.workflows.spectrum import lone_cell_spectrum
+    from jaxtissue.spectrum import lone_cell_spectrum
 
     p = jt.preset("fig2b", omega=8.0)
     res = lone_cell_spectrum(p, jax.random.key(5), seeds=32, t1=400.0, t_drop=50.0,
@@ -135,7 +135,7 @@ def test_too_few_seeds_mark_no_peaks_and_say_so():
     # Lanes of a spectrum with one broad peak at 0.45 over a floor, each bin the true value
     # times an exponential (one periodogram segment each): 8 lanes cannot tell the peak from
     # their scatter, 256 resolve it (the groups' omega_1 within 10%, a significant peak there).
-    from jaxtissue.workflows.spectrum import MIN_PEAK_SEEDS, spectrum_peaks
+    from jaxtissue.spectrum import MIN_PEAK_SEEDS, spectrum_peaks
 
     w = np.arange(0, 121) * 2 * np.pi / 256          # the bins of a 256-unit segment
     true = 1 + 30 / (1 + ((w - 0.45) / 0.08) ** 2)

@@ -69,7 +69,7 @@ def test_the_ssa_rate_predicts_a_measured_run_within_a_factor_three():
 
 def test_a_cost_above_the_limit_names_the_fix_and_below_it_is_announced(capsys):
     big = cost.Cost(3.6e9, "SSA events", 1e5)               # 10 h
-    with pytest.raises(Exception, match=r"about 10.0 h .* --max-hours H"):
+    with pytest.raises(Exception, match=r"about 10.0 h .* max_hours=H"):
         cost.check_cost("this run", big, None, "use fewer cells")
     cost.check_cost("this run", big, 11, "use fewer cells")
     assert "this run: expects 3.6e+09 SSA events, about 10.0 h" in capsys.readouterr().err

@@ -39,7 +39,7 @@ def test_a_chunked_run_is_refused_after_its_first_timed_chunk_and_its_checkpoint
     with cost.limit(0.01, fix="use fewer chunks"):
         with pytest.raises(ParameterError, match=r"run would need about [0-9.]+ min more "
                            r"\(measured over 2 of its 10000 chunks\); refused above 0.01 h: "
-                           r"use fewer chunks, or --max-hours H"):
+                           r"use fewer chunks, or max_hours=H"):
             run_chunks(np.int64(0), 10_000, _slow_chunks(0.02), checkpoint=ck,
                        snapshot=lambda s: np.asarray(s), restore=lambda t: t, like=np.int64(0),
                        progress=False)
@@ -58,7 +58,7 @@ def test_outside_a_limit_a_long_rate_is_never_refused():
 
 
 def test_a_bad_limit_is_named():
-    with pytest.raises(ParameterError, match="--max-hours must be a positive number, got -1"):
+    with pytest.raises(ParameterError, match="max_hours must be a positive number, got -1"):
         with cost.limit(-1):
             pass
 

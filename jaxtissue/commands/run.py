@@ -13,6 +13,8 @@ from ..workflows.scenarios import SCENARIOS, run_scenario, setup
 NAME = "run"
 HELP = (f"run a coupled-tissue scenario ({', '.join(SCENARIOS)}; --list); write fields.nc, "
         "summary.csv, run.json, frames.png, tissue.gif, order.png (and phase_distribution.png)")
+# The parameters the library's scenarios take as overrides.
+ARGUMENTS = {"overrides": "--set"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

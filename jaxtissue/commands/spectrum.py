@@ -15,7 +15,7 @@ from ..cost import check_cost, check_memory, ssa_cost
 from ..devices import init_processes
 from ..io import prepare_out_dir, write_csv, write_json, write_run_json
 from ..params import preset
-from ..workflows.spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
+from ..spectrum import check_spectrum_options, lone_cell_spectrum, memory_need
 
 NAME = "spectrum"
 HELP = ("delayed SSA (exact or slow-scale) of the lone cell over an ensemble of seeds: Welch power "

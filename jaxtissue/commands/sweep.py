@@ -17,6 +17,8 @@ NAME = "sweep"
 HELP = ("map a scenario's regimes over one to three parameters on the static lattice "
         "(stability of every mode, a deterministic run from random phases, a class per point); "
         "write sweep.nc and sweep.png; resumes an interrupted map")
+# The swept ranges and the base's parameters, as jaxtissue.workflows.sweep calls them.
+ARGUMENTS = {"params": "--param", "overrides": "--set"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,1 +1,2 @@
-"""Recipes behind the figures and scenarios: the Fig. 2b spectrum, the coupled-tissue scenarios."""
+"""Recipes behind the figures and scenarios: the coupled-tissue scenarios and the sweeps (the
+Fig. 2b spectrum is library code, :mod:`jaxtissue.spectrum`)."""

@@ -102,7 +102,7 @@ SCENARIOS: dict[str, Scenario] = {
                       "B_T = 1): the uniform state is stable", "deterministic", "fig3",
                       snapshots=_fig3_frames),
     "fig3b": Scenario("Fig. 3b: stochastic tissue, the same printed numbers (exact SSA: "
-                      "~3.3e6 events per cell and time unit; --set ssa=slow-scale: ~1.4e3)",
+                      "~3.3e6 events per cell and time unit; slow-scale SSA: ~1.4e3)",
                       "stochastic", "fig3",
                       snapshots=_fig3_frames),
     "fig4": Scenario("Fig. 4: stochastic tissue far below Hopf, printed numbers (A = 20, "
@@ -230,10 +230,10 @@ def setup(name: str, *, overrides: Mapping[str, Any] | None = None, t1: float | 
     t1 = sc.t1 if t1 is None else float(t1)
     rows = sc.rows if rows is None else rows
     cols = sc.cols if cols is None else cols
-    check_positive_int("--rows", rows)
-    check_positive_int("--cols", cols)
+    check_positive_int("`rows`", rows)
+    check_positive_int("`cols`", cols)
     if not np.isfinite(t1) or t1 <= 0:
-        raise ParameterError(f"--t1 must be a positive number, got {t1!r}")
+        raise ParameterError(f"`t1` must be a positive number, got {t1!r}")
     return Setup(name, sc, kinetic, tissue, coupling, int(rows), int(cols), t1)
 
 
@@ -316,7 +316,8 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
     s = setup(name, overrides=overrides, t1=t1, rows=rows, cols=cols, kinetics=kinetics)
     out = check_out_dir(out)
     dt = float(s.tissue.dt)
-    n_frames = max(1, int(round(s.t1))) if frames is None else check_positive_int("--frames", frames)
+    n_frames = (max(1, int(round(s.t1))) if frames is None
+                else check_positive_int("`frames`", frames))
     per_frame = max(1, int(round(s.t1 / n_frames / dt)))
     frame_every = per_frame * dt
     n_frames = int(round(s.t1 / frame_every))
@@ -338,7 +339,8 @@ def run_scenario(name: str, out: str | Path, *, seed: int = 0,
         record["expected_events"] = cost.work
         record["expected_seconds"] = cost.seconds
         check_cost(f"scenario {name!r} ({s.rows} x {s.cols} cells, t1 = {t_end:g})", cost,
-                   max_hours, "use --set ssa=slow-scale, a smaller --rows/--cols/--t1")
+                   max_hours, "use the slow-scale SSA (`overrides` ssa=slow-scale), a "
+                   "smaller stripe (`rows`, `cols`) or a shorter `t1`")
     with phase("stability of the uniform state"):
         record["stability"] = stability_verdict(s.kinetic, s.rows, s.cols)
     clock = time.monotonic()

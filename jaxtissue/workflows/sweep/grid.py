@@ -43,25 +43,26 @@ def make_axes(params: Sequence[tuple[str, float, float]], points: int = 8,
     """The grid's axes from (NAME, LO, HI) triples: ``points`` values from LO to HI, evenly or
     (``log``) geometrically spaced; N takes the distinct integers of that spacing."""
     if not 1 <= len(params) <= 3:
-        raise ParameterError(f"--param must be given one to three times, got {len(params)}")
+        raise ParameterError(f"`params` must hold one to three (NAME, LO, HI), got "
+                             f"{len(params)}")
     if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 1:
-        raise ParameterError(f"--points must be a positive integer, got {points!r}")
+        raise ParameterError(f"`points` must be a positive integer, got {points!r}")
     axes, seen = [], set()
     for name, lo, hi in params:
         if name not in SWEEPABLE:
-            raise ParameterError(f"--param {name!r} cannot be swept (sweepable: "
+            raise ParameterError(f"`params` {name!r} cannot be swept (sweepable: "
                                  f"{', '.join(SWEEPABLE)})")
         if name in seen:
-            raise ParameterError(f"--param {name!r} is given twice")
+            raise ParameterError(f"`params` {name!r} is given twice")
         seen.add(name)
         lo, hi = float(lo), float(hi)
         if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi or lo < 0 \
                 or (log and lo <= 0) or (points > 1 and lo == hi):
             need = "0 < LO < HI" if log else "0 <= LO < HI"
-            raise ParameterError(f"--param {name} LO HI must have {need} (finite), got "
+            raise ParameterError(f"`params` {name} LO HI must have {need} (finite), got "
                                  f"{lo:g} {hi:g}")
         if name == "N" and (lo != round(lo) or hi != round(hi)):
-            raise ParameterError(f"--param N takes integers, got {lo:g} {hi:g}")
+            raise ParameterError(f"`params` N takes integers, got {lo:g} {hi:g}")
         values = np.geomspace(lo, hi, points) if log else np.linspace(lo, hi, points)
         if name == "N":
             values = np.unique(np.round(values).astype(np.int64))

@@ -70,26 +70,26 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
         for end in (a.values[0], a.values[-1]):
             base.replace(**{a.name: end.item()})
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
-        raise ParameterError(f"--seeds must be a positive integer, got {seeds!r}")
+        raise ParameterError(f"`seeds` must be a positive integer, got {seeds!r}")
     if isinstance(stochastic_seeds, bool) or not isinstance(stochastic_seeds, (int, np.integer)) \
             or stochastic_seeds < 0:
-        raise ParameterError(f"--stochastic-seeds must be a non-negative integer, got "
+        raise ParameterError(f"`stochastic_seeds` must be a non-negative integer, got "
                              f"{stochastic_seeds!r}")
     if ssa is not None:
-        check_option("--ssa", ssa, SSA_METHODS)
+        check_option("`ssa`", ssa, SSA_METHODS)
     mesh = dv.split_mesh(devices)
     tau = float(base.tau)
     m = steps_per_delay(tau, dt)
     window = min(t1 / 2, 10 * tau) if window is None else float(window)
-    for name, value in (("--t1", t1), ("window", window), ("save_dt", save_dt)):
+    for name, value in (("t1", t1), ("window", window), ("save_dt", save_dt)):
         if not (math.isfinite(value) and value > 0):
-            raise ParameterError(f"{name} must be a positive number, got {value!r}")
+            raise ParameterError(f"`{name}` must be a positive number, got {value!r}")
     if window > t1 or abs(save_dt / dt - round(save_dt / dt)) > 1e-9 or \
             abs(window / save_dt - round(window / save_dt)) > 1e-9 or \
             abs(t1 / dt - round(t1 / dt)) > 1e-9 or window / save_dt < 8:
-        raise ParameterError(f"need window <= --t1, and --t1, window, save_dt on the step grid "
-                             f"with >= 8 frames in the window; got t1={t1:g}, window={window:g}, "
-                             f"save_dt={save_dt:g}, dt={dt:g}")
+        raise ParameterError(f"need `window` <= `t1`, and `t1`, `window`, `save_dt` on the "
+                             f"step grid with >= 8 frames in the window; got t1={t1:g}, "
+                             f"window={window:g}, save_dt={save_dt:g}, dt={dt:g}")
     if stochastic_seeds:
         check_stochastic_cost(base, axes, s.rows * s.cols, stochastic_seeds, t1, dt, ssa)
     out = prepare_out_dir(out)
@@ -145,8 +145,8 @@ def sweep(scenario: str, params: Sequence[tuple[str, float, float]], out: str | 
             bound = stable_step_bound(rates[i], "rk4")
             if dt > bound:
                 where = ", ".join(f"{k}={flat[k][full[i]]:g}" for k in flat)
-                raise ParameterError(f"--dt {dt:g} exceeds RK4's stability bound {bound:.3g} at "
-                                     f"the point {where}; use a smaller --dt")
+                raise ParameterError(f"`dt`={dt:g} exceeds RK4's stability bound {bound:.3g} at "
+                                     f"the point {where}; use a smaller `dt`")
         with phase("deterministic runs"):
             table, theta0 = group.histories(values, seed_of[full], mesh)
             record = {"max_real": max_real, "lone_real": lone_real,
@@ -183,7 +183,7 @@ def _load(path: Path, run_id: str, results: dict, idx) -> bool:
     with np.load(path) as f:
         if str(f["run"]) != run_id:
             raise ParameterError(f"{path} belongs to another sweep; remove {path.parent} or "
-                                 "choose another --out")
+                                 "choose another `out`")
         for k in results:
             results[k][idx] = f[k]
     return True

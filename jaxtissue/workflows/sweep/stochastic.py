@@ -252,5 +252,5 @@ def check_stochastic_cost(base, axes, cells: int, n_seeds: int, t1: float, dt: f
     work = sum(event_rate(k, slow) for k in kinetics) * n_seeds * cells * t1
     check_cost(f"the stochastic part of the sweep ({len(kinetics)} points x {n_seeds} seeds, "
                f"{cells} cells, t1 = {t1:g}, {method} SSA)", Cost(work, one.unit, one.rate),
-               None, "use fewer --stochastic-seeds or points, --ssa slow-scale, a smaller "
-               "tissue or --t1")
+               None, "use fewer `stochastic_seeds` or points, `ssa`='slow-scale', a smaller "
+               "tissue or `t1`")

@@ -21,18 +21,18 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from .. import devices as dv
-from ..analysis import find_peaks, lna_spectrum, welch
-from ..bifurcation import steady_state_summary
-from ..cost import phase
-from ..errors import ParameterError
-from ..params import KineticParams, as_float64
-from ..validation import check_nonnegative, check_option, check_positive, check_positive_int, plain
-from ..kinetics import lna_params
-from ..ssa.driver import simulate
-from ..ssa.engine import init_state, lane_axes
-from ..ssa.network import AUTOREPRESSOR_SPECIES, autorepressor, autorepressor_counts
-from ..ssa.slow_scale import simulate_slow_scale
+from . import devices as dv
+from .analysis import find_peaks, lna_spectrum, welch
+from .bifurcation import steady_state_summary
+from .cost import phase
+from .errors import ParameterError
+from .params import KineticParams, as_float64
+from .validation import check_nonnegative, check_option, check_positive, check_positive_int, plain
+from .kinetics import lna_params
+from .ssa.driver import simulate
+from .ssa.engine import init_state, lane_axes
+from .ssa.network import AUTOREPRESSOR_SPECIES, autorepressor, autorepressor_counts
+from .ssa.slow_scale import simulate_slow_scale
 
 SSA_METHODS = ("exact", "slow-scale")
 
@@ -93,23 +93,23 @@ def dominant_peak(omega, power, half_width: int = 4, skip: int = 2) -> float:
 
 def check_spectrum_options(*, seeds: int, t1: float, t_drop: float, dt: float, segment: float,
                            groups: int) -> None:
-    """Validate the ensemble's sizes and times (ParameterError naming the option as the
-    ``spectrum`` command spells it, and a plain number)."""
-    for name, value in (("--t1", t1), ("--dt", dt), ("--segment", segment)):
+    """Validate the ensemble's sizes and times (ParameterError naming the argument and a plain
+    number)."""
+    for name, value in (("`t1`", t1), ("`dt`", dt), ("`segment`", segment)):
         check_positive(name, value)
-    check_nonnegative("--t-drop", t_drop)
-    check_positive_int("--seeds", seeds)
-    check_positive_int("--groups", groups)
+    check_nonnegative("`t_drop`", t_drop)
+    check_positive_int("`seeds`", seeds)
+    check_positive_int("`groups`", groups)
     if seeds % groups:
-        raise ParameterError(f"--groups must be a positive divisor of --seeds {seeds}, got "
+        raise ParameterError(f"`groups` must be a positive divisor of `seeds`={seeds}, got "
                              f"{plain(groups)}")
     if not t_drop < t1:
-        raise ParameterError(f"--t-drop must be below --t1 {plain(t1)}, got {plain(t_drop)}")
+        raise ParameterError(f"`t_drop` must be below `t1`={plain(t1)}, got {plain(t_drop)}")
     if not segment < t1 - t_drop:
-        raise ParameterError(f"--segment must be shorter than the recorded span --t1 - --t-drop "
+        raise ParameterError(f"`segment` must be shorter than the recorded span `t1` - `t_drop` "
                              f"= {t1 - t_drop:g}, got {plain(segment)}")
     if segment < 4 * dt:
-        raise ParameterError(f"--segment must hold at least 4 samples of --dt {plain(dt)}, got "
+        raise ParameterError(f"`segment` must hold at least 4 samples of `dt`={plain(dt)}, got "
                              f"{plain(segment)}")
 
 
@@ -168,7 +168,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
     """
     check_spectrum_options(seeds=seeds, t1=t1, t_drop=t_drop, dt=dt, segment=segment,
                            groups=groups)
-    check_option("ssa", ssa, SSA_METHODS)
+    check_option("`ssa`", ssa, SSA_METHODS)
     dv.check_devices(devices)
     if ssa != "exact" and jax.process_count() > 1:
         raise ParameterError(f"the {ssa} SSA runs in one process; {jax.process_count()} "
@@ -272,5 +272,5 @@ def spectrum_peaks(omega: np.ndarray, lanes: np.ndarray, groups: int, *,
                f"{MAX_OMEGA1_SPREAD:.0%}" if spread else
                "no significant peak of the mean spectrum lies within two bins of it")
         return Peaks(peaks, w1, omega1, err, False,
-                     f"omega_1 not resolved with {seeds} seeds ({why}): use more --seeds")
+                     f"omega_1 not resolved with {seeds} seeds ({why}): use more seeds")
     return Peaks(peaks, w1, omega1, err, True, "")
