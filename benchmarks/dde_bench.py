@@ -92,8 +92,8 @@ def run_jaxtissue(spec, method, dt, x64):
     save = np.asarray(spec["save"])
     with jax.enable_x64(x64):
         f, history, args = jax_problem(spec)
-        solve = jax.jit(lambda a: dde.solve(f, history, spec["t1"], dt, spec["tau"], a,
-                                            method=method, saveat=save).ys)
+        solve = jax.jit(lambda a: dde.solve(f, history, spec["tau"], a, t1=spec["t1"], dt=dt,
+                                            method=method, ts=save).ys)
         _, first = timed(lambda: jax.block_until_ready(solve(args)))
         ys, run = timed(lambda: jax.block_until_ready(solve(args)))
     return x_of(ys, spec["problem"]), max(first - run, 0.0), run
@@ -106,9 +106,9 @@ def run_diffrax(spec, rtol, repeat=True):
 
     with jax.enable_x64(True):
         f, history, args = jax_problem(spec)
-        go = lambda: dde.solve_reference(f, history, spec["t1"], spec["tau"], args,  # noqa: E731
-                                         saveat=np.asarray(spec["save"]), rtol=rtol, atol=rtol,
-                                         max_steps=2048)[1]
+        go = lambda: dde.solve_reference(f, history, spec["tau"], args,  # noqa: E731
+                                         t1=spec["t1"], ts=np.asarray(spec["save"]), rtol=rtol,
+                                         atol=rtol, max_steps=2048).ys
         ys, first = timed(go)
         if not repeat:  # the reference: one call, reported as run time with compile included
             return x_of(ys, spec["problem"]), float("nan"), first

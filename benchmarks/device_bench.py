@@ -154,8 +154,8 @@ def dde_step(cells: int, steps: int, repeats: int, devices: int = 1) -> float:
 
     dt = 0.005
     solve = jax.jit(lambda a, ph: dde.solve(kinetics.tissue_rhs, lambda t: history(t, ph),
-                                            steps * dt, dt, p.tau, a, method="euler",
-                                            saveat=np.array([steps * dt])).ys)
+                                            p.tau, a, t1=steps * dt, dt=dt, method="euler",
+                                            ts=np.array([steps * dt])).ys)
     return best(lambda: solve((p, nb), phase), repeats) / steps
 
 

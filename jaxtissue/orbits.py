@@ -100,8 +100,8 @@ def _variational_field(t, y, y_delayed, args):
 
 def _run(field, history, args, n_steps: int, dt: float, tau: float):
     """The solver's values on the grid t = k dt, k = 0..n_steps (each leaf (n_steps + 1,))."""
-    sol = dde.solve(field, history, n_steps * dt, dt, tau, args, method="rk4",
-                    saveat=np.arange(n_steps + 1) * dt, throw=False)
+    sol = dde.solve(field, history, tau, args, t1=n_steps * dt, dt=dt, save_every=dt,
+                    method="rk4", throw=False)
     return sol.ys
 
 
@@ -769,8 +769,8 @@ def ring_growth(params: KineticParams, orbit: PeriodicOrbit, n_cells: int, k: in
         def hist(t):
             return _interp(nodes, (t + tau) / dt), theta0
 
-        sol = dde.solve(tissue_rhs, hist, n_steps * dt, dt, tau, (p, nbrs), method="rk4",
-                        saveat=np.arange(n_steps + 1) * dt)
+        sol = dde.solve(tissue_rhs, hist, tau, (p, nbrs), t1=n_steps * dt, dt=dt, save_every=dt,
+                        method="rk4")
         proj = np.asarray(sol.ys[0]) @ e / (e @ e)
         t = np.arange(n_steps + 1) * dt
         use = np.flatnonzero((t >= skip * T) & (t <= (periods - 2) * T))

@@ -31,6 +31,8 @@ A driver that records only at a regular interval (the tissue and the coupled run
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -136,7 +138,7 @@ def _concrete_times(name: str, value) -> np.ndarray:
 
 
 def save_times(t0: float, *, t1: float | None = None, save_every: float | None = None,
-               ts: ArrayLike | None = None, step: float | None = None,
+               ts: ArrayLike | Sequence[float] | None = None, step: float | None = None,
                default: str = "end") -> tuple[np.ndarray, float]:
     """The saved times and the end time of a run from its keyword-only time arguments (the
     convention of this module), validated, each bad value named.

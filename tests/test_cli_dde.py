@@ -24,7 +24,7 @@ def test_lone_cell_matches_a_finer_solve(tmp_path):
     # parameters and history, against a float64 solve with a 4x finer step.
     p = params.preset("fig2b", A=40)
     with jax.enable_x64(True):
-        ref = dde.solve(kinetics.cell_rhs, 2.0, 12.0, 0.0025, 6.0, p, saveat=table["t"]).ys
+        ref = dde.solve(kinetics.cell_rhs, 2.0, 6.0, p, t1=12.0, dt=0.0025, ts=table["t"]).ys
     np.testing.assert_allclose(table["x"], ref, rtol=1e-5)
     assert (out / "trajectory.png").stat().st_size > 10_000
     run = json.loads((out / "run.json").read_text())
@@ -44,8 +44,8 @@ def test_uniform_tissue_matches_one_coupled_cell(tmp_path):
     one = neighbours.Neighbours(jnp.zeros((1, 1), jnp.int32), jnp.zeros((1, 1)))
     p = params.preset("fig3", B_T=0.5)
     with jax.enable_x64(True):
-        x, theta = dde.solve(kinetics.tissue_rhs, (jnp.full(1, 10.0), jnp.zeros(1)), 12.0,
-                             0.0125, 6.0, (p, one), saveat=table["t"]).ys
+        x, theta = dde.solve(kinetics.tissue_rhs, (jnp.full(1, 10.0), jnp.zeros(1)), 6.0, (p, one),
+                             t1=12.0, dt=0.0125, ts=table["t"]).ys
     np.testing.assert_allclose(table["x_mean"], x[:, 0], rtol=1e-5)
     np.testing.assert_allclose(table["theta_mean"], theta[:, 0], rtol=1e-5, atol=1e-4)
 
@@ -136,7 +136,7 @@ def test_x64_runs_in_float64_and_records_it(tmp_path):
     table = read_csv(out / "trajectory.csv")
     p = params.preset("fig3")
     with jax.enable_x64(True):
-        ref = dde.solve(kinetics.cell_rhs, 1.0, 12.0, 0.01, 6.0, p, saveat=table["t"]).ys
+        ref = dde.solve(kinetics.cell_rhs, 1.0, 6.0, p, t1=12.0, dt=0.01, ts=table["t"]).ys
     # The same steps in float64 agree to rounding; float32 rounding alone gives ~1e-6.
     np.testing.assert_allclose(table["x"], ref, rtol=1e-12)
 
@@ -161,17 +161,16 @@ def test_a_blow_up_stops_with_the_time_and_cell():
     for solve in (dde.solve, dde.solve_chunked):
         with pytest.raises(SolverError, match=rf"non-finite \(NaN or infinite\) at t = "
                            rf"{t_bad:.6g} in cell 1;") as err:
-            solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler")
+            solve(blow_up, jnp.ones(2), 1.0, t1=8.0, dt=0.01, method="euler")
         assert err.value.t == pytest.approx(t_bad) and err.value.cell == 1
 
 
 def test_a_blow_up_is_a_value_with_throw_false():
     t_bad = euler_blow_up_time()
     ts = np.arange(0.0, 8.01, 0.5)
-    one = dde.solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler", saveat=ts,
-                    throw=False)
-    chunked = dde.solve_chunked(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler",
-                                saveat=ts, throw=False, chunk=200, progress=False)
+    one = dde.solve(blow_up, jnp.ones(2), 1.0, t1=8.0, dt=0.01, method="euler", ts=ts, throw=False)
+    chunked = dde.solve_chunked(blow_up, jnp.ones(2), 1.0, t1=8.0, dt=0.01, method="euler", ts=ts,
+                                throw=False, chunk=200, progress=False)
     # The chunked run stopped after its failing chunk (steps 0..199, saves before t = 2):
     # no step beyond it, and the saves it did not reach are NaN.
     reached = ts < 2.0
@@ -185,10 +184,10 @@ def test_a_blow_up_is_a_value_with_throw_false():
     assert np.all(np.isnan(np.asarray(chunked.ys)[~reached]))
     np.testing.assert_array_equal(np.asarray(chunked.ys)[reached], np.asarray(one.ys)[reached])
     # Under jit the status is computed inside (throw=False), and a clean run reports success.
-    status = jax.jit(lambda: dde.solve(blow_up, jnp.ones(2), 8.0, 0.01, 1.0, method="euler",
+    status = jax.jit(lambda: dde.solve(blow_up, jnp.ones(2), 1.0, t1=8.0, dt=0.01, method="euler",
                                        throw=False).status)()
     assert int(status.code) == dde.NONFINITE and float(status.t) == pytest.approx(t_bad)
-    fine = dde.solve(blow_up, jnp.ones(2), 0.5, 0.01, 1.0, method="euler")
+    fine = dde.solve(blow_up, jnp.ones(2), 1.0, t1=0.5, dt=0.01, method="euler")
     assert int(fine.status.code) == dde.SUCCESS and int(fine.status.cell) == -1
 
 

@@ -46,8 +46,9 @@ def test_order_four_on_a_smooth_solution():
     lam = _real_root(a, tau)
     dts, t1s = _steps(tau, 3.0, (4, 9, 19))
     with jax.enable_x64(True):
-        errors = [abs(float(dde.solve_interpolated(_linear, lambda t: jnp.exp(lam * t), t1, dt,
-                                                   tau, jnp.asarray(a), tau_max=1.0).ys[-1])
+        errors = [abs(float(dde.solve_interpolated(_linear, lambda t: jnp.exp(lam * t), tau,
+                                                   jnp.asarray(a), t1=t1, dt=dt,
+                                                   tau_max=1.0).ys[-1])
                       - np.exp(lam * t1)) for dt, t1 in zip(dts, t1s)]
     order = _order(errors, dts)
     assert np.all((order > 3.7) & (order < 4.4)), (errors, order)
@@ -66,9 +67,10 @@ def test_order_two_where_the_kink_at_t0_falls_inside_a_step():
     with jax.enable_x64(True):
         order_t = np.argsort(t1s)
         ref = np.empty(len(t1s))
-        ref[order_t] = dde.solve_reference(_hill, 0.5, t1s.max(), tau, rtol=1e-12, atol=1e-14,
-                                           saveat=t1s[order_t])[1]
-        errors = [abs(float(dde.solve_interpolated(_hill, 0.5, t1, dt, tau, tau_max=2.0).ys[-1])
+        ref[order_t] = dde.solve_reference(_hill, 0.5, tau, t1=t1s.max(), rtol=1e-12, atol=1e-14,
+                                           ts=t1s[order_t]).ys
+        errors = [abs(float(dde.solve_interpolated(_hill, 0.5, tau, t1=t1, dt=dt,
+                                                   tau_max=2.0).ys[-1])
                       - r) for dt, t1, r in zip(dts, t1s, ref)]
     order = _order(errors, dts)
     assert np.all((order > 1.8) & (order < 2.3)), (errors, order)
@@ -76,17 +78,17 @@ def test_order_two_where_the_kink_at_t0_falls_inside_a_step():
 
 def test_on_a_delay_that_is_a_multiple_of_dt_it_agrees_with_solve():
     with jax.enable_x64(True):
-        fixed = dde.solve(_hill, 0.5, 8.0, 0.01, 1.5, saveat=np.linspace(0, 8, 9))
-        interp = dde.solve_interpolated(_hill, 0.5, 8.0, 0.01, 1.5, tau_max=2.0,
-                                        saveat=np.linspace(0, 8, 9))
+        fixed = dde.solve(_hill, 0.5, 1.5, t1=8.0, dt=0.01, ts=np.linspace(0, 8, 9))
+        interp = dde.solve_interpolated(_hill, 0.5, 1.5, t1=8.0, dt=0.01, tau_max=2.0,
+                                        ts=np.linspace(0, 8, 9))
     np.testing.assert_allclose(interp.ys, fixed.ys, rtol=0, atol=1e-9)
     np.testing.assert_allclose(interp.ts, fixed.ts)
 
 
 def test_the_derivative_in_tau_equals_central_differences():
     def end(tau, dt=0.01):
-        return dde.solve_interpolated(_hill, lambda t: 0.5 + 0.1 * jnp.sin(t), 6.0, dt, tau,
-                                      tau_max=3.0, saveat=np.array([3.0, 6.0])).ys
+        return dde.solve_interpolated(_hill, lambda t: 0.5 + 0.1 * jnp.sin(t), tau, t1=6.0, dt=dt,
+                                      tau_max=3.0, ts=np.array([3.0, 6.0])).ys
 
     with jax.enable_x64(True):
         # Off the grid: at tau = k dt the history's slope at t0 (which differs from f there)
@@ -106,8 +108,7 @@ def test_gradient_descent_recovers_the_delay_from_a_trajectory():
     times = np.linspace(0.0, 12.0, 61)
 
     def traj(tau):
-        return dde.solve_interpolated(_hill, 0.5, 12.0, 0.02, tau, tau_max=3.0,
-                                      saveat=times).ys
+        return dde.solve_interpolated(_hill, 0.5, tau, t1=12.0, dt=0.02, tau_max=3.0, ts=times).ys
 
     with jax.enable_x64(True):
         data = traj(jnp.asarray(1.7))
@@ -125,17 +126,17 @@ def test_gradient_descent_recovers_the_delay_from_a_trajectory():
 def test_a_delay_outside_the_ring_is_refused_or_reported():
     with pytest.raises(ParameterError, match=r"tau must lie in \[dt, tau_max\] = \[0.1, 2.0\], "
                                              r"got 2.5"):
-        dde.solve_interpolated(_hill, 0.5, 5.0, 0.1, 2.5, tau_max=2.0)
+        dde.solve_interpolated(_hill, 0.5, 2.5, t1=5.0, dt=0.1, tau_max=2.0)
     with pytest.raises(ParameterError, match="tau must lie in"):
-        dde.solve_interpolated(_hill, 0.5, 5.0, 0.1, 0.05, tau_max=2.0)
+        dde.solve_interpolated(_hill, 0.5, 0.05, t1=5.0, dt=0.1, tau_max=2.0)
     with pytest.raises(ParameterError, match="tau_max must be >= dt"):
-        dde.solve_interpolated(_hill, 0.5, 5.0, 0.1, 0.1, tau_max=0.05)
+        dde.solve_interpolated(_hill, 0.5, 0.1, t1=5.0, dt=0.1, tau_max=0.05)
     # Traced, nothing can be raised inside: the status says it, and error() names it.
-    sol = jax.jit(lambda tau: dde.solve_interpolated(_hill, 0.5, 5.0, 0.1, tau, tau_max=2.0,
+    sol = jax.jit(lambda tau: dde.solve_interpolated(_hill, 0.5, tau, t1=5.0, dt=0.1, tau_max=2.0,
                                                      throw=False))(2.5)
     assert int(sol.status.code) == dde.DELAY_RANGE
     err = sol.status.error()
     assert isinstance(err, SolverError) and "raise tau_max" in str(err)
-    ok = jax.jit(lambda tau: dde.solve_interpolated(_hill, 0.5, 5.0, 0.1, tau, tau_max=2.0,
+    ok = jax.jit(lambda tau: dde.solve_interpolated(_hill, 0.5, tau, t1=5.0, dt=0.1, tau_max=2.0,
                                                     throw=False))(1.5)
     assert ok.status.ok

@@ -108,8 +108,8 @@ def test_dde_solve_chunked_does_not_compile_again_for_new_parameters(monkeypatch
     traces = _counting(monkeypatch, dde, "_segment")
     counts = []
     for A in (500.0, 400.0, 321.5):
-        dde.solve_chunked(kinetics.cell_rhs, 1.0, 6.0, 0.05, 1.5, jt.preset("fig3", A=A),
-                          saveat=np.arange(0.0, 6.01, 0.5), chunk=60, progress=False)
+        dde.solve_chunked(kinetics.cell_rhs, 1.0, 1.5, jt.preset("fig3", A=A), t1=6.0, dt=0.05,
+                          ts=np.arange(0.0, 6.01, 0.5), chunk=60, progress=False)
         counts.append(len(traces))
     assert counts[0] == counts[1] == counts[2]
 

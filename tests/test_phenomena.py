@@ -94,8 +94,8 @@ def _striped_run(name: str, alpha: float, rows: int, cols: int, t1: float, noise
         i = jnp.minimum(jnp.floor(u).astype(jnp.int32), m - 1)
         return ((1 - (u - i)) * table[i] + (u - i) * table[i + 1], theta0)
 
-    sol = dde.solve(tissue_rhs, history, t1, dt, tau, args=(params, nbrs),
-                    saveat=np.arange(0.0, t1 + 1e-9, 1.0))
+    sol = dde.solve(tissue_rhs, history, tau, args=(params, nbrs), t1=t1, dt=dt,
+                    ts=np.arange(0.0, t1 + 1e-9, 1.0))
     t = np.asarray(sol.ts)
     order = order_summary(t, np.asarray(sol.ys[0]), None, start=0.0)
     assert not order.reason

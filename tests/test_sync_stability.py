@@ -102,8 +102,8 @@ def test_period_against_long_simulation(audited):
         dt = orbit.dt / 2
         t1 = 100 * float(p.tau)
         ts = np.arange(int(round(t1 / dt)) + 1) * dt
-        sol = dde.solve(jt.tissue_rhs, (jnp.full(1, 1.5 * y.x), jnp.full(1, y.theta)), t1, dt,
-                        float(p.tau), (q, _lone_table()), saveat=ts)
+        sol = dde.solve(jt.tissue_rhs, (jnp.full(1, 1.5 * y.x), jnp.full(1, y.theta)),
+                        float(p.tau), (q, _lone_table()), t1=t1, dt=dt, ts=ts)
     x = np.asarray(sol.ys[0][:, 0])
     period = _crossing_period(ts, x, float(np.mean(x[ts > t1 / 2])), 10)
     np.testing.assert_allclose(orbit.period, period, rtol=2e-5)
@@ -120,8 +120,8 @@ def test_start_across_hopf():
         cycle = start.lone_cycle(p)
         # The batched callers' path: a simulation read by settled_cycle, then the start.
         x_star = float(jt.steady_state(p, lone=True).x)
-        sim = dde.solve(jt.cell_rhs, 1.5 * x_star, 60 * 6.0, 0.05, 6.0, p,
-                        saveat=np.arange(7201) * 0.05)
+        sim = dde.solve(jt.cell_rhs, 1.5 * x_star, 6.0, p, t1=60 * 6.0, dt=0.05,
+                        ts=np.arange(7201) * 0.05)
         read = start.settled_cycle(np.asarray(sim.ts), np.asarray(sim.ys), x_star, 6.0)
         assert not read.exact
         x, theta = start.history_table(p, alive, jax.random.key(1), 0.05, read)

@@ -134,9 +134,9 @@ def run(args):
     check_time_step(args.dt, args.t1, tau, method=args.method, y0=y0s, increment=slope,
                     scale=[np.maximum(np.abs(a).max(), abs(float(s))) for a, s in zip(y0s, star)],
                     rates=_step_rates(p, lone))
-    sol = dde.solve_chunked(f, history, args.t1, args.dt, tau, fargs, method=args.method,
-                            saveat=ts, progress=args.progress, checkpoint=args.checkpoint,
-                            devices=args.devices)
+    sol = dde.solve_chunked(f, history, tau, fargs, t1=args.t1, dt=args.dt, ts=ts,
+                            method=args.method, progress=args.progress,
+                            checkpoint=args.checkpoint, devices=args.devices)
     if lone:
         columns = {"t": ts, "x": np.asarray(sol.ys)}
     else:

@@ -28,11 +28,14 @@ bar), :func:`solve_reference` (diffrax method of steps, adaptive, for validation
 :func:`solve_interpolated`, for a delay that is not a multiple of dt or is traced (a fit's free
 parameter): the delayed value from a cubic Hermite interpolant of the stored steps.
 
+The time arguments (``t1``, ``dt``, ``ts``, ``save_every``) are keyword-only, with the rules
+of :func:`jaxtissue.results.save_times`.
+
 The package: this module holds the fixed-step solver and its chunked driver; :mod:`.base` what
-the solvers share (:class:`DDEState`, :class:`Status`, :class:`Solution`, the checks of a grid
-and of the output times), :mod:`.interpolated` the solver of a traced delay, :mod:`.reference`
-the diffrax reference and :mod:`.cells` the cell-slot operations of the coupled tissue
-(:func:`masked`, :func:`divide`, :func:`grow`).
+the solvers share (:class:`DDEState`, :class:`Status`, :class:`Solution`, the check of a grid
+and the steps of the output times), :mod:`.interpolated` the solver of a traced delay,
+:mod:`.reference` the diffrax reference and :mod:`.cells` the cell-slot operations of the
+coupled tissue (:func:`masked`, :func:`divide`, :func:`grow`).
 """
 
 from __future__ import annotations
@@ -247,20 +250,26 @@ def _save_width(steps: np.ndarray, n_steps: int, m: int) -> int:
     return int(np.bincount(seg).max(initial=0))
 
 
-def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float, args: Any = None,
-          *, t0: float = 0.0, method: str = "rk4", saveat: Any = None,
+def solve(f: Field, history: Callable | PyTree, tau: float, args: Any = None, *,
+          t1: float | None = None, dt: float, t0: float = 0.0, ts: Any = None,
+          save_every: float | None = None, method: str = "rk4",
           throw: bool = True) -> Solution:
     """Solve ``y' = f(t, y, y(t - tau), args)`` from t0 to t1 with fixed step ``dt``.
+
+    The time arguments are keyword-only and follow :mod:`jaxtissue.results`.
 
     Args:
         f: the field, ``f(t, y, y_delayed, args) -> dy/dt`` (a pytree like y).
         history: y(t) for t <= t0, a function of t or a constant pytree; y(t0) = history(t0).
-        t1: end time; ``t1 - t0`` must be a multiple of ``dt``.
-        dt: step; ``tau/dt`` must be a positive integer.
         tau: the delay (> 0).
         args: passed to ``f`` (parameters, neighbour table); may be traced (vmap, grad).
+        t1: end time; ``t1 - t0`` must be a multiple of ``dt``. Without it, ``ts[-1]``.
+        dt: step; ``tau/dt`` must be a positive integer.
+        t0: start time, where the history ends.
+        ts: concrete increasing times in [t0, t1] on the grid t0 + k dt to save at.
+        save_every: instead of ``ts``, save at t0, t0 + save_every, ..., t1 (a multiple of
+            ``dt``). With neither, only t1 is saved.
         method: ``"euler"`` (order 1) or ``"rk4"`` (order 4).
-        saveat: concrete increasing times in [t0, t1] on the grid t0 + k dt; default (t1,).
         throw: raise a :class:`~jaxtissue.errors.SolverError` naming the time and the cell
             when y becomes non-finite (default); False returns the failed solve. Under jit
             (traced values) the failure is raised when the result is computed, by one
@@ -269,12 +278,12 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
 
     Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)), the final
     state, from which :func:`advance` continues, and the :class:`Status`. Pure: works under
-    jit (close over f, t1, dt, tau, method and saveat, which fix shapes), vmap (over args and
-    histories) and grad.
+    jit (close over f, tau, t1, dt, ts, save_every and method, which fix shapes), vmap (over
+    args and histories) and grad.
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
-    steps, n_total = _save_steps(saveat, state.t0, float(t1), state.dt)
+    steps, n_total = _save_steps(state.t0, state.dt, t1=t1, ts=ts, save_every=save_every)
     width = _save_width(steps, n_total, state.m)
     table, select = _save_table(steps, n_total, state.m, width)
     state, flat, status = _run(f, state, n_total, args, jnp.asarray(table), watch=True)
@@ -283,8 +292,9 @@ def solve(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float
                                      state=state, status=status), throw)
 
 
-def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: float,
-                  args: Any = None, *, t0: float = 0.0, method: str = "rk4", saveat: Any = None,
+def solve_chunked(f: Field, history: Callable | PyTree, tau: float, args: Any = None, *,
+                  t1: float | None = None, dt: float, t0: float = 0.0, ts: Any = None,
+                  save_every: float | None = None, method: str = "rk4",
                   chunk: int | None = None, progress: bool | None = None,
                   checkpoint: Any = None, checkpoint_every: float = 60.0,
                   throw: bool = True, devices: int | None = None) -> Solution:
@@ -312,7 +322,7 @@ def solve_chunked(f: Field, history: Callable | PyTree, t1: float, dt: float, ta
     """
     state = init(history, tau, dt, method, t0)
     _check_field(f, state, args)
-    steps, n_total = _save_steps(saveat, state.t0, float(t1), state.dt)
+    steps, n_total = _save_steps(state.t0, state.dt, t1=t1, ts=ts, save_every=save_every)
     m = state.m
     if chunk is None:
         chunk = 4 * m

@@ -1,5 +1,5 @@
-"""What the delay solvers share: the state, the status of a solve and its solution, the checks
-of a grid and of the output times."""
+"""What the delay solvers share: the state, the status of a solve and its solution, the check
+of a grid and the step indices of the output times."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int, PyTree
 
 from ..errors import ParameterError
-from ..results import DELAY_RANGE, NONFINITE, STATUS_NAMES, SUCCESS, Result, Status  # noqa: F401
+from ..results import (DELAY_RANGE, NONFINITE, STATUS_NAMES, SUCCESS, Result,  # noqa: F401
+                       Status, save_times)
 from ..validation import check_positive
 
 
@@ -134,39 +135,12 @@ def _axpy(y: PyTree, h, k: PyTree) -> PyTree:
     return tmap(lambda a, b: a + h * b, y, k)
 
 
-def _save_steps(saveat: Any, t0: float, t1: float, dt: float) -> tuple[np.ndarray, int]:
-    """Validated step indices of the save times, and the total number of steps to t1."""
-    total = (t1 - t0) / dt
-    n_total = int(round(total))
-    if not t1 > t0:
-        raise ParameterError(f"t1 must be > t0, got t1={t1!r}, t0={t0!r}")
-    if abs(total - n_total) > 1e-9 * max(1.0, total):
-        raise ParameterError(f"t1 - t0 must be a multiple of dt, got t1={t1!r}, t0={t0!r}, "
-                             f"dt={dt!r}")
-    if saveat is None:
-        return np.array([n_total]), n_total
-    if isinstance(saveat, jax.core.Tracer):
-        raise ParameterError("saveat must be concrete (it fixes the output's shape)")
-    ts = np.asarray(saveat, dtype=float)
-    if ts.ndim != 1 or ts.size == 0 or not np.all(np.isfinite(ts)):
-        raise ParameterError(f"saveat must be a non-empty 1-D array of finite times, "
-                             f"got {saveat!r}")
-    tol = 1e-9 * max(1.0, abs(t1), abs(t0))
-    bad = (ts < t0 - tol) | (ts > t1 + tol)
-    if bad.any():
-        raise ParameterError(f"saveat times must lie in [t0, t1] = [{t0!r}, {t1!r}], got "
-                             f"{float(ts[bad][0])!r}")
-    if np.any(np.diff(ts) <= 0):
-        i = int(np.argmax(np.diff(ts) <= 0))
-        raise ParameterError(f"saveat times must be strictly increasing, got {float(ts[i])!r} then "
-                             f"{float(ts[i + 1])!r}")
-    steps = (ts - t0) / dt
-    k = np.round(steps).astype(np.int64)
-    off = np.abs(steps - k) > 1e-6
-    if off.any():
-        raise ParameterError(f"saveat times must be on the step grid t0 + k*dt (dt={dt!r}), "
-                             f"got {float(ts[off][0])!r}")
-    return k, n_total
+def _save_steps(t0: float, dt: float, *, t1: float | None, ts: Any,
+                save_every: float | None) -> tuple[np.ndarray, int]:
+    """The step indices of the saved times of :func:`jaxtissue.results.save_times` (which
+    validates them on the grid t0 + k dt), and the number of steps to the end."""
+    times, t1 = save_times(t0, t1=t1, save_every=save_every, ts=ts, step=dt)
+    return np.round((times - t0) / dt).astype(np.int64), int(round((t1 - t0) / dt))
 
 
 # What to change when a solve becomes non-finite.
@@ -190,10 +164,6 @@ def _raise_or_return(sol: Solution, throw: bool) -> Solution:
         code = sol.status.code
         return eqx.branched_error_if(sol, code != SUCCESS, jnp.clip(code - 1, 0, 1),
                                      _TRACED_FAILURES)
-    error = sol.status.error(NONFINITE_HINT)
-    if error is not None:
-        raise error
-    return sol
     error = sol.status.error(NONFINITE_HINT)
     if error is not None:
         raise error

@@ -28,9 +28,10 @@ def _hermite(y0: PyTree, f0: PyTree, y1: PyTree, f1: PyTree, theta, h) -> PyTree
     return tmap(lambda a, b, c, d: w[0] * a + w[1] * b + w[2] * c + w[3] * d, y0, f0, y1, f1)
 
 
-def solve_interpolated(f: Field, history: Callable | PyTree, t1: float, dt: float, tau: Any,
-                       args: Any = None, *, tau_max: float, t0: float = 0.0,
-                       method: str = "rk4", saveat: Any = None, throw: bool = True) -> Solution:
+def solve_interpolated(f: Field, history: Callable | PyTree, tau: Any, args: Any = None, *,
+                       t1: float | None = None, dt: float, tau_max: float, t0: float = 0.0,
+                       ts: Any = None, save_every: float | None = None, method: str = "rk4",
+                       throw: bool = True) -> Solution:
     """:func:`solve` for a delay that need not be a multiple of ``dt`` and may be traced:
     differentiable in ``tau`` (``jax.grad`` through the solve), so that a fit can free it.
 
@@ -54,7 +55,7 @@ def solve_interpolated(f: Field, history: Callable | PyTree, t1: float, dt: floa
         tau_max: the largest delay the ring holds (static).
         history: y(t) for t <= t0, a function of t (traced, so a history that depends on
             ``args`` or tau is differentiated too) or a constant pytree.
-        f, t1, dt, args, t0, method, saveat, throw: as in :func:`solve`.
+        f, args, t1, dt, t0, ts, save_every, method, throw: as in :func:`solve`.
 
     Returns:
         A :class:`Solution` whose ``state`` is None.
@@ -72,7 +73,7 @@ def solve_interpolated(f: Field, history: Callable | PyTree, t1: float, dt: floa
                                  f"{value!r}")
     fn = _as_history(history)
     y0 = tmap(lambda a: jnp.asarray(a, jnp.result_type(a, float)), fn(jnp.asarray(t0)))
-    steps, n_total = _save_steps(saveat, t0, float(t1), dt)
+    steps, n_total = _save_steps(t0, dt, t1=t1, ts=ts, save_every=save_every)
     # Slots: the oldest point a step reads is floor((t_i - tau_max - t0) / dt) >= i - R + 2.
     ring = int(math.ceil(tau_max / dt - 1e-9)) + 2
     tau = jnp.asarray(tau, jnp.result_type(float))

@@ -9,11 +9,10 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import PyTree
 
-from ..errors import ParameterError
-from .base import Field, _as_history, _concrete_float, tmap
+from ..results import save_times
+from .base import Field, Solution, Status, _as_history, _concrete_float, tmap
 
 # diffrax is imported by the reference solver alone: at the top it would add ~1 s to
 # `import jaxtissue` (which imports this package) and to every command line.
@@ -28,10 +27,10 @@ class _HistoryInterp(eqx.Module):
         return self.fn(t)
 
 
-def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float, args: Any = None,
-                    *, t0: float = 0.0, saveat: Any = None, rtol: float = 1e-10,
-                    atol: float = 1e-10, max_steps: int = 4096, solver: Any = None
-                    ) -> tuple[np.ndarray, PyTree]:
+def solve_reference(f: Field, history: Callable | PyTree, tau: float, args: Any = None, *,
+                    t1: float | None = None, t0: float = 0.0, ts: Any = None,
+                    save_every: float | None = None, rtol: float = 1e-10, atol: float = 1e-10,
+                    max_steps: int = 4096, solver: Any = None) -> Solution:
     """Adaptive reference solution by the method of steps with diffrax (Dopri8, dense output).
 
     One adaptive solve per delay interval [t0 + k tau, t0 + (k+1) tau] (the breakpoints, where
@@ -40,16 +39,18 @@ def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float,
     ``jax.enable_x64(True)`` for tight tolerances. ``solver`` is any diffrax solver with dense
     output (default ``diffrax.Dopri8()``; ``Tsit5()`` compiles faster). ``max_steps`` bounds the
     adaptive steps of one interval (diffrax allocates the dense output for all of them: memory
-    ~ 7 * max_steps * the size of y). Returns (ts, ys) at ``saveat`` (any increasing times in
-    [t0, t1]; default (t1,)).
+    ~ 7 * max_steps * the size of y).
+
+    The time arguments are keyword-only and follow :mod:`jaxtissue.results`, without a step:
+    ``ts`` may be any increasing times in [t0, t1], ``save_every`` any positive interval that
+    divides ``t1 - t0``; with neither, only t1 is saved.
+
+    Returns a :class:`Solution` with ``ts`` (S,), ``ys`` (each leaf (S, ...)), ``state`` None
+    and the :class:`Status` of the saved values.
     """
     tau = _concrete_float("tau", tau)
-    t0, t1 = float(t0), float(t1)
-    if not t1 > t0:
-        raise ParameterError(f"t1 must be > t0, got t1={t1!r}, t0={t0!r}")
-    ts = np.array([t1]) if saveat is None else np.asarray(saveat, dtype=float)
-    if ts.ndim != 1 or np.any(np.diff(ts) <= 0) or ts[0] < t0 or ts[-1] > t1:
-        raise ParameterError(f"saveat must be increasing times in [t0, t1], got {saveat!r}")
+    t0 = float(t0)
+    times, t1 = save_times(t0, t1=t1, save_every=save_every, ts=ts)
     if solver is None:
         import diffrax
 
@@ -62,12 +63,18 @@ def solve_reference(f: Field, history: Callable | PyTree, t1: float, tau: float,
         a, b = t0 + k * tau, min(t0 + (k + 1) * tau, t1)
         sol = _reference_solve(f, solver, past, y, jnp.asarray(a), jnp.asarray(b), tau, args,
                                rtol, atol, max_steps)
-        inside = ts[(ts >= a) & ((ts < b) | (k == n_intervals - 1))]
+        # The first and last intervals also take the times that save_times lets lie within
+        # rounding outside [t0, t1].
+        inside = times[((times >= a) | (k == 0)) & ((times < b) | (k == n_intervals - 1))]
         if inside.size:
             outputs.append(jax.vmap(sol.evaluate)(jnp.asarray(inside)))
         y = tmap(lambda leaf: leaf[-1], sol.ys)
         past = sol
-    return ts, tmap(lambda *a: np.concatenate([np.asarray(x) for x in a]), *outputs)
+    ys = tmap(lambda *a: jnp.concatenate(a), *outputs)
+    # A leaf with no cell axis is one cell.
+    leaves = [a if a.ndim > 1 else a[:, None] for a in jax.tree.leaves(ys)]
+    return Solution(ts=jnp.asarray(times), ys=ys, state=None,
+                    status=Status.of_values(times, *leaves))
 
 
 @eqx.filter_jit

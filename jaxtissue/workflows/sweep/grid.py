@@ -126,8 +126,8 @@ class _Group:
             x_star = steady_state(p, lone=True).x
             # throw=False: a point whose cell blows up is read from its values, not raised
             # (under vmap it would stop the whole map).
-            sol = dde.solve(cell_rhs, 1.5 * x_star, float(self.lone_t[-1]), 0.01, tau, p,
-                            method="rk4", saveat=self.lone_t, throw=False)
+            sol = dde.solve(cell_rhs, 1.5 * x_star, tau, p, dt=0.01, ts=self.lone_t,
+                            method="rk4", throw=False)
             return x_star, sol.ys
 
         nbrs, centres, box, mesh = lattice
