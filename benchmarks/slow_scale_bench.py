@@ -89,7 +89,7 @@ def separation_table(lanes: int, t1: float, tables: Tables) -> None:
         start = jt.ssa.autorepressor_counts(p, X=4)
         net = jt.ssa.autorepressor(p)
         exact = jt.ssa.simulate(net, jt.ssa.init_state(net, start, jax.random.key(7), lanes=lanes,
-                                               capacity=256), ts)
+                                               capacity=256), ts=ts)
         slow = jt.ssa.simulate_slow_scale(p, start, jax.random.key(8), lanes, ts, capacity=256)
         ratio = exact.events.sum() / slow.events.sum()
         for name, f in (("Y", slow_variable), ("X", lambda c: c[..., ix])):

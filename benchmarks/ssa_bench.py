@@ -73,8 +73,8 @@ COMPILE: dict = {}
 def jt_run(net, x0, lanes, t1, n_out, capacity=64, key=0):
     state = jt.ssa.init_state(net, x0, jax.random.key(key), lanes=lanes, capacity=capacity)
     times = np.linspace(t1 / n_out, t1, n_out)
-    first, _ = timed(lambda: jt.ssa.simulate(net, state, times, chunk=n_out), repeat=1)
-    sec, rec = timed(lambda: jt.ssa.simulate(net, state, times, chunk=n_out))
+    first, _ = timed(lambda: jt.ssa.simulate(net, state, ts=times, chunk=n_out), repeat=1)
+    sec, rec = timed(lambda: jt.ssa.simulate(net, state, ts=times, chunk=n_out))
     return sec, int(rec.events.sum()), rec, max(first - sec, 0.0)
 
 
@@ -213,7 +213,8 @@ def runs_on_grid(one, t1: float, div: int, runs: int, seed: int):
     and {tool: (runs, T) counts of X} for jaxtissue and, if ``one`` is given, bioscrape."""
     grid = np.round(np.arange(0, t1 + TAU / div / 2, TAU / div), 10)
     net = delayed_birth_death()
-    rec = jt.ssa.simulate(net, jt.ssa.init_state(net, [0], jax.random.key(seed), lanes=runs), grid[1:])
+    rec = jt.ssa.simulate(net, jt.ssa.init_state(net, [0], jax.random.key(seed), lanes=runs),
+                          ts=grid[1:])
     xs = {"jaxtissue": np.concatenate([np.zeros((runs, 1)), rec.counts[:, :, 0].T], axis=1)}
     if one is not None:
         xs["bioscrape"] = np.array([one(grid) for _ in range(runs)])

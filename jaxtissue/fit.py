@@ -1200,7 +1200,7 @@ def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int,
         if method == "ssa":
             net = autorepressor(p, with_T=with_T)
             rec = simulate(net, init_state(net, start, key_data, lanes=count, capacity=capacity),
-                           times, progress=progress)
+                           ts=times, progress=progress)
         else:
             rec = simulate_slow_scale(p, start, key_data, count, times, with_T=with_T,
                                       capacity=capacity, progress=progress)

@@ -210,7 +210,7 @@ def test_simulate_splits_lanes_and_keeps_them_split_when_queues_grow(tmp_path):
                                       jt.ssa.Reaction("death", {{"X": 1}}, {{}}, 1.0)])
         for n in (1, 2):
             st = jt.ssa.init_state(net, [0], jax.random.key(4), lanes=5, capacity=2)
-            rec = jt.ssa.simulate(net, st, np.linspace(0.5, 20, 40), devices=n, progress=False)
+            rec = jt.ssa.simulate(net, st, ts=np.linspace(0.5, 20, 40), devices=n, progress=False)
             assert rec.state.capacity >= 16 and rec.state.n_lanes == 5
             assert len(rec.state.counts.sharding.device_set) == n
             np.savez(r"{tmp_path}/d" + str(n), counts=rec.counts, events=rec.events)

@@ -98,7 +98,7 @@ def test_ssa_simulate_does_not_compile_again_for_new_rates(monkeypatch):
         net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, birth, delay=1.0),
                                   jt.ssa.Reaction("death", {"X": 1}, {}, birth / 10)])
         state = jt.ssa.init_state(net, [0], jax.random.key(0), lanes=8, capacity=64)
-        jt.ssa.simulate(net, state, np.linspace(0.5, 3.0, 6), chunk=3, progress=False, **tuning)
+        jt.ssa.simulate(net, state, ts=np.linspace(0.5, 3.0, 6), chunk=3, progress=False, **tuning)
         if birth == 10.0:
             first = len(traces)
     assert len(traces) == first <= 1

@@ -9,7 +9,9 @@ so the suite is deterministic. Expected means and variances come from closed for
 dimerisation 003-01) from the master equation solved with scipy.linalg.expm.
 """
 
+import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,7 +19,8 @@ import pytest
 import scipy.linalg
 
 import jaxtissue as jt
-from jaxtissue import CapacityError, ParameterError
+from jaxtissue import CapacityError, ParameterError, SolverError
+from jaxtissue.results import NONFINITE, SUCCESS, Result
 from jaxtissue.ssa import (Network, Reaction, advance, autorepressor, autorepressor_counts,
                            divide, init_state, simulate)
 from jaxtissue.ssa.driver import grow_capacity
@@ -42,7 +45,7 @@ def test_dsmts_001_01_birth_death():
     net = Network(("X",), [Reaction("birth", {"X": 1}, {"X": 2}, lam),
                            Reaction("death", {"X": 1}, {}, mu)])
     ts = np.array([5.0, 20.0, 50.0])
-    rec = simulate(net, init_state(net, [x0], jax.random.key(11), lanes=3000), ts, chunk=3)
+    rec = simulate(net, init_state(net, [x0], jax.random.key(11), lanes=3000), ts=ts, chunk=3)
     r = lam - mu
     mean = x0 * np.exp(r * ts)
     var = x0 * (lam + mu) / r * np.exp(r * ts) * (np.exp(r * ts) - 1)
@@ -53,7 +56,7 @@ def test_dsmts_002_01_immigration_death():
     net = Network(("X",), [Reaction("immigration", {}, {"X": 1}, 1.0),
                            Reaction("death", {"X": 1}, {}, 0.1)])
     ts = np.array([2.0, 10.0, 40.0])
-    rec = simulate(net, init_state(net, [0], jax.random.key(12), lanes=3000), ts, chunk=3)
+    rec = simulate(net, init_state(net, [0], jax.random.key(12), lanes=3000), ts=ts, chunk=3)
     mean = 10 * (1 - np.exp(-0.1 * ts))
     dsmts_check(rec.counts[:, :, 0], mean, mean, "002-01")
 
@@ -65,7 +68,7 @@ def test_dsmts_003_01_dimerisation_against_master_equation():
                                 Reaction("dissociation", {"P2": 1}, {"P": 2}, k2)],
                   convention="combinatorial")
     ts = np.array([5.0, 20.0, 50.0])
-    rec = simulate(net, init_state(net, [p0, 0], jax.random.key(13), lanes=3000), ts, chunk=3)
+    rec = simulate(net, init_state(net, [p0, 0], jax.random.key(13), lanes=3000), ts=ts, chunk=3)
     # Master equation on the states P2 = 0..50 (P = 100 - 2 P2), an independent method.
     d = np.arange(p0 // 2 + 1)
     p = p0 - 2 * d
@@ -89,7 +92,7 @@ def test_delayed_production_is_poisson():
     net = Network(("X",), [Reaction("production", {}, {"X": 1}, A, delay=tau),
                            Reaction("degradation", {"X": 1}, {}, B)])
     ts = np.array([1.0, 1.49, 2.0, 3.0, 8.0])
-    rec = simulate(net, init_state(net, [0], jax.random.key(21), lanes=3000), ts, chunk=5)
+    rec = simulate(net, init_state(net, [0], jax.random.key(21), lanes=3000), ts=ts, chunk=5)
     x = rec.counts[:, :, 0]
     assert np.all(x[:2] == 0)       # nothing completes before tau
     mean = A / B * (1 - np.exp(-B * (ts[2:] - tau)))
@@ -112,7 +115,7 @@ def test_prefilled_queue_gives_a_start_under_way():
                        pending={"production": pending})
     assert state.capacity >= n.max()  # grown to hold the pre-filled events
     ts = np.array([0.3, 1.0, 1.49, 2.0, 4.0])
-    x = simulate(net, state, ts, chunk=5).counts[:, :, 0]
+    x = simulate(net, state, ts=ts, chunk=5).counts[:, :, 0]
     mean = A / B * (1 - np.exp(-B * ts))
     dsmts_check(x, mean, mean, "pre-filled delayed production")
 
@@ -141,7 +144,7 @@ def test_consuming_channel_holds_molecules_for_tau_and_grid_is_exact():
                                         consuming=True,
                                         propensity=lambda x, rate: rate * (x["S"] > 0))])
     ts = np.array([0.5, 2.0, 3.0, 6.0])
-    rec = simulate(net, init_state(net, [M, 0], jax.random.key(22), lanes=3000), ts, chunk=4)
+    rec = simulate(net, init_state(net, [M, 0], jax.random.key(22), lanes=3000), ts=ts, chunk=4)
     S, Y = rec.counts[:, :, 0], rec.counts[:, :, 1]
     transit = M - S - Y
     dsmts_check(transit, k * np.minimum(ts, tau), k * np.minimum(ts, tau), "in transit")
@@ -164,7 +167,7 @@ def test_lone_autorepressor_balance_A_D0_equals_B_X():
     net = autorepressor(p)
     st = init_state(net, autorepressor_counts(p, X=4), jax.random.key(31), lanes=48, capacity=256)
     ts = np.arange(20.0, 60.0, 0.1)
-    rec = simulate(net, st, ts)
+    rec = simulate(net, st, ts=ts)
     X, D0 = rec.counts[:, :, 0], rec.counts[:, :, 2]
     d = (p.A * D0 - p.B * X).mean(axis=0)           # one independent value per lane
     z = np.sqrt(d.size) * d.mean() / d.std(ddof=1)
@@ -199,7 +202,7 @@ def test_mean_converges_to_dde_as_omega_grows():
     net = autorepressor(p)
     lanes = 24
     rec = simulate(net, init_state(net, autorepressor_counts(p), jax.random.key(41), lanes=lanes,
-                                   capacity=2048), ts, chunk=5)
+                                   capacity=2048), ts=ts, chunk=5)
     x = rec.counts[:, :, 0] / p.omega
     se = x.std(1, ddof=1) / np.sqrt(lanes)
     assert np.all(np.abs(x.mean(1) - ref) <= 3 * se + 0.02 * ref), (x.mean(1), ref, se)
@@ -218,8 +221,8 @@ def test_queue_growth_repeats_the_chunk_exactly():
     net = _burst_network(rate=12.0)
     ts = np.array([0.5, 1.0, 1.5, 3.0])
     key = jax.random.key(51)
-    big = simulate(net, init_state(net, [0], key, lanes=8, capacity=64), ts, chunk=2)
-    small = simulate(net, init_state(net, [0], key, lanes=8, capacity=16), ts, chunk=2)
+    big = simulate(net, init_state(net, [0], key, lanes=8, capacity=64), ts=ts, chunk=2)
+    small = simulate(net, init_state(net, [0], key, lanes=8, capacity=16), ts=ts, chunk=2)
     assert small.state.capacity == 32       # ~12 pending on average: it overflowed 16 once
     np.testing.assert_array_equal(small.counts, big.counts)
     np.testing.assert_array_equal(small.events, big.events)
@@ -231,7 +234,7 @@ def test_queue_overflow_raises_with_lane_and_capacity():
     # ~50 initiations per lane before the first completion at t = 1: every lane overflows.
     with pytest.raises(CapacityError, match=r"lane 0, delayed channel 0 \('production'\), "
                        r"t = 0\.\d+: the queue buffer is full \(capacity 8, needs at least 9\)"):
-        simulate(net, st, np.array([1.0]), grow=False)
+        simulate(net, st, ts=np.array([1.0]), grow=False)
 
 
 def test_tuning_and_chunking_do_not_change_trajectories():
@@ -316,11 +319,11 @@ def test_counts_never_negative_and_user_propensity_error():
     net = Network(("X",), [Reaction("death", {"X": 1}, {}, 1.0),
                            Reaction("bad", {"X": 1}, {}, 1.0, propensity=lambda x, k: k + 0 * x["X"])])
     with pytest.raises(ParameterError, match=r"lane \d+ went negative \(X = -1\)"):
-        simulate(net, init_state(net, [2], jax.random.key(63), lanes=4), np.array([20.0]))
+        simulate(net, init_state(net, [2], jax.random.key(63), lanes=4), ts=np.array([20.0]))
     p = jt.preset("fig4")
     net = autorepressor(p)
     rec = simulate(net, init_state(net, autorepressor_counts(p, X=5), jax.random.key(64),
-                                   lanes=4), np.linspace(0.01, 0.05, 5))
+                                   lanes=4), ts=np.linspace(0.01, 0.05, 5))
     assert rec.counts.min() >= 0
     assert np.all(rec.counts[:, :, 5] + rec.counts[:, :, 6] == p.N)   # T operators conserved
 
@@ -343,7 +346,8 @@ def test_counts_never_negative_and_user_propensity_error():
     (lambda: init_state(_burst_network(), [1, 2], jax.random.key(0)),
      r"counts must have shape \(S,\) or \(L, S\) with S = 1"),
     (lambda: simulate(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)),
-                      [1.0, 3.0, 2.0]), r"times must be strictly increasing, got times\[1\] = 3 >="),
+                      ts=[1.0, 3.0, 2.0], t1=3.0),
+     "ts must be strictly increasing, got 3.0 then 2.0"),
     (lambda: advance(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)), 1.0,
                      block=0), "block must be a positive integer, got 0"),
     (lambda: advance(_burst_network(), init_state(_burst_network(), [0], jax.random.key(0)), 1.0,
@@ -527,21 +531,21 @@ def test_one_lane_loop_wraps_small_rings_and_grows_them():
     net = _burst_network(rate=12.0)
     st = init_state(net, [0], jax.random.key(54), lanes=2, capacity=256)
     ts = np.linspace(2.0, 120.0, 60)
-    batch = simulate(net, st, ts, chunk=20)
+    batch = simulate(net, st, ts=ts, chunk=20)
     small = grow_capacity(_lane(st, 0), 16)
-    alone = simulate(net, small, ts, chunk=20)
+    alone = simulate(net, small, ts=ts, chunk=20)
     assert alone.state.capacity > 16
     np.testing.assert_array_equal(alone.counts, batch.counts[:, :1])
     np.testing.assert_array_equal(alone.events, batch.events[:1])
     with pytest.raises(CapacityError, match=r"lane 0, .* full \(capacity 16, needs at least 17\)"):
-        simulate(net, small, ts, chunk=20, grow=False)
+        simulate(net, small, ts=ts, chunk=20, grow=False)
 
 
 def test_one_lane_stops_on_a_negative_count_and_vmaps_over_keys():
     net = Network(("X",), [Reaction("death", {"X": 1}, {}, 1.0),
                            Reaction("bad", {"X": 1}, {}, 1.0, propensity=lambda x, k: k + 0 * x["X"])])
     with pytest.raises(ParameterError, match=r"lane 0 went negative \(X = -1\)"):
-        simulate(net, init_state(net, [2], jax.random.key(63)), np.array([5.0, 20.0]))
+        simulate(net, init_state(net, [2], jax.random.key(63)), ts=np.array([5.0, 20.0]))
     net = _burst_network(rate=5.0)
     run = jax.jit(lambda key: jt.ssa.advance_grid(
         net, init_state(net, [0], key, lanes=1), jnp.array([1.5, 4.0]))[1])
@@ -574,3 +578,75 @@ def test_narrowing_the_batch_does_not_change_trajectories(delayed):
     for f in ("t", "counts", "rng", "head", "tail", "events", "overflow", "negative"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     np.testing.assert_array_equal(a.queue[..., :-1], b.queue[..., :-1])
+
+
+# --- times and result (the convention of jaxtissue.results) ---
+
+def test_save_every_gives_exactly_the_counts_of_the_same_ts():
+    net = _burst_network(rate=12.0)
+    st = init_state(net, [0], jax.random.key(81), lanes=8, capacity=16)
+    given = simulate(net, st, ts=0.5 * np.arange(11), chunk=3)
+    every = simulate(net, st, save_every=0.5, t1=5.0, chunk=3)
+    np.testing.assert_array_equal(every.ts, given.ts)
+    np.testing.assert_array_equal(every.counts, given.counts)
+    np.testing.assert_array_equal(every.events, given.events)
+    # The start is the state's clock: a continued run saves from there.
+    more = simulate(net, every.state, save_every=1.0, t1=8.0)
+    np.testing.assert_array_equal(more.ts, [5.0, 6.0, 7.0, 8.0])
+    np.testing.assert_array_equal(more.counts,
+                                  simulate(net, given.state, ts=[5.0, 6.0, 7.0, 8.0]).counts)
+
+
+def test_the_run_ends_at_t1_past_the_last_saved_time():
+    net = _burst_network(rate=12.0)
+    st = init_state(net, [0], jax.random.key(82), lanes=4, capacity=16)
+    short = simulate(net, st, ts=[1.0, 2.0], t1=3.0)
+    full = simulate(net, st, ts=[1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(short.ts, [1.0, 2.0])
+    np.testing.assert_array_equal(short.counts, full.counts[:2])
+    np.testing.assert_array_equal(short.events, full.events)
+    np.testing.assert_array_equal(np.asarray(short.state.t), np.full(4, 3.0))
+
+
+def test_times_are_keyword_only_and_exclusive():
+    net = _burst_network()
+    st = init_state(net, [0], jax.random.key(0), lanes=2)
+    with pytest.raises(TypeError):
+        simulate(net, st, np.array([1.0, 2.0]))
+    with pytest.raises(ParameterError, match="save_every or ts, not both"):
+        simulate(net, st, ts=[1.0, 2.0], save_every=1.0, t1=2.0)
+    with pytest.raises(ParameterError, match="save_every \\(or ts\\) is needed"):
+        simulate(net, st, t1=2.0)
+
+
+def test_result_is_a_result_with_ts_first_and_status_last():
+    net = _burst_network(rate=5.0)
+    rec = simulate(net, init_state(net, [0], jax.random.key(83), lanes=2), ts=[1.0, 2.0])
+    assert isinstance(rec, Result) and isinstance(rec, jt.ssa.SSARun)
+    names = [f.name for f in dataclasses.fields(rec)]
+    assert names == ["ts", "counts", "events", "state", "status"]
+    assert rec.ok and int(rec.status.code) == SUCCESS and rec.check() is rec
+
+
+def test_a_non_finite_propensity_is_reported_in_the_status():
+    # A NaN rate set after the network's checks: the engine draws no reaction for that lane
+    # and goes on, so only the status tells.
+    net = Network(("X",), [Reaction("birth", {}, {"X": 1}, 2.0),
+                           Reaction("death", {"X": 1}, {}, 0.5)])
+    bad = eqx.tree_at(lambda n: n.rates, net, jnp.array([[2.0, 0.5], [2.0, 0.5], [np.nan, 0.5]]))
+    st = init_state(bad, [3], jax.random.key(84), lanes=3)
+    rec = simulate(bad, st, ts=[1.0, 2.0, 3.0], chunk=2)
+    assert not rec.ok and int(rec.status.code) == NONFINITE
+    assert int(rec.status.cell) == 2 and float(rec.status.t) == 1.0
+    with pytest.raises(SolverError, match="non-finite .* at t = 1 in cell 2"):
+        rec.check()
+    # A user propensity that is NaN at X = 0: lane 0 reaches 0 between 1 and 2 and stays.
+    nan_at_0 = Network(("X",), [
+        Reaction("birth", {}, {"X": 1}, 1.0,
+                 propensity=lambda x, k: k * jnp.where(x["X"] > 0, 1.0, jnp.nan)),
+        Reaction("death", {"X": 1}, {}, 1.0)])
+    rec = simulate(nan_at_0, init_state(nan_at_0, [2], jax.random.key(1), lanes=3),
+                   ts=[1.0, 2.0, 3.0, 4.0, 5.0])
+    first = np.argmax(rec.counts[:, :, 0] == 0, axis=0)
+    lane = int(np.argmin(np.where((rec.counts[:, :, 0] == 0).any(0), first, 99)))
+    assert int(rec.status.cell) == lane and float(rec.status.t) == rec.ts[first[lane]]

@@ -44,29 +44,29 @@ def _interrupt_after(monkeypatch, calls):
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
     net, path = _network(), tmp_path / "run.npz"
-    ref = jt.ssa.simulate(net, _start(), TIMES, chunk=3)
+    ref = jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3)
     assert ref.state.capacity > 2 and ref.events.sum() > 200      # the queues grew
     real = _interrupt_after(monkeypatch, 6)
     with pytest.raises(KeyboardInterrupt):
-        jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path, checkpoint_every=0)
+        jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path, checkpoint_every=0)
     monkeypatch.setattr(driver, "_chunk", real)
     _, meta = load_checkpoint(path, (_start(), np.zeros((0, 4, 1), np.int32),
                                      np.zeros(4, np.int64)))
     assert 0 < meta["chunks_done"] < meta["chunks"] == 8
-    _same(jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), ref)
+    _same(jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path), ref)
 
 
 def test_finished_checkpoint_is_read_back_without_running(tmp_path, monkeypatch):
     net, path = _network(), tmp_path / "run.npz"
-    first = jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
+    first = jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path)
     _interrupt_after(monkeypatch, 1)            # any chunk call would now fail
-    _same(jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path), first)
+    _same(jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path), first)
 
 
 @pytest.mark.parametrize("change", ["seed", "grid", "chunk", "rate"])
 def test_checkpoint_of_another_run_is_refused(tmp_path, change):
     net, path = _network(), tmp_path / "run.npz"
-    jt.ssa.simulate(net, _start(), TIMES, chunk=3, checkpoint=path)
+    jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path)
     state, times, chunk = _start(), TIMES, 3
     if change == "seed":
         state = _start(seed=4)
@@ -78,16 +78,16 @@ def test_checkpoint_of_another_run_is_refused(tmp_path, change):
         net = jt.ssa.Network(("X",), [jt.ssa.Reaction("birth", {}, {"X": 1}, 6.5, delay=1.0),
                                   jt.ssa.Reaction("death", {"X": 1}, {}, 1.0)])
     with pytest.raises(jt.ParameterError, match="belongs to another run"):
-        jt.ssa.simulate(net, state, times, chunk=chunk, checkpoint=path)
+        jt.ssa.simulate(net, state, ts=times, chunk=chunk, checkpoint=path)
 
 
 def test_unreadable_checkpoint_and_bad_interval_are_errors(tmp_path):
     path = tmp_path / "run.npz"
     path.write_bytes(b"not a checkpoint")
     with pytest.raises(jt.ParameterError, match="not a readable jaxtissue checkpoint"):
-        jt.ssa.simulate(_network(), _start(), TIMES, chunk=3, checkpoint=path)
+        jt.ssa.simulate(_network(), _start(), ts=TIMES, chunk=3, checkpoint=path)
     with pytest.raises(jt.ParameterError, match="checkpoint_every must be >= 0"):
-        jt.ssa.simulate(_network(), _start(), TIMES, checkpoint=tmp_path / "b.npz",
+        jt.ssa.simulate(_network(), _start(), ts=TIMES, checkpoint=tmp_path / "b.npz",
                     checkpoint_every=-1)
 
 

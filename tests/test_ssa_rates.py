@@ -32,7 +32,7 @@ def test_per_lane_rates_equal_to_the_shared_ones_give_the_same_trajectory(lanes)
     tiled = eqx.tree_at(lambda n: n.rates, shared, np.tile(shared.rates, (lanes, 1)))
     assert tiled.rates.shape == (lanes, 4)
     st = init_state(shared, [3, 0], jax.random.key(1), lanes=lanes)
-    want, got = simulate(shared, st, TIMES, chunk=3), simulate(tiled, st, TIMES, chunk=3)
+    want, got = simulate(shared, st, ts=TIMES, chunk=3), simulate(tiled, st, ts=TIMES, chunk=3)
     same_record(got, want)
     jax.tree_util.tree_map(np.testing.assert_array_equal, got.state, want.state)
     # Numpy rates closed over by jit (constants, not traced) take the same path.
@@ -49,19 +49,19 @@ def test_lanes_with_different_rates_match_separate_runs():
     mixed = delayed_network(birth, death)
     assert mixed.rates.shape == (lanes, 4)
     st = init_state(mixed, [3, 0], jax.random.key(2), lanes=lanes)
-    got = simulate(mixed, st, TIMES, chunk=4)
+    got = simulate(mixed, st, ts=TIMES, chunk=4)
     for which, b, d in ((fast, 40.0, 2.0), (~fast, 5.0, 0.5)):
-        same_record(got, simulate(delayed_network(b, d), st, TIMES, chunk=4), which)
+        same_record(got, simulate(delayed_network(b, d), st, ts=TIMES, chunk=4), which)
     assert got.counts[-1, fast, 0].mean() > 2 * got.counts[-1, ~fast, 0].mean()
     # The auto-repressor with one system size per cell (volume-dependent omega).
     p = jt.replace_params(jt.preset("fig4"), omega=np.array([1.0, 2.0, 0.5]))
     net = jt.ssa.autorepressor(p)
     assert net.rates.shape == (3, 10)
     start = init_state(net, jt.ssa.autorepressor_counts(p, X=5), jax.random.key(3), lanes=3)
-    rec = simulate(net, start, [0.001, 0.002])
+    rec = simulate(net, start, ts=[0.001, 0.002])
     for i, omega in enumerate([1.0, 2.0, 0.5]):
         alone = jt.ssa.autorepressor(jt.replace_params(jt.preset("fig4"), omega=omega))
-        same_record(rec, simulate(alone, start, [0.001, 0.002]), [i])
+        same_record(rec, simulate(alone, start, ts=[0.001, 0.002]), [i])
 
 
 def test_per_lane_rates_must_match_the_lanes():

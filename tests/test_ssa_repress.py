@@ -48,7 +48,7 @@ def test_thinned_birth_with_a_fixed_signal_is_poisson_and_the_drops_are_binomial
                        np.zeros(lanes, int)], axis=1)
     net = held_network()
     state = init_state(net, counts, jax.random.key(7), capacity=128)
-    rec = simulate(net, state, [25.0])
+    rec = simulate(net, state, ts=[25.0])
     X = np.asarray(rec.counts[-1, :, 0]).reshape(3, -1)
     kept = np.asarray(rec.counts[-1, :, 2]).reshape(3, -1).sum(axis=1)
     done = np.asarray(rec.state.head[0]).reshape(3, -1).sum(axis=1)
@@ -294,7 +294,8 @@ def test_slow_scale_with_repress_equals_the_exact_engine():
     lanes, ts = 64, np.arange(20.0, 120.0, 0.25)
     start = autorepressor_counts(p, X=4)
     net = autorepressor(p)
-    exact = simulate(net, init_state(net, start, jax.random.key(41), lanes=lanes, capacity=256), ts)
+    exact = simulate(net, init_state(net, start, jax.random.key(41), lanes=lanes, capacity=256),
+                     ts=ts)
     slow = simulate_slow_scale(p, start, jax.random.key(42), lanes, ts, capacity=256)
     other = simulate_slow_scale(p.replace(signal="convert"), start, jax.random.key(43), lanes, ts,
                                 capacity=256)

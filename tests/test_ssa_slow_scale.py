@@ -126,7 +126,7 @@ def test_fast_law_equals_the_exact_engine_on_the_fast_subsystem():
     Y = 14
     lanes = 3000
     start = np.array([Y, 0, 1, 0, 0, 2, 0])
-    rec = simulate(net, init_state(net, start, jax.random.key(3), lanes=lanes), [0.05])
+    rec = simulate(net, init_state(net, start, jax.random.key(3), lanes=lanes), ts=[0.05])
     c = rec.counts[0]
     assert np.all(slow_variable(c) == Y)
     states, _ = fast_states(Y, 2)
@@ -249,7 +249,7 @@ def test_overflow_grows_the_table_and_gives_the_large_table_run():
     # With the run's table, no lane is flagged; a too-small table is flagged, not clipped.
     net = slow_scale_network(p, 6)
     rec = simulate(net, init_state(net, [4, 0, 0], jax.random.key(8), lanes=16, capacity=256),
-                   ts)
+                   ts=ts)
     assert rec.counts[-1, :, SLOW_SPECIES.index("overflow")].any()
 
 
@@ -283,7 +283,7 @@ def run_both(p, lanes, ts, key, start_X=4, capacity=256):
     start = jt.ssa.autorepressor_counts(p, X=start_X)
     net = autorepressor(p)
     exact = simulate(net, init_state(net, start, jax.random.key(key), lanes=lanes,
-                                     capacity=capacity), ts)
+                                     capacity=capacity), ts=ts)
     slow = simulate_slow_scale(p, start, jax.random.key(key + 1), lanes, ts, capacity=capacity)
     return exact, slow
 

@@ -1,6 +1,6 @@
-"""Chunked host driver of the SSA: records on an output grid, grows queues, loses no event.
+"""Chunked host driver of the SSA: records at the saved times, grows queues, loses no event.
 
-A jitted chunk advances all lanes through a few grid times (``lax.scan`` over
+A jitted chunk advances all lanes through a few saved times (``lax.scan`` over
 :func:`~jaxtissue.ssa.engine.advance`) and records the counts at each; the chunks run on
 :func:`jaxtissue.driver.run_chunks`. Between chunks the host shows progress, and checks the
 overflow flags (:func:`overflow`): when a lane's queue was full, the chunk is
@@ -16,66 +16,61 @@ checkpoint of the same run resumes from it and gives exactly the uninterrupted r
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .. import devices as dv
 from .._typing import Count
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError
 from ..io import fingerprint
+from ..results import Result, Status, save_times
 from ..validation import check_positive_int
 from . import queue as q
 from .engine import SSAState, advance_grid, default_tuning, lane_axes
 from .network import Network
 
 
-class Record(NamedTuple):
+class SSARun(Result):
     """Output of :func:`simulate`.
 
     Attributes:
-        times: (T,) the output grid.
-        counts: (T, L, S) int32 numpy array, counts at each grid time (after all events
+        ts: (T,) the saved times.
+        counts: (T, L, S) int32 numpy array, counts at each saved time (after all events
             strictly before it), time first as in every engine's output.
-        state: the final :class:`SSAState` (continue from it with another call).
         events: (L,) int64 numpy array, events per lane during the call (reactions fired plus
             delayed completions).
+        state: the final :class:`SSAState`, at ``t1`` (continue from it with another call).
+        status: :data:`~jaxtissue.results.NONFINITE` when the total propensity of a lane was
+            not finite at a saved time or at ``t1`` (a user propensity, or a NaN or infinite
+            rate set on the network after its checks): the engine takes such a total for no
+            reaction, so that lane's counts from then on are not meaningful. ``t`` is the first
+            such time and ``cell`` the lane. Only the recorded counts are checked: a total that
+            is not finite only between two of them goes unseen.
     """
 
-    times: np.ndarray
+    ts: np.ndarray
     counts: np.ndarray
-    state: SSAState
     events: np.ndarray
+    state: SSAState
+    status: Status
 
 
 @partial(jax.jit, static_argnames=("block", "inner", "tail"))
 def _chunk(network: Network, state: SSAState, times: Float[Array, " k"], block: int, inner: int,
            tail: int):
-    return advance_grid(network, state, times, block=block, inner=inner, tail=tail)
-
-
-def check_grid(times, t_start=None) -> np.ndarray:
-    """Validate an output grid: 1-d, finite, strictly increasing, not before ``t_start``."""
-    arr = np.asarray(times, dtype=float)
-    if arr.ndim != 1 or arr.size == 0:
-        raise ParameterError(f"times must be a non-empty 1-d grid, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"times must be finite, got {arr!r}")
-    bad = np.flatnonzero(np.diff(arr) <= 0)
-    if bad.size:
-        i = int(bad[0])
-        raise ParameterError(f"times must be strictly increasing, got times[{i}] = {arr[i]:g} "
-                             f">= times[{i + 1}] = {arr[i + 1]:g}")
-    if t_start is not None and arr[0] < t_start:
-        raise ParameterError(f"times start at {arr[0]:g}, before the state's clock {t_start:g}")
-    return arr
+    state, counts = advance_grid(network, state, times, block=block, inner=inner, tail=tail)
+    # The engine reads a total propensity that is not finite as no reaction at all (it draws
+    # no waiting time from it): the lane goes on without failing, so the failure is reported.
+    total = jax.vmap(lambda c: network.propensities(c.T.astype(times.dtype)).sum(axis=0))(counts)
+    return state, (counts, Status.of_values(times, total))
 
 
 def grow_capacity(state: SSAState, capacity: int) -> SSAState:
@@ -114,20 +109,29 @@ def grow_lanes(state: SSAState, lanes: Count) -> SSAState:
         negative=append(state.negative, 0, False))
 
 
-def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
-             chunk: Count | None = None, progress: bool | None = None,
+def simulate(network: Network, state: SSAState, *,
+             ts: Float[ArrayLike, " T"] | Sequence[float] | None = None, t1: float | None = None,
+             save_every: float | None = None, grow: bool = True, chunk: Count | None = None,
+             progress: bool | None = None,
              block: Count | None = None, inner: Count | None = None, tail: Count | None = None,
              checkpoint: str | Path | None = None, checkpoint_every: float = 60.0,
-             devices: Count | None = None) -> Record:
-    """Run all lanes through the output grid ``times`` and record the counts there.
+             devices: Count | None = None) -> SSARun:
+    """Run all lanes from the state's clock to ``t1`` and record the counts at the saved times.
+
+    The times follow :mod:`jaxtissue.results`: the start t0 is the state's clock (the latest
+    of its lanes' clocks), and either ``save_every`` (with ``t1``: t0, t0 + save_every, ...,
+    t1) or ``ts`` (exactly those times; the run ends at ``t1``, by default ``ts[-1]``) is
+    required.
 
     Args:
         network: the reaction network.
-        state: the start state (e.g. :func:`init_state`); its clocks must not be after times[0].
-        times: (T,) strictly increasing output times.
+        state: the start state (e.g. :func:`init_state`).
+        ts: (T,) strictly increasing saved times in [t0, t1].
+        t1: the end time.
+        save_every: the interval between saved times, instead of ``ts``.
         grow: on a queue overflow, double the capacity and repeat the chunk (default), else
             raise CapacityError.
-        chunk: steps per jitted chunk, a step being one output time (default: about 50
+        chunk: steps per jitted chunk, a step being one saved time (default: about 50
             chunks in all).
         progress: show a progress bar (None: only on a terminal, see driver.progress).
         block, inner, tail: loop tuning of :func:`advance` (speed only). When all three are
@@ -137,31 +141,43 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
         checkpoint: optional ``.npz`` file holding the run so far. It is written after a chunk
             when ``checkpoint_every`` seconds (wall clock) have passed since the last write, and
             after the last chunk. If the file exists when the call starts, the run resumes from
-            it, provided it belongs to the same run (network, start state, grid and chunk; a
+            it, provided it belongs to the same run (network, start state, times and chunk; a
             user propensity function counts by its name); else a ParameterError names the file.
             The resumed result equals the uninterrupted one exactly.
         checkpoint_every: seconds between checkpoint writes (0: after every chunk).
         devices: the lanes are split over this many of the local devices (None: all of them;
             :func:`jaxtissue.devices.shard_batch`, padded with copies of the last lane, which
-            the record leaves out). Each lane gives the same bits on any number of devices.
+            the result leaves out). Each lane gives the same bits on any number of devices.
+
+    Returns an :class:`SSARun`. A non-finite propensity is reported in its ``status``; these
+    failures raise instead: a full queue with ``grow=False`` (CapacityError, naming the lane
+    and the capacity it needs) and a count driven negative by a user propensity
+    (ParameterError, naming the lane, the species and the time).
     """
-    grid = check_grid(times, float(np.max(np.asarray(state.t))))
+    if isinstance(ts, (list, tuple)):     # save_times takes arrays
+        ts = np.asarray(ts, float)
+    grid, t1 = save_times(float(np.max(np.asarray(state.t))), t1=t1, save_every=save_every,
+                          ts=ts, default="required")
+    # Past the last saved time the lanes still run to t1, through one more step whose counts
+    # are not kept.
+    steps = grid if t1 <= grid[-1] else np.append(grid, t1)
     lanes, split = state.n_lanes, dv.split_mesh(devices)
     run_id = (network, state)
     if split is not None:
         state = dv.shard_batch(state, split, lane_axes(state))
         run_id += (state.n_lanes,)      # a checkpoint holds the padded lanes
-    T = grid.size
+    T = steps.size
     if chunk is None:
         chunk = max(1, -(-T // 50))
     check_positive_int("chunk", chunk)
     n_chunks = -(-T // chunk)
     # Pad the last chunk with the final time (advancing to the current time is a no-op), so
     # every chunk has the same shape and compiles once.
-    padded = np.concatenate([grid, np.full(n_chunks * chunk - T, grid[-1])])
+    padded = np.concatenate([steps, np.full(n_chunks * chunk - T, steps[-1])])
     dtype = state.t.dtype
     out = []
     events = np.zeros(state.n_lanes, np.int64)
+    status = [Status.success()]
     tune = {"on": block is None and inner is None and tail is None}
     if tune["on"]:
         # Until the first chunk has measured it: the share the propensities give now (each
@@ -171,10 +187,11 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
         tune["loop"] = block, inner, tail
 
     def advance_chunk(s, c):
-        ts = np.asarray(padded[c * chunk:(c + 1) * chunk], dtype)    # no eager XLA op
-        return _chunk(network, s, ts, *tune["loop"])
+        times = np.asarray(padded[c * chunk:(c + 1) * chunk], dtype)    # no eager XLA op
+        return _chunk(network, s, times, *tune["loop"])
 
-    def record(start, new, counts, c):
+    def record(start, new, out_c, c):
+        counts, chunk_status = out_c
         _check_negative(network, new)
         step_events = (np.asarray(new.events).astype(np.int64)
                        - np.asarray(start.events)) % 2 ** 32
@@ -185,22 +202,26 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
                          for a, b in ((start.head, new.head), (start.tail, new.tail)))
             tune["loop"] = _tuning(start.n_lanes, queued, step_events.sum())
         out.append(np.asarray(counts))
+        # Chunks come in time order: the first failed one holds the first failure.
+        if status[0].ok:
+            status[0] = chunk_status
 
     def snapshot(s):
         out[:] = [np.concatenate(out)]
-        return s, out[0], events
+        return s, out[0], events, status[0]
 
     def restore(tree):
-        s, done, saved_events = tree
+        s, done, saved_events, saved_status = tree
         out[:] = [done]
         events[:] = saved_events
+        status[0] = saved_status
         return s
 
     ckpt = None
     if checkpoint is not None:
         ckpt = Checkpoint(checkpoint, "jaxtissue.ssa.simulate",
                           fingerprint(*run_id, padded, chunk), checkpoint_every)
-    like = (state, np.zeros((0,) + state.counts.shape, state.counts.dtype), events)
+    like = (state, np.zeros((0,) + state.counts.shape, state.counts.dtype), events, status[0])
     state = run_chunks(state, n_chunks, advance_chunk, overflow=lambda s, _: overflow(network, s),
                        grow=_grow if grow else None, record=record, checkpoint=ckpt,
                        snapshot=snapshot, restore=restore, like=like,
@@ -209,8 +230,8 @@ def simulate(network: Network, state: SSAState, times, *, grow: bool = True,
                        desc="ssa", progress=progress)
     if split is not None:
         state = dv.unpad(state, lanes, lane_axes(state))
-    return Record(times=grid, counts=np.concatenate(out)[:T, :lanes], state=state,
-                  events=events[:lanes])
+    return SSARun(ts=grid, counts=np.concatenate(out)[:grid.size, :lanes],
+                  events=events[:lanes], state=state, status=status[0])
 
 
 def overflow(network: Network, state: SSAState) -> Overflow | None:

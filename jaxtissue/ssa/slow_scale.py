@@ -47,7 +47,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 from ..errors import CapacityError, ParameterError
 from ..params import KineticParams
 from ..validation import check_count, check_positive_int
-from .driver import Record, simulate
+from .driver import SSARun, simulate
 from .engine import SSAState, init_state
 from .engine import divide as divide_lanes
 from .network import (AUTOREPRESSOR_SPECIES, Network, Reaction, signal_reaction,
@@ -467,7 +467,7 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
         law = fast_law(law_params(params, with_T), y_max, exact_below)
         net = slow_scale_network(params, y_max, with_T=with_T, law=law)
         state = init_state(net, counts0, k_slow, lanes=lanes, capacity=capacity, pending=pending)
-        rec: Record = simulate(net, state, times, progress=progress, checkpoint=checkpoint,
+        rec: SSARun = simulate(net, state, ts=times, progress=progress, checkpoint=checkpoint,
                                **tuning)
         over = np.asarray(rec.state.counts[:, SLOW_SPECIES.index("overflow")])
         if not over.any():
@@ -481,7 +481,7 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
     # Drawn in (lanes, times) order, which keeps the draws of a key as they always were.
     fast = jax.tree.map(lambda a: a.T, _sample(law, jnp.asarray(Y.T), k_fast))
     counts = full_counts(n_sites(params), Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
-    return SlowScaleRecord(times=rec.times, counts=counts, Y=Y, state=rec.state,
+    return SlowScaleRecord(times=rec.ts, counts=counts, Y=Y, state=rec.state,
                            events=rec.events, y_max=y_max, law=law)
 
 

@@ -187,7 +187,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
         if checkpoint is not None and jax.process_count() > 1:
             path = Path(checkpoint)
             checkpoint = path.with_name(f"{path.stem}.process{jax.process_index()}{path.suffix}")
-        rec = simulate(net, state, times, checkpoint=checkpoint, devices=devices,
+        rec = simulate(net, state, ts=times, checkpoint=checkpoint, devices=devices,
                        progress=progress if jax.process_index() == 0 else False)
         counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events  # lanes first
     else:
