@@ -90,7 +90,7 @@ def separation_table(lanes: int, t1: float, tables: Tables) -> None:
         net = jt.ssa.autorepressor(p)
         exact = jt.ssa.simulate(net, jt.ssa.init_state(net, start, jax.random.key(7), lanes=lanes,
                                                capacity=256), ts=ts)
-        slow = jt.ssa.simulate_slow_scale(p, start, jax.random.key(8), lanes, ts, capacity=256)
+        slow = jt.ssa.simulate_slow_scale(p, start, jax.random.key(8), lanes, ts=ts, capacity=256)
         ratio = exact.events.sum() / slow.events.sum()
         for name, f in (("Y", slow_variable), ("X", lambda c: c[..., ix])):
             e, s = (f(r.counts).astype(float) for r in (exact, slow))

@@ -1202,7 +1202,7 @@ def synthetic_traces(params: KineticParams, dt: float, samples: int, count: int,
             rec = simulate(net, init_state(net, start, key_data, lanes=count, capacity=capacity),
                            ts=times, progress=progress)
         else:
-            rec = simulate_slow_scale(p, start, key_data, count, times, with_T=with_T,
+            rec = simulate_slow_scale(p, start, key_data, count, ts=times, with_T=with_T,
                                       capacity=capacity, progress=progress)
         x = np.asarray(rec.counts[:, :, 0], float).T / omega
     if noise > 0:

@@ -191,7 +191,7 @@ def lone_cell_spectrum(params: KineticParams, key, seeds: int = 200, t1: float =
                        progress=progress if jax.process_index() == 0 else False)
         counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events  # lanes first
     else:
-        rec = simulate_slow_scale(p, start, key, seeds, times, with_T=False,
+        rec = simulate_slow_scale(p, start, key, seeds, ts=times, with_T=False,
                                   capacity=capacity, progress=progress, checkpoint=checkpoint)
         counts, lane_events = rec.counts.transpose(1, 0, 2), rec.events
     # Each process turns its own lanes into spectra and only those are gathered: the counts

@@ -296,8 +296,8 @@ def test_slow_scale_with_repress_equals_the_exact_engine():
     net = autorepressor(p)
     exact = simulate(net, init_state(net, start, jax.random.key(41), lanes=lanes, capacity=256),
                      ts=ts)
-    slow = simulate_slow_scale(p, start, jax.random.key(42), lanes, ts, capacity=256)
-    other = simulate_slow_scale(p.replace(signal="convert"), start, jax.random.key(43), lanes, ts,
+    slow = simulate_slow_scale(p, start, jax.random.key(42), lanes, ts=ts, capacity=256)
+    other = simulate_slow_scale(p.replace(signal="convert"), start, jax.random.key(43), lanes, ts=ts,
                                 capacity=256)
     species = jt.ssa.network.AUTOREPRESSOR_SPECIES
     far = 0.0

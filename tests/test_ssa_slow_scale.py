@@ -240,8 +240,8 @@ def test_overflow_grows_the_table_and_gives_the_large_table_run():
     p = jt.preset("fig2b")
     ts = np.arange(5.0, 40.0, 0.5)
     start = jt.ssa.autorepressor_counts(p, X=4)
-    small = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=16)
-    large = simulate_slow_scale(p, start, jax.random.key(8), 16, ts, y_max=small.y_max)
+    small = simulate_slow_scale(p, start, jax.random.key(8), 16, ts=ts, y_max=16)
+    large = simulate_slow_scale(p, start, jax.random.key(8), 16, ts=ts, y_max=small.y_max)
     assert small.y_max > 16 and small.Y.max() > 16
     np.testing.assert_array_equal(small.Y, large.Y)
     np.testing.assert_array_equal(small.counts, large.counts)
@@ -258,13 +258,13 @@ def test_bad_input_names_what_is_wrong():
     with pytest.raises(ParameterError, match="y_max"):
         fast_law(p, 0)
     with pytest.raises(ParameterError, match="start"):
-        simulate_slow_scale(p, np.zeros((3, 5)), jax.random.key(0), 3, [1.0])
+        simulate_slow_scale(p, np.zeros((3, 5)), jax.random.key(0), 3, ts=[1.0])
     with pytest.raises(ParameterError, match="start"):
-        simulate_slow_scale(p, {"Y": 3, "Z": 1}, jax.random.key(0), 1, [1.0])
+        simulate_slow_scale(p, {"Y": 3, "Z": 1}, jax.random.key(0), 1, ts=[1.0])
     with pytest.raises(ParameterError, match="N"):
         fast_law(p.replace(N=1.5), 8)
     with pytest.raises(ParameterError, match="lanes"):
-        simulate_slow_scale(p, np.zeros((3, 7), int), jax.random.key(0), 4, [1.0])
+        simulate_slow_scale(p, np.zeros((3, 7), int), jax.random.key(0), 4, ts=[1.0])
 
 
 # --- the reduced process against the exact engine ---
@@ -284,7 +284,7 @@ def run_both(p, lanes, ts, key, start_X=4, capacity=256):
     net = autorepressor(p)
     exact = simulate(net, init_state(net, start, jax.random.key(key), lanes=lanes,
                                      capacity=capacity), ts=ts)
-    slow = simulate_slow_scale(p, start, jax.random.key(key + 1), lanes, ts, capacity=capacity)
+    slow = simulate_slow_scale(p, start, jax.random.key(key + 1), lanes, ts=ts, capacity=capacity)
     return exact, slow
 
 
@@ -307,7 +307,7 @@ def test_slow_scale_balance_A_D0_equals_B_X():
     # At stationarity total protein is made at rate A<D0> and lost at rate B<X>.
     p = jt.preset("fig2b")
     slow = simulate_slow_scale(p, jt.ssa.autorepressor_counts(p, X=4), jax.random.key(21), 100,
-                               np.arange(30.0, 400.0, 0.5))
+                               ts=np.arange(30.0, 400.0, 0.5))
     c = slow.counts.astype(float)
     d = (p.A * c[:, :, IDX["D0"]] - p.B * c[:, :, IDX["X"]]).mean(axis=0)
     z = math.sqrt(d.size) * d.mean() / d.std(ddof=1)

@@ -19,9 +19,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike
 
 from .. import dde
-from ..kinetics import cell_rhs, steady_state
+from ..kinetics import steady_state
 from ..params import KineticParams
 from ..kinetics import lna_params
 
@@ -107,7 +108,7 @@ def history_table(params: KineticParams, alive: np.ndarray, key, dt: float,
     return x, np.where(alive, theta, 0.0)
 
 
-def deterministic_state(x: np.ndarray, theta0: np.ndarray, tau: float, dt: float,
+def deterministic_state(x: ArrayLike, theta0: ArrayLike, tau: float, dt: float,
                         method: str, share: bool = False) -> dde.DDEState:
     """The delay solver's start from a history table (rows at s_k = -tau + k dt; the last row
     is t = 0): linear interpolation between rows (RK4's midpoints), exact on the grid.

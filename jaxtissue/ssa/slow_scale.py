@@ -46,6 +46,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from ..errors import CapacityError, ParameterError
 from ..params import KineticParams
+from ..results import Result, Status
 from ..validation import check_count, check_positive_int
 from .driver import SSARun, simulate
 from .engine import SSAState, init_state
@@ -274,7 +275,7 @@ def _approximate_dimers(law: FastLaw, n, v):
 _sample = jax.jit(sample_fast_state)
 
 
-def slow_variable(counts) -> np.ndarray:
+def slow_variable(counts) -> np.ndarray | np.integer:
     """Y = X + 2 XD + 2 D1 + D1T of auto-repressor counts (..., 7) (species in
     ``AUTOREPRESSOR_SPECIES`` order)."""
     c = np.asarray(counts)
@@ -378,29 +379,32 @@ def default_y_max(params: KineticParams, Y0=0) -> int:
     return int(64 * math.ceil(2 * y / 64))
 
 
-class SlowScaleRecord(NamedTuple):
+class SlowScaleRecord(Result):
     """Output of :func:`simulate_slow_scale`.
 
     Attributes:
-        times: (T,) the output grid.
+        ts: (T,) the output grid.
         counts: (T, L, 7) int32, counts of ``species`` at each grid time: Y and T from the slow
             process, X, XD, D0, D1, D0T, D1T drawn from the fast law given Y.
         Y: (T, L) int32, the slow variable X + 2 XD + 2 D1 + D1T.
-        state: the final :class:`SSAState` of the slow network (continue from it).
         events: (L,) int64, slow events per lane (reactions fired plus delayed completions).
-        y_max: the table size the run ended with.
-        law: the tables (:class:`FastLaw`) of that size.
-        species: ``AUTOREPRESSOR_SPECIES``, the order of the count axis.
+        state: the final :class:`SSAState` of the slow network (continue from it).
+        law: the tables (:class:`FastLaw`) the run ended with.
+        status: the slow run's :class:`~jaxtissue.results.Status` (see
+            :class:`~jaxtissue.ssa.SSARun`).
+        y_max: the table size the run ended with (static).
+        species: ``AUTOREPRESSOR_SPECIES``, the order of the count axis (static).
     """
 
-    times: np.ndarray
+    ts: np.ndarray
     counts: np.ndarray
     Y: np.ndarray
-    state: SSAState
     events: np.ndarray
-    y_max: int
+    state: SSAState
     law: FastLaw
-    species: tuple[str, ...] = AUTOREPRESSOR_SPECIES
+    status: Status
+    y_max: int = eqx.field(static=True, default=0)
+    species: tuple[str, ...] = eqx.field(static=True, default=AUTOREPRESSOR_SPECIES)
 
 
 def _start(start, lanes):
@@ -430,12 +434,14 @@ def _start(start, lanes):
 
 
 def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: int | None,
-                        times, *, y_max: int | None = None,
+                        *, ts=None, t1: float | None = None, save_every: float | None = None,
+                        y_max: int | None = None,
                         with_T: bool | None = None, capacity: int | None = None,
                         pending: Mapping[str, Any] | None = None,
                         exact_below: int = EXACT_BELOW, progress: bool | None = None,
                         checkpoint=None, **tuning) -> SlowScaleRecord:
-    """Run the slow-scale SSA of ``lanes`` independent cells and record full counts on ``times``.
+    """Run the slow-scale SSA of ``lanes`` independent cells and record full counts at the
+    saved times (``ts``, or ``t1`` and ``save_every``, as for :func:`~.driver.simulate`).
 
     Args:
         params: kinetic parameters (concrete).
@@ -444,7 +450,8 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
         key: jax PRNG key; the slow process and the draws of the fast state use keys split
             from it.
         lanes: number of lanes (None: from ``start``, or 1).
-        times: (T,) strictly increasing output times.
+        ts, t1, save_every: the times (:mod:`jaxtissue.results`), passed to
+            :func:`~.driver.simulate`.
         y_max: table size (None: :func:`default_y_max`). A lane whose Y exceeds it is flagged
             (``overflow``), the table doubled and the run repeated, so nothing is clipped.
         with_T: include the T reactions (default: N > 0).
@@ -467,8 +474,8 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
         law = fast_law(law_params(params, with_T), y_max, exact_below)
         net = slow_scale_network(params, y_max, with_T=with_T, law=law)
         state = init_state(net, counts0, k_slow, lanes=lanes, capacity=capacity, pending=pending)
-        rec: SSARun = simulate(net, state, ts=times, progress=progress, checkpoint=checkpoint,
-                               **tuning)
+        rec: SSARun = simulate(net, state, ts=ts, t1=t1, save_every=save_every,
+                               progress=progress, checkpoint=checkpoint, **tuning)
         over = np.asarray(rec.state.counts[:, SLOW_SPECIES.index("overflow")])
         if not over.any():
             break
@@ -481,8 +488,8 @@ def simulate_slow_scale(params: KineticParams, start, key: PRNGKeyArray, lanes: 
     # Drawn in (lanes, times) order, which keeps the draws of a key as they always were.
     fast = jax.tree.map(lambda a: a.T, _sample(law, jnp.asarray(Y.T), k_fast))
     counts = full_counts(n_sites(params), Y, rec.counts[:, :, SLOW_SPECIES.index("T")], fast)
-    return SlowScaleRecord(times=rec.ts, counts=counts, Y=Y, state=rec.state,
-                           events=rec.events, y_max=y_max, law=law)
+    return SlowScaleRecord(ts=rec.ts, counts=counts, Y=Y, events=rec.events, state=rec.state,
+                           law=law, status=rec.status, y_max=y_max)
 
 
 class Sharing(eqx.Module):
