@@ -26,7 +26,9 @@ A result is a pytree: it can be returned from ``jit``, stacked by ``vmap``, save
   to ``t1``, on the step grid. With ``ts`` and no ``t1``, the run ends at ``ts[-1]``.
 
 A driver that records only at a regular interval (the tissue and the coupled run) takes
-``save_every`` and not ``ts``. :func:`save_times` is the one place these rules are applied.
+``save_every`` and not ``ts``; the tissue run also takes a ``t1`` that is not a multiple of
+``save_every``, its last interval then shorter (``partial``). :func:`save_times` is the one
+place these rules are applied.
 """
 
 from __future__ import annotations
@@ -137,7 +139,7 @@ def _concrete_times(name: str, value) -> np.ndarray:
 
 def save_times(t0: float, *, t1: float | None = None, save_every: float | None = None,
                ts: ArrayLike | None = None, step: float | None = None,
-               default: str = "end") -> tuple[np.ndarray, float]:
+               default: str = "end", partial: bool = False) -> tuple[np.ndarray, float]:
     """The saved times and the end time of a run from its keyword-only time arguments (the
     convention of this module), validated, each bad value named.
 
@@ -148,6 +150,8 @@ def save_times(t0: float, *, t1: float | None = None, save_every: float | None =
         step: the run's step, where its times must lie on a grid ``t0 + k step``.
         default: the saved times when neither ``save_every`` nor ``ts`` is given: ``"end"``
             (``t1`` alone) or ``"required"`` (an error).
+        partial: with ``save_every``, ``t1 - t0`` need not be a multiple of it: the times are
+            ``t0, t0 + save_every, ...`` and ``t1``, the last interval shorter than the others.
 
     Returns ``(times, t1)``: the saved times (float64, strictly increasing) and the end time.
     """
@@ -202,7 +206,9 @@ def save_times(t0: float, *, t1: float | None = None, save_every: float | None =
             raise ParameterError(f"save_every must be a positive multiple of the step "
                                  f"{float(step):g}, got {save_every!r}")
     n = (t1 - t0) / every
-    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+    if abs(n - round(n)) <= 1e-9 * max(1.0, n):
+        return t0 + every * np.arange(int(round(n)) + 1), t1
+    if not partial:
         raise ParameterError(f"t1 - t0 must be a multiple of save_every={every:g}, got "
                              f"t1={t1!r}, t0={t0:g}")
-    return t0 + every * np.arange(int(round(n)) + 1), t1
+    return np.append(t0 + every * np.arange(int(np.ceil(n))), t1), t1

@@ -24,7 +24,8 @@ coupled_run = importlib.import_module("jaxtissue.coupled.run")
 def _moving_mesh(seed=0):
     """A small stripe after a noisy mechanics run, so its cells are irregular polygons."""
     p = jt.TissueParams(noise=0.3)
-    return run_tissue(stripe(6, 8), p, jax.random.key(seed), 200, chunk=200).state.mesh
+    return run_tissue(stripe(6, 8), p, jax.random.key(seed), t1=200 * p.dt,
+                      save_every=200 * p.dt).state.mesh
 
 
 def _reference_fluxes(mesh, T, alpha, dt):

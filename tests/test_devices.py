@@ -254,7 +254,8 @@ def test_cell_axes_split_over_two_devices_give_one_devices_runs(tmp_path):
         mesh = stripe(6, 10)
         out = {{}}
         for n in (1, 2):
-            t = run_tissue(mesh, tp, jax.random.key(1), 100, chunk=50, devices=n, progress=False)
+            t = run_tissue(mesh, tp, jax.random.key(1), t1=100 * tp.dt, save_every=50 * tp.dt,
+                           devices=n, progress=False)
             c = cp.run_coupled(mesh, jt.preset("fig3"), tp, cp.Coupling(), jax.random.key(0),
                                3.0, devices=n, progress=False)
             for name, s in (("tissue", t.state.mesh), ("coupled", c.state.tissue.mesh)):

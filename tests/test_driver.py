@@ -120,8 +120,9 @@ def test_run_tissue_does_not_compile_again_for_new_parameters(monkeypatch):
     traces = _counting(monkeypatch, tissue_run, "step")
     counts = []
     for noise, kappa in ((0.01, 1.0), (0.02, 0.9), (0.005, 1.1)):
-        jt.tissue.run_tissue(jt.tissue.stripe(3, 4), jt.TissueParams(noise=noise, kappa=kappa),
-                      jax.random.key(0), 4, chunk=2, progress=False)
+        p = jt.TissueParams(noise=noise, kappa=kappa)
+        jt.tissue.run_tissue(jt.tissue.stripe(3, 4), p, jax.random.key(0), t1=4 * p.dt,
+                             save_every=2 * p.dt, progress=False)
         counts.append(len(traces))
     assert counts[0] == counts[1] == counts[2] <= 1
 

@@ -95,7 +95,8 @@ def test_short_edge_with_one_end_on_the_boundary_is_merged():
 def _free_growing_patch(n_steps):
     p = TissueParams(division=True, boundary="free", kappa=0.05)
     mesh = stripe(8, 12, "free", cell_capacity=192, vertex_capacity=232 + 384)
-    return run_tissue(mesh, p, jax.random.key(0), n_steps, chunk=100)  # checked every chunk
+    return run_tissue(mesh, p, jax.random.key(0), t1=n_steps * p.dt,
+                      save_every=100 * p.dt)  # checked every chunk
 
 
 def test_free_growing_patch_stays_valid():

@@ -39,8 +39,8 @@ def clocked_run(period, n_steps, chunk, seed=0):
     for n in range(1, n_steps + 2):
         clock = clock + inc
         first[np.isinf(first) & (clock >= end)] = n
-    run = run_tissue(mesh, p, jax.random.key(seed), n_steps, chunk=chunk, max_divisions=32,
-                     target_area=jnp.asarray(s0))
+    run = run_tissue(mesh, p, jax.random.key(seed), t1=n_steps * p.dt, save_every=chunk * p.dt,
+                     max_divisions=32, target_area=jnp.asarray(s0))
     return run, p, first
 
 
@@ -83,7 +83,7 @@ def test_area_trigger_divides_nothing_on_the_confined_stripe():
     # clock): 100 steps of fast growth, no division.
     p = TissueParams(division=True, growth_rate=0.2)
     run = run_tissue(stripe(cell_capacity=N0 + 8, vertex_capacity=3250 + 16), p,
-                     jax.random.key(0), 100, chunk=50)
+                     jax.random.key(0), t1=100 * p.dt, save_every=50 * p.dt)
     assert run.topology["divisions"][-1] == 0
 
 

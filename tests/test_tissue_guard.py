@@ -127,7 +127,7 @@ def _strong_noise_run(noise, n_steps, chunk):
     mesh = stripe()
     p = TissueParams(noise=noise)
     bad = []
-    run = run_tissue(mesh, p, jax.random.key(11), n_steps, chunk=chunk,
+    run = run_tissue(mesh, p, jax.random.key(11), t1=n_steps * p.dt, save_every=chunk * p.dt,
                      on_chunk=lambda s: bad.append(int(invalid_cells(s.mesh).sum())))
     return run, bad
 
@@ -155,13 +155,14 @@ def test_a_broken_tissue_stops_the_run_at_the_step_that_broke_it():
     p = TissueParams(noise=3.0, step_guard=False)
     mesh, key = stripe(), jax.random.key(0)
     with pytest.raises(TissueError, match=r"broke in step \d+ .*cell \d+") as err:
-        run_tissue(mesh, p, key, 200, chunk=50)
+        run_tissue(mesh, p, key, t1=200 * p.dt, save_every=50 * p.dt)
     step = err.value.step
     assert 0 <= step < 50
     # The step named is the first one after which the mesh is invalid (same key, same run).
     if step > 0:
-        check_topology(run_tissue(mesh, p, key, step, chunk=50).state.mesh)
-    broken = run_tissue(mesh, p, key, step + 1, chunk=50, check=False).state.mesh
+        check_topology(run_tissue(mesh, p, key, t1=step * p.dt, save_every=50 * p.dt).state.mesh)
+    broken = run_tissue(mesh, p, key, t1=(step + 1) * p.dt, save_every=50 * p.dt,
+                        check=False).state.mesh
     with pytest.raises(ParameterError, match="cell"):
         check_topology(broken)
     np.testing.assert_allclose(err.value.t, (step + 1) * p.dt)

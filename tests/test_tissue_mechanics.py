@@ -153,12 +153,12 @@ def test_chunked_runs_are_reproducible_and_chunk_independent():
     mesh = stripe(4, 5, "periodic")
     p = TissueParams(noise=0.2, boundary="periodic")
     key = jax.random.key(7)
-    a = run_tissue(mesh, p, key, 30, chunk=10)
-    b = run_tissue(mesh, p, key, 30, chunk=30)
+    a = run_tissue(mesh, p, key, t1=30 * p.dt, save_every=10 * p.dt)
+    b = run_tissue(mesh, p, key, t1=30 * p.dt, save_every=30 * p.dt)
     np.testing.assert_array_equal(a.state.mesh.vertices, b.state.mesh.vertices)
     assert a.t1_per_step.shape == (30,)
     np.testing.assert_array_equal(_stepped(mesh, p, key, 30).vertices, a.state.mesh.vertices)
-    d = run_tissue(mesh, p, jax.random.key(8), 30, chunk=30)
+    d = run_tissue(mesh, p, jax.random.key(8), t1=30 * p.dt, save_every=30 * p.dt)
     assert not np.array_equal(d.state.mesh.vertices, a.state.mesh.vertices)
 
 
@@ -167,15 +167,15 @@ def test_run_tissue_per_cell_target_area_equals_single_steps():
     p = TissueParams(noise=0.1, boundary="periodic")
     target = np.linspace(2.0, 3.0, mesh.cell_alive.shape[0]).astype(np.float32)
     key = jax.random.key(2)
-    res = run_tissue(mesh, p, key, 12, chunk=5, target_area=target)
+    res = run_tissue(mesh, p, key, t1=12 * p.dt, save_every=5 * p.dt, target_area=target)
     ref = _stepped(mesh, p, key, 12, jnp.asarray(target))
     np.testing.assert_array_equal(res.state.mesh.vertices, ref.vertices)
-    plain = run_tissue(mesh, p, key, 12, chunk=5)
+    plain = run_tissue(mesh, p, key, t1=12 * p.dt, save_every=5 * p.dt)
     assert not np.array_equal(plain.state.mesh.vertices, ref.vertices)
     with pytest.raises(ParameterError, match="target_area must have shape"):
-        run_tissue(mesh, p, key, 2, target_area=target[:-1])
+        run_tissue(mesh, p, key, t1=2 * p.dt, target_area=target[:-1])
     with pytest.raises(ParameterError, match="target_area must be > 0"):
-        run_tissue(mesh, p, key, 2, target_area=-target)
+        run_tissue(mesh, p, key, t1=2 * p.dt, target_area=-target)
 
 
 def test_tissue_step_under_vmap_over_keys_equals_a_loop():

@@ -138,10 +138,10 @@ def test_side_count_overflow_is_flagged_then_grown_or_raised():
     frozen = TissueParams(noise=0.0, F0=1e9)  # nothing moves: the T1 is the only change
     with pytest.raises(CapacityError,
                        match=rf"cell {int(out.overflow)}: the k_max buffer is full \(capacity 6"):
-        run_tissue(mesh, frozen, jax.random.key(0), 3, grow=False)
-    grown = run_tissue(mesh, frozen, jax.random.key(0), 3)
+        run_tissue(mesh, frozen, jax.random.key(0), t1=3 * frozen.dt, grow=False)
+    grown = run_tissue(mesh, frozen, jax.random.key(0), t1=3 * frozen.dt)
     assert grown.state.mesh.k_max == 8 and grown.t1_per_step.tolist() == [1, 0, 0]
-    direct = run_tissue(grow_mesh(mesh, k_max=8), frozen, jax.random.key(0), 3)
+    direct = run_tissue(grow_mesh(mesh, k_max=8), frozen, jax.random.key(0), t1=3 * frozen.dt)
     np.testing.assert_array_equal(grown.state.mesh.cell_vertices, direct.state.mesh.cell_vertices)
     check_topology(grown.state.mesh)
 
@@ -155,7 +155,7 @@ def _noisy_run(boundary, n_steps, seed):
     mesh = stripe(6, 6, boundary)
     p = TissueParams(boundary=boundary, **NOISY)
     reports = []
-    res = run_tissue(mesh, p, jax.random.key(seed), n_steps, chunk=500,
+    res = run_tissue(mesh, p, jax.random.key(seed), t1=n_steps * p.dt, save_every=500 * p.dt,
                      on_chunk=lambda state: reports.append(check_topology(state.mesh)))
     assert len(reports) == n_steps // 500
     return res, reports

@@ -67,16 +67,18 @@ def run(args: argparse.Namespace) -> int:
                  per_cell * (cells + spare) * (20 + args.frames + 1))
     mesh = stripe(args.rows, args.cols, params.boundary, cell_capacity=cells + spare,
                   vertex_capacity=2 * args.cols * (args.rows + 1) + 2 * spare)
+    # --t1 rounded to the step grid, and --frames intervals of whole steps (the last one
+    # shorter when they do not divide the steps).
     chunk = max(1, -(-n_steps // args.frames))
-    result = run_tissue(mesh, params, jax.random.key(args.seed), n_steps, chunk=chunk,
-                        progress=args.progress, checkpoint=args.checkpoint,
-                        devices=args.devices)
+    dt = float(params.dt)
+    result = run_tissue(mesh, params, jax.random.key(args.seed), t1=n_steps * dt,
+                        save_every=chunk * dt, progress=args.progress,
+                        checkpoint=args.checkpoint, devices=args.devices)
+    if not result.ok:
+        t = float(result.status.t)
+        raise ParameterError(f"the tissue run blew up: vertex positions are not finite by "
+                             f"t = {t:g} (step {round(t / dt)}); lower the noise or the step dt")
     frames = result.frames
-    for f in frames:
-        if not np.all(np.isfinite(np.asarray(f.mesh.vertices)[np.asarray(f.mesh.vertex_alive)])):
-            raise ParameterError(f"the tissue run blew up: vertex positions are not finite by "
-                                 f"t = {f.t:g} (step {round(f.t / float(params.dt))}); lower "
-                                 f"the noise or the step dt")
     label = "cell area"
     if args.color == "sides":
         frames = [Frame(f.t, f.mesh, np.asarray(f.mesh.cell_sides, float)) for f in frames]

@@ -6,25 +6,27 @@ areas and division). :func:`run_chunk` scans it over a chunk of steps; :func:`ru
 drives the chunks with :func:`jaxtissue.driver.run_chunks`: progress bar, overflow flags
 (:func:`overflow`; :func:`grow` enlarges the arrays and the chunk is repeated from its start,
 which gives the result of a run that had the capacity from the beginning), one recorded frame
-per chunk, and the topology table of the ``tissue`` command.
+per chunk, and the topology table of the ``tissue`` command. Its times follow
+:mod:`jaxtissue.results`, and it returns a :class:`~jaxtissue.results.Result`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .. import devices as dv
 from ..driver import Checkpoint, Overflow, run_chunks
 from ..errors import CapacityError, ParameterError, TissueError
 from ..io import fingerprint
 from ..params import TissueParams
+from ..results import NONFINITE, Result, Status, save_times
 from ..validation import check_positive
 from .geometry import cell_areas
 from .mechanics import tissue_step
@@ -84,7 +86,7 @@ class StepRecord(eqx.Module):
 
 
 def init_state(mesh: Mesh, params: TissueParams,
-               target_area: Float[Array, " C"] | None = None) -> TissueState:
+               target_area: Float[ArrayLike, " C"] | None = None) -> TissueState:
     """The state at t = 0: every alive cell with the reference area ``params.S0``, or with
     ``target_area`` (C,) per cell slot when given (area units)."""
     s0 = jnp.asarray(params.S0 if target_area is None else target_area, mesh.vertices.dtype)
@@ -156,41 +158,55 @@ def side_counts(mesh: Mesh) -> dict[str, int]:
     return counts
 
 
-class TissueRun(NamedTuple):
-    """Result of :func:`run_tissue`.
+class TissueRun(Result):
+    """Result of :func:`run_tissue` (host arrays but ``state``).
 
     Attributes:
-        state: the final :class:`TissueState`.
-        frames: the recorded :class:`~jaxtissue.tissue.render.Frame` s (t = 0 and every chunk),
-            coloured by cell area.
+        ts: (F,) float, the times of the frames: 0, ``save_every``, 2 ``save_every``, ... and
+            ``t1``.
+        frames: the F recorded :class:`~jaxtissue.tissue.render.Frame` s, coloured by cell
+            area.
         topology: columns ``t, cells, sides_3 .. sides_8, sides_more, t1_events, divisions,
             guarded, edge_merges`` (the last four cumulative; ``guarded``: vertex
             displacements reduced by the step guard; ``edge_merges``: short boundary edges
             merged), one row per frame.
         divisions: (n, 3) int array of every division: step index, mother slot, daughter slot.
-        t1_per_step: (n_steps,) int array of T1 transitions per step.
+        t1_per_step: (t1 / dt,) int array of T1 transitions per step.
+        state: the final :class:`TissueState`.
+        status: the first frame with a vertex position that is not finite, and a cell of that
+            vertex (:class:`~jaxtissue.results.Status`); success otherwise.
     """
 
-    state: TissueState
+    ts: np.ndarray
     frames: list[Frame]
     topology: dict[str, np.ndarray]
     divisions: np.ndarray
     t1_per_step: np.ndarray
+    state: TissueState
+    status: Status
 
 
 def _host(tree):
     return jax.tree.map(np.asarray, tree)
 
 
-def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int, *,
-               chunk: int = 100, max_divisions: int = 8, grow: bool = True,
+# Steps between two frames when save_every is not given.
+SAVE_EVERY_STEPS = 100
+
+
+def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, *, t1: float,
+               save_every: float | None = None, max_divisions: int = 8, grow: bool = True,
                k_limit: int = 32, cell_limit: int | None = None,
-               target_area: Float[Array, " C"] | None = None,
+               target_area: Float[ArrayLike, " C"] | None = None,
                on_chunk: Callable[[TissueState], None] | None = None,
                progress: bool | None = None, checkpoint: Any = None,
                checkpoint_every: float = 60.0, check: bool = True,
                devices: int | None = None) -> TissueRun:
-    """Run ``n_steps`` steps of duration ``params.dt`` in jitted chunks of ``chunk`` steps.
+    """Run from t = 0 to ``t1`` in steps of ``params.dt``, in jitted chunks of
+    ``save_every / dt`` steps (default ``save_every``: 100 dt).
+
+    ``t1`` and ``save_every`` are multiples of ``params.dt`` (:mod:`jaxtissue.results`);
+    ``t1`` need not be a multiple of ``save_every``: the last chunk is then shorter.
 
     Between chunks the host checks the overflow flags. A T1 or a division that needs a
     longer ring grows K_max by 2 (up to ``k_limit``); a division without a free cell or vertex
@@ -199,26 +215,31 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
     start. With
     ``grow=False``, or past a limit, a CapacityError names what ran out and the size needed.
     A frame (coloured by cell area) and a row of the topology table are recorded at t = 0 and
-    after every chunk; ``on_chunk(state)`` is called after every chunk (``state.mesh`` is the
-    mesh). ``target_area`` (C,): the initial reference area of each cell slot (default S0).
-    Same key, same result, whatever ``chunk`` is.
+    after every chunk (``ts``: 0, ``save_every``, ... and ``t1``); ``on_chunk(state)`` is
+    called after every chunk (``state.mesh`` is the mesh). ``target_area`` (C,): the initial
+    reference area of each cell slot (default S0).
+    Same key, same result, whatever ``save_every`` is.
 
     ``check`` (default True): after every chunk the mesh is validated
     (:func:`jaxtissue.tissue.check_topology`: no inverted or non-simple cell, consistent
     edges and neighbours, V - E + F); when that fails, the chunk is re-run one step at a time
     to find the first step that broke the mesh, and a TissueError names it and the cell.
+    With ``check=False`` a run goes on past such a step; ``status`` reports the first frame
+    with a vertex position that is not finite.
 
     ``checkpoint``: optional ``.npz`` file of the run so far (state, frames, table, divisions,
     T1 counts), written every ``checkpoint_every`` seconds of wall clock and after the last
     chunk (:class:`jaxtissue.driver.Checkpoint`). A call that finds the checkpoint of the same
-    run (mesh, parameters, key, steps, chunk and limits) resumes from it and returns exactly
-    the uninterrupted result; ``on_chunk`` is then called for the remaining chunks only.
+    run (mesh, parameters, key, ``t1``, ``save_every`` and limits) resumes from it and returns
+    exactly the uninterrupted result; ``on_chunk`` is then called for the remaining chunks only.
 
     ``devices``: the cell and vertex axes are split over this many of the local devices (None:
     all of them; :func:`jaxtissue.devices.shard_cells`); the same run to rounding.
     """
-    if n_steps < 0 or chunk < 1:
-        raise ParameterError(f"n_steps must be >= 0 and chunk >= 1, got {n_steps}, {chunk}")
+    dt = float(params.dt)
+    every = SAVE_EVERY_STEPS * dt if save_every is None else save_every
+    times, t1 = save_times(0.0, t1=t1, save_every=every, step=dt, partial=True)
+    n_steps, chunk = int(round(t1 / dt)), int(round(float(every) / dt))
     if target_area is not None:
         n_cells = mesh.cell_alive.shape[0]
         if np.shape(target_area) != (n_cells,):
@@ -226,8 +247,7 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
                                  f"got {np.shape(target_area)}")
         check_positive("target_area", np.asarray(target_area)[np.asarray(mesh.cell_alive)])
     state = init_state(mesh, params, target_area)
-    dt = float(params.dt)
-    frames, rows, divisions, t1 = [], [], [], []
+    frames, rows, divisions, t1_counts = [], [], [], []
 
     def record_frame(state):
         m = _host(state.mesh)
@@ -248,14 +268,14 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
                                                      np.asarray(div.daughter))):
             for m_, d_ in zip(mothers[mothers >= 0], daughters[mothers >= 0]):
                 divisions.append((c * chunk + k, int(m_), int(d_)))
-        t1.append(np.asarray(rec.t1))
+        t1_counts.append(np.asarray(rec.t1))
         record_frame(new)
         if on_chunk is not None:
             on_chunk(new)
 
     def restore(tree):
         s, *records = _records_from(tree)
-        for kept, saved in zip((frames, rows, divisions, t1), records):
+        for kept, saved in zip((frames, rows, divisions, t1_counts), records):
             kept[:] = saved
         return s
 
@@ -271,15 +291,33 @@ def run_tissue(mesh: Mesh, params: TissueParams, key: PRNGKeyArray, n_steps: int
         return dv.shard_cells(s, split, s.mesh.slots)
 
     state = run_chunks(
-        state, -(-n_steps // chunk), advance,
+        state, len(times) - 1, advance,
         overflow=lambda s, rec: overflow(s, rec, max_divisions),
         grow=(lambda s, full: _grow(s, full, k_limit=k_limit, cell_limit=cell_limit))
         if grow else None,
         record=record, checkpoint=ckpt,
-        snapshot=lambda s: _records_tree(s, frames, rows, divisions, t1), restore=restore,
+        snapshot=lambda s: _records_tree(s, frames, rows, divisions, t1_counts),
+        restore=restore,
         like=lambda n: _records_like(state, n), place=place, desc="tissue", progress=progress)
     topology = {name: np.array([r[name] for r in rows]) for name in _ROW_COLUMNS}
-    return TissueRun(state, frames, topology, *_event_arrays(divisions, t1))
+    return TissueRun(np.array([f.t for f in frames]), frames, topology,
+                     *_event_arrays(divisions, t1_counts), state, _status(frames))
+
+
+def _status(frames: list[Frame]) -> Status:
+    """The first frame with an alive vertex that is not finite, and the first alive cell that
+    has it in its ring (-1 when none has it), or success."""
+    for f in frames:
+        m = f.mesh
+        bad = np.asarray(m.vertex_alive) & ~np.all(np.isfinite(np.asarray(m.vertices)), axis=1)
+        if bad.any():
+            ring = np.asarray(m.cell_vertices)
+            used = np.arange(ring.shape[1]) < np.asarray(m.cell_sides)[:, None]
+            cells = np.asarray(m.cell_alive) & (used & bad[ring]).any(axis=1)
+            cell = int(np.argmax(cells)) if cells.any() else -1
+            return Status(jnp.asarray(NONFINITE, jnp.int32),
+                          jnp.asarray(f.t, jnp.result_type(float)), jnp.asarray(cell, jnp.int32))
+    return Status.success()
 
 
 def _event_arrays(divisions, t1):
