@@ -154,7 +154,7 @@ def events_rate(rows, cols, steps, name="small", ssa_method="exact"):
     for _ in range(3):
         for k, fn in fns.items():
             t = time.perf_counter()
-            end = jax.block_until_ready(fn())
+            jax.block_until_ready(fn())
             secs[k].append(time.perf_counter() - t)
     return {k: (events(st.kinetics, fns[k]()), min(v)) for k, v in secs.items()}
 

@@ -13,7 +13,7 @@ import jaxtissue as jt
 from jaxtissue import coupled as cp
 from jaxtissue import dde
 from jaxtissue.coupled.run import run_coupled
-from jaxtissue.tissue import neighbour_table, run_tissue, stripe
+from jaxtissue.tissue import run_tissue, stripe
 from jaxtissue.tissue.geometry import edge_lengths
 
 # The module, not the function of the same name that the package exports.

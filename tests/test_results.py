@@ -44,7 +44,7 @@ def test_save_every_can_be_required():
 def _driver_results():
     from jaxtissue import coupled, dde, ssa, tissue
 
-    return [dde.Solution, coupled.CoupledRun]  # MERGE: ssa.SSARun, tissue.TissueRun
+    return [dde.Solution, ssa.SSARun, ssa.SlowScaleRecord, tissue.TissueRun, coupled.CoupledRun]
 
 
 @pytest.mark.parametrize("cls", _driver_results(), ids=lambda c: c.__name__)

@@ -53,9 +53,10 @@ from ..driver import Checkpoint, run_chunks
 from ..errors import ParameterError
 from ..io import fingerprint
 from ..validation import check_option, check_positive_int
-from .base import (DELAY_RANGE, METHODS, NONFINITE, NONFINITE_HINT, STATUS_NAMES, SUCCESS, DDEState, Field,
-                   Solution, Status, _as_history, _axpy, _concrete_float, _first_failure,
-                   _no_failure, _raise_or_return, _save_steps, _watch, steps_per_delay, tmap)
+from ..results import DELAY_RANGE, NONFINITE, STATUS_NAMES, SUCCESS, Status
+from .base import (METHODS, NONFINITE_HINT, DDEState, Field, Solution, _as_history, _axpy,
+                   _concrete_float, _first_failure, _no_failure, _raise_or_return, _save_steps,
+                   _watch, steps_per_delay, tmap)
 from .cells import divide, grow, masked
 from .interpolated import solve_interpolated
 from .reference import solve_reference

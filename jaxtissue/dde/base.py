@@ -13,8 +13,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int, PyTree
 
 from ..errors import ParameterError
-from ..results import (DELAY_RANGE, NONFINITE, STATUS_NAMES, SUCCESS, Result,  # noqa: F401
-                       Status, save_times)
+from ..results import NONFINITE, SUCCESS, Result, Status, save_times
 from ..validation import check_positive
 
 

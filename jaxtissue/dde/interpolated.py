@@ -14,7 +14,8 @@ from jaxtyping import PyTree
 
 from ..errors import ParameterError
 from ..validation import check_option
-from .base import (DELAY_RANGE, METHODS, Field, Solution, Status, _as_history, _axpy,
+from ..results import DELAY_RANGE
+from .base import (METHODS, Field, Solution, Status, _as_history, _axpy,
                    _concrete_float, _raise_or_return, _save_steps, _watch, tmap)
 
 
