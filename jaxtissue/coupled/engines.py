@@ -29,6 +29,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 from .. import dde, ssa
 from ..cost import Cost, ssa_cost
 from ..driver import Overflow
+from ..errors import ParameterError
 from ..kinetics import cell_kinetics, tissue_rhs
 from ..neighbours import neighbour_sum
 from ..ssa import slow_scale
@@ -85,7 +86,8 @@ class Engine(eqx.Module):
         ``network`` without host work: no slow-scale frame law and no division shares, so
         for static tissues whose frames are read off the counts."""
         if tissue.division:
-            raise ValueError("an engine built by stepping() cannot divide cells")
+            raise ParameterError("an engine built by stepping() cannot divide cells "
+                                 "(tissue.division must be False)")
         return cls._stepping(tissue, coupling, network, y_max)
 
     @classmethod
@@ -270,6 +272,8 @@ class _Lanes(Engine):
 
     network: Network
     x_label: ClassVar[str] = "x = X / omega"
+    # Whether the lanes fire only the slow reactions (their events are fewer).
+    slow_reactions_only: ClassVar[bool] = False
 
     @classmethod
     def state_bytes(cls, kinetic, coupling, cells):
@@ -278,7 +282,7 @@ class _Lanes(Engine):
 
     @classmethod
     def cost(cls, kinetic, cells, t1, dt):
-        return ssa_cost(kinetic, cells, t1, dt, slow_scale=cls is SlowScaleSSA)
+        return ssa_cost(kinetic, cells, t1, dt, slow_scale=cls.slow_reactions_only)
 
     @classmethod
     def grid_dt(cls, kinetic, coupling):
@@ -392,6 +396,7 @@ class SlowScaleSSA(_Lanes):
     """
 
     title: ClassVar[str] = "stochastic (slow-scale SSA)"
+    slow_reactions_only: ClassVar[bool] = True
     network: Network
     y_max: int = eqx.field(static=True)
     sharing: slow_scale.Sharing | None = None
@@ -400,7 +405,7 @@ class SlowScaleSSA(_Lanes):
     @classmethod
     def build(cls, kinetic, tissue, coupling, *, network=None, y_max=None):
         if y_max is None:
-            raise ValueError("the slow-scale engine needs the size y_max of its tables")
+            raise ParameterError("the slow-scale engine needs the size y_max of its tables")
         if network is None:
             network = cls.default_network(kinetic, y_max)
         law = slow_scale.fast_law(slow_scale.law_params(kinetic, True), y_max)
