@@ -16,6 +16,7 @@ from typing import Any
 
 import equinox as eqx
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
@@ -98,11 +99,20 @@ def _frames_chunk(model, state, key, n, most, per_frame):
     an argument: the host sizes the call by its wall time without compiling again): the final
     state, the step records (most, per_frame, ...) and the frames' arrays (most, ...), of
     which the first ``n`` are the run's (the others are zeros)."""
-    def run(s):
+    def traced(s):
         s, rec = steps(model, s, key, per_frame)
         return s, (rec, _frame_arrays(s, model.engine))
 
-    unused = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(run, state)[1])
+    # Traced once: the padding frames need the shapes of a frame's outputs, and taking them
+    # from a second trace (eval_shape) would trace the whole coupled step twice per compile.
+    jaxpr, shapes = jax.make_jaxpr(traced, return_shape=True)(state)
+    out_tree = jax.tree.structure(shapes)
+    evaluate = jax.extend.core.jaxpr_as_fun(jaxpr)
+
+    def run(s):
+        return jax.tree.unflatten(out_tree, evaluate(*jax.tree.leaves(s)))
+
+    unused = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes[1])
 
     def frame(s, i):
         return jax.lax.cond(i < n, run, lambda s: (s, unused), s)
