@@ -6,6 +6,7 @@ import pytest
 
 import jaxtissue as jt
 from jaxtissue.io import load_checkpoint
+from jaxtissue.results import Status
 from jaxtissue.ssa import driver
 
 TIMES = np.linspace(0.5, 12.0, 24)          # 8 chunks of 3 grid times
@@ -51,7 +52,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path, monkeypat
         jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path, checkpoint_every=0)
     monkeypatch.setattr(driver, "_chunk", real)
     _, meta = load_checkpoint(path, (_start(), np.zeros((0, 4, 1), np.int32),
-                                     np.zeros(4, np.int64)))
+                                     np.zeros(4, np.int64), Status.success()))
     assert 0 < meta["chunks_done"] < meta["chunks"] == 8
     _same(jt.ssa.simulate(net, _start(), ts=TIMES, chunk=3, checkpoint=path), ref)
 

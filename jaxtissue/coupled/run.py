@@ -141,7 +141,8 @@ def _overflow(new: CoupledState, rec, model: CoupledModel) -> Overflow | None:
     return full if full is not None else model.engine.overflow(new.kinetics)
 
 
-def _grow(state: CoupledState, full: Overflow, engine: Engine, k_limit: int) -> CoupledState:
+def _grow(state: CoupledState, full: Overflow, engine: Engine, k_limit: int | None
+          ) -> CoupledState:
     """The state with room for ``full`` (host): each part grows its own buffer, and new cell
     slots get as many kinetic cells (DDE) or lanes (SSA). The slow-scale tables live in the
     model (:meth:`CoupledModel.with_tables`), not in the state."""

@@ -141,7 +141,9 @@ def stochastic_frames(setup, kinetics: Sequence, mesh, seeds: Sequence[int], t1:
             slow["y_max"] = max(2 * slow["y_max"], full.needed)
             net["network"] = networks()
         # A static tissue fills no tissue buffer, so no limit on the vertex rings is needed.
-        engine = coupled.engine_type(coupling).stepping(tissue, coupling, None,
+        # Growth does not read the rates: any run's network builds the engine.
+        engine = coupled.engine_type(coupling).stepping(tissue, coupling,
+                                                        _member(net["network"][0], 0),
                                                         slow.get("y_max"))
         return [_stack([coupled_run._grow(_member(s, r), full, engine, None)
                         for r in range(dv.batch_size(s))]) for s in shares]
